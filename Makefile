@@ -1,0 +1,40 @@
+# The README's two commands: `make demo` and `make test`. Both create or update .venv
+# from pyproject.toml and depend on nothing installed by hand.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+SCENARIO ?= scenarios/paper-torus.toml
+OUT    ?= runs/demo
+
+.PHONY: demo test test-fast test-slow bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	# MAVProxy is the ground station nobody here wrote, used by the interop tests.
+	# --no-deps: its GUI dependencies (wxPython, opencv) are not needed headless.
+	$(PY) -m pip install --quiet --no-deps mavproxy
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/cgvf up $(SCENARIO) --out $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -m "not slow" -q
+	$(PY) -m pytest -m slow -q
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not slow" -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -m slow -q
+
+bench: $(STAMP)
+	$(PY) -m bench
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

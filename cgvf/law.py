@@ -1,0 +1,290 @@
+"""The CGVF law of the paper, Section III, as pure array functions.
+
+Equations held here (labels as in ``cgvf-surface-navigation.tex``):
+
+- (err_phi)             surface errors   phi_ij = x_ij - f_ij(Omega_i)
+- (high_eq_GVF2)        the higher-dimensional field for a general auxiliary vector
+                        m = (0, ..., 0, m_{n+1}, m_{n+2})
+- (desired_law)         u_i and the virtual-coordinate rates dOmega_i/dt
+- (de_eta)              the repulsion eta_i over the neighbour set N_i(t)
+- (sening_neighbor)     N_i(t) = {k != i : ||Omega_i - Omega_k|| < R}
+- (alpha), (exam_poten_func), (derivative_poten_func)  the barrier alpha(s)
+- (dynamic_virtual_target)  dOmega*/dt = ((-1)^n m_{n+2}, -(-1)^n m_{n+1})
+
+One code path serves a single agent and all N robots. Neighbours are given as
+*directed pairs*: for pair p, ``rows[p]`` is the robot that feels the repulsion and
+``others[p]`` the Omega it believes its neighbour has. For the exact all-robot case
+``all_pairs()`` builds them from a k-d tree (O(N log N)); an agent builds its own
+from the messages it heard (``pairs_from_others()``), possibly extrapolated, and the
+networked simulator gives each receiver its own, possibly stale, view.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .surfaces import Surface, SurfacePoint, as_omega
+from .types import FloatArray, IntArray
+
+PAPER_M = (-1.0, 1.0)
+"""The paper's auxiliary vector entries (m_{n+1}, m_{n+2}) = (-1, 1), Section III."""
+
+
+class BarrierViolation(ValueError):
+    """Raised when a pair reaches ||Omega_i - Omega_k|| <= r, where alpha is undefined."""
+
+    def __init__(self, rows: IntArray, distances: FloatArray, r: float) -> None:
+        self.rows = rows
+        self.distances = distances
+        super().__init__(
+            f"{len(rows)} neighbour pair(s) at Omega-distance <= r = {r:g} "
+            f"(closest {float(np.min(distances)):.6g}); the barrier alpha is undefined there"
+        )
+
+
+@dataclass(frozen=True)
+class LawParams:
+    """Gains and radii of the CGVF (desired_law), (sening_neighbor), (exam_poten_func).
+
+    Parameters
+    ----------
+    k : array, shape (n,) or (N, n)
+        Surface-convergence gains k_{i,j} > 0, one per coordinate (and optionally per robot).
+    c : float or array of shape (N,)
+        Virtual-coordinate gain c_i > 0.
+    sensing_radius : float
+        R, the neighbour range in Omega-space [rad].
+    safe_radius : float
+        r < R, the barrier radius in Omega-space [rad].
+    m : (float, float)
+        (m_{n+1}, m_{n+2}), both non-zero; the paper uses (-1, 1).
+    """
+
+    k: FloatArray
+    c: FloatArray | float
+    sensing_radius: float
+    safe_radius: float
+    m: tuple[float, float] = field(default=PAPER_M)
+
+    def __post_init__(self) -> None:
+        k = np.asarray(self.k, dtype=float)
+        object.__setattr__(self, "k", k)
+        if np.any(~np.isfinite(k)) or np.any(k <= 0):
+            raise ValueError("k: every gain must be finite and > 0")
+        c = np.asarray(self.c, dtype=float)
+        if np.any(~np.isfinite(c)) or np.any(c <= 0):
+            raise ValueError("c: every gain must be finite and > 0")
+        if not (0 < self.safe_radius < self.sensing_radius < np.inf):
+            raise ValueError(
+                f"radii: need 0 < r < R, got r = {self.safe_radius}, R = {self.sensing_radius}"
+            )
+        m1, m2 = self.m
+        if m1 == 0 or m2 == 0 or not (np.isfinite(m1) and np.isfinite(m2)):
+            raise ValueError(f"m: m_(n+1) and m_(n+2) must be finite and non-zero, got {self.m}")
+
+    @property
+    def R(self) -> float:  # noqa: N802 - the paper's symbol
+        return self.sensing_radius
+
+    @property
+    def r(self) -> float:
+        return self.safe_radius
+
+
+class Pairs(NamedTuple):
+    """Directed neighbour pairs: robot ``rows[p]`` believes a neighbour is at ``others[p]``.
+
+    ``ids[p]`` names that neighbour (an index or a robot id); -1 when unknown.
+    """
+
+    rows: IntArray
+    others: FloatArray
+    ids: IntArray
+
+
+class LawOutput(NamedTuple):
+    """Everything (desired_law) computes for N robots.
+
+    u : (N, n) velocity command [m/s]; omega_rate : (N, 2) dOmega_i/dt [rad/s];
+    phi : (N, n) surface errors (err_phi) [m]; eta : (N, 2) repulsion (de_eta);
+    coordination : (N, 2) the term -c_i (Omega_i - Omega_hat_i) + eta_i, whose limit is 0
+    (the paper's epsilon_i of (replace_coordination) when Omega_hat = Omega*);
+    point : the surface and its Jacobian at Omega.
+    """
+
+    u: FloatArray
+    omega_rate: FloatArray
+    phi: FloatArray
+    eta: FloatArray
+    coordination: FloatArray
+    point: SurfacePoint
+
+
+def target_rate(n: int, m: tuple[float, float] = PAPER_M) -> FloatArray:
+    """dOmega*/dt of the virtual target, eq. (dynamic_virtual_target), shape (2,) [rad/s]."""
+    sign = (-1.0) ** n
+    m_n1, m_n2 = m
+    return np.array([sign * m_n2, -sign * m_n1])
+
+
+def alpha(s: FloatArray, sensing_radius: float, safe_radius: float) -> FloatArray:
+    """Barrier alpha(s) = (s - R)^2 / (s - r)^2 on (r, R], 0 beyond R; eq. (exam_poten_func).
+
+    Returns +inf for s <= r, where the paper leaves alpha undefined (its limit is +inf).
+    """
+    s = np.asarray(s, dtype=float)
+    R, r = sensing_radius, safe_radius
+    with np.errstate(divide="ignore", invalid="ignore"):
+        value = np.where(s < R, (s - R) ** 2 / (s - r) ** 2, 0.0)
+    return np.where(s <= r, np.inf, value)
+
+
+def alpha_derivative(s: FloatArray, sensing_radius: float, safe_radius: float) -> FloatArray:
+    """d alpha / ds = 2 (s - R)(R - r) / (s - r)^3 on (r, R], 0 beyond; eq. (derivative_poten_func)."""
+    s = np.asarray(s, dtype=float)
+    R, r = sensing_radius, safe_radius
+    with np.errstate(divide="ignore", invalid="ignore"):
+        value = np.where(s < R, 2.0 * (s - R) * (R - r) / (s - r) ** 3, 0.0)
+    return np.where(s <= r, -np.inf, value)
+
+
+def alpha_integral(s: FloatArray, sensing_radius: float, safe_radius: float) -> FloatArray:
+    """int_s^R alpha(q) dq, the barrier part of V, eq. (V_1); 0 for s >= R, +inf for s <= r.
+
+    With u = s - r and d = R - r: d^2/u - u + 2 d ln(u/d).
+    """
+    s = np.asarray(s, dtype=float)
+    R, r = sensing_radius, safe_radius
+    d = R - r
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = s - r
+        value = np.where(s < R, d * d / u - u + 2.0 * d * np.log(u / d), 0.0)
+    return np.where(s <= r, np.inf, value)
+
+
+def all_pairs(omega: FloatArray, sensing_radius: float) -> Pairs:
+    """Directed pairs (i, k), k != i, with ||Omega_i - Omega_k|| < R, eq. (sening_neighbor).
+
+    A k-d tree makes this O(N log N) in N for a bounded number of neighbours each.
+    """
+    w = as_omega(omega)
+    tree = cKDTree(w)
+    undirected = tree.query_pairs(sensing_radius, output_type="ndarray")
+    if undirected.size == 0:
+        empty = np.zeros(0, dtype=np.intp)
+        return Pairs(empty, np.zeros((0, 2)), empty)
+    i = np.concatenate([undirected[:, 0], undirected[:, 1]]).astype(np.intp)
+    k = np.concatenate([undirected[:, 1], undirected[:, 0]]).astype(np.intp)
+    distance = np.linalg.norm(w[i] - w[k], axis=1)
+    keep = distance < sensing_radius  # query_pairs is <= R; the paper's set is strict
+    return Pairs(i[keep], w[k[keep]], k[keep])
+
+
+def pairs_from_others(
+    omega_self: FloatArray, others: FloatArray, sensing_radius: float, ids: IntArray | None = None
+) -> Pairs:
+    """Pairs for one robot (row 0) from the Omega of the others it heard, shape (K, 2)."""
+    own = as_omega(omega_self)[0]
+    others = np.asarray(others, dtype=float).reshape(-1, 2)
+    ids_arr = np.full(len(others), -1, dtype=np.intp) if ids is None else np.asarray(ids, dtype=np.intp)
+    distance = np.linalg.norm(others - own, axis=1)
+    keep = distance < sensing_radius
+    return Pairs(np.zeros(int(keep.sum()), dtype=np.intp), others[keep], ids_arr[keep])
+
+
+def repulsion(
+    omega: FloatArray, pairs: Pairs, sensing_radius: float, safe_radius: float
+) -> FloatArray:
+    """eta_i = sum_k alpha(||Omega_ik||) Omega_ik / ||Omega_ik||, eq. (de_eta), shape (N, 2).
+
+    Raises
+    ------
+    BarrierViolation
+        If any pair is at distance <= r (or coincides), where the law is undefined.
+    """
+    w = as_omega(omega)
+    eta = np.zeros_like(w)
+    if len(pairs.rows) == 0:
+        return eta
+    diff = w[pairs.rows] - pairs.others
+    distance = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    inside = distance <= safe_radius
+    if np.any(inside):
+        raise BarrierViolation(pairs.rows[inside], distance[inside], safe_radius)
+    R, r = sensing_radius, safe_radius
+    active = distance < R
+    d = distance[active]
+    # alpha(s)/s written out, the hot path of every agent and of the simulator
+    weight = (d - R) ** 2 / ((d - r) ** 2 * d)
+    np.add.at(eta, pairs.rows[active], diff[active] * weight[:, None])
+    return eta
+
+
+def surface_error(x: FloatArray, f: FloatArray) -> FloatArray:
+    """phi_ij = x_ij - f_ij(Omega_i), eq. (err_phi), shape (N, n) [m]."""
+    return np.asarray(x, dtype=float) - f
+
+
+def _per_robot(value: FloatArray | float, count: int, width: int | None) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if width is None:
+        return np.broadcast_to(arr, (count,)) if arr.ndim <= 1 else arr
+    return np.broadcast_to(arr, (count, width))
+
+
+def cgvf(
+    x: FloatArray,
+    omega: FloatArray,
+    omega_hat: FloatArray,
+    surface: Surface,
+    params: LawParams,
+    pairs: Pairs | None = None,
+) -> LawOutput:
+    """The CGVF of eq. (desired_law) for N robots at once (N = 1 for an agent).
+
+    Parameters
+    ----------
+    x : (N, n) positions [m].
+    omega : (N, 2) virtual coordinates Omega_i [rad].
+    omega_hat : (N, 2) or (2,) each robot's estimate of the target Omega* [rad].
+    surface : the parametrization f.
+    params : gains and radii.
+    pairs : directed neighbour pairs; ``None`` means all N robots see each other exactly
+        (``all_pairs``).
+
+    Returns
+    -------
+    LawOutput
+        u_ij = (-1)^n (m_{n+2} F1_ij - m_{n+1} F2_ij) - k_ij phi_ij,
+        dw_i1/dt = (-1)^n m_{n+2} + sum_j k_ij phi_ij F1_ij - c_i (w_i1 - what_i1) + eta_i1,
+        dw_i2/dt = -(-1)^n m_{n+1} + sum_j k_ij phi_ij F2_ij - c_i (w_i2 - what_i2) + eta_i2.
+        With m = (-1, 1) this is the paper's (desired_law) verbatim.
+    """
+    w = as_omega(omega)
+    count = len(w)
+    x = np.asarray(x, dtype=float).reshape(count, -1)
+    n = surface.n
+    if x.shape[1] != n:
+        raise ValueError(f"x has {x.shape[1]} coordinates, the surface lives in R^{n}")
+    point = surface.evaluate(w)
+    phi = surface_error(x, point.f)
+    k = _per_robot(params.k, count, n)
+    c = _per_robot(params.c, count, None)
+    sign = (-1.0) ** n
+    m_n1, m_n2 = params.m
+    k_phi = k * phi
+    u = sign * (m_n2 * point.f1 - m_n1 * point.f2) - k_phi
+    if pairs is None:
+        pairs = all_pairs(w, params.sensing_radius)
+    eta = repulsion(w, pairs, params.sensing_radius, params.safe_radius)
+    hat = np.broadcast_to(np.asarray(omega_hat, dtype=float), w.shape)
+    coordination = -c[:, None] * (w - hat) + eta
+    convergence = np.stack(
+        [np.einsum("ij,ij->i", k_phi, point.f1), np.einsum("ij,ij->i", k_phi, point.f2)], axis=1
+    )
+    omega_rate = target_rate(n, params.m) + convergence + coordination
+    return LawOutput(u, omega_rate, phi, eta, coordination, point)
