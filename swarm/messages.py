@@ -1,0 +1,770 @@
+"""Every wire message and key expression of the swarm, in one place (docs/ARCHITECTURE.md, "Wire").
+
+Layout of every message (little-endian, no padding)::
+
+    b"CG"  version:u8 (= 1)  type:u8  fields...
+
+Fields are float64 (``d``), uint32 (``I``) or int32 (``i``). Diagnostics carries the surface
+dimension ``n`` and the neighbour count as uint32 prefixes before its variable-length parts.
+
+Receivers validate everything (magic, version, type, exact length, finite values, id = key) and
+raise :class:`MessageError` with a stable ``reason`` code, which they count in a
+:class:`RejectCounter`; a sequence number going backwards is caught by :class:`SequenceGuard`.
+:func:`decode_or_count` does all of this in one call and never raises on bad input, so a
+malformed sample can never take down a process that serves others.
+
+Sequence numbers are uint32: at 50 Hz they wrap after ~2.7 years, which no run reaches, so
+wrap-around is treated as going backwards (and needs an explicit ``SequenceGuard.reset``).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+from collections.abc import Hashable, Iterable, Sequence
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, TypeVar
+
+MAGIC = b"CG"
+VERSION = 1
+MAX_ROBOT_ID = 2**31 - 1
+"""Robot ids are uint32 on the wire but must fit int32 too (Diagnostics' neighbour ids)."""
+MAX_DIMENSION = 1024
+MAX_NEIGHBOURS = 65535
+_UINT32_MAX = 2**32 - 1
+
+REASONS = (
+    "short",
+    "magic",
+    "version",
+    "type",
+    "length",
+    "non_finite",
+    "id_mismatch",
+    "seq_backwards",
+    "range",
+)
+"""Stable reject reason codes; receivers report counts under exactly these names."""
+
+_HEADER = struct.Struct("<2sBB")
+
+
+class MessageError(ValueError):
+    """A received payload was rejected.
+
+    Parameters
+    ----------
+    reason : str
+        One of :data:`REASONS`; stable, so it can be counted and reported.
+    detail : str
+        A human-readable explanation naming the field.
+    """
+
+    def __init__(self, reason: str, detail: str) -> None:
+        if reason not in REASONS:
+            raise ValueError(f"MessageError.reason: must be one of {REASONS}, got {reason!r}")
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}")
+
+
+# --------------------------------------------------------------------------- keys
+
+
+def _check_segment(value: str, field_name: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{field_name}: must be a non-empty string, got {value!r}")
+    bad = set(value) & set("/*$?#")
+    if bad:
+        raise ValueError(f"{field_name}: must not contain {''.join(sorted(bad))!r}, got {value!r}")
+    return value
+
+
+def _check_id(robot_id: int, field_name: str = "robot_id") -> int:
+    if isinstance(robot_id, bool) or not isinstance(robot_id, int) or not 0 <= robot_id <= MAX_ROBOT_ID:
+        raise ValueError(f"{field_name}: must be an integer in [0, {MAX_ROBOT_ID}], got {robot_id!r}")
+    return robot_id
+
+
+class _Keys:
+    """Key expressions under ``cgvf/<swarm>/...``; use the module instance :data:`keys`."""
+
+    @staticmethod
+    def prefix(swarm: str) -> str:
+        return f"cgvf/{_check_segment(swarm, 'swarm.id')}"
+
+    def _robot(self, kind: str, swarm: str, robot_id: int) -> str:
+        return f"{self.prefix(swarm)}/{kind}/{_check_id(robot_id)}"
+
+    def omega(self, swarm: str, robot_id: int) -> str:
+        return self._robot("omega", swarm, robot_id)
+
+    def omega_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/omega/*"
+
+    def target(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/target"
+
+    def estimate(self, swarm: str, robot_id: int) -> str:
+        return self._robot("estimate", swarm, robot_id)
+
+    def estimate_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/estimate/*"
+
+    def cmd(self, swarm: str, robot_id: int) -> str:
+        return self._robot("cmd", swarm, robot_id)
+
+    def cmd_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/cmd/*"
+
+    def pose(self, swarm: str, robot_id: int) -> str:
+        return self._robot("pose", swarm, robot_id)
+
+    def pose_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/pose/*"
+
+    def diag(self, swarm: str, robot_id: int) -> str:
+        return self._robot("diag", swarm, robot_id)
+
+    def diag_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/diag/*"
+
+    def stats(self, swarm: str, role: str, process_id: int) -> str:
+        return f"{self.prefix(swarm)}/stats/{_check_segment(role, 'role')}/{_check_id(process_id, 'id')}"
+
+    def stats_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/stats/**"
+
+    def alive(self, swarm: str, role: str, process_id: int) -> str:
+        """Liveliness token key ``cgvf/<swarm>/alive/<role>/<id>`` (role: agent, target, bridge, ...)."""
+        return f"{self.prefix(swarm)}/alive/{_check_segment(role, 'role')}/{_check_id(process_id, 'id')}"
+
+    def alive_all(self, swarm: str, role: str | None = None) -> str:
+        """Every liveliness token of the swarm, or of one role."""
+        if role is None:
+            return f"{self.prefix(swarm)}/alive/**"
+        return f"{self.prefix(swarm)}/alive/{_check_segment(role, 'role')}/*"
+
+
+keys = _Keys()
+
+
+def parse_robot_id(key: object) -> int:
+    """The robot id in the last segment of a key (``cgvf/demo/omega/3`` -> 3).
+
+    Parameters
+    ----------
+    key : str or zenoh.KeyExpr
+        The sample's key expression.
+
+    Raises
+    ------
+    ValueError
+        If the last segment is not a decimal id in [0, MAX_ROBOT_ID].
+    """
+    text = str(key)
+    last = text.rsplit("/", 1)[-1]
+    if not last.isdigit() or not last.isascii():
+        raise ValueError(f"key {text!r}: last segment must be a robot id, got {last!r}")
+    return _check_id(int(last), f"key {text!r} robot id")
+
+
+def parse_kind(key: object) -> str:
+    """The message kind segment of a key (``cgvf/demo/omega/3`` -> ``"omega"``)."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != "cgvf":
+        raise ValueError(f"key {str(key)!r}: not under cgvf/<swarm>/")
+    return parts[2]
+
+
+# --------------------------------------------------------------------------- messages
+
+_M = TypeVar("_M", bound="_Message")
+
+
+def _as_floats(value: Any, count: int, where: str) -> tuple[float, ...]:
+    try:
+        items = tuple(float(v) for v in value)
+    except TypeError as error:
+        raise ValueError(f"{where}: must be a sequence of {count} numbers, got {value!r}") from error
+    if count >= 0 and len(items) != count:
+        raise ValueError(f"{where}: must have {count} values, got {len(items)}")
+    return items
+
+
+def _as_uint32(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        try:
+            as_int = int(value)  # numpy integers
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{where}: must be an integer, got {value!r}") from error
+        if as_int != value:
+            raise ValueError(f"{where}: must be an integer, got {value!r}")
+        value = as_int
+    if not 0 <= value <= _UINT32_MAX:
+        raise ValueError(f"{where}: must be in [0, {_UINT32_MAX}], got {value}")
+    return value
+
+
+def _header(buf: bytes, type_code: int, name: str) -> None:
+    if len(buf) < _HEADER.size:
+        raise MessageError("short", f"{name}: {len(buf)} bytes, shorter than the {_HEADER.size}-byte header")
+    magic, version, got_type = _HEADER.unpack_from(buf)
+    if magic != MAGIC:
+        raise MessageError("magic", f"{name}: magic {magic!r}, expected {MAGIC!r}")
+    if version != VERSION:
+        raise MessageError("version", f"{name}: version {version}, this build speaks {VERSION}")
+    if got_type != type_code:
+        raise MessageError("type", f"{name}: type code {got_type}, expected {type_code}")
+
+
+def _check_finite(name: str, field_name: str, values: Iterable[float]) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise MessageError("non_finite", f"{name}.{field_name}: {v!r}")
+
+
+def _check_key(msg: _Message, key: object | None) -> None:
+    if key is None:
+        return
+    try:
+        kind = parse_kind(key)
+    except ValueError as error:
+        raise MessageError("type", str(error)) from None
+    if kind != msg.KIND:
+        raise MessageError("type", f"{type(msg).__name__} on key {str(key)!r} (expected .../{msg.KIND}/...)")
+    robot_id = getattr(msg, "robot_id", None)
+    if robot_id is None:
+        return
+    try:
+        key_id = parse_robot_id(key)
+    except ValueError as error:
+        raise MessageError("id_mismatch", str(error)) from None
+    if key_id != robot_id:
+        raise MessageError("id_mismatch", f"{type(msg).__name__}.robot_id {robot_id} but key {str(key)!r}")
+
+
+class _Message:
+    """Shared machinery of the fixed-layout messages: a struct built from ``_LAYOUT``."""
+
+    __slots__ = ()
+    TYPE: ClassVar[int]
+    KIND: ClassVar[str]
+    # (field name, struct code, count); count 0 = scalar.
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]]
+    _STRUCT: ClassVar[struct.Struct]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        layout = cls.__dict__.get("_LAYOUT")
+        if layout is not None:
+            cls._STRUCT = struct.Struct("<2sBB" + "".join(code * max(count, 1) for _, code, count in layout))
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        for field_name, code, count in self._LAYOUT:
+            value = getattr(self, field_name)
+            where = f"{name}.{field_name}"
+            if count:
+                object.__setattr__(self, field_name, _as_floats(value, count, where))
+            elif code == "I":
+                value = _as_uint32(value, where)
+                if field_name == "robot_id":
+                    _check_id(value, where)
+                object.__setattr__(self, field_name, value)
+            else:
+                object.__setattr__(self, field_name, float(value))
+
+    def to_bytes(self) -> bytes:
+        """Encode as ``b"CG" version type fields...`` (little-endian)."""
+        values: list[Any] = []
+        for field_name, _, count in self._LAYOUT:
+            value = getattr(self, field_name)
+            if count:
+                values.extend(value)
+            else:
+                values.append(value)
+        return self._STRUCT.pack(MAGIC, VERSION, self.TYPE, *values)
+
+    @classmethod
+    def from_bytes(cls: type[_M], buf: bytes | bytearray | memoryview, key: object | None = None) -> _M:
+        """Decode and validate a payload.
+
+        Parameters
+        ----------
+        buf : bytes-like
+            The payload.
+        key : str or zenoh.KeyExpr, optional
+            The sample's key; when given, its kind must match the message and its robot id
+            must equal the message's ``robot_id``.
+
+        Raises
+        ------
+        MessageError
+            With reason short, magic, version, type, length, non_finite, id_mismatch or range.
+        """
+        buf = bytes(buf)
+        name = cls.__name__
+        _header(buf, cls.TYPE, name)
+        if len(buf) != cls._STRUCT.size:
+            raise MessageError("length", f"{name}: {len(buf)} bytes, expected {cls._STRUCT.size}")
+        flat = cls._STRUCT.unpack(buf)[3:]
+        kwargs: dict[str, Any] = {}
+        i = 0
+        for field_name, code, count in cls._LAYOUT:
+            if count:
+                part = flat[i : i + count]
+                _check_finite(name, field_name, part)
+                kwargs[field_name] = part
+                i += count
+            else:
+                value = flat[i]
+                if code == "d":
+                    _check_finite(name, field_name, (value,))
+                elif field_name == "robot_id" and value > MAX_ROBOT_ID:
+                    raise MessageError("range", f"{name}.robot_id: {value} > {MAX_ROBOT_ID}")
+                kwargs[field_name] = value
+                i += 1
+        msg = cls(**kwargs)
+        _check_key(msg, key)
+        return msg
+
+    def key(self, swarm: str) -> str:
+        """The key this message is published on."""
+        robot_id = getattr(self, "robot_id", None)
+        if robot_id is None:
+            return f"{keys.prefix(swarm)}/{self.KIND}"
+        return f"{keys.prefix(swarm)}/{self.KIND}/{robot_id}"
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState(_Message):
+    """Robot i's virtual coordinates, published at the publish rate on ``cgvf/<swarm>/omega/<id>``.
+
+    Attributes
+    ----------
+    robot_id : int
+    seq : int
+        Per-sender sequence number (uint32), strictly increasing.
+    t_send : float
+        Swarm time at which ``omega_rad`` was valid [s].
+    omega_rad : tuple of 2 floats
+        Omega_i [rad].
+    omega_rate_rad_s : tuple of 2 floats
+        dOmega_i/dt (desired_law) [rad/s], for extrapolating a late neighbour.
+    """
+
+    TYPE: ClassVar[int] = 1
+    KIND: ClassVar[str] = "omega"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("robot_id", "I", 0),
+        ("seq", "I", 0),
+        ("t_send", "d", 0),
+        ("omega_rad", "d", 2),
+        ("omega_rate_rad_s", "d", 2),
+    )
+
+    robot_id: int
+    seq: int
+    t_send: float
+    omega_rad: tuple[float, float]
+    omega_rate_rad_s: tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class TargetState(_Message):
+    """The virtual target's Omega* and its rate (dynamic_virtual_target), on ``cgvf/<swarm>/target``."""
+
+    TYPE: ClassVar[int] = 2
+    KIND: ClassVar[str] = "target"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("seq", "I", 0),
+        ("t_send", "d", 0),
+        ("omega_rad", "d", 2),
+        ("omega_rate_rad_s", "d", 2),
+    )
+
+    seq: int
+    t_send: float
+    omega_rad: tuple[float, float]
+    omega_rate_rad_s: tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateState(_Message):
+    """Robot i's estimate of Omega* [rad] for the distributed estimator, on ``.../estimate/<id>``."""
+
+    TYPE: ClassVar[int] = 3
+    KIND: ClassVar[str] = "estimate"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("robot_id", "I", 0),
+        ("seq", "I", 0),
+        ("t_send", "d", 0),
+        ("omega_hat_rad", "d", 2),
+    )
+
+    robot_id: int
+    seq: int
+    t_send: float
+    omega_hat_rad: tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class VelocityCommand(_Message):
+    """Velocity command u_i in the swarm's ENU frame [m/s], agent -> bridge, on ``.../cmd/<id>``."""
+
+    TYPE: ClassVar[int] = 4
+    KIND: ClassVar[str] = "cmd"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("robot_id", "I", 0),
+        ("seq", "I", 0),
+        ("t_send", "d", 0),
+        ("vel_enu_m_s", "d", 3),
+    )
+
+    robot_id: int
+    seq: int
+    t_send: float
+    vel_enu_m_s: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class VehiclePose(_Message):
+    """A vehicle's measured position [m] and velocity [m/s] in ENU, bridge -> agent, on ``.../pose/<id>``.
+
+    ``t_send`` is the measurement time (swarm time [s]), not the publish time.
+    """
+
+    TYPE: ClassVar[int] = 5
+    KIND: ClassVar[str] = "pose"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("robot_id", "I", 0),
+        ("seq", "I", 0),
+        ("t_send", "d", 0),
+        ("pos_enu_m", "d", 3),
+        ("vel_enu_m_s", "d", 3),
+    )
+
+    robot_id: int
+    seq: int
+    t_send: float
+    pos_enu_m: tuple[float, float, float]
+    vel_enu_m_s: tuple[float, float, float]
+
+
+_DIAG_HEAD = struct.Struct("<2sBBIIdII")  # header, robot_id, seq, t_s, n, neighbour count
+_DIAG_TAIL = struct.Struct("<IIIId")  # four counters, t_compute_s
+_DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "phi", "eta", "u")
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostics:
+    """One robot's full state per control step, for the recorder, on ``cgvf/<swarm>/diag/<id>``.
+
+    Attributes
+    ----------
+    robot_id, seq : int
+    t_s : float
+        Swarm time of the control step [s].
+    x : tuple of n floats
+        Position x_i [m] (swarm frame).
+    omega, omega_hat, omega_rate : tuple of 2 floats
+        Omega_i [rad], the robot's Omega* estimate [rad], dOmega_i/dt [rad/s] (desired_law).
+    phi : tuple of n floats
+        Surface error phi_i (err_phi) [m].
+    eta : tuple of 2 floats
+        Repulsion eta_i (de_eta).
+    u : tuple of n floats
+        Velocity command u_i (desired_law) [m/s].
+    min_neighbour_distance : float
+        Smallest ||Omega_i - Omega_k|| over N_i(t) [rad]; ``inf`` when N_i(t) is empty (the only
+        non-finite value a Diagnostics may carry).
+    neighbour_ids : tuple of int
+        N_i(t) at this step.
+    missed_deadlines, link_dropped, link_delayed, rx_rejected : int
+        Cumulative counters since the process started (uint32).
+    t_compute_s : float
+        Wall time spent computing this control step [s].
+    """
+
+    TYPE: ClassVar[int] = 6
+    KIND: ClassVar[str] = "diag"
+
+    robot_id: int
+    seq: int
+    t_s: float
+    x: tuple[float, ...]
+    omega: tuple[float, float]
+    omega_hat: tuple[float, float]
+    omega_rate: tuple[float, float]
+    phi: tuple[float, ...]
+    eta: tuple[float, float]
+    u: tuple[float, ...]
+    min_neighbour_distance: float
+    neighbour_ids: tuple[int, ...]
+    missed_deadlines: int = 0
+    link_dropped: int = 0
+    link_delayed: int = 0
+    rx_rejected: int = 0
+    t_compute_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "robot_id", _check_id(_as_uint32(self.robot_id, "Diagnostics.robot_id"), "Diagnostics.robot_id"))
+        set_(self, "seq", _as_uint32(self.seq, "Diagnostics.seq"))
+        set_(self, "t_s", float(self.t_s))
+        x = _as_floats(self.x, -1, "Diagnostics.x")
+        n = len(x)
+        if not 1 <= n <= MAX_DIMENSION:
+            raise ValueError(f"Diagnostics.x: dimension must be in [1, {MAX_DIMENSION}], got {n}")
+        set_(self, "x", x)
+        for field_name, count in (("omega", 2), ("omega_hat", 2), ("omega_rate", 2), ("phi", n),
+                                  ("eta", 2), ("u", n)):
+            set_(self, field_name, _as_floats(getattr(self, field_name), count, f"Diagnostics.{field_name}"))
+        set_(self, "min_neighbour_distance", float(self.min_neighbour_distance))
+        ids = tuple(_check_id(_as_uint32(i, "Diagnostics.neighbour_ids"), "Diagnostics.neighbour_ids")
+                    for i in self.neighbour_ids)
+        if len(ids) > MAX_NEIGHBOURS:
+            raise ValueError(f"Diagnostics.neighbour_ids: at most {MAX_NEIGHBOURS}, got {len(ids)}")
+        set_(self, "neighbour_ids", ids)
+        for field_name in ("missed_deadlines", "link_dropped", "link_delayed", "rx_rejected"):
+            set_(self, field_name, _as_uint32(getattr(self, field_name), f"Diagnostics.{field_name}"))
+        set_(self, "t_compute_s", float(self.t_compute_s))
+
+    @property
+    def n(self) -> int:
+        """Surface dimension n (length of x, phi and u)."""
+        return len(self.x)
+
+    def to_bytes(self) -> bytes:
+        """Encode; ``n`` and the neighbour count are uint32 prefixes in the fixed head."""
+        n, k = len(self.x), len(self.neighbour_ids)
+        body = struct.pack(
+            f"<{3 * n + 9}d{k}i",
+            *self.x, *self.omega, *self.omega_hat, *self.omega_rate, *self.phi, *self.eta, *self.u,
+            self.min_neighbour_distance, *self.neighbour_ids,
+        )
+        return b"".join((
+            _DIAG_HEAD.pack(MAGIC, VERSION, self.TYPE, self.robot_id, self.seq, self.t_s, n, k),
+            body,
+            _DIAG_TAIL.pack(self.missed_deadlines, self.link_dropped, self.link_delayed, self.rx_rejected,
+                            self.t_compute_s),
+        ))
+
+    @staticmethod
+    def wire_size(n: int, neighbours: int) -> int:
+        """Encoded size [bytes] for dimension n and a neighbour count."""
+        return _DIAG_HEAD.size + 8 * (3 * n + 9) + 4 * neighbours + _DIAG_TAIL.size
+
+    @classmethod
+    def from_bytes(cls, buf: bytes | bytearray | memoryview, key: object | None = None) -> Diagnostics:
+        """Decode and validate (see :meth:`RobotState.from_bytes`); also checks n and the counts."""
+        buf = bytes(buf)
+        _header(buf, cls.TYPE, "Diagnostics")
+        if len(buf) < _DIAG_HEAD.size:
+            raise MessageError("short", f"Diagnostics: {len(buf)} bytes, head needs {_DIAG_HEAD.size}")
+        _, _, _, robot_id, seq, t_s, n, k = _DIAG_HEAD.unpack_from(buf)
+        if robot_id > MAX_ROBOT_ID:
+            raise MessageError("range", f"Diagnostics.robot_id: {robot_id} > {MAX_ROBOT_ID}")
+        if not 1 <= n <= MAX_DIMENSION:
+            raise MessageError("range", f"Diagnostics.n: {n} not in [1, {MAX_DIMENSION}]")
+        if k > MAX_NEIGHBOURS:
+            raise MessageError("range", f"Diagnostics.neighbour count: {k} > {MAX_NEIGHBOURS}")
+        expected = cls.wire_size(n, k)
+        if len(buf) != expected:
+            raise MessageError("length", f"Diagnostics: {len(buf)} bytes, expected {expected} for n={n}, k={k}")
+        floats = struct.unpack_from(f"<{3 * n + 9}d", buf, _DIAG_HEAD.size)
+        ids = struct.unpack_from(f"<{k}i", buf, _DIAG_HEAD.size + 8 * (3 * n + 9))
+        tail = _DIAG_TAIL.unpack_from(buf, expected - _DIAG_TAIL.size)
+        _check_finite("Diagnostics", "t_s", (t_s,))
+        sizes = (n, 2, 2, 2, n, 2, n)
+        parts: dict[str, tuple[float, ...]] = {}
+        i = 0
+        for field_name, size in zip(_DIAG_VECTORS, sizes, strict=True):
+            parts[field_name] = floats[i : i + size]
+            _check_finite("Diagnostics", field_name, parts[field_name])
+            i += size
+        min_distance = floats[i]
+        if math.isnan(min_distance) or min_distance < 0.0:
+            raise MessageError("non_finite" if math.isnan(min_distance) else "range",
+                               f"Diagnostics.min_neighbour_distance: {min_distance!r}")
+        if any(j < 0 for j in ids):
+            raise MessageError("range", f"Diagnostics.neighbour_ids: negative id in {ids}")
+        t_compute_s = tail[4]
+        _check_finite("Diagnostics", "t_compute_s", (t_compute_s,))
+        if t_compute_s < 0.0:
+            raise MessageError("range", f"Diagnostics.t_compute_s: {t_compute_s!r} < 0")
+        msg = cls(robot_id=robot_id, seq=seq, t_s=t_s, min_neighbour_distance=min_distance, neighbour_ids=ids,
+                  missed_deadlines=tail[0], link_dropped=tail[1], link_delayed=tail[2], rx_rejected=tail[3],
+                  t_compute_s=t_compute_s, **parts)  # type: ignore[arg-type]
+        _check_key(msg, key)  # type: ignore[arg-type]
+        return msg
+
+    def key(self, swarm: str) -> str:
+        """The key this message is published on."""
+        return keys.diag(swarm, self.robot_id)
+
+
+@dataclass(frozen=True, slots=True)
+class ProcessStats(_Message):
+    """Per-process counters for the launcher's progress line, on ``.../stats/<role>/<id>`` (about 1 Hz).
+
+    ``robot_id`` is the process id within its role (the agent's robot id; 0 for the target).
+    ``t_s`` is swarm time [s]; ``cpu_s`` the process CPU time so far [s]; ``rss_bytes`` resident memory.
+    """
+
+    TYPE: ClassVar[int] = 7
+    KIND: ClassVar[str] = "stats"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("robot_id", "I", 0),
+        ("seq", "I", 0),
+        ("t_s", "d", 0),
+        ("messages_rx", "I", 0),
+        ("messages_tx", "I", 0),
+        ("missed_deadlines", "I", 0),
+        ("link_dropped", "I", 0),
+        ("link_delayed", "I", 0),
+        ("rx_rejected", "I", 0),
+        ("cpu_s", "d", 0),
+        ("rss_bytes", "d", 0),
+    )
+
+    robot_id: int
+    seq: int
+    t_s: float
+    messages_rx: int = 0
+    messages_tx: int = 0
+    missed_deadlines: int = 0
+    link_dropped: int = 0
+    link_delayed: int = 0
+    rx_rejected: int = 0
+    cpu_s: float = 0.0
+    rss_bytes: float = 0.0
+
+    def key(self, swarm: str, role: str = "agent") -> str:  # type: ignore[override]
+        """The key this message is published on (``role``: agent, target, bridge, ...)."""
+        return keys.stats(swarm, role, self.robot_id)
+
+
+Message = RobotState | TargetState | EstimateState | VelocityCommand | VehiclePose | Diagnostics | ProcessStats
+MESSAGE_TYPES: dict[int, type[Any]] = {
+    cls.TYPE: cls
+    for cls in (RobotState, TargetState, EstimateState, VelocityCommand, VehiclePose, Diagnostics, ProcessStats)
+}
+
+
+def decode(buf: bytes | bytearray | memoryview, key: object | None = None) -> Message:
+    """Decode any message by its type byte (for tools such as the recorder that listen broadly).
+
+    Raises
+    ------
+    MessageError
+        As the message's own ``from_bytes``; reason ``type`` for an unknown type code.
+    """
+    buf = bytes(buf)
+    if len(buf) < _HEADER.size:
+        raise MessageError("short", f"{len(buf)} bytes, shorter than the {_HEADER.size}-byte header")
+    cls = MESSAGE_TYPES.get(buf[3])
+    if cls is None:
+        _header(buf, -1, "message")  # reports magic/version problems first, else "type"
+        raise AssertionError("unreachable: _header rejects every unknown type code")
+    return cls.from_bytes(buf, key)  # type: ignore[no-any-return]
+
+
+# --------------------------------------------------------------------------- receive bookkeeping
+
+
+class RejectCounter:
+    """Counts rejected payloads by reason (thread-safe: Zenoh callbacks run on Zenoh's threads)."""
+
+    def __init__(self) -> None:
+        self._counts: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def count(self, reason: str) -> None:
+        """Add one reject under ``reason`` (one of :data:`REASONS`)."""
+        with self._lock:
+            self._counts[reason] = self._counts.get(reason, 0) + 1
+
+    def __getitem__(self, reason: str) -> int:
+        with self._lock:
+            return self._counts.get(reason, 0)
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self._counts.values())
+
+    def as_dict(self) -> dict[str, int]:
+        """A snapshot ``{reason: count}`` of the non-zero counts."""
+        with self._lock:
+            return dict(self._counts)
+
+
+class SequenceGuard:
+    """Rejects sequence numbers that go backwards or repeat, per sender.
+
+    A sender that restarts (seq back to 0) is rejected until :meth:`reset` is called for it,
+    e.g. when its liveliness token reappears; restarts are never guessed from the numbers.
+    """
+
+    def __init__(self) -> None:
+        self._last: dict[Hashable, int] = {}
+        self._lock = threading.Lock()
+        self.rejected = 0
+
+    def accept(self, sender: Hashable, seq: int) -> bool:
+        """True (and remember ``seq``) if ``seq`` is newer than the last accepted from ``sender``."""
+        with self._lock:
+            last = self._last.get(sender)
+            if last is not None and seq <= last:
+                self.rejected += 1
+                return False
+            self._last[sender] = seq
+            return True
+
+    def require(self, sender: Hashable, seq: int) -> None:
+        """As :meth:`accept`, raising ``MessageError("seq_backwards")`` on rejection."""
+        if not self.accept(sender, seq):
+            raise MessageError("seq_backwards", f"sender {sender!r}: seq {seq} <= last {self.last(sender)}")
+
+    def last(self, sender: Hashable) -> int | None:
+        """The last accepted seq of ``sender`` or None."""
+        with self._lock:
+            return self._last.get(sender)
+
+    def reset(self, sender: Hashable | None = None) -> None:
+        """Forget one sender (it restarted) or, with None, every sender."""
+        with self._lock:
+            if sender is None:
+                self._last.clear()
+            else:
+                self._last.pop(sender, None)
+
+
+def decode_or_count(
+    cls: type[_M] | type[Diagnostics],
+    buf: bytes | bytearray | memoryview,
+    key: object | None,
+    rejects: RejectCounter,
+    guard: SequenceGuard | None = None,
+) -> Any:
+    """Decode ``buf`` as ``cls``, check its sequence with ``guard``; on any rejection count it and return None.
+
+    The sequence guard is keyed by ``robot_id`` (or ``"target"`` for TargetState). This is the
+    call a Zenoh callback makes: it never raises on bad input.
+    """
+    try:
+        msg = cls.from_bytes(buf, key)
+        if guard is not None:
+            guard.require(getattr(msg, "robot_id", "target"), msg.seq)
+    except MessageError as error:
+        rejects.count(error.reason)
+        return None
+    return msg
+
+
+def field_names(cls: type[Any]) -> Sequence[str]:
+    """Names of a message's fields in wire order (for recorders and docs)."""
+    return tuple(f.name for f in fields(cls))
