@@ -4,14 +4,22 @@ Every surface evaluates, vectorized over robots, f(Omega), the Jacobian columns
 F1 = df/dw1 and F2 = df/dw2 (eq. gradient_f_omega12) and the second derivatives
 (needed by Assumption 4 and by the diagnostics). Shapes: ``omega`` is (N, 2);
 values are (N, n).
+
+Built in: the paper's ``Torus``, ``Sphere``, ``Ellipsoid``, ``Cylinder``, ``Plane`` (any n >= 2),
+``GraphSurface`` (z = g(x, y)) and ``ExpressionSurface`` (sympy strings, exact derivatives);
+``surface_from_hook`` for anything else; ``make_surface`` is the scenario loader's factory.
 """
 
 from __future__ import annotations
 
+import ast
+import importlib
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
+import sympy as sp
 
 from .types import FloatArray
 
@@ -95,3 +103,471 @@ class Torus:
         f12 = np.stack([b * s1 * s2, -b * s1 * c2, zero], axis=1)
         f22 = np.stack([-rho * c2, -rho * s2, zero], axis=1)
         return SurfaceCurvature(f11, f12, f22)
+
+
+class SurfaceError(ValueError):
+    """A surface could not be built; the message names the offending field (``surface.f[1]: ...``)."""
+
+
+def _positive(value: object, field: str) -> float:
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise SurfaceError(f"{field}: must be a finite number > 0, got {value!r}") from None
+    if not (np.isfinite(number) and number > 0):
+        raise SurfaceError(f"{field}: must be a finite number > 0, got {value!r}")
+    return number
+
+
+def _stack_columns(columns: list[FloatArray], count: int) -> FloatArray:
+    """Stack per-coordinate columns (each scalar or (N,)) into (N, n); constants broadcast."""
+    return np.stack([np.broadcast_to(np.asarray(col, dtype=float), (count,)) for col in columns], axis=1)
+
+
+@dataclass(frozen=True)
+class Ellipsoid:
+    """Ellipsoid with semi-axes (a, b, c), latitude w1 and longitude w2 [rad]:
+    f = (a cos w1 cos w2, b cos w1 sin w2, c sin w1).
+
+    The parametrization is degenerate at the poles w1 = +-pi/2 (F2 = 0), see
+    ``cgvf.diagnostics.degeneracy``.
+    """
+
+    a: float = 1.0
+    b: float = 1.0
+    c: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("a", "b", "c"):
+            object.__setattr__(self, name, _positive(getattr(self, name), f"surface.{name}"))
+
+    @property
+    def n(self) -> int:
+        return 3
+
+    @property
+    def _scale(self) -> FloatArray:
+        return np.array([self.a, self.b, self.c])
+
+    def evaluate(self, omega: FloatArray) -> SurfacePoint:
+        w = as_omega(omega)
+        c1, s1 = np.cos(w[:, 0]), np.sin(w[:, 0])
+        c2, s2 = np.cos(w[:, 1]), np.sin(w[:, 1])
+        zero = np.zeros_like(c1)
+        f = np.stack([c1 * c2, c1 * s2, s1], axis=1)
+        f1 = np.stack([-s1 * c2, -s1 * s2, c1], axis=1)
+        f2 = np.stack([-c1 * s2, c1 * c2, zero], axis=1)
+        scale = self._scale
+        return SurfacePoint(f * scale, f1 * scale, f2 * scale)
+
+    def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
+        w = as_omega(omega)
+        c1, s1 = np.cos(w[:, 0]), np.sin(w[:, 0])
+        c2, s2 = np.cos(w[:, 1]), np.sin(w[:, 1])
+        zero = np.zeros_like(c1)
+        f11 = np.stack([-c1 * c2, -c1 * s2, -s1], axis=1)
+        f12 = np.stack([s1 * s2, -s1 * c2, zero], axis=1)
+        f22 = np.stack([-c1 * c2, -c1 * s2, zero], axis=1)
+        scale = self._scale
+        return SurfaceCurvature(f11 * scale, f12 * scale, f22 * scale)
+
+
+class Sphere(Ellipsoid):
+    """Sphere of the given radius [m], latitude w1 and longitude w2 [rad] (poles degenerate)."""
+
+    def __init__(self, radius: float = 1.0) -> None:
+        radius = _positive(radius, "surface.radius")
+        super().__init__(radius, radius, radius)
+
+    @property
+    def radius(self) -> float:
+        return self.a
+
+    def __repr__(self) -> str:
+        return f"Sphere(radius={self.a!r})"
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Circular cylinder about the z axis: f = (R cos w2, R sin w2, w1); w1 is height [m],
+    w2 the azimuth [rad]. Flat in w1, so Omega gaps along the axis are metres.
+    """
+
+    radius: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "radius", _positive(self.radius, "surface.radius"))
+
+    @property
+    def n(self) -> int:
+        return 3
+
+    def evaluate(self, omega: FloatArray) -> SurfacePoint:
+        w = as_omega(omega)
+        c2, s2 = np.cos(w[:, 1]), np.sin(w[:, 1])
+        zero, one = np.zeros_like(c2), np.ones_like(c2)
+        rad = self.radius
+        f = np.stack([rad * c2, rad * s2, w[:, 0]], axis=1)
+        f1 = np.stack([zero, zero, one], axis=1)
+        f2 = np.stack([-rad * s2, rad * c2, zero], axis=1)
+        return SurfacePoint(f, f1, f2)
+
+    def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
+        w = as_omega(omega)
+        c2, s2 = np.cos(w[:, 1]), np.sin(w[:, 1])
+        zero = np.zeros((len(w), 3))
+        f22 = np.stack([-self.radius * c2, -self.radius * s2, np.zeros_like(c2)], axis=1)
+        return SurfaceCurvature(zero, zero.copy(), f22)
+
+
+class Plane:
+    """Affine plane in R^n, n >= 2: f = origin + w1 span1 + w2 span2 (spans linearly independent).
+
+    With origin 0 and the first two unit vectors this is the paper's remark example
+    phi_i1 = sigma_i1 - w_i1, phi_i2 = sigma_i2 - w_i2.
+    """
+
+    def __init__(
+        self,
+        origin: FloatArray | None = None,
+        span1: FloatArray | None = None,
+        span2: FloatArray | None = None,
+    ) -> None:
+        given = next((v for v in (origin, span1, span2) if v is not None), None)
+        n = 3 if given is None else int(np.size(given))
+        if n < 2:
+            raise SurfaceError(f"surface: a plane needs n >= 2 coordinates, got {n}")
+        eye = np.eye(n)
+        vectors = {}
+        for name, value, default in (
+            ("origin", origin, np.zeros(n)),
+            ("span1", span1, eye[0]),
+            ("span2", span2, eye[1]),
+        ):
+            try:
+                arr = np.asarray(default if value is None else value, dtype=float)
+            except (TypeError, ValueError):
+                raise SurfaceError(f"surface.{name}: must be a list of {n} numbers, got {value!r}") from None
+            if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+                raise SurfaceError(f"surface.{name}: must be {n} finite numbers, got {value!r}")
+            vectors[name] = arr
+        spans = np.stack([vectors["span1"], vectors["span2"]], axis=1)
+        singular = np.linalg.svd(spans, compute_uv=False)
+        if singular[-1] <= 1e-12 * max(singular[0], 1.0):
+            raise SurfaceError("surface.span2: span1 and span2 must be linearly independent")
+        self.origin: FloatArray = vectors["origin"]
+        self.span1: FloatArray = vectors["span1"]
+        self.span2: FloatArray = vectors["span2"]
+
+    @property
+    def n(self) -> int:
+        return len(self.origin)
+
+    def evaluate(self, omega: FloatArray) -> SurfacePoint:
+        w = as_omega(omega)
+        f = self.origin + w[:, :1] * self.span1 + w[:, 1:] * self.span2
+        count = len(w)
+        return SurfacePoint(f, np.tile(self.span1, (count, 1)), np.tile(self.span2, (count, 1)))
+
+    def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
+        zero = np.zeros((len(as_omega(omega)), self.n))
+        return SurfaceCurvature(zero, zero.copy(), zero.copy())
+
+    def __repr__(self) -> str:
+        return f"Plane(origin={self.origin.tolist()}, span1={self.span1.tolist()}, span2={self.span2.tolist()})"
+
+
+# --- user-defined surfaces -------------------------------------------------------------------------
+#
+# Expressions are parsed with Python's ``ast`` and translated node by node into sympy, so nothing in
+# a scenario file is ever evaluated as Python (sympy's own parse_expr calls eval). Only arithmetic,
+# numbers, the variables, named constants and the whitelisted smooth functions below are accepted.
+
+_FUNCTIONS: dict[str, Any] = {
+    "sin": sp.sin, "cos": sp.cos, "tan": sp.tan,
+    "asin": sp.asin, "acos": sp.acos, "atan": sp.atan, "atan2": sp.atan2,
+    "sinh": sp.sinh, "cosh": sp.cosh, "tanh": sp.tanh,
+    "asinh": sp.asinh, "acosh": sp.acosh, "atanh": sp.atanh,
+    "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt,
+}  # fmt: skip
+_NAMED_CONSTANTS: dict[str, Any] = {"pi": sp.pi, "E": sp.E}
+_BINARY: dict[type, Any] = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a**b,
+}
+
+
+def _to_sympy(node: ast.AST, symbols: dict[str, Any], field: str) -> Any:
+    if isinstance(node, ast.Expression):
+        return _to_sympy(node.body, symbols, field)
+    if isinstance(node, ast.Constant) and isinstance(node.value, int | float) and not isinstance(node.value, bool):
+        return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
+    if isinstance(node, ast.Name):
+        if node.id in symbols:
+            return symbols[node.id]
+        if node.id in _NAMED_CONSTANTS:
+            return _NAMED_CONSTANTS[node.id]
+        if node.id in _FUNCTIONS:
+            raise SurfaceError(f"{field}: function '{node.id}' used without arguments")
+        raise SurfaceError(
+            f"{field}: unknown symbol '{node.id}' (variables: {', '.join(sorted(symbols))}; "
+            f"constants: pi, E)"
+        )
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
+        operand = _to_sympy(node.operand, symbols, field)
+        return -operand if isinstance(node.op, ast.USub) else operand
+    if isinstance(node, ast.BinOp):
+        if isinstance(node.op, ast.BitXor):
+            raise SurfaceError(f"{field}: '^' is not a power here, write '**'")
+        if type(node.op) not in _BINARY:
+            raise SurfaceError(f"{field}: operator {type(node.op).__name__} is not allowed")
+        left = _to_sympy(node.left, symbols, field)
+        right = _to_sympy(node.right, symbols, field)
+        return _BINARY[type(node.op)](left, right)
+    if isinstance(node, ast.Call):
+        name = node.func.id if isinstance(node.func, ast.Name) else None
+        if name not in _FUNCTIONS:
+            shown = name if name is not None else ast.unparse(node.func)
+            raise SurfaceError(
+                f"{field}: function '{shown}' is not allowed (allowed: {', '.join(sorted(_FUNCTIONS))})"
+            )
+        if node.keywords:
+            raise SurfaceError(f"{field}: function '{name}' takes no keyword arguments")
+        args = [_to_sympy(arg, symbols, field) for arg in node.args]
+        try:
+            return _FUNCTIONS[name](*args)
+        except TypeError:
+            raise SurfaceError(f"{field}: wrong number of arguments to '{name}'") from None
+    raise SurfaceError(f"{field}: '{ast.unparse(node)}' is not an arithmetic expression")
+
+
+def parse_expression(text: object, symbols: dict[str, Any], field: str) -> Any:
+    """Parse one expression string into sympy, safely (no eval); errors name ``field``."""
+    if not isinstance(text, str) or not text.strip():
+        raise SurfaceError(f"{field}: must be a non-empty expression string, got {text!r}")
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise SurfaceError(f"{field}: syntax error in {text!r}: {exc.msg}") from None
+    expr = _to_sympy(tree, symbols, field)
+    if expr.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+        raise SurfaceError(f"{field}: {text!r} is not finite (it simplifies to {expr})")
+    return expr
+
+
+def _constant_symbols(constants: Mapping[str, object] | None, field: str) -> dict[str, Any]:
+    values: dict[str, Any] = {}
+    for name, value in (constants or {}).items():
+        if not isinstance(name, str) or not name.isidentifier():
+            raise SurfaceError(f"{field}: constant name {name!r} is not an identifier")
+        if name in _FUNCTIONS or name in _NAMED_CONSTANTS:
+            raise SurfaceError(f"{field}.{name}: shadows a built-in name")
+        try:
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise SurfaceError(f"{field}.{name}: must be a finite number, got {value!r}") from None
+        if not np.isfinite(number):
+            raise SurfaceError(f"{field}.{name}: must be a finite number, got {value!r}")
+        values[name] = sp.Float(number)
+    return values
+
+
+class ExpressionSurface:
+    """A surface given by n >= 2 expression strings in the variables w1, w2, with exact derivatives.
+
+    sympy differentiates each component once and twice; the results are compiled with
+    ``sympy.lambdify`` to numpy, so the law never uses finite differences.
+
+    Parameters
+    ----------
+    f : list of n str
+        Components f_1..f_n, e.g. ``["(6+2*cos(w1))*cos(w2)", "(6+2*cos(w1))*sin(w2)", "2*sin(w1)"]``.
+    constants : mapping of name to float, optional
+        Named numbers the expressions may use (``{"a": 6.0}``).
+    field : str
+        Prefix for error messages, the scenario path of ``f`` (``surface.f``).
+    variables : (str, str)
+        Names of the two parameters (``GraphSurface`` uses x, y).
+
+    Raises
+    ------
+    SurfaceError
+        Naming the component, e.g. ``surface.f[1]: unknown symbol 'w3' ...``.
+    """
+
+    def __init__(
+        self,
+        f: Sequence[str],
+        constants: Mapping[str, float] | None = None,
+        *,
+        field: str = "surface.f",
+        variables: tuple[str, str] = ("w1", "w2"),
+    ) -> None:
+        if isinstance(f, str) or not isinstance(f, Sequence):
+            raise SurfaceError(f"{field}: must be a list of n >= 2 expression strings, got {f!r}")
+        if len(f) < 2:
+            raise SurfaceError(f"{field}: needs n >= 2 components, got {len(f)}")
+        w1, w2 = sp.symbols(variables, real=True)
+        symbols = {variables[0]: w1, variables[1]: w2}
+        for name, value in _constant_symbols(constants, f"{field.rsplit('.', 1)[0]}.constants").items():
+            if name in symbols:
+                raise SurfaceError(f"{field}: constant '{name}' shadows a variable")
+            symbols[name] = value
+        exprs = [parse_expression(text, symbols, f"{field}[{j}]") for j, text in enumerate(f)]
+        self.expressions: tuple[str, ...] = tuple(f)
+        self.symbolic: tuple[Any, ...] = tuple(exprs)
+        first = [[sp.diff(e, w1) for e in exprs], [sp.diff(e, w2) for e in exprs]]
+        second = [
+            [sp.diff(e, w1, 2) for e in exprs],
+            [sp.diff(e, w1, w2) for e in exprs],
+            [sp.diff(e, w2, 2) for e in exprs],
+        ]
+        self._first = sp.lambdify((w1, w2), [exprs, *first], modules="numpy", cse=True)
+        self._second = sp.lambdify((w1, w2), second, modules="numpy", cse=True)
+        self._n = len(exprs)
+
+    @property
+    def n(self) -> int:
+        return self._n
+
+    def _columns(self, func: Any, omega: FloatArray) -> list[FloatArray]:
+        w = as_omega(omega)
+        with np.errstate(all="ignore"):
+            groups = func(w[:, 0], w[:, 1])
+        return [_stack_columns(list(group), len(w)) for group in groups]
+
+    def evaluate(self, omega: FloatArray) -> SurfacePoint:
+        f, f1, f2 = self._columns(self._first, omega)
+        return SurfacePoint(f, f1, f2)
+
+    def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
+        f11, f12, f22 = self._columns(self._second, omega)
+        return SurfaceCurvature(f11, f12, f22)
+
+    def __repr__(self) -> str:
+        return f"ExpressionSurface({list(self.expressions)!r})"
+
+
+class GraphSurface(ExpressionSurface):
+    """The graph z = g(x, y) in R^3 with (x, y) = (w1, w2): f = (w1, w2, g(w1, w2)).
+
+    ``g`` is an expression string in x and y (same whitelist as ``ExpressionSurface``).
+    Never degenerate: F1 x F2 = (-g_x, -g_y, 1).
+    """
+
+    def __init__(self, g: str, constants: Mapping[str, float] | None = None) -> None:
+        if not isinstance(g, str):
+            raise SurfaceError(f"surface.g: must be an expression string in x and y, got {g!r}")
+        # the field name the user wrote is g, so errors say surface.g rather than surface.f[2]
+        x, y = sp.symbols("x y", real=True)
+        symbols = {"x": x, "y": y, **_constant_symbols(constants, "surface.constants")}
+        parse_expression(g, symbols, "surface.g")
+        super().__init__(["x", "y", g], constants, field="surface.f", variables=("x", "y"))
+        self.g = g
+
+    def __repr__(self) -> str:
+        return f"GraphSurface(g={self.g!r})"
+
+
+def _check_surface(obj: object, field: str) -> Surface:
+    if not isinstance(obj, Surface):
+        raise SurfaceError(
+            f"{field}: returned {type(obj).__name__}, which lacks n / evaluate / second_derivatives"
+        )
+    n = obj.n
+    if not isinstance(n, int | np.integer) or n < 2:
+        raise SurfaceError(f"{field}: surface.n must be an integer >= 2, got {n!r}")
+    probe = np.array([[0.1, 0.2], [0.3, -0.4]])
+    try:
+        point = obj.evaluate(probe)
+        curvature = obj.second_derivatives(probe)
+    except Exception as exc:  # a user hook may fail in any way; report it as a surface error
+        raise SurfaceError(f"{field}: evaluating the surface failed: {exc}") from exc
+    for name, value in [*zip(("f", "f1", "f2"), point), *zip(("f11", "f12", "f22"), curvature)]:
+        if np.shape(value) != (2, n):
+            raise SurfaceError(f"{field}: {name} has shape {np.shape(value)}, expected (N, {n}) = (2, {n})")
+    return obj
+
+
+def surface_from_hook(hook: str, **params: object) -> Surface:
+    """Build a surface by calling ``module:callable`` with ``params``; the result must satisfy ``Surface``.
+
+    Raises
+    ------
+    SurfaceError
+        When the hook string is malformed, cannot be imported, fails, or returns a non-surface.
+    """
+    if not isinstance(hook, str) or hook.count(":") != 1:
+        raise SurfaceError(f"surface.hook: must look like 'module:callable', got {hook!r}")
+    module_name, attr = hook.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise SurfaceError(f"surface.hook: cannot import module '{module_name}': {exc}") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise SurfaceError(f"surface.hook: '{module_name}' has no callable '{attr}'")
+    try:
+        obj = factory(**params)
+    except SurfaceError:
+        raise
+    except Exception as exc:  # the hook is user code; name it in the error rather than crash
+        raise SurfaceError(f"surface.hook: {hook}({', '.join(params)}) failed: {exc}") from exc
+    return _check_surface(obj, "surface.hook")
+
+
+_KINDS: dict[str, tuple[Callable[..., Surface], frozenset[str]]] = {
+    "torus": (lambda **p: Torus(**{k: _positive(v, f"surface.{k}") for k, v in p.items()}),
+              frozenset({"major_radius", "minor_radius"})),
+    "sphere": (lambda **p: Sphere(**p), frozenset({"radius"})),
+    "ellipsoid": (lambda **p: Ellipsoid(**p), frozenset({"a", "b", "c"})),
+    "cylinder": (lambda **p: Cylinder(**p), frozenset({"radius"})),
+    "plane": (lambda **p: Plane(**p), frozenset({"origin", "span1", "span2"})),
+    "graph": (lambda **p: GraphSurface(**p), frozenset({"g", "constants"})),
+    "expression": (lambda **p: ExpressionSurface(**p), frozenset({"f", "constants"})),
+}  # fmt: skip
+SURFACE_KINDS: tuple[str, ...] = (*_KINDS, "hook")
+"""Every ``kind`` ``make_surface`` accepts."""
+
+
+def make_surface(kind: str, **params: object) -> Surface:
+    """The surface factory used by the scenario loader (``[surface]`` table minus ``kind``).
+
+    Parameters
+    ----------
+    kind : one of ``SURFACE_KINDS``.
+    **params : the kind's parameters (torus: major_radius, minor_radius; sphere, cylinder: radius;
+        ellipsoid: a, b, c; plane: origin, span1, span2; graph: g, constants; expression: f,
+        constants; hook: hook and whatever the hook takes). An optional ``n`` is checked against
+        the surface's dimension.
+
+    Raises
+    ------
+    SurfaceError
+        Unknown kind, unknown or missing parameter, bad value; the message names the field.
+    """
+    expected_n = params.pop("n", None)
+    if kind == "hook":
+        if "hook" not in params:
+            raise SurfaceError("surface.hook: required for kind 'hook' ('module:callable')")
+        hook = params.pop("hook")
+        surface = surface_from_hook(hook, **params)  # type: ignore[arg-type]
+    elif kind in _KINDS:
+        factory, allowed = _KINDS[kind]
+        unknown = sorted(set(params) - allowed)
+        if unknown:
+            raise SurfaceError(
+                f"surface.{unknown[0]}: unknown parameter for kind '{kind}' (allowed: {', '.join(sorted(allowed))})"
+            )
+        required = {"graph": "g", "expression": "f"}.get(kind)
+        if required is not None and required not in params:
+            raise SurfaceError(f"surface.{required}: required for kind '{kind}'")
+        surface = factory(**params)
+    else:
+        raise SurfaceError(f"surface.kind: unknown kind {kind!r} (known: {', '.join(SURFACE_KINDS)})")
+    if expected_n is not None and expected_n != surface.n:
+        raise SurfaceError(f"surface.n: {expected_n!r} does not match the {kind} surface, which lives in R^{surface.n}")
+    return surface
