@@ -1,0 +1,435 @@
+"""The link model: loss, burst loss, delay and jitter applied on receive, per directed link.
+
+Every receiving process owns one :class:`LinkModel`. For each sample it heard it asks
+:meth:`LinkModel.decide` whether the sample is dropped or when it becomes visible, and parks it
+in a :class:`DelayLine` until then. Pure logic: times are passed in, no clock is read.
+
+Per message on the link sender -> receiver, in this order:
+
+1. Burst loss (Gilbert-Elliott, optional): a two-state Markov chain advanced once per message
+   (good -> bad with ``p_good_to_bad``, bad -> good with ``p_bad_to_good``), then a drop with
+   probability ``loss_good`` or ``loss_bad`` of the new state. With ``loss_bad = 1`` and
+   ``loss_good = 0`` the loss bursts are geometric with mean length ``1 / p_bad_to_good``.
+2. Bernoulli loss with probability ``loss``, independent of the chain.
+3. Delay: ``deliver_at = max(t_receive, t_base + delay_s + U(0, jitter_s))`` where ``t_base`` is the
+   sender's stamp when given (so the configured delay is the total age, real transport included)
+   and ``t_receive`` otherwise. Jitter is *uniform on [0, jitter_s]*: bounded, never negative,
+   mean ``jitter_s / 2``, standard deviation ``jitter_s / sqrt(12)``.
+4. Order: with ``reorder = false`` a link is FIFO, ``deliver_at >= the previous deliver_at``;
+   with ``reorder = true`` a late message may be overtaken.
+
+Randomness is drawn from a numpy Generator per link, seeded from ``(seed, sender, receiver)``, four
+uniforms per message whatever happens to it, so the decisions on one link depend only on its
+own message count, never on other links' traffic or on arrival interleaving.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import threading
+import zlib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+Endpoint = int | str
+"""A robot id, or a name such as ``"target"``."""
+
+TARGET = "target"
+WILDCARD = "*"
+_DRAW_BLOCK = 256  # messages' worth of uniforms drawn at once: one numpy call per 256 messages
+
+
+@dataclass(frozen=True)
+class BurstConfig:
+    """Gilbert-Elliott burst loss; probabilities per message."""
+
+    p_good_to_bad: float
+    p_bad_to_good: float
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    @property
+    def fraction_bad(self) -> float:
+        """Stationary probability of the bad state."""
+        total = self.p_good_to_bad + self.p_bad_to_good
+        return self.p_good_to_bad / total if total > 0 else 0.0
+
+    @property
+    def expected_loss(self) -> float:
+        """Stationary loss probability of the chain alone."""
+        bad = self.fraction_bad
+        return (1.0 - bad) * self.loss_good + bad * self.loss_bad
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    """The resolved behaviour of one directed link."""
+
+    loss: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    reorder: bool = False
+    burst: BurstConfig | None = None
+
+    @property
+    def ideal(self) -> bool:
+        """True if the link changes nothing (the fast path: no random draws)."""
+        return self.loss == 0.0 and self.delay_s == 0.0 and self.jitter_s == 0.0 and self.burst is None
+
+    @property
+    def expected_loss(self) -> float:
+        """Stationary loss probability: burst and Bernoulli loss are independent."""
+        burst = self.burst.expected_loss if self.burst is not None else 0.0
+        return 1.0 - (1.0 - burst) * (1.0 - self.loss)
+
+
+@dataclass(frozen=True)
+class LinkOverride:
+    """Settings for the links matching ``sender -> receiver`` (``"*"`` matches any; ``"target"`` the target).
+
+    Fields left as None keep the value from the defaults or earlier overrides.
+    """
+
+    sender: Endpoint = WILDCARD
+    receiver: Endpoint = WILDCARD
+    loss: float | None = None
+    delay_s: float | None = None
+    jitter_s: float | None = None
+    reorder: bool | None = None
+    burst: BurstConfig | None = None
+
+    def matches(self, sender: Endpoint, receiver: Endpoint) -> bool:
+        return self.sender in (WILDCARD, sender) and self.receiver in (WILDCARD, receiver)
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """The scenario's ``[link]`` table. Overrides apply in order; a later match wins field by field."""
+
+    loss: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    reorder: bool = False
+    seed: int = 0
+    burst: BurstConfig | None = None
+    overrides: tuple[LinkOverride, ...] = ()
+
+    def for_link(self, sender: Endpoint, receiver: Endpoint) -> LinkParams:
+        """The parameters of the directed link ``sender -> receiver``."""
+        params = LinkParams(self.loss, self.delay_s, self.jitter_s, self.reorder, self.burst)
+        for override in self.overrides:
+            if override.matches(sender, receiver):
+                changes = {k: v for k, v in asdict(override).items()
+                           if k not in ("sender", "receiver") and v is not None}
+                if override.burst is not None:
+                    changes["burst"] = override.burst  # asdict turned it into a dict
+                params = replace(params, **changes)
+        return params
+
+    def as_dict(self) -> dict[str, Any]:
+        """A TOML-friendly mapping that :func:`parse_link_config` reads back to an equal config."""
+        out: dict[str, Any] = {"loss": self.loss, "delay_s": self.delay_s, "jitter_s": self.jitter_s,
+                               "reorder": self.reorder, "seed": self.seed}
+        if self.burst is not None:
+            out["burst"] = asdict(self.burst)
+        if self.overrides:
+            rows = []
+            for o in self.overrides:
+                row: dict[str, Any] = {"from": o.sender, "to": o.receiver}
+                for name in ("loss", "delay_s", "jitter_s", "reorder"):
+                    if getattr(o, name) is not None:
+                        row[name] = getattr(o, name)
+                if o.burst is not None:
+                    row["burst"] = asdict(o.burst)
+                rows.append(row)
+            out["override"] = rows
+        return out
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _number(mapping: Mapping[str, Any], name: str, where: str, default: float,
+            low: float, high: float = math.inf, low_open: bool = False) -> float:
+    value = mapping.get(name, default)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{where}.{name}: must be a finite number, got {value!r}")
+    if value < low or value > high or (low_open and value == low):
+        left = "(" if low_open else "["
+        right = "]" if math.isfinite(high) else ")"
+        raise ValueError(f"{where}.{name}: must be in {left}{low:g}, {high:g}{right}, got {value!r}")
+    return float(value)
+
+
+def _check_keys(mapping: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    if not isinstance(mapping, Mapping):
+        raise ValueError(f"{where}: must be a table, got {mapping!r}")
+    unknown = sorted(set(mapping) - allowed)
+    if unknown:
+        raise ValueError(f"{where}.{unknown[0]}: unknown field (allowed: {', '.join(sorted(allowed))})")
+
+
+def _bool(mapping: Mapping[str, Any], name: str, where: str, default: bool) -> bool:
+    value = mapping.get(name, default)
+    if not isinstance(value, bool):
+        raise ValueError(f"{where}.{name}: must be true or false, got {value!r}")
+    return value
+
+
+def _burst(mapping: Any, where: str) -> BurstConfig:
+    _check_keys(mapping, {"p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad"}, where)
+    for required in ("p_good_to_bad", "p_bad_to_good"):
+        if required not in mapping:
+            raise ValueError(f"{where}.{required}: required")
+    return BurstConfig(
+        p_good_to_bad=_number(mapping, "p_good_to_bad", where, 0.0, 0.0, 1.0),
+        p_bad_to_good=_number(mapping, "p_bad_to_good", where, 1.0, 0.0, 1.0, low_open=True),
+        loss_good=_number(mapping, "loss_good", where, 0.0, 0.0, 1.0),
+        loss_bad=_number(mapping, "loss_bad", where, 1.0, 0.0, 1.0),
+    )
+
+
+def _endpoint(mapping: Mapping[str, Any], name: str, where: str) -> Endpoint:
+    value = mapping.get(name, WILDCARD)
+    if isinstance(value, str) and value in (WILDCARD, TARGET):
+        return value
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{where}.{name}: must be a robot id >= 0, \"target\" or \"*\", got {value!r}")
+    return value
+
+
+_SETTINGS = {"loss", "delay_s", "jitter_s", "reorder", "burst"}
+
+
+def parse_link_config(mapping: Mapping[str, Any] | None, where: str = "link") -> LinkConfig:
+    """Build a :class:`LinkConfig` from the scenario's ``[link]`` table.
+
+    Parameters
+    ----------
+    mapping : mapping or None
+        ``loss``, ``delay_s`` [s], ``jitter_s`` [s], ``reorder``, ``seed``, optional ``burst`` table
+        and ``override`` list (each with ``from``, ``to`` and any of the settings). None or empty:
+        ideal links.
+    where : str
+        The name of the table in error messages.
+
+    Raises
+    ------
+    ValueError
+        Naming the field, e.g. ``link.loss: must be in [0, 1], got 1.5``.
+    """
+    if mapping is None:
+        return LinkConfig()
+    _check_keys(mapping, _SETTINGS | {"seed", "override"}, where)
+    seed = mapping.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"{where}.seed: must be an integer >= 0, got {seed!r}")
+    overrides = mapping.get("override", [])
+    if not isinstance(overrides, list | tuple):
+        raise ValueError(f"{where}.override: must be a list of tables, got {overrides!r}")
+    parsed: list[LinkOverride] = []
+    for index, row in enumerate(overrides):
+        at = f"{where}.override[{index}]"
+        _check_keys(row, _SETTINGS | {"from", "to"}, at)
+        parsed.append(LinkOverride(
+            sender=_endpoint(row, "from", at),
+            receiver=_endpoint(row, "to", at),
+            loss=_number(row, "loss", at, 0.0, 0.0, 1.0) if "loss" in row else None,
+            delay_s=_number(row, "delay_s", at, 0.0, 0.0) if "delay_s" in row else None,
+            jitter_s=_number(row, "jitter_s", at, 0.0, 0.0) if "jitter_s" in row else None,
+            reorder=_bool(row, "reorder", at, False) if "reorder" in row else None,
+            burst=_burst(row["burst"], f"{at}.burst") if "burst" in row else None,
+        ))
+    return LinkConfig(
+        loss=_number(mapping, "loss", where, 0.0, 0.0, 1.0),
+        delay_s=_number(mapping, "delay_s", where, 0.0, 0.0),
+        jitter_s=_number(mapping, "jitter_s", where, 0.0, 0.0),
+        reorder=_bool(mapping, "reorder", where, False),
+        seed=seed,
+        burst=_burst(mapping["burst"], f"{where}.burst") if "burst" in mapping else None,
+        overrides=tuple(parsed),
+    )
+
+
+# --------------------------------------------------------------------------- the model
+
+
+@dataclass
+class LinkStats:
+    """Counters of one directed link. ``delivered`` = scheduled for delivery (received - dropped)."""
+
+    received: int = 0
+    dropped_loss: int = 0
+    dropped_burst: int = 0
+    delivered: int = 0
+    delayed: int = 0
+    reordered: int = 0
+
+    @property
+    def dropped(self) -> int:
+        return self.dropped_loss + self.dropped_burst
+
+    def add(self, other: LinkStats) -> None:
+        for name in ("received", "dropped_loss", "dropped_burst", "delivered", "delayed", "reordered"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+def _endpoint_code(endpoint: Endpoint) -> int:
+    # Robot ids are < 2**31; names map above that range so they never collide with a robot.
+    if isinstance(endpoint, int):
+        return endpoint
+    return 2**32 + zlib.crc32(endpoint.encode())
+
+
+@dataclass
+class _Link:
+    params: LinkParams
+    rng: np.random.Generator | None
+    stats: LinkStats = field(default_factory=LinkStats)
+    draws: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))
+    next_draw: int = 0
+    bad: bool = False
+    last_deliver_at: float = -math.inf
+
+    def uniforms(self) -> tuple[float, float, float, float]:
+        if self.next_draw >= len(self.draws):
+            assert self.rng is not None
+            self.draws = self.rng.random((_DRAW_BLOCK, 4))
+            self.next_draw = 0
+        row = self.draws[self.next_draw]
+        self.next_draw += 1
+        return float(row[0]), float(row[1]), float(row[2]), float(row[3])
+
+
+class LinkModel:
+    """The link model of one receiver, for every sender it hears (thread-safe).
+
+    Parameters
+    ----------
+    config : LinkConfig
+    receiver_id : int or str
+        This process's endpoint (robot id; the recorder may use a name).
+    """
+
+    def __init__(self, config: LinkConfig, receiver_id: Endpoint) -> None:
+        self.config = config
+        self.receiver_id = receiver_id
+        self._links: dict[Endpoint, _Link] = {}
+        self._lock = threading.Lock()
+
+    def _link(self, sender: Endpoint) -> _Link:
+        link = self._links.get(sender)
+        if link is None:
+            params = self.config.for_link(sender, self.receiver_id)
+            rng = None
+            if not params.ideal:
+                seq = np.random.SeedSequence(
+                    [self.config.seed, _endpoint_code(sender), _endpoint_code(self.receiver_id)])
+                rng = np.random.default_rng(seq)
+            link = self._links[sender] = _Link(params, rng)
+        return link
+
+    def decide(self, sender_id: Endpoint, t_receive: float, t_send: float | None = None) -> float | None:
+        """Decide the fate of one message from ``sender_id``.
+
+        Parameters
+        ----------
+        sender_id : int or str
+            Robot id of the sender, or ``"target"``.
+        t_receive : float
+            Swarm time at which the sample arrived [s].
+        t_send : float, optional
+            The sender's stamp [s]; when given the configured delay is counted from it.
+
+        Returns
+        -------
+        float or None
+            Swarm time at which to deliver it [s], or None if the link dropped it.
+        """
+        with self._lock:
+            link = self._link(sender_id)
+            stats = link.stats
+            stats.received += 1
+            params = link.params
+            if params.ideal:
+                deliver_at = t_receive
+            else:
+                u_chain, u_burst, u_loss, u_jitter = link.uniforms()
+                burst = params.burst
+                if burst is not None:
+                    link.bad = (u_chain >= burst.p_bad_to_good) if link.bad else (u_chain < burst.p_good_to_bad)
+                    if u_burst < (burst.loss_bad if link.bad else burst.loss_good):
+                        stats.dropped_burst += 1
+                        return None
+                if u_loss < params.loss:
+                    stats.dropped_loss += 1
+                    return None
+                base = t_receive if t_send is None else t_send
+                deliver_at = max(t_receive, base + params.delay_s + params.jitter_s * u_jitter)
+            if deliver_at < link.last_deliver_at:
+                if params.reorder:
+                    stats.reordered += 1
+                else:
+                    deliver_at = link.last_deliver_at
+            link.last_deliver_at = max(link.last_deliver_at, deliver_at)
+            stats.delivered += 1
+            if deliver_at > t_receive:
+                stats.delayed += 1
+            return deliver_at
+
+    def stats(self) -> dict[Endpoint, LinkStats]:
+        """A snapshot of the counters per sender."""
+        with self._lock:
+            return {sender: replace(link.stats) for sender, link in self._links.items()}
+
+    def totals(self) -> LinkStats:
+        """The counters summed over every sender."""
+        total = LinkStats()
+        for stats in self.stats().values():
+            total.add(stats)
+        return total
+
+
+T = TypeVar("T")
+
+
+class DelayLine(Generic[T]):
+    """Items waiting for their delivery time; released in delivery order (ties in push order).
+
+    Thread-safe: Zenoh callbacks push, the control loop pops.
+    """
+
+    def __init__(self) -> None:
+        self._heap: list[tuple[float, int, T]] = []
+        self._order = itertools.count()
+        self._lock = threading.Lock()
+
+    def push(self, deliver_at: float, item: T) -> None:
+        with self._lock:
+            heapq.heappush(self._heap, (deliver_at, next(self._order), item))
+
+    def pop_due(self, now: float) -> list[T]:
+        """Remove and return every item with ``deliver_at <= now``, earliest first."""
+        due: list[T] = []
+        with self._lock:
+            heap = self._heap
+            while heap and heap[0][0] <= now:
+                due.append(heapq.heappop(heap)[2])
+        return due
+
+    def next_due(self) -> float | None:
+        """The earliest pending delivery time, or None."""
+        with self._lock:
+            return self._heap[0][0] if self._heap else None
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._heap)
