@@ -1,0 +1,282 @@
+"""The swarm's recorder: every Diagnostics, TargetState and RobotState sample, into a run directory.
+
+A :class:`Recording` is fed raw Zenoh payloads from the subscriber callbacks (tiny: decode,
+check the sequence, append under a lock) and turned at the end into the arrays of
+``docs/ARCHITECTURE.md`` ("Run directory") by :func:`resample`, so ``cgvf report`` treats a
+multi-process run exactly like ``cgvf sim``.
+
+Resampling: each robot's samples are interpolated linearly (between that robot's own
+samples) onto a common grid ``t_k = k * sample_dt_s`` covering the span every robot was
+heard; the target's Omega* likewise from its TargetState samples.
+
+Two minimum pair distances are kept, because neither alone is the truth:
+
+- ``min_pair_distance_interpolated[k]``: the smallest ||Omega_i - Omega_j|| over all pairs at
+  grid instant k, from the interpolated Omegas (what an outside observer would see);
+- ``min_reported_neighbour_distance[k]``: the smallest ``min_neighbour_distance`` any agent
+  reported in (t_{k-1}, t_k] (what the robots themselves computed from the neighbours' values
+  they held, at their control steps, between grid instants too);
+- ``min_pair_distance[k]``, the array ``cgvf report`` judges the barrier on, is the smaller of
+  the two: a breach seen by either counts.
+
+Sequence gaps are counted per robot and per stream (a Diagnostics seq jumping from 7 to 10
+is 2 lost); on loopback with no link model there must be none.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.distance import pdist
+
+from cgvf.types import FloatArray
+
+from .messages import (
+    Diagnostics,
+    ProcessStats,
+    RejectCounter,
+    RobotState,
+    SequenceGuard,
+    TargetState,
+    decode_or_count,
+)
+
+DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "eta", "u")
+"""Diagnostics fields resampled into trajectory.npz (phi is recomputed by the report)."""
+
+
+class RecordingError(RuntimeError):
+    """The recording cannot become a run directory (e.g. a robot was never heard)."""
+
+
+@dataclass
+class _Stream:
+    """Per-sender bookkeeping of one message stream: last seq, gaps and accepted count."""
+
+    last_seq: dict[int, int] = field(default_factory=dict)
+    gaps: dict[int, int] = field(default_factory=dict)
+    accepted: dict[int, int] = field(default_factory=dict)
+
+    def note(self, sender: int, seq: int) -> None:
+        last = self.last_seq.get(sender)
+        if last is not None and seq > last + 1:
+            self.gaps[sender] = self.gaps.get(sender, 0) + (seq - last - 1)
+        self.last_seq[sender] = seq
+        self.accepted[sender] = self.accepted.get(sender, 0) + 1
+
+
+class Recording:
+    """Thread-safe store of every accepted sample, fed by Zenoh callbacks.
+
+    Parameters
+    ----------
+    expected_ids : robot ids the run should contain; robots never heard are reported and make
+        :func:`resample` fail, since the run directory needs every robot.
+    """
+
+    def __init__(self, expected_ids: list[int]) -> None:
+        self.expected_ids = sorted(expected_ids)
+        self.rejects = RejectCounter()
+        self._guards = {name: SequenceGuard() for name in ("diag", "target", "omega", "stats")}
+        self._streams = {name: _Stream() for name in ("diag", "target", "omega")}
+        self._lock = threading.Lock()
+        self.diagnostics: dict[int, list[Diagnostics]] = {}
+        self.targets: list[TargetState] = []
+        self.latencies_s: list[float] = []
+        self.stats: dict[int, ProcessStats] = {}
+
+    def _decode(self, cls: Any, stream: str, payload: bytes, key: object) -> Any:
+        return decode_or_count(cls, payload, key, self.rejects, self._guards[stream])
+
+    def on_diagnostics(self, payload: bytes, key: object) -> None:
+        """Callback body for ``cgvf/<swarm>/diag/*``; never raises on bad input."""
+        msg = self._decode(Diagnostics, "diag", payload, key)
+        if msg is None:
+            return
+        with self._lock:
+            self._streams["diag"].note(msg.robot_id, msg.seq)
+            self.diagnostics.setdefault(msg.robot_id, []).append(msg)
+
+    def on_target(self, payload: bytes, key: object) -> None:
+        """Callback body for ``cgvf/<swarm>/target``."""
+        msg = self._decode(TargetState, "target", payload, key)
+        if msg is None:
+            return
+        with self._lock:
+            self._streams["target"].note(-1, msg.seq)
+            self.targets.append(msg)
+
+    def on_robot_state(self, payload: bytes, key: object, t_receive_s: float) -> None:
+        """Callback body for ``cgvf/<swarm>/omega/*``: counts gaps and the delivery latency.
+
+        ``t_receive_s`` is swarm time at reception; latency = t_receive_s - t_send, meaningful
+        on one machine (one clock).
+        """
+        msg = self._decode(RobotState, "omega", payload, key)
+        if msg is None:
+            return
+        with self._lock:
+            self._streams["omega"].note(msg.robot_id, msg.seq)
+            self.latencies_s.append(t_receive_s - msg.t_send)
+
+    def on_stats(self, payload: bytes, key: object) -> None:
+        """Callback body for ``cgvf/<swarm>/stats/agent/*``: keeps each agent's latest counters."""
+        if "/stats/agent/" not in str(key):
+            return
+        msg = self._decode(ProcessStats, "stats", payload, key)
+        if msg is None:
+            return
+        with self._lock:
+            self.stats[msg.robot_id] = msg
+
+    def sample_count(self) -> int:
+        with self._lock:
+            return sum(len(v) for v in self.diagnostics.values())
+
+    def latest(self) -> dict[int, Diagnostics]:
+        """The latest Diagnostics of every robot heard (for a live progress line)."""
+        with self._lock:
+            return {i: v[-1] for i, v in self.diagnostics.items() if v}
+
+    def summary(self) -> dict[str, Any]:
+        """metrics.json's "recorder" section: samples, gaps per robot, rejects by reason, latency."""
+        with self._lock:
+            diag, omega, target = self._streams["diag"], self._streams["omega"], self._streams["target"]
+            latencies = np.asarray(self.latencies_s)
+            heard = sorted(self.diagnostics)
+            summary: dict[str, Any] = {
+                "samples": {
+                    "diagnostics": int(sum(diag.accepted.values())),
+                    "robot_state": int(sum(omega.accepted.values())),
+                    "target_state": int(sum(target.accepted.values())),
+                },
+                "gaps_per_robot": {str(i): int(diag.gaps.get(i, 0)) for i in heard},
+                "robot_state_gaps_per_robot": {
+                    str(i): int(omega.gaps.get(i, 0)) for i in sorted(omega.accepted)
+                },
+                "target_gaps": int(target.gaps.get(-1, 0)),
+                "gaps_total": int(sum(diag.gaps.values())),
+                "rejected": self.rejects.as_dict(),
+                "robots_heard": heard,
+                "robots_missing": [i for i in self.expected_ids if i not in self.diagnostics],
+                "min_pair_distance": (
+                    "min of min_pair_distance_interpolated (Omegas interpolated to the grid) and "
+                    "min_reported_neighbour_distance (agents' own reports between grid instants)"
+                ),
+            }
+            if latencies.size:
+                summary["robot_state_latency_s"] = {
+                    "p50": float(np.percentile(latencies, 50)),
+                    "p99": float(np.percentile(latencies, 99)),
+                    "max": float(latencies.max()),
+                }
+        return summary
+
+    def link_summary(self) -> dict[str, Any]:
+        """metrics.json's "links" section: the agents' cumulative link-model and loop counters.
+
+        Taken from each robot's latest Diagnostics (counters are cumulative since it started);
+        ``received`` (messages the agents received before the link model) from ProcessStats when
+        agents publish them, else absent.
+        """
+        latest = self.latest()
+        with self._lock:
+            stats = dict(self.stats)
+        per_robot = {
+            str(i): {
+                "dropped": d.link_dropped,
+                "delayed": d.link_delayed,
+                "rx_rejected": d.rx_rejected,
+                "missed_deadlines": d.missed_deadlines,
+            }
+            for i, d in sorted(latest.items())
+        }
+        links: dict[str, Any] = {
+            key: int(sum(v[key] for v in per_robot.values()))
+            for key in ("dropped", "delayed", "rx_rejected", "missed_deadlines")
+        }
+        if stats:
+            links["received"] = int(sum(s.messages_rx for s in stats.values()))
+        links["per_robot"] = per_robot
+        return links
+
+
+def _interp_rows(t_grid: FloatArray, t_samples: FloatArray, values: FloatArray) -> FloatArray:
+    """Linear interpolation of each column of ``values`` (S, m) onto ``t_grid`` (T,) -> (T, m)."""
+    return np.stack([np.interp(t_grid, t_samples, values[:, j]) for j in range(values.shape[1])], axis=1)
+
+
+def resample(recording: Recording, sample_dt_s: float) -> dict[str, FloatArray]:
+    """The run directory's arrays from a recording (shapes as in docs/ARCHITECTURE.md).
+
+    Parameters
+    ----------
+    recording : what was heard.
+    sample_dt_s : grid step [s]; grid instants are multiples of it within the span in which
+        every robot and the target were heard.
+
+    Returns
+    -------
+    dict with t (T,), robot_ids (N,), x (T, N, n), omega, omega_hat, omega_rate, eta (T, N, 2),
+    u (T, N, n), omega_target (T, 2), min_pair_distance, min_pair_distance_interpolated,
+    min_reported_neighbour_distance (T,).
+
+    Raises
+    ------
+    RecordingError
+        When an expected robot or the target was never heard, or the common span holds fewer
+        than two grid instants.
+    """
+    if not sample_dt_s > 0:
+        raise ValueError(f"sample_dt_s: must be > 0, got {sample_dt_s}")
+    with recording._lock:
+        diagnostics = {i: sorted(v, key=lambda d: d.t_s) for i, v in recording.diagnostics.items()}
+        targets = sorted(recording.targets, key=lambda m: m.t_send)
+    ids = sorted(set(recording.expected_ids) | set(diagnostics))
+    missing = [i for i in ids if len(diagnostics.get(i, [])) < 2]
+    if missing:
+        raise RecordingError(f"robots {missing} were heard fewer than twice; cannot build a trajectory")
+    if len(targets) < 2:
+        raise RecordingError("the target was heard fewer than twice; cannot build omega_target")
+    times = {i: np.array([d.t_s for d in diagnostics[i]]) for i in ids}
+    t_target = np.array([m.t_send for m in targets])
+    start = max(max(t[0] for t in times.values()), t_target[0])
+    end = min(min(t[-1] for t in times.values()), t_target[-1])
+    k0, k1 = int(np.ceil(start / sample_dt_s - 1e-9)), int(np.floor(end / sample_dt_s + 1e-9))
+    if k1 - k0 + 1 < 2:
+        raise RecordingError(f"common recorded span [{start:.3f}, {end:.3f}] s holds < 2 grid instants")
+    t_grid = np.arange(k0, k1 + 1) * sample_dt_s
+    arrays: dict[str, FloatArray] = {"t": t_grid, "robot_ids": np.array(ids, dtype=np.int64)}
+    for name in DIAG_VECTORS:
+        arrays[name] = np.stack(
+            [
+                _interp_rows(t_grid, times[i], np.array([getattr(d, name) for d in diagnostics[i]]))
+                for i in ids
+            ],
+            axis=1,
+        )
+    arrays["omega_target"] = _interp_rows(t_grid, t_target, np.array([m.omega_rad for m in targets]))
+    if len(ids) >= 2:
+        interpolated = np.array([pdist(w).min() for w in arrays["omega"]])
+    else:
+        interpolated = np.full(len(t_grid), np.inf)
+    # Each report belongs to the grid interval (t_{k-1}, t_k] it falls in; reports before
+    # the first instant belong to it, so the start of the run is not lost.
+    reported = np.full(len(t_grid), np.inf)
+    for i in ids:
+        distances = np.array([d.min_neighbour_distance for d in diagnostics[i]])
+        slot = np.clip(np.searchsorted(t_grid, times[i], side="left"), 0, len(t_grid) - 1)
+        inside = times[i] <= t_grid[-1]
+        np.minimum.at(reported, slot[inside], distances[inside])
+    arrays["min_pair_distance_interpolated"] = interpolated
+    arrays["min_reported_neighbour_distance"] = reported
+    arrays["min_pair_distance"] = np.minimum(interpolated, reported)
+    return arrays
+
+
+def recorder_metrics(recording: Recording) -> dict[str, Any]:
+    """What the recorder contributes to metrics.json: source, "recorder" and "links"."""
+    return {"source": "swarm", "recorder": recording.summary(), "links": recording.link_summary()}
