@@ -20,6 +20,7 @@ wrap-around is treated as going backwards (and needs an explicit ``SequenceGuard
 from __future__ import annotations
 
 import math
+import operator
 import struct
 import threading
 from collections.abc import Hashable, Iterable, Sequence
@@ -228,13 +229,19 @@ def _check_finite(name: str, field_name: str, values: Iterable[float]) -> None:
 def _check_key(msg: _Message, key: object | None) -> None:
     if key is None:
         return
+    robot_id = getattr(msg, "robot_id", None)
+    text = str(key)
+    # Fast path for the common, correct case; anything else is diagnosed below.
+    if text.startswith("cgvf/") and text.endswith(
+        f"/{msg.KIND}" if robot_id is None else f"/{msg.KIND}/{robot_id}"
+    ) and text.count("/") == (2 if robot_id is None else 3):
+        return
     try:
         kind = parse_kind(key)
     except ValueError as error:
         raise MessageError("type", str(error)) from None
     if kind != msg.KIND:
         raise MessageError("type", f"{type(msg).__name__} on key {str(key)!r} (expected .../{msg.KIND}/...)")
-    robot_id = getattr(msg, "robot_id", None)
     if robot_id is None:
         return
     try:
@@ -254,12 +261,28 @@ class _Message:
     # (field name, struct code, count); count 0 = scalar.
     _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]]
     _STRUCT: ClassVar[struct.Struct]
+    # (field name, first index, stop index or 0 for a scalar) into the unpacked tuple.
+    _SLICES: ClassVar[tuple[tuple[str, int, int], ...]]
+    _FLOATS: ClassVar[operator.itemgetter[Any]]
+    _HAS_ID: ClassVar[bool]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         layout = cls.__dict__.get("_LAYOUT")
         if layout is not None:
             cls._STRUCT = struct.Struct("<2sBB" + "".join(code * max(count, 1) for _, code, count in layout))
+            slices, floats, i = [], [], 3
+            for field_name, code, count in layout:
+                width = max(count, 1)
+                slices.append((field_name, i, i + count if count else 0))
+                if code == "d":
+                    floats.extend(range(i, i + width))
+                i += width
+            cls._SLICES = tuple(slices)
+            if len(floats) < 2:
+                raise TypeError(f"{cls.__name__}: the finite check expects at least two float fields")
+            cls._FLOATS = operator.itemgetter(*floats)
+            cls._HAS_ID = layout[0][0] == "robot_id"
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -304,30 +327,26 @@ class _Message:
         MessageError
             With reason short, magic, version, type, length, non_finite, id_mismatch or range.
         """
-        buf = bytes(buf)
-        name = cls.__name__
-        _header(buf, cls.TYPE, name)
         if len(buf) != cls._STRUCT.size:
-            raise MessageError("length", f"{name}: {len(buf)} bytes, expected {cls._STRUCT.size}")
-        flat = cls._STRUCT.unpack(buf)[3:]
-        kwargs: dict[str, Any] = {}
-        i = 0
-        for field_name, code, count in cls._LAYOUT:
-            if count:
-                part = flat[i : i + count]
-                _check_finite(name, field_name, part)
-                kwargs[field_name] = part
-                i += count
-            else:
-                value = flat[i]
-                if code == "d":
-                    _check_finite(name, field_name, (value,))
-                elif field_name == "robot_id" and value > MAX_ROBOT_ID:
-                    raise MessageError("range", f"{name}.robot_id: {value} > {MAX_ROBOT_ID}")
-                kwargs[field_name] = value
-                i += 1
-        msg = cls(**kwargs)
-        _check_key(msg, key)
+            _header(bytes(buf), cls.TYPE, cls.__name__)  # a header problem is the better reason
+            raise MessageError("length", f"{cls.__name__}: {len(buf)} bytes, expected {cls._STRUCT.size}")
+        flat = cls._STRUCT.unpack(buf)
+        if flat[0] != MAGIC or flat[1] != VERSION or flat[2] != cls.TYPE:
+            _header(bytes(buf), cls.TYPE, cls.__name__)
+        # This runs for every sample of every neighbour at 50 Hz: one C-level pass over the floats,
+        # and the per-field diagnosis only once something is wrong.
+        if not all(map(math.isfinite, cls._FLOATS(flat))):
+            for field_name, start, stop in cls._SLICES:
+                values = flat[start:stop] if stop else (flat[start],)
+                if isinstance(values[0], float):
+                    _check_finite(cls.__name__, field_name, values)
+        if cls._HAS_ID and flat[3] > MAX_ROBOT_ID:
+            raise MessageError("range", f"{cls.__name__}.robot_id: {flat[3]} > {MAX_ROBOT_ID}")
+        msg = object.__new__(cls)
+        for field_name, start, stop in cls._SLICES:
+            object.__setattr__(msg, field_name, flat[start] if stop == 0 else flat[start:stop])
+        if key is not None:
+            _check_key(msg, key)
         return msg
 
     def key(self, swarm: str) -> str:
