@@ -209,7 +209,21 @@ def _interp_rows(t_grid: FloatArray, t_samples: FloatArray, values: FloatArray) 
     return np.stack([np.interp(t_grid, t_samples, values[:, j]) for j in range(values.shape[1])], axis=1)
 
 
-def resample(recording: Recording, sample_dt_s: float) -> dict[str, FloatArray]:
+def lost_robots(recording: Recording, lost_after_s: float = 1.0) -> list[int]:
+    """Robots whose samples stop more than ``lost_after_s`` before the latest robot's do.
+
+    A robot that died mid-run (a fault test kills one) cannot be interpolated to the end;
+    :func:`resample` leaves it out of the arrays and metrics.json names it.
+    """
+    with recording._lock:
+        last = {i: max(d.t_s for d in v) for i, v in recording.diagnostics.items() if v}
+    if not last:
+        return []
+    latest = max(last.values())
+    return sorted(i for i, t in last.items() if t < latest - lost_after_s)
+
+
+def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 1.0) -> dict[str, FloatArray]:
     """The run directory's arrays from a recording (shapes as in docs/ARCHITECTURE.md).
 
     Parameters
@@ -217,6 +231,8 @@ def resample(recording: Recording, sample_dt_s: float) -> dict[str, FloatArray]:
     recording : what was heard.
     sample_dt_s : grid step [s]; grid instants are multiples of it within the span in which
         every robot and the target were heard.
+    lost_after_s : robots that fell silent this long before the others (see :func:`lost_robots`)
+        are left out, so one dead robot does not truncate everyone's trajectory.
 
     Returns
     -------
@@ -235,7 +251,8 @@ def resample(recording: Recording, sample_dt_s: float) -> dict[str, FloatArray]:
     with recording._lock:
         diagnostics = {i: sorted(v, key=lambda d: d.t_s) for i, v in recording.diagnostics.items()}
         targets = sorted(recording.targets, key=lambda m: m.t_send)
-    ids = sorted(set(recording.expected_ids) | set(diagnostics))
+    lost = set(lost_robots(recording, lost_after_s))
+    ids = sorted((set(recording.expected_ids) | set(diagnostics)) - lost)
     missing = [i for i in ids if len(diagnostics.get(i, [])) < 2]
     if missing:
         raise RecordingError(f"robots {missing} were heard fewer than twice; cannot build a trajectory")
@@ -279,4 +296,6 @@ def resample(recording: Recording, sample_dt_s: float) -> dict[str, FloatArray]:
 
 def recorder_metrics(recording: Recording) -> dict[str, Any]:
     """What the recorder contributes to metrics.json: source, "recorder" and "links"."""
-    return {"source": "swarm", "recorder": recording.summary(), "links": recording.link_summary()}
+    summary = recording.summary()
+    summary["robots_lost"] = lost_robots(recording)
+    return {"source": "swarm", "recorder": summary, "links": recording.link_summary()}

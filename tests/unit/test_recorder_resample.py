@@ -96,3 +96,16 @@ def test_resample_needs_the_target() -> None:
     _feed(rec, 0, np.arange(0.0, 1.0, 0.02), lambda t: (t, 0.0))
     with pytest.raises(RecordingError, match="target"):
         resample(rec, 0.05)
+
+
+def test_a_robot_lost_mid_run_is_left_out_and_named() -> None:
+    rec = Recording([0, 1, 2])
+    _feed(rec, 0, np.arange(0.0, 4.0, 0.02), lambda t: (t, 0.0))
+    _feed(rec, 1, np.arange(0.0, 1.5, 0.02), lambda t: (t, 1.0))  # killed at 1.5 s
+    _feed(rec, 2, np.arange(0.0, 4.0, 0.02), lambda t: (t, 2.0))
+    _feed_target(rec, np.arange(0.0, 4.0, 0.05))
+    arrays = resample(rec, 0.05)
+    assert list(arrays["robot_ids"]) == [0, 2]
+    assert arrays["t"][-1] > 3.9
+    np.testing.assert_allclose(arrays["min_pair_distance"], 2.0)
+    assert recorder_metrics(rec)["recorder"]["robots_lost"] == [1]

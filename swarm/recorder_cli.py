@@ -1,0 +1,153 @@
+"""``cgvf-recorder``: record a running swarm and write its run directory.
+
+Subscribes to ``cgvf/<swarm>/diag/*``, ``.../target``, ``.../omega/*`` and
+``.../stats/agent/*``; declares the liveliness token ``cgvf/<swarm>/alive/recorder/0`` once
+subscribed (the launcher waits for it before the epoch); records until swarm time reaches
+``--duration`` plus ``--linger`` or until SIGINT/SIGTERM, then resamples (``swarm.recorder``)
+and writes DIR through ``swarm.rundir.write_run``. Exit 0 when the run directory was
+written, 1 when the recording cannot make one (the message says why).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .messages import keys
+from .recorder import Recording, RecordingError, recorder_metrics, resample
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """What the recorder needs: where to listen, until when, where to write."""
+
+    scenario_path: Path
+    case: str | None
+    swarm_id: str
+    epoch_s: float
+    out_dir: Path
+    end_s: float
+    sample_dt_s: float
+    robot_ids: tuple[int, ...]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .zenoh_session import add_zenoh_arguments
+
+    parser = argparse.ArgumentParser(prog="cgvf-recorder", description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", type=Path, required=True, help="resolved scenario TOML")
+    parser.add_argument("--case", default=None, help="case of the scenario (default: its own choice)")
+    parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's swarm.id)")
+    parser.add_argument("--epoch", type=float, required=True, help="Unix time of swarm time 0 [s]")
+    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
+    parser.add_argument("--duration", type=float, default=None, help="swarm time to stop at [s]")
+    parser.add_argument(
+        "--linger", type=float, default=1.0, help="keep listening this long after --duration [s]"
+    )
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def run(
+    cfg: RecorderConfig,
+    session: Any,
+    stop: threading.Event,
+    clock: Callable[[], float] = time.time,
+    poll_s: float = 0.05,
+) -> Recording:
+    """Record until ``stop`` is set or swarm time reaches ``cfg.end_s``; return the recording.
+
+    ``clock`` is Unix time [s]; swarm time is ``clock() - cfg.epoch_s``.
+    """
+    recording = Recording(list(cfg.robot_ids))
+    swarm = cfg.swarm_id
+
+    def payload(sample: Any) -> bytes:
+        return bytes(sample.payload.to_bytes())
+
+    # Callbacks stay tiny (decode, check, append): the work happens after the run.
+    subscribers = [
+        session.declare_subscriber(
+            keys.diag_all(swarm), lambda s: recording.on_diagnostics(payload(s), s.key_expr)
+        ),
+        session.declare_subscriber(keys.target(swarm), lambda s: recording.on_target(payload(s), s.key_expr)),
+        session.declare_subscriber(
+            keys.omega_all(swarm),
+            lambda s: recording.on_robot_state(payload(s), s.key_expr, clock() - cfg.epoch_s),
+        ),
+        session.declare_subscriber(keys.stats_all(swarm), lambda s: recording.on_stats(payload(s), s.key_expr)),
+    ]
+    token = session.liveliness().declare_token(keys.alive(swarm, "recorder", 0))
+    try:
+        while not stop.is_set() and clock() - cfg.epoch_s < cfg.end_s:
+            stop.wait(poll_s)
+    finally:
+        token.undeclare()
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    return recording
+
+
+def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str, Any]:
+    """Resample and write the run directory; returns the metrics written (source, recorder, links)."""
+    from .rundir import write_run
+
+    arrays = resample(recording, cfg.sample_dt_s)
+    metrics = recorder_metrics(recording)
+    write_run(cfg.out_dir, scenario, arrays, metrics)
+    return metrics
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import zenoh
+
+    from .scenario import ScenarioError, load_scenario
+    from .zenoh_session import config_from_args
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario, case=args.case)
+    except ScenarioError as exc:
+        print(f"cgvf-recorder: {exc}", file=sys.stderr)
+        return 2
+    duration = scenario.run.duration_s if args.duration is None else args.duration
+    cfg = RecorderConfig(
+        scenario_path=args.scenario,
+        case=args.case,
+        swarm_id=args.swarm or scenario.swarm.id,
+        epoch_s=args.epoch,
+        out_dir=args.out,
+        end_s=duration + args.linger,
+        sample_dt_s=scenario.run.sample_dt_s,
+        robot_ids=tuple(scenario.robots.ids),
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with zenoh.open(config_from_args(args, default_mode="client")) as session:
+        recording = run(cfg, session, stop)
+    try:
+        metrics = write(recording, scenario, cfg)
+    except RecordingError as exc:
+        print(f"cgvf-recorder: no run directory written: {exc}", file=sys.stderr)
+        print(f"cgvf-recorder: {recording.summary()}", file=sys.stderr)
+        return 1
+    summary = metrics["recorder"]
+    print(
+        f"cgvf-recorder: wrote {cfg.out_dir}: {summary['samples']['diagnostics']} diagnostics samples, "
+        f"{summary['gaps_total']} gaps, rejected {summary['rejected'] or 'none'}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
