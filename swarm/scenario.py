@@ -329,14 +329,8 @@ def _thaw(value: Any) -> Any:
 
 
 def _make_surface(kind: str, params: Mapping[str, Any]) -> Surface:
-    try:
-        from cgvf.surfaces import make_surface
-    except ImportError:  # TEMPORARY until cgvf.surfaces.make_surface lands
-        from cgvf.surfaces import Torus
+    from cgvf.surfaces import make_surface
 
-        if kind != "torus":
-            raise
-        return Torus(**_thaw(params))
     return make_surface(kind, **_thaw(params))
 
 
