@@ -1,0 +1,155 @@
+"""The one place every process's Zenoh configuration is built (from explicit arguments or the CLI).
+
+Defaults are chosen for a swarm on one machine, where the launcher provides a router as the
+meeting point (measured in issue 3 and in ``bench/bench_latency.py``: router + clients scales,
+a full peer mesh does not):
+
+- ``client`` (agents, target, recorder, bridges): connect to ``tcp/127.0.0.1:7447``, listen on
+  nothing, gossip off (a client has nobody to gossip with: everything goes through the router).
+- ``router``: listen on ``tcp/127.0.0.1:7447`` (loopback only unless told otherwise).
+- ``peer``: listen on ``tcp/127.0.0.1:0`` (an ephemeral loopback port) and find other peers through
+  gossip via whatever it connects to.
+- Multicast scouting is off in every mode: runs on one machine must not find strangers' sessions
+  on the LAN (or each other's, when two runs share a machine).
+
+Nothing is read from the environment (no ``ZENOH_CONFIG``); a config file is used only when passed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from collections.abc import Sequence
+from pathlib import Path
+
+import zenoh
+
+MODES = ("client", "peer", "router")
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+_DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
+_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
+    """Return ``endpoint`` if it looks like ``proto/address`` (e.g. ``tcp/127.0.0.1:7447``).
+
+    Raises
+    ------
+    ValueError
+        Naming ``where`` and the bad value.
+    """
+    if not isinstance(endpoint, str) or "/" not in endpoint:
+        raise ValueError(f"{where}: must look like tcp/127.0.0.1:7447, got {endpoint!r}")
+    protocol, address = endpoint.split("/", 1)
+    if protocol not in _PROTOCOLS or not address:
+        raise ValueError(f"{where}: unknown protocol {protocol!r} in {endpoint!r} (one of {', '.join(_PROTOCOLS)})")
+    if protocol in ("tcp", "udp", "tls", "quic"):
+        host, _, port = address.split("#", 1)[0].rpartition(":")
+        if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise ValueError(f"{where}: needs host:port, got {endpoint!r}")
+    return endpoint
+
+
+def zenoh_config(
+    mode: str | None = None,
+    connect: Sequence[str] | None = None,
+    listen: Sequence[str] | None = None,
+    config_file: str | Path | None = None,
+    multicast_scouting: bool | None = False,
+    connect_timeout_s: float | None = None,
+) -> zenoh.Config:
+    """Build a Zenoh configuration.
+
+    Parameters
+    ----------
+    mode : {"client", "peer", "router"}, optional
+        Default ``"client"``, or the config file's mode when a file is given.
+    connect : list of str, optional
+        Endpoints to connect to. Default for a client without a file: the local router.
+    listen : list of str, optional
+        Endpoints to listen on. Defaults: router ``tcp/127.0.0.1:7447``, peer ``tcp/127.0.0.1:0``,
+        client none.
+    config_file : path, optional
+        A Zenoh JSON5 config file to start from; the other arguments, when given, override it.
+    multicast_scouting : bool or None
+        Default False; None leaves the file's (or Zenoh's) setting alone.
+    connect_timeout_s : float, optional
+        How long opening the session may retry the connect endpoints [s] (e.g. while the launcher's
+        router is still starting); None keeps Zenoh's default (a client fails at once).
+
+    Raises
+    ------
+    ValueError
+        On a bad mode or endpoint, naming the argument.
+    """
+    if mode is not None and mode not in MODES:
+        raise ValueError(f"zenoh mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise ValueError(f"zenoh config file: {str(path)!r} does not exist")
+        config = zenoh.Config.from_file(str(path))
+        if mode is None:
+            mode = json.loads(config.get_json("mode")) or "peer"  # Zenoh's own default mode
+    else:
+        config = zenoh.Config()
+        mode = mode or "client"
+        if connect is None and mode == "client":
+            connect = [DEFAULT_ROUTER_ENDPOINT]
+        if listen is None:
+            listen = {"router": [DEFAULT_ROUTER_ENDPOINT], "peer": [_DEFAULT_PEER_LISTEN], "client": []}[mode]
+        if mode == "client":
+            config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("mode", json.dumps(mode))
+    if connect is not None:
+        endpoints = [check_endpoint(e, "zenoh connect") for e in connect]
+        config.insert_json5("connect/endpoints", json.dumps(endpoints))
+    if listen is not None:
+        endpoints = [check_endpoint(e, "zenoh listen") for e in listen]
+        config.insert_json5("listen/endpoints", json.dumps(endpoints))
+    if multicast_scouting is not None:
+        config.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    if connect_timeout_s is not None:
+        if not connect_timeout_s >= 0:
+            raise ValueError(f"zenoh connect timeout: must be >= 0 s, got {connect_timeout_s!r}")
+        config.insert_json5("connect/timeout_ms", json.dumps(int(connect_timeout_s * 1000)))
+    return config
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
+    """Add ``--connect``, ``--listen``, ``--zenoh-config`` and ``--zenoh-mode`` to a process's parser."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
+                       help=f"endpoint to connect to, repeatable (client default: {DEFAULT_ROUTER_ENDPOINT})")
+    group.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
+                       help="endpoint to listen on, repeatable (router default: "
+                            f"{DEFAULT_ROUTER_ENDPOINT}; loopback only)")
+    group.add_argument("--zenoh-config", metavar="FILE", default=None,
+                       help="Zenoh JSON5 config file to start from; the flags above override it")
+    group.add_argument("--zenoh-mode", choices=MODES, default=None,
+                       help=f"session mode (default: {default_mode}, or the config file's)")
+    group.add_argument("--zenoh-connect-timeout", type=float, metavar="SECONDS", default=None,
+                       help="keep retrying the connect endpoints this long at start-up")
+    parser.set_defaults(_zenoh_default_mode=default_mode)
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The Zenoh config for a namespace parsed by a parser given :func:`add_zenoh_arguments`."""
+    mode = args.zenoh_mode
+    if mode is None and args.zenoh_config is None:
+        mode = getattr(args, "_zenoh_default_mode", "client")
+    return zenoh_config(mode=mode, connect=args.connect, listen=args.listen, config_file=args.zenoh_config,
+                        connect_timeout_s=args.zenoh_connect_timeout)
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (bound to port 0 and released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def tcp_endpoint(port: int, host: str = "127.0.0.1") -> str:
+    """``tcp/<host>:<port>``."""
+    return f"tcp/{host}:{port}"
