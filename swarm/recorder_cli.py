@@ -38,10 +38,10 @@ class RecorderConfig:
     robot_ids: tuple[int, ...]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cgvf-recorder`` (and of ``cgvf recorder``)."""
     from .zenoh_session import add_zenoh_arguments
 
-    parser = argparse.ArgumentParser(prog="cgvf-recorder", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", type=Path, required=True, help="resolved scenario TOML")
     parser.add_argument("--case", default=None, help="case of the scenario (default: its own choice)")
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's swarm.id)")
@@ -51,8 +51,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--linger", type=float, default=1.0, help="keep listening this long after --duration [s]"
     )
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, default_mode="client")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cgvf-recorder", description=__doc__.splitlines()[0])
+    add_arguments(parser)
     return parser
+
+
+def register(subparsers: Any) -> None:
+    """Add ``cgvf recorder`` (the same process as ``cgvf-recorder``) to the ``cgvf`` CLI."""
+    parser = subparsers.add_parser("recorder", help="record a swarm into a run directory")
+    add_arguments(parser)
+    parser.set_defaults(func=run_from_args)
 
 
 def run(
@@ -82,7 +94,9 @@ def run(
             keys.omega_all(swarm),
             lambda s: recording.on_robot_state(payload(s), s.key_expr, clock() - cfg.epoch_s),
         ),
-        session.declare_subscriber(keys.stats_all(swarm), lambda s: recording.on_stats(payload(s), s.key_expr)),
+        session.declare_subscriber(
+            keys.stats_all(swarm), lambda s: recording.on_stats(payload(s), s.key_expr)
+        ),
     ]
     token = session.liveliness().declare_token(keys.alive(swarm, "recorder", 0))
     try:
@@ -106,13 +120,16 @@ def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    return run_from_args(build_parser().parse_args(argv))
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Record with parsed arguments; returns the exit status."""
     import zenoh
 
     from .scenario import ScenarioError, load_scenario
     from .zenoh_session import config_from_args
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario, case=args.case)
     except ScenarioError as exc:
@@ -132,7 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(config_from_args(args, default_mode="client")) as session:
+    with zenoh.open(config_from_args(args)) as session:
         recording = run(cfg, session, stop)
     try:
         metrics = write(recording, scenario, cfg)

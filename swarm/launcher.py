@@ -1,0 +1,516 @@
+"""``cgvf up SCENARIO --out DIR``: the whole swarm on one machine, one OS process per role.
+
+Order of events, and why:
+
+1. The scenario is resolved (CLI flags override it) and written to ``DIR/scenario.toml``;
+   every child reads that file, so all of them run the same resolved scenario.
+2. The meeting point, ``cgvf router --listen tcp/127.0.0.1:<free port>``, starts first; the
+   launcher waits until the port accepts connections, so no client races it.
+3. ``epoch = now + start_delay``: the recorder, the target, the N agents (and in ``mavlink``
+   mode the simhost and one bridge process for all vehicles, with a fresh signing key) start,
+   each through its console script, never imported (docs/ARCHITECTURE.md). The start delay
+   grows with the number of processes because each pays ~0.5-1 s of imports on 2 cores.
+   Children are started before the launcher opens its own Zenoh session: the preexec hook of
+   ``swarm.procs`` then forks a process without Zenoh's threads.
+4. During the run the launcher subscribes to Diagnostics (it keeps only the latest payload per
+   robot in the callback) and prints the live progress line; a child that dies unexpectedly
+   ends the run with exit 1 naming it, unless ``--tolerate-deaths`` (fault tests).
+5. At the end (agents and target stop themselves at ``--duration``) the recorder writes the
+   run directory, everything else is stopped (SIGINT, SIGTERM, SIGKILL by escalation), and
+   ``cgvf report DIR`` runs; its table is printed.
+
+Exit codes: 0 the run completed (objective verdicts are printed, not encoded), 1 a process
+failed or the run directory could not be written, 2 bad input, 3 with
+``--require-objectives`` when an objective failed, 130 interrupted (Ctrl-C / SIGTERM).
+
+Files: ``DIR/logs/<name>.log`` per process, ``DIR/launch.json`` (router endpoint, epoch,
+swarm id, pids) so tools and tests can join the running swarm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .procs import ProcessGroup
+
+OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_OBJECTIVES, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+@dataclass(frozen=True)
+class UpConfig:
+    """Everything ``cgvf up`` was asked for (from the CLI)."""
+
+    scenario_path: Path
+    out_dir: Path
+    case: str | None = None
+    duration_s: float | None = None
+    vehicles: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    tolerate_deaths: bool = False
+    require_objectives: bool = False
+    start_delay_s: float | None = None
+    report: bool = True
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class ChildSpec:
+    """One process to start: its name, argv and whether it finishes on its own."""
+
+    name: str
+    argv: list[str]
+    finishes: bool
+
+
+def script(name: str) -> str:
+    """Path of a console script of this installation (next to the running interpreter)."""
+    return str(Path(sys.executable).with_name(name))
+
+
+def default_start_delay_s(process_count: int) -> float:
+    """Seconds between launch and the epoch: imports cost ~0.5-1 s per process and 2 cores
+    share them, so about 0.3 s per process (measured: 22 agents are all alive after ~5 s)
+    plus a fixed 3 s."""
+    return 3.0 + 0.3 * process_count
+
+
+def plan(
+    scenario: Any,
+    scenario_file: Path,
+    out_dir: Path,
+    connect: str,
+    epoch_s: float,
+    duration_s: float,
+    signing_key_hex: str | None = None,
+) -> list[ChildSpec]:
+    """The children of a run, in start order (pure: no process is started here)."""
+    swarm = scenario.swarm.id
+    common = [
+        "--scenario",
+        str(scenario_file),
+        "--swarm",
+        swarm,
+        "--epoch",
+        repr(epoch_s),
+        "--connect",
+        connect,
+    ]
+    vehicles = scenario.swarm.vehicles
+    specs = [
+        ChildSpec(
+            "recorder",
+            [script("cgvf-recorder"), *common, "--out", str(out_dir), "--duration", repr(duration_s)],
+            finishes=True,
+        ),
+        ChildSpec("target", [script("cgvf-target"), *common, "--duration", repr(duration_s)], finishes=True),
+    ]
+    ids = list(scenario.robots.ids)
+    if vehicles == "mavlink":
+        id_range = ",".join(str(i) for i in ids)
+        keyarg = ["--signing-key-hex", signing_key_hex] if signing_key_hex else []
+        specs.append(
+            ChildSpec(
+                "simhost",
+                [script("cgvf-simhost"), "--scenario", str(scenario_file), "--ids", id_range, *keyarg],
+                finishes=False,
+            )
+        )
+        specs.append(
+            ChildSpec(
+                "bridge",
+                [
+                    script("cgvf-bridge"),
+                    *common,
+                    "--ids",
+                    id_range,
+                    "--tlog-dir",
+                    str(out_dir / "tlogs"),
+                    *keyarg,
+                ],
+                finishes=False,
+            )
+        )
+    for i in ids:
+        specs.append(
+            ChildSpec(
+                f"agent-{i}",
+                [
+                    script("cgvf-agent"),
+                    *common,
+                    "--id",
+                    str(i),
+                    "--duration",
+                    repr(duration_s),
+                    "--vehicles",
+                    vehicles,
+                ],
+                finishes=True,
+            )
+        )
+    return specs
+
+
+def wait_for_port(host: str, port: int, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> bool:
+    """Poll until ``host:port`` accepts a TCP connection; False on timeout or if ``alive()`` fails."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and alive():
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+class _Progress:
+    """The launcher's view of the running swarm, fed by its own Zenoh callbacks."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.latest_diag: dict[int, bytes] = {}
+        self.diag_count = 0
+        self.alive_agents: set[str] = set()
+
+    def on_diag(self, sample: Any) -> None:
+        # Keep only the newest payload; decoding happens at the progress rate, not 50 Hz x N.
+        payload = bytes(sample.payload.to_bytes())
+        key = str(sample.key_expr)
+        with self.lock:
+            self.latest_diag[int(key.rsplit("/", 1)[-1])] = payload
+            self.diag_count += 1
+
+    def on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        key = str(sample.key_expr)
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive_agents.add(key)
+            else:
+                self.alive_agents.discard(key)
+
+    def snapshot(self) -> dict[str, Any]:
+        """Aggregate figures of the latest Diagnostics of every robot heard."""
+        from .messages import Diagnostics, MessageError
+
+        with self.lock:
+            payloads = dict(self.latest_diag)
+            count = self.diag_count
+            alive = len(self.alive_agents)
+        diags = []
+        for payload in payloads.values():
+            try:
+                diags.append(Diagnostics.from_bytes(payload))
+            except MessageError:
+                continue
+        if not diags:
+            return {"diag_count": count, "alive": alive, "robots": 0}
+        return {
+            "diag_count": count,
+            "alive": alive,
+            "robots": len(diags),
+            "t_s": max(d.t_s for d in diags),
+            "max_abs_phi": max(max(abs(v) for v in d.phi) for d in diags),
+            "min_pair_distance": min(d.min_neighbour_distance for d in diags),
+            "drops": sum(d.link_dropped for d in diags),
+            "rejected": sum(d.rx_rejected for d in diags),
+            "missed_deadlines": sum(d.missed_deadlines for d in diags),
+        }
+
+
+def _progress_text(snap: dict[str, Any], rate_hz: float, duration_s: float, t_swarm: float) -> str:
+    if snap.get("robots", 0) == 0:
+        return f"t {t_swarm:6.1f} s  waiting: {snap['alive']} agents alive, no diagnostics yet"
+    return (
+        f"t {snap['t_s']:6.1f}/{duration_s:g} s  robots {snap['robots']}  "
+        f"max|phi| {snap['max_abs_phi']:.2e}  "
+        f"min pair {snap['min_pair_distance']:.3f}  msgs/s {rate_hz:6.0f}  drops {snap['drops']}  "
+        f"rejected {snap['rejected']}  missed {snap['missed_deadlines']}"
+    )
+
+
+def _objectives_met(metrics: dict[str, Any]) -> bool:
+    return all(bool(metrics.get(name, {}).get("ok")) for name in OBJECTIVES)
+
+
+def _tail(path: Path, lines: int = 5) -> str:
+    try:
+        text = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + line for line in text[-lines:])
+
+
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM to the launcher."""
+
+
+def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
+    """Run the swarm of ``cfg``; returns the exit code (see the module docstring)."""
+    from .scenario import ScenarioError, load_scenario, scenario_to_toml
+    from .zenoh_session import free_tcp_port
+
+    overrides = dict(cfg.overrides)
+    if cfg.duration_s is not None:
+        overrides["run.duration_s"] = cfg.duration_s
+    if cfg.vehicles is not None:
+        overrides["swarm.vehicles"] = cfg.vehicles
+    try:
+        if cfg.duration_s is not None:
+            # A run shorter than the metrics window is judged on all of it.
+            window_s = load_scenario(cfg.scenario_path, case=cfg.case).run.metrics_window_s
+            if cfg.duration_s < window_s:
+                overrides["run.metrics_window_s"] = cfg.duration_s
+        scenario = load_scenario(cfg.scenario_path, case=cfg.case, overrides=overrides)
+    except ScenarioError as exc:
+        out(f"cgvf up: {exc}")
+        return EXIT_USAGE
+    out_dir = cfg.out_dir.resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scenario_file = out_dir / "scenario.toml"
+    scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
+    duration_s = scenario.run.duration_s
+
+    group = ProcessGroup(out_dir / "logs", run_tag=str(out_dir))
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise _Interrupted()
+
+    for sig in previous:
+        signal.signal(sig, interrupt)
+    session = None
+    try:
+        port = free_tcp_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        router = group.start("router", [script("cgvf"), "router", "--listen", endpoint])
+        if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
+            out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
+            return EXIT_FAILED
+        signing_key = secrets.token_hex(32) if scenario.swarm.vehicles == "mavlink" else None
+        count = len(scenario.robots.ids) + 2 + (2 if signing_key else 0)
+        start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
+        epoch_s = time.time() + start_delay
+        specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key)
+        for spec in specs:
+            group.start(spec.name, spec.argv, expected_exit=spec.finishes)
+        (out_dir / "launch.json").write_text(
+            json.dumps(
+                {
+                    "connect": endpoint,
+                    "epoch_s": epoch_s,
+                    "swarm": scenario.swarm.id,
+                    "duration_s": duration_s,
+                    "pids": {p.name: p.pid for p in group.processes.values()},
+                },
+                indent=2,
+            )
+        )
+        out(
+            f"cgvf up: {len(scenario.robots.ids)} agents, {scenario.swarm.vehicles} vehicles, "
+            f"router {endpoint}, "
+            f"epoch in {start_delay:.1f} s, {duration_s:g} s run; logs in {out_dir / 'logs'}"
+        )
+        session, progress = _open_progress_session(endpoint, scenario.swarm.id)
+        code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
+        if code != EXIT_OK:
+            return code
+        recorder = group.processes["recorder"]
+        if not group.wait(["recorder"], timeout_s=30.0 + 0.1 * len(specs)):
+            group.stop(["recorder"], sigint_timeout_s=30.0)
+        group.stop()
+        if recorder.poll() != 0:
+            out(f"cgvf up: the recorder failed (exit {recorder.poll()}):\n{_tail(recorder.log_path)}")
+            return EXIT_FAILED
+        out(
+            f"cgvf up: run directory {out_dir}" + (f"; processes lost: {', '.join(deaths)}" if deaths else "")
+        )
+        if not cfg.report:
+            return EXIT_OK
+        report = subprocess.run(
+            [script("cgvf"), "report", str(out_dir)], capture_output=True, text=True, timeout=600
+        )
+        out(report.stdout.rstrip())
+        if report.returncode != 0:
+            out(f"cgvf up: cgvf report failed (exit {report.returncode}): {report.stderr.strip()}")
+            return EXIT_FAILED
+        metrics = json.loads((out_dir / "metrics.json").read_text())
+        if cfg.require_objectives and not _objectives_met(metrics):
+            return EXIT_OBJECTIVES
+        return EXIT_OK
+    except _Interrupted:
+        out("\ncgvf up: interrupted; stopping every process")
+        return EXIT_INTERRUPTED
+    finally:
+        # Stop the recorder last among the swarm so it writes what it got, the router after all.
+        for sig in previous:
+            signal.signal(sig, signal.SIG_IGN)
+        names = [n for n in group.processes if n not in ("recorder", "router")]
+        group.stop(names)
+        if "recorder" in group.processes:
+            group.stop(["recorder"], sigint_timeout_s=20.0)
+        group.stop()
+        if session is not None:
+            session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
+    import zenoh
+
+    from .messages import keys
+    from .zenoh_session import zenoh_config
+
+    progress = _Progress()
+    session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
+    session.declare_subscriber(keys.diag_all(swarm), progress.on_diag)
+    session.liveliness().declare_subscriber(keys.alive_all(swarm, "agent"), progress.on_alive, history=True)
+    return session, progress
+
+
+def _supervise(
+    cfg: UpConfig,
+    group: ProcessGroup,
+    specs: Sequence[ChildSpec],
+    progress: _Progress,
+    epoch_s: float,
+    duration_s: float,
+    out: Callable[[str], None],
+) -> tuple[int, list[str]]:
+    """Watch the run until the finishing children are done; (exit code, names of tolerated deaths)."""
+    from .progress import ProgressLine
+
+    finishing = [s.name for s in specs if s.finishes and s.name != "recorder"]
+    deadline = epoch_s + duration_s + 30.0 + 0.2 * len(specs)
+    line = ProgressLine(stream=None if cfg.progress else io.StringIO(), log_interval_s=2.0)
+    reported: set[str] = set()
+    last_count, last_wall = 0, time.monotonic()
+    rate_hz = 0.0
+    while True:
+        for proc in group.unexpected_deaths():
+            if proc.name in reported:
+                continue
+            reported.add(proc.name)
+            why = f"{proc.name} (pid {proc.pid}) died unexpectedly with exit {proc.poll()}"
+            if cfg.tolerate_deaths and proc.name.startswith("agent-"):
+                line.finish()
+                out(f"cgvf up: {why}; tolerated, the run goes on")
+            else:
+                line.finish()
+                out(f"cgvf up: {why}; see {proc.log_path}\n{_tail(proc.log_path)}")
+                return EXIT_FAILED, sorted(reported)
+        if all(group.processes[n].poll() is not None for n in finishing):
+            line.finish()
+            return EXIT_OK, sorted(reported)
+        if time.time() > deadline:
+            line.finish()
+            late = [n for n in finishing if group.processes[n].poll() is None]
+            out(
+                f"cgvf up: {', '.join(late)} still running "
+                f"{deadline - epoch_s - duration_s:.0f} s after the end"
+            )
+            return EXIT_FAILED, sorted(reported)
+        snap = progress.snapshot()
+        now = time.monotonic()
+        if now - last_wall >= 1.0:
+            rate_hz = (snap["diag_count"] - last_count) / (now - last_wall)
+            last_count, last_wall = snap["diag_count"], now
+        line.update(_progress_text(snap, rate_hz, duration_s, time.time() - epoch_s))
+        time.sleep(0.2)
+
+
+def _parse_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    overrides: dict[str, Any] = {}
+    for flag, key in (
+        ("link_loss", "link.loss"),
+        ("link_delay", "link.delay_s"),
+        ("link_jitter", "link.jitter_s"),
+        ("link_seed", "link.seed"),
+        ("control_rate", "swarm.control_rate_hz"),
+        ("publish_rate", "swarm.publish_rate_hz"),
+    ):
+        value = getattr(args, flag)
+        if value is not None:
+            overrides[key] = value
+    if args.link_reorder:
+        overrides["link.reorder"] = True
+    return overrides
+
+
+def add_up_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``cgvf up`` (shared with the sweep, which passes them through)."""
+    parser.add_argument("scenario", type=Path, help="scenario TOML")
+    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
+    parser.add_argument("--case", default=None, help="case of the scenario")
+    parser.add_argument("--duration", type=float, default=None, help="swarm time to run [s]")
+    parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None)
+    parser.add_argument("--link-loss", type=float, default=None, help="loss probability on every link")
+    parser.add_argument("--link-delay", type=float, default=None, help="delay on every link [s]")
+    parser.add_argument("--link-jitter", type=float, default=None, help="jitter on every link [s]")
+    parser.add_argument("--link-seed", type=int, default=None, help="seed of the link model")
+    parser.add_argument("--link-reorder", action="store_true", help="late messages may overtake")
+    parser.add_argument("--control-rate", type=float, default=None, help="agents' control rate [Hz]")
+    parser.add_argument("--publish-rate", type=float, default=None, help="agents' publish rate [Hz]")
+    parser.add_argument(
+        "--tolerate-deaths", action="store_true", help="an agent dying is reported, not fatal (fault tests)"
+    )
+    parser.add_argument(
+        "--require-objectives", action="store_true", help="exit 3 when an objective of the report fails"
+    )
+    parser.add_argument("--start-delay", type=float, default=None, help="seconds from launch to the epoch")
+    parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
+    parser.add_argument("--no-progress", action="store_true", help="no live progress line")
+
+
+def config_from_args(args: argparse.Namespace) -> UpConfig:
+    return UpConfig(
+        scenario_path=args.scenario,
+        out_dir=args.out,
+        case=args.case,
+        duration_s=args.duration,
+        vehicles=args.vehicles,
+        overrides=_parse_overrides(args),
+        tolerate_deaths=args.tolerate_deaths,
+        require_objectives=args.require_objectives,
+        start_delay_s=args.start_delay,
+        report=not args.no_report,
+        progress=not args.no_progress,
+    )
+
+
+def _run_from_args(args: argparse.Namespace) -> int:
+    return up(config_from_args(args), out=lambda text: print(text, flush=True))
+
+
+def register(subparsers: Any) -> None:
+    """Add ``cgvf up`` to the ``cgvf`` command line (swarm/cli.py's SUBCOMMANDS table)."""
+    parser = subparsers.add_parser(
+        "up", help="run the whole swarm on this machine", description=__doc__.split("\n\n")[0]
+    )
+    add_up_arguments(parser)
+    parser.set_defaults(func=_run_from_args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cgvf up")
+    add_up_arguments(parser)
+    return _run_from_args(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
