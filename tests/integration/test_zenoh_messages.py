@@ -124,3 +124,53 @@ def test_client_fails_clearly_without_router() -> None:
     endpoint = tcp_endpoint(free_tcp_port())
     with pytest.raises(zenoh.ZError):
         zenoh.open(zenoh_config(mode="client", connect=[endpoint], connect_timeout_s=0.2))
+
+
+def test_peer_to_peer_without_router() -> None:
+    endpoint = tcp_endpoint(free_tcp_port())
+    got: list[RobotState] = []
+    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as listener, \
+            zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as dialer:
+        listener.declare_subscriber(keys.omega(SWARM, 2),
+                                    lambda s: got.append(RobotState.from_bytes(s.payload.to_bytes(), s.key_expr)))
+        seq = 0
+
+        def heard() -> bool:
+            nonlocal seq
+            seq += 1
+            dialer.put(keys.omega(SWARM, 2), RobotState(2, seq, 0.0, (0.3, 0.4), (0.0, 0.0)).to_bytes())
+            return bool(got)
+
+        assert wait_for(heard)
+        assert got[0].robot_id == 2
+
+
+def test_config_file_is_a_base_that_flags_override(tmp_path: pytest.TempPathFactory) -> None:
+    path = tmp_path / "zenoh.json5"  # type: ignore[operator]
+    path.write_text('{ mode: "peer", scouting: { multicast: { enabled: true } } }')
+    from_file = zenoh_config(config_file=path, multicast_scouting=None)
+    assert from_file.get_json("mode") == '"peer"'
+    assert from_file.get_json("scouting/multicast/enabled") == "true"
+    overridden = zenoh_config(config_file=path, mode="client", connect=["tcp/127.0.0.1:9"])
+    assert overridden.get_json("mode") == '"client"'
+    assert overridden.get_json("scouting/multicast/enabled") == "false"
+    assert "tcp/127.0.0.1:9" in overridden.get_json("connect/endpoints")
+    with pytest.raises(ValueError, match="zenoh config file"):
+        zenoh_config(config_file=path.with_name("missing.json5"))
+
+
+def test_cli_arguments_build_the_config() -> None:
+    import argparse
+
+    from swarm.zenoh_session import add_zenoh_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    args = parser.parse_args(["--connect", "tcp/127.0.0.1:7500", "--connect", "tcp/127.0.0.1:7501"])
+    config = config_from_args(args)
+    assert config.get_json("mode") == '"client"'
+    assert "7500" in config.get_json("connect/endpoints") and "7501" in config.get_json("connect/endpoints")
+    router_args = parser.parse_args(["--zenoh-mode", "router", "--listen", "tcp/127.0.0.1:7600"])
+    assert '"tcp/127.0.0.1:7600"' in config_from_args(router_args).get_json("listen/endpoints")
+    with pytest.raises(ValueError, match="zenoh listen"):
+        config_from_args(parser.parse_args(["--listen", "nonsense"]))
