@@ -15,9 +15,13 @@ kept under ``DIR/cells/``.
 
 from __future__ import annotations
 
+import argparse
 import csv
+import json
 import math
-from collections.abc import Mapping, Sequence
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -310,3 +314,186 @@ def write_heatmaps(rows: Sequence[Mapping[str, Any]], out_dir: Path, safe_radius
             written.append(path)
         plt.close(fig)
     return written
+
+
+def _cell_name(delay_s: float, loss: float) -> str:
+    return f"delay{delay_s:g}_loss{loss:g}"
+
+
+def _read_metrics(run_dir: Path) -> dict[str, Any]:
+    try:
+        return dict(json.loads((run_dir / "metrics.json").read_text()))
+    except (OSError, ValueError):
+        return {}
+
+
+def run_swarm_cell(
+    scenario_path: Path,
+    cell_dir: Path,
+    delay_s: float,
+    loss: float,
+    *,
+    case: str | None,
+    duration_s: float | None,
+    log_dir: Path,
+    run_tag: str,
+    extra_args: Sequence[str] = (),
+) -> CellResult:
+    """One cell with the multi-process swarm: ``cgvf up`` as a child (its own process group,
+    killed with the sweep), its output in ``log_dir/<cell>.log``."""
+    from .procs import ProcessGroup
+
+    argv = [
+        str(Path(sys.executable).with_name("cgvf")), "up", str(scenario_path), "--out", str(cell_dir),
+        "--link-delay", repr(delay_s), "--link-loss", repr(loss), "--no-progress", *extra_args,
+    ]  # fmt: skip
+    if case is not None:
+        argv += ["--case", case]
+    if duration_s is not None:
+        argv += ["--duration", repr(duration_s)]
+    group = ProcessGroup(log_dir, run_tag)
+    name = _cell_name(delay_s, loss)
+    started = time.monotonic()
+    proc = group.start(name, argv, expected_exit=True)
+    try:
+        code = proc.popen.wait()
+    finally:
+        group.stop()
+    wall = time.monotonic() - started
+    note = ""
+    if code != 0:
+        lines = [ln for ln in proc.log_path.read_text(errors="replace").splitlines() if "cgvf up:" in ln]
+        note = lines[-1].strip() if lines else f"see {proc.log_path}"
+    status = "completed" if code == 0 else f"exit {code}"
+    return CellResult(delay_s, loss, status, _read_metrics(cell_dir), wall, note)
+
+
+def run_sim_cell(
+    scenario: Any, cell_dir: Path, delay_s: float, loss: float, *, duration_s: float | None
+) -> CellResult:
+    """One cell with the networked simulator (``cgvf.networked.simulate_networked``): the
+    same sampling, delay and loss as the swarm, in this process; written and reported like
+    any run directory."""
+    from cgvf.networked import simulate_networked
+
+    from .report import make_report
+    from .rundir import write_run
+
+    started = time.monotonic()
+    try:
+        arrays, link_stats = simulate_networked(scenario, delay_s=delay_s, loss=loss, duration_s=duration_s)
+    except Exception as exc:  # a diverging cell is a result of the sweep, not a crash of it
+        wall = time.monotonic() - started
+        return CellResult(delay_s, loss, "failed", {}, wall, f"{type(exc).__name__}: {exc}")
+    write_run(cell_dir, scenario, arrays, {"source": "netsim", "links": link_stats})
+    metrics = make_report(cell_dir)
+    return CellResult(delay_s, loss, "completed", metrics, time.monotonic() - started)
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A sweep as asked on the command line."""
+
+    scenario_path: Path
+    out_dir: Path
+    delays_s: tuple[float, ...]
+    losses: tuple[float, ...]
+    engine: str = "swarm"
+    case: str | None = None
+    duration_s: float | None = None
+
+
+def run_sweep(
+    cfg: SweepConfig,
+    run_cell: Callable[[float, float, Path], CellResult] | None = None,
+    progress: Any = None,
+) -> list[dict[str, Any]]:
+    """Run every cell (delays x losses, sequentially), write CSV, Markdown and heatmaps.
+
+    ``run_cell(delay_s, loss, cell_dir)`` defaults to the configured engine; tests may pass
+    their own. Returns the CSV rows.
+    """
+    from .progress import ProgressLine
+    from .scenario import load_scenario
+
+    overrides = {} if cfg.duration_s is None else {"run.duration_s": cfg.duration_s}
+    if cfg.duration_s is not None:
+        window = load_scenario(cfg.scenario_path, case=cfg.case).run.metrics_window_s
+        if cfg.duration_s < window:
+            overrides["run.metrics_window_s"] = cfg.duration_s
+    scenario = load_scenario(cfg.scenario_path, case=cfg.case, overrides=overrides)
+    out = cfg.out_dir.resolve()
+    (out / "cells").mkdir(parents=True, exist_ok=True)
+    if run_cell is None:
+        if cfg.engine == "sim":
+
+            def run_cell(d: float, p: float, cell_dir: Path) -> CellResult:
+                return run_sim_cell(scenario, cell_dir, d, p, duration_s=cfg.duration_s)
+
+        else:
+
+            def run_cell(d: float, p: float, cell_dir: Path) -> CellResult:
+                return run_swarm_cell(
+                    cfg.scenario_path, cell_dir, d, p, case=cfg.case, duration_s=cfg.duration_s,
+                    log_dir=out / "logs", run_tag=str(out),
+                )  # fmt: skip
+
+    line = progress if progress is not None else ProgressLine(log_interval_s=0.0)
+    cells = [(d, p) for d in cfg.delays_s for p in cfg.losses]
+    rows: list[dict[str, Any]] = []
+    started = time.monotonic()
+    for index, (d, p) in enumerate(cells):
+        bar = "#" * index + "." * (len(cells) - index)
+        line.update(
+            f"sweep [{bar}] cell {index + 1}/{len(cells)}: delay {d:g} s, loss {p:g} "
+            f"({time.monotonic() - started:.0f} s)"
+        )
+        result = run_cell(d, p, out / "cells" / _cell_name(d, p))
+        rows.append(cell_row(result, scenario.law.safe_radius))
+        # Partial results survive an interrupted sweep.
+        write_csv(rows, out / "sweep.csv")
+    line.finish(f"sweep [{'#' * len(cells)}] {len(cells)} cells in {time.monotonic() - started:.0f} s")
+    write_markdown(
+        rows, out / "sweep.md", scenario_name=scenario.name, safe_radius=scenario.law.safe_radius,
+        engine=cfg.engine, duration_s=scenario.run.duration_s,
+    )  # fmt: skip
+    write_heatmaps(rows, out, scenario.law.safe_radius)
+    return rows
+
+
+def _run_from_args(args: argparse.Namespace) -> int:
+    try:
+        cfg = SweepConfig(
+            scenario_path=args.scenario,
+            out_dir=args.out,
+            delays_s=tuple(parse_grid(args.delay, "--delay")),
+            losses=tuple(parse_grid(args.loss, "--loss", upper=1.0)),
+            engine=args.engine,
+            case=args.case,
+            duration_s=args.duration,
+        )
+    except SweepError as exc:
+        print(f"cgvf sweep: {exc}", file=sys.stderr)
+        return 2
+    try:
+        rows = run_sweep(cfg)
+    except KeyboardInterrupt:
+        print("\ncgvf sweep: interrupted; partial results in sweep.csv", file=sys.stderr)
+        return 130
+    print((cfg.out_dir / "sweep.md").read_text())
+    return 0 if all(r["status"] == "completed" for r in rows) else 1
+
+
+def register(subparsers: Any) -> None:
+    """Add ``cgvf sweep`` to the ``cgvf`` command line."""
+    parser = subparsers.add_parser(
+        "sweep", help="sweep link delay and loss, one run per cell", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("scenario", type=Path, help="scenario TOML")
+    parser.add_argument("--delay", default="0,0.05,0.1,0.2", help="link delays [s], comma-separated")
+    parser.add_argument("--loss", default="0,0.1,0.3", help="loss probabilities, comma-separated")
+    parser.add_argument("--out", type=Path, required=True, help="sweep directory to write")
+    parser.add_argument("--engine", choices=("swarm", "sim"), default="swarm")
+    parser.add_argument("--case", default=None, help="case of the scenario")
+    parser.add_argument("--duration", type=float, default=None, help="run length per cell [s]")
+    parser.set_defaults(func=_run_from_args)
