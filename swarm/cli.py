@@ -1,0 +1,268 @@
+"""The ``cgvf`` command: ``cgvf sim`` and ``cgvf report`` here, the rest registered lazily.
+
+Other subcommands live with their code and are listed in :data:`SUBCOMMANDS` as
+``"module:register"``. Only the module of the subcommand being run is imported, so a
+missing or broken module (or a slow import such as zenoh) never affects ``cgvf sim``.
+A module's ``register(subparsers)`` adds exactly one parser, named as in the table, and
+sets ``func=handler`` on it with ``handler(args) -> int`` (the exit status).
+
+Exit status: 0 success, 1 the run failed its objectives or the simulation failed,
+2 bad input (scenario, run directory, flags: one line on stderr, no traceback),
+130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .progress import ProgressLine
+from .rundir import RunDirError, write_metrics, write_run
+from .scenario import ScenarioError, Scenario, build_law_params, build_surface, initial_state, load_scenario
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "up": ("swarm.launcher:register", "run the multi-process swarm on this machine"),
+    "sweep": ("swarm.sweep:register", "sweep link delay and loss, one run per cell"),
+    "router": ("swarm.router:register", "the Zenoh router every process meets at"),
+    "recorder": ("swarm.recorder_cli:register", "record a swarm's messages into a run directory"),
+    "inspect": ("swarm.inspect:register", "show live swarm traffic"),
+    "agent": ("agent.cli:register", "one robot's controller"),
+    "target": ("target.cli:register", "the virtual target"),
+    "bridge": ("bridge.cli:register", "Zenoh <-> MAVLink bridge for vehicles"),
+    "simhost": ("simhost.cli:register", "kinematic vehicles speaking MAVLink 2 over UDP"),
+}
+"""name -> ("module:register", one-line help). Add a line to add a subcommand."""
+
+USER_ERRORS: tuple[type[Exception], ...] = (ScenarioError, RunDirError)
+"""Errors caused by the user's input: reported in one line, exit status 2."""
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line naming the argument (and exit status 2)."""
+
+    def error(self, message: str) -> Any:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+# ---------------------------------------------------------------------------------------
+# cgvf sim
+
+
+def _progress_text(t: float, duration_s: float, info: dict[str, Any], started: float, clock: Callable[[], float]) -> str:
+    gap = info.get("min_pair_distance")
+    gap_text = f"{gap:.4f}" if isinstance(gap, float) and math.isfinite(gap) else "-"
+    return (f"sim t = {t:7.2f} / {duration_s:g} s  min pair distance {gap_text} rad  "
+            f"wall {clock() - started:6.1f} s")  # fmt: skip
+
+
+def run_sim(
+    scenario: Scenario,
+    out_dir: Path,
+    *,
+    report: bool = True,
+    progress: ProgressLine | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    stdout: Any = None,
+) -> dict[str, Any]:
+    """Simulate a scenario with the reference simulator, write the run directory, report on it.
+
+    Returns the metrics (as written to ``out_dir/metrics.json``).
+    """
+    from cgvf.estimator import build_graph
+    from cgvf.simulate import EstimatorSetup, simulate
+
+    from .report import format_objectives, make_report, run_metrics
+
+    stdout = sys.stdout if stdout is None else stdout
+    surface = build_surface(scenario)
+    params = build_law_params(scenario)
+    x0, omega0, init_report = initial_state(scenario)
+    print(f"{scenario.name}{f' [{scenario.case}]' if scenario.case else ''}: {scenario.robots.count} robots, "
+          f"{scenario.surface.kind} in R^{scenario.n}, {scenario.run.duration_s:g} s, {scenario.run.method}",
+          file=stdout)  # fmt: skip
+    print(init_report, file=stdout)
+    ids = scenario.robots.ids
+    estimator = None
+    if not scenario.target.heard_by_all:
+        index = {robot: i for i, robot in enumerate(ids)}
+        graph: Any = scenario.estimator.graph
+        if not isinstance(graph, str):
+            graph = [(index[i], index[j]) for i, j in graph]
+        pinned = np.zeros(len(ids), dtype=bool)
+        pinned[[index[i] for i in scenario.target.heard_by]] = True
+        # robots that do not hear the target start by believing it is where they are
+        estimator = EstimatorSetup(pinned, build_graph(graph, len(ids)), scenario.estimator.gain, None)
+    started = clock()
+    duration = scenario.run.duration_s
+
+    def on_progress(t: float, info: dict[str, Any]) -> None:
+        if progress is not None:
+            progress.update(_progress_text(t, duration, info, started, clock))
+
+    run = scenario.run
+    try:
+        result = simulate(
+            surface, params, x0, omega0, duration,
+            target_omega0=np.array(scenario.target.omega0), sample_dt_s=run.sample_dt_s, estimator=estimator,
+            method=run.method, fixed_step_s=run.fixed_step_s, rtol=run.rtol, atol=run.atol, progress=on_progress,
+        )  # fmt: skip
+    finally:
+        if progress is not None:
+            progress.finish()
+    wall_s = clock() - started
+    arrays = result.trajectory_arrays()
+    arrays["robot_ids"] = np.array(ids, dtype=np.int64)
+    write_run(out_dir, scenario, arrays, {"source": "sim"})
+    extra = {"source": "sim", "simulator": {**result.stats, "wall_time_s": wall_s}}
+    if report:
+        metrics = make_report(out_dir, extra=extra)
+    else:
+        from .rundir import read_run
+
+        metrics = {**run_metrics(read_run(out_dir)), **extra}
+        write_metrics(out_dir, metrics)
+    print(format_objectives(metrics, figures_dir=out_dir / "figures" if report else None), file=stdout)
+    print(f"run directory: {out_dir}  (simulated {duration:g} s in {wall_s:.1f} s wall)", file=stdout)
+    return metrics
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    overrides: dict[str, Any] = {}
+    if args.duration is not None:
+        overrides["run.duration_s"] = args.duration
+    if args.seed is not None:
+        overrides["robots.seed"] = args.seed
+    if args.method is not None:
+        overrides["run.method"] = args.method
+    scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
+    metrics = run_sim(scenario, Path(args.out), report=not args.no_report, progress=ProgressLine())
+    return 0 if _all_ok(metrics) else 1
+
+
+def _all_ok(metrics: dict[str, Any]) -> bool:
+    keys = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
+    return all(bool(metrics.get(k, {}).get("ok")) for k in keys)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .report import format_objectives, make_report
+
+    metrics = make_report(Path(args.dir))
+    print(format_objectives(metrics, figures_dir=Path(args.dir) / "figures"))
+    return 0 if _all_ok(metrics) else 1
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def _add_sim(subparsers: Any) -> None:
+    p = subparsers.add_parser("sim", help="run the reference simulator on a scenario and report",
+                              description="Run the reference simulator (exact neighbour knowledge) and write a "
+                                          "run directory: scenario.toml, trajectory.npz, metrics.json, figures/.")  # fmt: skip
+    p.add_argument("scenario", type=Path, help="scenario TOML file (docs/SCENARIO.md)")
+    p.add_argument("--out", required=True, type=Path, help="run directory to write")
+    p.add_argument("--case", help="[cases.NAME] variant (default: the file's case key, else its first case)")
+    p.add_argument("--duration", type=_positive_float, help="override run.duration_s [s]")
+    p.add_argument("--seed", type=_seed, help="override robots.seed")
+    p.add_argument("--method", choices=("RK45", "LSODA", "fixed"), help="override run.method")
+    p.add_argument("--no-report", action="store_true", help="write metrics.json but no figures")
+    p.set_defaults(func=_cmd_sim)
+
+
+def _add_report(subparsers: Any) -> None:
+    p = subparsers.add_parser("report", help="figures, metrics.json and the objectives table of a run directory")
+    p.add_argument("dir", type=Path, help="run directory (written by cgvf sim or by the swarm's recorder)")
+    p.set_defaults(func=_cmd_report)
+
+
+# ---------------------------------------------------------------------------------------
+# Parser and entry point
+
+
+def _unavailable(name: str, reason: str) -> Callable[[argparse.Namespace], int]:
+    def handler(_args: argparse.Namespace) -> int:
+        sys.stderr.write(f"cgvf {name}: not available in this installation ({reason})\n")
+        return 2
+
+    return handler
+
+
+def _register_external(subparsers: Any, name: str, target: str, help_text: str) -> None:
+    module_name, _, function = target.partition(":")
+    try:
+        register = getattr(importlib.import_module(module_name), function)
+    except (ImportError, AttributeError) as exc:
+        p = subparsers.add_parser(name, help=f"{help_text} (unavailable)", add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+        p.set_defaults(func=_unavailable(name, str(exc).splitlines()[0]))
+        return
+    register(subparsers)
+
+
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    """The ``cgvf`` parser; only the ``selected`` external subcommand's module is imported."""
+    parser = _OneLineParser(prog="cgvf", description="Coordinated guiding vector fields for robot swarms on surfaces.")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_OneLineParser)
+    subparsers.required = True
+    _add_sim(subparsers)
+    _add_report(subparsers)
+    for name, (target, help_text) in SUBCOMMANDS.items():
+        if name == selected:
+            _register_external(subparsers, name, target, help_text)
+        else:
+            p = subparsers.add_parser(name, help=help_text, add_help=False)
+            p.add_argument("rest", nargs=argparse.REMAINDER)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse, dispatch, and turn domain errors into one-line messages with exit status 2."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    selected = next((a for a in args_list if not a.startswith("-")), None)
+    parser = build_parser(selected if selected in SUBCOMMANDS else None)
+    args = parser.parse_args(args_list)
+    try:
+        return int(args.func(args))
+    except USER_ERRORS as exc:
+        sys.stderr.write(f"cgvf {args.command}: error: {str(exc).splitlines()[0]}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"cgvf {args.command}: interrupted\n")
+        return 130
+    except Exception as exc:
+        from cgvf.simulate import SimulationError
+
+        if isinstance(exc, SimulationError):
+            sys.stderr.write(f"cgvf {args.command}: simulation failed: {str(exc).splitlines()[0]}\n")
+            return 1
+        raise
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
