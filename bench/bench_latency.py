@@ -13,7 +13,9 @@ CLOCK_MONOTONIC, shared by every process, so the sender stamps it into the Robot
 Messages go at the swarm's publish rate (default 50 Hz), because idle wake-ups, not throughput,
 dominate at that rate. CPU per message is the processes' user+system time over the messages.
 
-Run: ``.venv/bin/python bench/bench_latency.py [--count 500] [--rate-hz 50]``
+With ``--senders 1,10`` the receiver also hears K senders at once (a neighbour's real load).
+
+Run: ``.venv/bin/python bench/bench_latency.py [--count 500] [--rate-hz 50] [--senders 1,10]``
 """
 
 from __future__ import annotations
@@ -47,14 +49,15 @@ def _proc_cpu_s(pid: int) -> float:
 
 
 def _zenoh_receiver(mode: str, connect: list[str], listen: list[str], ready: Event, first: Event,
-                    results: Any) -> None:
+                    senders: int, results: Any) -> None:
     import zenoh
 
     from swarm.messages import RobotState, keys
     from swarm.zenoh_session import zenoh_config
 
     latencies_s: list[float] = []
-    finished = [False]
+    warm: set[int] = set()
+    finished: set[int] = set()
     cpu_start = [0.0]
 
     def on_sample(sample: zenoh.Sample) -> None:
@@ -62,27 +65,28 @@ def _zenoh_receiver(mode: str, connect: list[str], listen: list[str], ready: Eve
         msg = RobotState.from_bytes(sample.payload.to_bytes(), sample.key_expr)
         flag = msg.omega_rad[0]
         if flag == WARMUP:
-            if not first.is_set():
+            warm.add(msg.robot_id)
+            if len(warm) == senders and not first.is_set():  # every sender's route exists
                 cpu_start[0] = _cpu_s()
                 first.set()
         elif flag == MEASURE:
             latencies_s.append(now - msg.t_send)
         elif flag == DONE:
-            finished[0] = True
+            finished.add(msg.robot_id)
 
     config = zenoh_config(mode=mode, connect=connect or None, listen=listen or None)
     with zenoh.open(config) as session:
-        session.declare_subscriber(keys.omega(SWARM, 1), on_sample)
+        session.declare_subscriber(keys.omega_all(SWARM), on_sample)
         ready.set()
         deadline = time.monotonic() + 600
-        while not finished[0] and time.monotonic() < deadline:
+        while len(finished) < senders and time.monotonic() < deadline:
             time.sleep(0.01)
         cpu = _cpu_s() - cpu_start[0]
     results.put(("receiver", latencies_s, cpu))
 
 
 def _zenoh_sender(mode: str, connect: list[str], listen: list[str], ready: Event, first: Event,
-                  count: int, rate_hz: float, results: Any) -> None:
+                  robot_id: int, count: int, rate_hz: float, results: Any) -> None:
     import zenoh
 
     from swarm.messages import RobotState, keys
@@ -90,13 +94,13 @@ def _zenoh_sender(mode: str, connect: list[str], listen: list[str], ready: Event
 
     config = zenoh_config(mode=mode, connect=connect or None, listen=listen or None)
     with zenoh.open(config) as session:
-        publisher = session.declare_publisher(keys.omega(SWARM, 1))
+        publisher = session.declare_publisher(keys.omega(SWARM, robot_id))
         ready.wait(START_TIMEOUT_S)
         seq = 0
         deadline = time.monotonic() + START_TIMEOUT_S
         while not first.is_set() and time.monotonic() < deadline:  # until the route exists
             seq += 1
-            publisher.put(RobotState(1, seq, time.perf_counter(), (WARMUP, 0.0), (0.0, 0.0)).to_bytes())
+            publisher.put(RobotState(robot_id, seq, time.perf_counter(), (WARMUP, 0.0), (0.0, 0.0)).to_bytes())
             first.wait(0.05)
         period = 1.0 / rate_hz
         cpu0 = _cpu_s()
@@ -105,11 +109,11 @@ def _zenoh_sender(mode: str, connect: list[str], listen: list[str], ready: Event
             next_t += period
             time.sleep(max(0.0, next_t - time.perf_counter()))
             seq += 1
-            publisher.put(RobotState(1, seq, time.perf_counter(), (MEASURE, 0.0), (0.0, 0.0)).to_bytes())
+            publisher.put(RobotState(robot_id, seq, time.perf_counter(), (MEASURE, 0.0), (0.0, 0.0)).to_bytes())
         cpu = _cpu_s() - cpu0
         for _ in range(20):  # DONE may be lost only if the session dies; repeat to be sure
             seq += 1
-            publisher.put(RobotState(1, seq, time.perf_counter(), (DONE, 0.0), (0.0, 0.0)).to_bytes())
+            publisher.put(RobotState(robot_id, seq, time.perf_counter(), (DONE, 0.0), (0.0, 0.0)).to_bytes())
             time.sleep(0.01)
     results.put(("sender", [], cpu))
 
@@ -152,8 +156,12 @@ def bench_udp(count: int, rate_hz: float, payload: bytes) -> list[float]:
     return one_way
 
 
-def bench_zenoh(variant: str, count: int, rate_hz: float) -> dict[str, Any]:
-    """Run one Zenoh variant ("router" or "peer"); latencies [s] and CPU per message [s]."""
+def bench_zenoh(variant: str, count: int, rate_hz: float, senders: int = 1) -> dict[str, Any]:
+    """Run one Zenoh variant ("router" or "peer") with ``senders`` publishing to one receiver.
+
+    Returns the receiver's latencies [s], the messages lost, and CPU per message [s] (sender: the
+    mean over senders of their CPU per message sent; receiver and router: per message delivered).
+    """
     from swarm.zenoh_session import free_tcp_port, tcp_endpoint
 
     ctx = mp.get_context("spawn")
@@ -170,28 +178,33 @@ def bench_zenoh(variant: str, count: int, rate_hz: float) -> dict[str, Any]:
     else:
         rx_args = ("peer", [], [endpoint])
         tx_args = ("peer", [endpoint], [])
-    receiver = ctx.Process(target=_zenoh_receiver, args=(*rx_args, ready, first, results))
-    sender = ctx.Process(target=_zenoh_sender, args=(*tx_args, ready, first, count, rate_hz, results))
-    receiver.start()
-    sender.start()
+    processes = [ctx.Process(target=_zenoh_receiver, args=(*rx_args, ready, first, senders, results))]
+    processes += [ctx.Process(target=_zenoh_sender, args=(*tx_args, ready, first, robot_id, count, rate_hz, results))
+                  for robot_id in range(1, senders + 1)]
+    for process in processes:
+        process.start()
     router_cpu0 = _proc_cpu_s(router.pid) if router else 0.0
-    out: dict[str, Any] = {}
-    for _ in range(2):
-        role, latencies, cpu = results.get(timeout=count / rate_hz + 120)
-        out[role] = (latencies, cpu)
+    latencies: list[float] = []
+    sender_cpu, receiver_cpu = [], 0.0
+    for _ in processes:
+        role, values, cpu = results.get(timeout=count / rate_hz + 120)
+        if role == "receiver":
+            latencies, receiver_cpu = values, cpu
+        else:
+            sender_cpu.append(cpu)
     router_cpu = (_proc_cpu_s(router.pid) - router_cpu0) if router else 0.0
-    sender.join(10)
-    receiver.join(10)
+    for process in processes:
+        process.join(10)
     if router is not None:
         router.terminate()
         router.wait(10)
         router.stdout.close()  # type: ignore[union-attr]
-    latencies = out["receiver"][0]
+    delivered = max(len(latencies), 1)
     return {
         "latencies_s": latencies,
-        "lost": count - len(latencies),
-        "cpu_per_msg_s": {"sender": out["sender"][1] / count, "receiver": out["receiver"][1] / count,
-                          "router": router_cpu / count},
+        "lost": count * senders - len(latencies),
+        "cpu_per_msg_s": {"sender": float(np.mean(sender_cpu)) / count, "receiver": receiver_cpu / delivered,
+                          "router": router_cpu / delivered},
     }
 
 
@@ -205,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=500, help="measured messages per variant")
     parser.add_argument("--rate-hz", type=float, default=50.0, help="publish rate")
+    parser.add_argument("--senders", type=str, default="1",
+                        help="comma-separated numbers of sender processes publishing to the one receiver")
     args = parser.parse_args(argv)
 
     from swarm.messages import RobotState
@@ -213,17 +228,18 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[str, dict[str, Any]] = {}
     udp = bench_udp(args.count, args.rate_hz, payload)
     rows["udp (RTT/2)"] = {"latencies_s": udp, "lost": 0, "cpu_per_msg_s": {}}
-    for variant in ("router", "peer"):
-        rows[f"zenoh {variant}"] = bench_zenoh(variant, args.count, args.rate_hz)
+    for senders in (int(k) for k in args.senders.split(",")):
+        for variant in ("router", "peer"):
+            rows[f"zenoh {variant} x{senders}"] = bench_zenoh(variant, args.count, args.rate_hz, senders)
 
     udp_p50 = _summary(udp)[0]
     print(f"{len(payload)}-byte RobotState, {args.count} messages at {args.rate_hz:g} Hz per variant, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
-    print(f"{'variant':<14} {'p50 us':>8} {'p99 us':>8} {'mean us':>8} {'x udp p50':>9} {'lost':>5}  cpu us/msg")
+    print(f"{'variant':<18} {'p50 us':>8} {'p99 us':>8} {'mean us':>8} {'x udp p50':>9} {'lost':>5}  cpu us/msg")
     for name, row in rows.items():
         p50, p99, mean = _summary(row["latencies_s"])
         cpu = " ".join(f"{k}={v * 1e6:.0f}" for k, v in row["cpu_per_msg_s"].items())
-        print(f"{name:<14} {p50:8.0f} {p99:8.0f} {mean:8.0f} {p50 / udp_p50:9.1f} {row['lost']:5d}  {cpu}")
+        print(f"{name:<18} {p50:8.0f} {p99:8.0f} {mean:8.0f} {p50 / udp_p50:9.1f} {row['lost']:5d}  {cpu}")
     return 0
 
 
