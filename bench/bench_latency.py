@@ -100,7 +100,8 @@ def _zenoh_sender(mode: str, connect: list[str], listen: list[str], ready: Event
         deadline = time.monotonic() + START_TIMEOUT_S
         while not first.is_set() and time.monotonic() < deadline:  # until the route exists
             seq += 1
-            publisher.put(RobotState(robot_id, seq, time.perf_counter(), (WARMUP, 0.0), (0.0, 0.0)).to_bytes())
+            warmup = RobotState(robot_id, seq, time.perf_counter(), (WARMUP, 0.0), (0.0, 0.0))
+            publisher.put(warmup.to_bytes())
             first.wait(0.05)
         period = 1.0 / rate_hz
         cpu0 = _cpu_s()
@@ -109,7 +110,8 @@ def _zenoh_sender(mode: str, connect: list[str], listen: list[str], ready: Event
             next_t += period
             time.sleep(max(0.0, next_t - time.perf_counter()))
             seq += 1
-            publisher.put(RobotState(robot_id, seq, time.perf_counter(), (MEASURE, 0.0), (0.0, 0.0)).to_bytes())
+            measured = RobotState(robot_id, seq, time.perf_counter(), (MEASURE, 0.0), (0.0, 0.0))
+            publisher.put(measured.to_bytes())
         cpu = _cpu_s() - cpu0
         for _ in range(20):  # DONE may be lost only if the session dies; repeat to be sure
             seq += 1
@@ -179,8 +181,10 @@ def bench_zenoh(variant: str, count: int, rate_hz: float, senders: int = 1) -> d
         rx_args = ("peer", [], [endpoint])
         tx_args = ("peer", [endpoint], [])
     processes = [ctx.Process(target=_zenoh_receiver, args=(*rx_args, ready, first, senders, results))]
-    processes += [ctx.Process(target=_zenoh_sender, args=(*tx_args, ready, first, robot_id, count, rate_hz, results))
-                  for robot_id in range(1, senders + 1)]
+    processes += [
+        ctx.Process(target=_zenoh_sender, args=(*tx_args, ready, first, robot_id, count, rate_hz, results))
+        for robot_id in range(1, senders + 1)
+    ]
     for process in processes:
         process.start()
     router_cpu0 = _proc_cpu_s(router.pid) if router else 0.0
@@ -235,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     udp_p50 = _summary(udp)[0]
     print(f"{len(payload)}-byte RobotState, {args.count} messages at {args.rate_hz:g} Hz per variant, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
-    print(f"{'variant':<18} {'p50 us':>8} {'p99 us':>8} {'mean us':>8} {'x udp p50':>9} {'lost':>5}  cpu us/msg")
+    print(f"{'variant':<18} {'p50 us':>8} {'p99 us':>8} {'mean us':>8} {'x udp p50':>9} {'lost':>5}"
+          "  cpu us/msg")
     for name, row in rows.items():
         p50, p99, mean = _summary(row["latencies_s"])
         cpu = " ".join(f"{k}={v * 1e6:.0f}" for k, v in row["cpu_per_msg_s"].items())

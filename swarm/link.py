@@ -365,7 +365,10 @@ class LinkModel:
                 u_chain, u_burst, u_loss, u_jitter = link.uniforms()
                 burst = params.burst
                 if burst is not None:
-                    link.bad = (u_chain >= burst.p_bad_to_good) if link.bad else (u_chain < burst.p_good_to_bad)
+                    if link.bad:
+                        link.bad = u_chain >= burst.p_bad_to_good
+                    else:
+                        link.bad = u_chain < burst.p_good_to_bad
                     if u_burst < (burst.loss_bad if link.bad else burst.loss_good):
                         stats.dropped_burst += 1
                         return None

@@ -530,7 +530,8 @@ class Diagnostics:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        set_(self, "robot_id", _check_id(_as_uint32(self.robot_id, "Diagnostics.robot_id"), "Diagnostics.robot_id"))
+        where = "Diagnostics.robot_id"
+        set_(self, "robot_id", _check_id(_as_uint32(self.robot_id, where), where))
         set_(self, "seq", _as_uint32(self.seq, "Diagnostics.seq"))
         set_(self, "t_s", float(self.t_s))
         x = _as_floats(self.x, -1, "Diagnostics.x")
@@ -592,7 +593,8 @@ class Diagnostics:
             raise MessageError("range", f"Diagnostics.neighbour count: {k} > {MAX_NEIGHBOURS}")
         expected = cls.wire_size(n, k)
         if len(buf) != expected:
-            raise MessageError("length", f"Diagnostics: {len(buf)} bytes, expected {expected} for n={n}, k={k}")
+            raise MessageError("length",
+                               f"Diagnostics: {len(buf)} bytes, expected {expected} for n={n}, k={k}")
         floats = struct.unpack_from(f"<{3 * n + 9}d", buf, _DIAG_HEAD.size)
         ids = struct.unpack_from(f"<{k}i", buf, _DIAG_HEAD.size + 8 * (3 * n + 9))
         tail = _DIAG_TAIL.unpack_from(buf, expected - _DIAG_TAIL.size)
@@ -666,10 +668,13 @@ class ProcessStats(_Message):
         return keys.stats(swarm, role, self.robot_id)
 
 
-Message = RobotState | TargetState | EstimateState | VelocityCommand | VehiclePose | Diagnostics | ProcessStats
+Message = (
+    RobotState | TargetState | EstimateState | VelocityCommand | VehiclePose | Diagnostics | ProcessStats
+)
 MESSAGE_TYPES: dict[int, type[Any]] = {
     cls.TYPE: cls
-    for cls in (RobotState, TargetState, EstimateState, VelocityCommand, VehiclePose, Diagnostics, ProcessStats)
+    for cls in (RobotState, TargetState, EstimateState, VelocityCommand, VehiclePose, Diagnostics,
+                ProcessStats)
 }
 
 
@@ -769,7 +774,7 @@ def decode_or_count(
     rejects: RejectCounter,
     guard: SequenceGuard | None = None,
 ) -> Any:
-    """Decode ``buf`` as ``cls``, check its sequence with ``guard``; on any rejection count it and return None.
+    """Decode ``buf`` as ``cls`` and check its sequence; on any rejection count it and return None.
 
     The sequence guard is keyed by ``robot_id`` (or ``"target"`` for TargetState). This is the
     call a Zenoh callback makes: it never raises on bad input.

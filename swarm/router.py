@@ -80,7 +80,8 @@ def main_from_args(args: argparse.Namespace) -> int:
         print(f"router ready on {' '.join(listen)}", flush=True)
 
     try:
-        run_router(listen, stop, config_file=args.zenoh_config, connect_endpoints=args.connect, on_ready=_ready)
+        run_router(listen, stop, config_file=args.zenoh_config, connect_endpoints=args.connect,
+                   on_ready=_ready)
     except (ValueError, zenoh.ZError) as error:
         print(f"cgvf router: {error}", file=sys.stderr)
         return 2

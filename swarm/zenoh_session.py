@@ -43,7 +43,8 @@ def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
         raise ValueError(f"{where}: must look like tcp/127.0.0.1:7447, got {endpoint!r}")
     protocol, address = endpoint.split("/", 1)
     if protocol not in _PROTOCOLS or not address:
-        raise ValueError(f"{where}: unknown protocol {protocol!r} in {endpoint!r} (one of {', '.join(_PROTOCOLS)})")
+        raise ValueError(
+            f"{where}: unknown protocol {protocol!r} in {endpoint!r} (one of {', '.join(_PROTOCOLS)})")
     if protocol in ("tcp", "udp", "tls", "quic"):
         host, _, port = address.split("#", 1)[0].rpartition(":")
         if not host or not port.isdigit() or not 0 <= int(port) <= 65535:

@@ -131,8 +131,10 @@ def test_peer_to_peer_without_router() -> None:
     got: list[RobotState] = []
     with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as listener, \
             zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as dialer:
-        listener.declare_subscriber(keys.omega(SWARM, 2),
-                                    lambda s: got.append(RobotState.from_bytes(s.payload.to_bytes(), s.key_expr)))
+        def on_sample(sample: zenoh.Sample) -> None:
+            got.append(RobotState.from_bytes(sample.payload.to_bytes(), sample.key_expr))
+
+        listener.declare_subscriber(keys.omega(SWARM, 2), on_sample)
         seq = 0
 
         def heard() -> bool:

@@ -166,7 +166,8 @@ def test_overrides_per_link() -> None:
         ({"seed": -1}, r"link.seed: must be an integer >= 0"),
         ({"lost": 0.1}, r"link.lost: unknown field"),
         ({"burst": {"p_good_to_bad": 0.1}}, r"link.burst.p_bad_to_good: required"),
-        ({"burst": {"p_good_to_bad": 0.1, "p_bad_to_good": 0.0}}, r"link.burst.p_bad_to_good: must be in \(0, 1\]"),
+        ({"burst": {"p_good_to_bad": 0.1, "p_bad_to_good": 0.0}},
+         r"link.burst.p_bad_to_good: must be in \(0, 1\]"),
         ({"override": [{"from": -2, "loss": 0.1}]}, r"link.override\[0\].from: must be a robot id"),
         ({"override": [{"from": 1, "to": 2, "loss": 2}]}, r"link.override\[0\].loss: must be in \[0, 1\]"),
     ],
@@ -190,4 +191,36 @@ def test_delay_line_releases_in_delivery_order() -> None:
 
 def test_override_dataclass_wildcards() -> None:
     assert LinkOverride().matches(1, 2)
-    assert LinkOverride(sender="target").matches("target", 2) and not LinkOverride(sender="target").matches(1, 2)
+    from_target = LinkOverride(sender="target")
+    assert from_target.matches("target", 2) and not from_target.matches(1, 2)
+
+
+# swarm.clock lives with the link model's tests: both are the time side of receiving.
+
+
+def test_swarm_clock_counts_from_the_epoch() -> None:
+    import threading
+    import time
+
+    from swarm.clock import SwarmClock
+
+    clock = SwarmClock(epoch=time.time() - 100.0)
+    assert 99.9 < clock.now() < 110.0
+    stop = threading.Event()
+    stop.set()
+    assert clock.sleep_until(clock.now() + 60.0, stop) is False  # a set stop returns at once
+    target = clock.now() + 0.02
+    assert clock.sleep_until(target) and clock.now() >= target
+    with pytest.raises(ValueError, match="epoch"):
+        SwarmClock(math.nan)
+
+
+def test_virtual_clock_moves_only_when_told() -> None:
+    from swarm.clock import VirtualClock
+
+    clock = VirtualClock(1.0)
+    assert clock.now() == 1.0 and clock.advance(0.5) == 1.5
+    assert clock.sleep_until(3.0) and clock.now() == 3.0
+    assert clock.sleep_until(2.0) and clock.now() == 3.0  # never backwards
+    with pytest.raises(ValueError, match="dt_s"):
+        clock.advance(-1.0)
