@@ -345,7 +345,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             [script("cgvf"), "report", str(out_dir)], capture_output=True, text=True, timeout=600
         )
         out(report.stdout.rstrip())
-        if report.returncode != 0:
+        # cgvf report exits 1 when an objective fails: a verdict, not a failed run.
+        if report.returncode not in (0, 1):
             out(f"cgvf up: cgvf report failed (exit {report.returncode}): {report.stderr.strip()}")
             return EXIT_FAILED
         metrics = json.loads((out_dir / "metrics.json").read_text())

@@ -1,0 +1,73 @@
+"""Faults through ``cgvf up --tolerate-deaths``: ``kill -9`` of one agent mid-run. The others
+drop it within the neighbour timeout (observed on the wire: no Diagnostics lists it as a
+neighbour afterwards) and go on; the launcher reports it, the run directory names it lost."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+from test_launcher_up import ROBOTS, _poll, all_children_running, finish, small_scenario, start_up
+
+from swarm.messages import Diagnostics, keys
+from swarm.procs import pids_with_tag
+from swarm.zenoh_session import zenoh_config
+
+VICTIM = 3
+TIMEOUT_S = 0.5  # swarm.neighbour_timeout_s of the scenario
+MARGIN_S = 0.5  # one control period, a publish period and scheduling on two busy cores
+
+
+def test_kill_9_of_one_agent_is_survived_and_reported(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    scenario = small_scenario(tmp_path, duration_s=14.0)
+    text = scenario.read_text().replace("[swarm]\n", f"[swarm]\nneighbour_timeout_s = {TIMEOUT_S}\n")
+    scenario.write_text(text)
+    proc = start_up(scenario, out, "--tolerate-deaths")
+    heard: list[tuple[int, float, tuple[int, ...]]] = []
+    lock = threading.Lock()
+
+    def on_diag(sample: zenoh.Sample) -> None:
+        msg = Diagnostics.from_bytes(sample.payload.to_bytes())
+        with lock:
+            heard.append((msg.robot_id, msg.t_s, msg.neighbour_ids))
+
+    try:
+        assert _poll(lambda: all_children_running(out, ROBOTS), 60.0)
+        launch = json.loads((out / "launch.json").read_text())
+        epoch = launch["epoch_s"]
+        with zenoh.open(zenoh_config(mode="client", connect=[launch["connect"]])) as session:
+            session.declare_subscriber(keys.diag_all(launch["swarm"]), on_diag)
+            # kill once the victim has been somebody's neighbour and the formation is moving
+            def victim_is_a_neighbour() -> bool:
+                with lock:
+                    return any(VICTIM in ids for _, t, ids in heard if t > 3.0)
+
+            assert _poll(victim_is_a_neighbour, 30.0), "the victim was never anyone's neighbour"
+            os.kill(launch["pids"][f"agent-{VICTIM}"], signal.SIGKILL)
+            t_kill = time.time() - epoch
+            assert _poll(lambda: time.time() - epoch > t_kill + 3.0, 10.0)
+            with lock:
+                after = [(i, t, ids) for i, t, ids in heard if t > t_kill + TIMEOUT_S + MARGIN_S]
+        assert after, "the others stopped publishing after the kill"
+        still = [(i, round(t, 2)) for i, t, ids in after if VICTIM in ids]
+        assert still == [], f"still listed {VICTIM} as a neighbour after the timeout: {still[:5]}"
+        assert {i for i, _, _ in after} == set(range(ROBOTS)) - {VICTIM}
+        assert all(i != VICTIM for i, _, _ in after)
+        output = finish(proc, 90.0)
+        assert proc.returncode == 0, output
+        assert f"agent-{VICTIM}" in output and "tolerated" in output
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["recorder"]["robots_lost"] == [VICTIM]
+        assert _poll(lambda: pids_with_tag(str(out)) == [], 20.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            finish(proc, 60.0)
+        for pid in pids_with_tag(str(out)):
+            os.kill(pid, signal.SIGKILL)
