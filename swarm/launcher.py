@@ -96,8 +96,13 @@ def plan(
     epoch_s: float,
     duration_s: float,
     signing_key_hex: str | None = None,
+    mavlink_base_port: int | None = None,
 ) -> list[ChildSpec]:
-    """The children of a run, in start order (pure: no process is started here)."""
+    """The children of a run, in start order (pure: no process is started here).
+
+    In ``mavlink`` mode vehicle i of the simhost listens on UDP ``mavlink_base_port + i`` and
+    the bridge talks to it there; both get the run's signing key when there is one.
+    """
     swarm = scenario.swarm.id
     common = [
         "--scenario",
@@ -120,12 +125,13 @@ def plan(
     ]
     ids = list(scenario.robots.ids)
     if vehicles == "mavlink":
-        id_range = ",".join(str(i) for i in ids)
+        id_list = ",".join(str(i) for i in ids)
         keyarg = ["--signing-key-hex", signing_key_hex] if signing_key_hex else []
+        port = ["--base-port", str(mavlink_base_port)] if mavlink_base_port is not None else []
         specs.append(
             ChildSpec(
                 "simhost",
-                [script("cgvf-simhost"), "--scenario", str(scenario_file), "--ids", id_range, *keyarg],
+                [script("cgvf-simhost"), "--scenario", str(scenario_file), "--ids", id_list, *port, *keyarg],
                 finishes=False,
             )
         )
@@ -133,17 +139,12 @@ def plan(
             ChildSpec(
                 "bridge",
                 [
-                    script("cgvf-bridge"),
-                    *common,
-                    "--ids",
-                    id_range,
-                    "--tlog-dir",
-                    str(out_dir / "tlogs"),
-                    *keyarg,
+                    script("cgvf-bridge"), *common, "--ids", id_list, *port,
+                    "--tlog-dir", str(out_dir / "tlogs"), *keyarg,
                 ],
                 finishes=False,
             )
-        )
+        )  # fmt: skip
     for i in ids:
         specs.append(
             ChildSpec(
@@ -162,6 +163,29 @@ def plan(
             )
         )
     return specs
+
+
+def free_udp_block(count: int, host: str = "127.0.0.1", attempts: int = 50) -> int:
+    """A base port b with UDP b .. b + count - 1 all free a moment ago (for the simhost's vehicles)."""
+    for _ in range(attempts):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind((host, 0))
+            base = int(probe.getsockname()[1])
+        if base + count > 65535:
+            continue
+        sockets = []
+        try:
+            for port in range(base, base + count):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sockets.append(sock)
+                sock.bind((host, port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in sockets:
+                sock.close()
+    raise RuntimeError(f"no block of {count} free UDP ports found on {host}")
 
 
 def wait_for_port(host: str, port: int, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> bool:
@@ -301,11 +325,14 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
             out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
             return EXIT_FAILED
-        signing_key = secrets.token_hex(32) if scenario.swarm.vehicles == "mavlink" else None
-        count = len(scenario.robots.ids) + 2 + (2 if signing_key else 0)
+        mavlink = scenario.swarm.vehicles == "mavlink"
+        # A fresh key per run: a vehicle of an earlier run cannot be commanded by this one.
+        signing_key = secrets.token_hex(32) if mavlink and scenario.mavlink.signing else None
+        base_port = free_udp_block(max(scenario.robots.ids) + 1) if mavlink else None
+        count = len(scenario.robots.ids) + 2 + (2 if mavlink else 0)
         start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
         epoch_s = time.time() + start_delay
-        specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key)
+        specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port)
         for spec in specs:
             group.start(spec.name, spec.argv, expected_exit=spec.finishes)
         (out_dir / "launch.json").write_text(
