@@ -26,6 +26,7 @@ is 2 lost); on loopback with no link model there must be none.
 from __future__ import annotations
 
 import threading
+from array import array
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -83,9 +84,13 @@ class Recording:
         self._guards = {name: SequenceGuard() for name in ("diag", "target", "omega", "stats")}
         self._streams = {name: _Stream() for name in ("diag", "target", "omega")}
         self._lock = threading.Lock()
-        self.diagnostics: dict[int, list[Diagnostics]] = {}
+        # Compact storage: one flat float64 array per robot (2n + 10 values per sample), so a
+        # 100-robot, 50 Hz, 60 s run holds ~40 MB, not the ~400 MB of message objects.
+        self._rows: dict[int, array] = {}
+        self._n: int | None = None
+        self._latest: dict[int, Diagnostics] = {}
         self.targets: list[TargetState] = []
-        self.latencies_s: list[float] = []
+        self.latencies_s = array("d")
         self.stats: dict[int, ProcessStats] = {}
 
     def _decode(self, cls: Any, stream: str, payload: bytes, key: object) -> Any:
@@ -97,8 +102,18 @@ class Recording:
         if msg is None:
             return
         with self._lock:
+            if self._n is None:
+                self._n = msg.n
+            elif msg.n != self._n:
+                self.rejects.count("range")  # a robot on another surface is not this run's
+                return
             self._streams["diag"].note(msg.robot_id, msg.seq)
-            self.diagnostics.setdefault(msg.robot_id, []).append(msg)
+            rows = self._rows.setdefault(msg.robot_id, array("d"))
+            rows.append(msg.t_s)
+            for name in DIAG_VECTORS:
+                rows.extend(getattr(msg, name))
+            rows.append(msg.min_neighbour_distance)
+            self._latest[msg.robot_id] = msg
 
     def on_target(self, payload: bytes, key: object) -> None:
         """Callback body for ``cgvf/<swarm>/target``."""
@@ -134,19 +149,41 @@ class Recording:
 
     def sample_count(self) -> int:
         with self._lock:
-            return sum(len(v) for v in self.diagnostics.values())
+            return sum(self._streams["diag"].accepted.values())
 
     def latest(self) -> dict[int, Diagnostics]:
         """The latest Diagnostics of every robot heard (for a live progress line)."""
         with self._lock:
-            return {i: v[-1] for i, v in self.diagnostics.items() if v}
+            return dict(self._latest)
+
+    def columns(self) -> dict[int, dict[str, FloatArray]]:
+        """Every robot's samples as columns sorted by time: t (S,), min_neighbour_distance (S,),
+        and each of :data:`DIAG_VECTORS` as (S, width)."""
+        with self._lock:
+            snapshot = {i: np.array(rows) for i, rows in self._rows.items()}
+            n = self._n
+        if n is None:
+            return {}
+        widths = {"x": n, "omega": 2, "omega_hat": 2, "omega_rate": 2, "eta": 2, "u": n}
+        width = 2 + sum(widths.values())
+        out: dict[int, dict[str, FloatArray]] = {}
+        for i, flat in snapshot.items():
+            table = flat.reshape(-1, width)
+            table = table[np.argsort(table[:, 0], kind="stable")]
+            cols: dict[str, FloatArray] = {"t": table[:, 0], "min_neighbour_distance": table[:, -1]}
+            start = 1
+            for name in DIAG_VECTORS:
+                cols[name] = table[:, start : start + widths[name]]
+                start += widths[name]
+            out[i] = cols
+        return out
 
     def summary(self) -> dict[str, Any]:
         """metrics.json's "recorder" section: samples, gaps per robot, rejects by reason, latency."""
         with self._lock:
             diag, omega, target = self._streams["diag"], self._streams["omega"], self._streams["target"]
             latencies = np.asarray(self.latencies_s)
-            heard = sorted(self.diagnostics)
+            heard = sorted(self._rows)
             summary: dict[str, Any] = {
                 "samples": {
                     "diagnostics": int(sum(diag.accepted.values())),
@@ -161,7 +198,7 @@ class Recording:
                 "gaps_total": int(sum(diag.gaps.values())),
                 "rejected": self.rejects.as_dict(),
                 "robots_heard": heard,
-                "robots_missing": [i for i in self.expected_ids if i not in self.diagnostics],
+                "robots_missing": [i for i in self.expected_ids if i not in self._rows],
                 "min_pair_distance": (
                     "min of min_pair_distance_interpolated (Omegas interpolated to the grid) and "
                     "min_reported_neighbour_distance (agents' own reports between grid instants)"
@@ -215,8 +252,7 @@ def lost_robots(recording: Recording, lost_after_s: float = 1.0) -> list[int]:
     A robot that died mid-run (a fault test kills one) cannot be interpolated to the end;
     :func:`resample` leaves it out of the arrays and metrics.json names it.
     """
-    with recording._lock:
-        last = {i: max(d.t_s for d in v) for i, v in recording.diagnostics.items() if v}
+    last = {i: float(cols["t"][-1]) for i, cols in recording.columns().items() if len(cols["t"])}
     if not last:
         return []
     latest = max(last.values())
@@ -248,17 +284,17 @@ def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 1.0
     """
     if not sample_dt_s > 0:
         raise ValueError(f"sample_dt_s: must be > 0, got {sample_dt_s}")
+    columns = recording.columns()
     with recording._lock:
-        diagnostics = {i: sorted(v, key=lambda d: d.t_s) for i, v in recording.diagnostics.items()}
         targets = sorted(recording.targets, key=lambda m: m.t_send)
     lost = set(lost_robots(recording, lost_after_s))
-    ids = sorted((set(recording.expected_ids) | set(diagnostics)) - lost)
-    missing = [i for i in ids if len(diagnostics.get(i, [])) < 2]
+    ids = sorted((set(recording.expected_ids) | set(columns)) - lost)
+    missing = [i for i in ids if i not in columns or len(columns[i]["t"]) < 2]
     if missing:
         raise RecordingError(f"robots {missing} were heard fewer than twice; cannot build a trajectory")
     if len(targets) < 2:
         raise RecordingError("the target was heard fewer than twice; cannot build omega_target")
-    times = {i: np.array([d.t_s for d in diagnostics[i]]) for i in ids}
+    times = {i: columns[i]["t"] for i in ids}
     t_target = np.array([m.t_send for m in targets])
     start = max(max(t[0] for t in times.values()), t_target[0])
     end = min(min(t[-1] for t in times.values()), t_target[-1])
@@ -270,7 +306,7 @@ def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 1.0
     for name in DIAG_VECTORS:
         arrays[name] = np.stack(
             [
-                _interp_rows(t_grid, times[i], np.array([getattr(d, name) for d in diagnostics[i]]))
+                _interp_rows(t_grid, times[i], columns[i][name])
                 for i in ids
             ],
             axis=1,
@@ -284,7 +320,7 @@ def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 1.0
     # the first instant belong to it, so the start of the run is not lost.
     reported = np.full(len(t_grid), np.inf)
     for i in ids:
-        distances = np.array([d.min_neighbour_distance for d in diagnostics[i]])
+        distances = columns[i]["min_neighbour_distance"]
         slot = np.clip(np.searchsorted(t_grid, times[i], side="left"), 0, len(t_grid) - 1)
         inside = times[i] <= t_grid[-1]
         np.minimum.at(reported, slot[inside], distances[inside])
