@@ -1,0 +1,76 @@
+"""The paper's case (22 agent processes, ideal vehicles, 50 Hz, 60 s) through ``cgvf up``.
+
+1. Without a link model it meets all three objectives (max |phi| < 1e-2 and centroid error
+   < 1e-2 over the final window, every final neighbour distance in (r, R), no pair <= r at
+   any recorded instant) and agrees with ``cgvf sim`` on the same scenario:
+   - final max |phi| and centroid error both below 1e-2 (the sim's are ~1e-6; the swarm's
+     sampled-data loop is not expected to match them digit for digit),
+   - the final neighbour distances of both within 0.05 rad of each other at both ends of the
+     range (the formation spacing is set by the barrier, not by the integrator),
+   - the recorded minimum pair distance over the run within 0.05 rad of the simulator's.
+2. With 100 ms delay and 20 % loss on every link every pair stays > r (what the design
+   guarantees); the other objectives are printed, not asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarm.procs import pids_with_tag
+
+BIN = Path(sys.executable).parent
+PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
+R_SAFE = 0.4
+R_SENSE = 0.6
+
+
+def _run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, start_new_session=True)
+
+
+@pytest.mark.slow
+def test_paper_case_meets_the_objectives_and_agrees_with_sim(tmp_path: Path) -> None:
+    swarm_dir, sim_dir = tmp_path / "swarm", tmp_path / "sim"
+    up = _run([str(BIN / "cgvf"), "up", str(PAPER), "--out", str(swarm_dir), "--no-progress"], 400.0)
+    assert up.returncode == 0, up.stdout + up.stderr
+    sim = _run([str(BIN / "cgvf"), "sim", str(PAPER), "--out", str(sim_dir)], 600.0)
+    assert sim.returncode == 0, sim.stdout + sim.stderr
+    swarm = json.loads((swarm_dir / "metrics.json").read_text())
+    ref = json.loads((sim_dir / "metrics.json").read_text())
+    shown = ("surface_convergence", "ordering_flexible", "recorder")
+    print(json.dumps({k: swarm[k] for k in shown}, indent=1))
+    assert swarm["recorder"]["robots_heard"] == list(range(22))
+    assert swarm["recorder"]["gaps_total"] == 0
+    assert swarm["surface_convergence"]["max_abs_phi"] < 1e-2
+    flex = swarm["ordering_flexible"]
+    assert flex["centroid_error"] < 1e-2
+    assert R_SAFE < flex["neighbour_distance_min"] and flex["neighbour_distance_max"] < R_SENSE
+    assert flex["min_pair_distance_all_time"] > R_SAFE
+    ref_flex = ref["ordering_flexible"]
+    assert abs(flex["neighbour_distance_min"] - ref_flex["neighbour_distance_min"]) < 0.05
+    assert abs(flex["neighbour_distance_max"] - ref_flex["neighbour_distance_max"]) < 0.05
+    assert abs(flex["min_pair_distance_all_time"] - ref_flex["min_pair_distance_all_time"]) < 0.05
+    assert pids_with_tag(str(swarm_dir)) == []
+
+
+@pytest.mark.slow
+def test_paper_case_with_100ms_delay_and_20pct_loss_keeps_every_pair_apart(tmp_path: Path) -> None:
+    out = tmp_path / "lossy"
+    up = _run(
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress",
+         "--link-delay", "0.1", "--link-loss", "0.2"],
+        400.0,
+    )  # fmt: skip
+    assert up.returncode == 0, up.stdout + up.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    print(up.stdout)  # the other objectives: reported, not asserted
+    links = metrics["links"]
+    assert links["dropped"] > 0, "the link model dropped nothing: it was not applied"
+    assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
+    recorder = metrics["recorder"]
+    assert recorder["robots_lost"] == []
