@@ -1,0 +1,88 @@
+"""`cgvf sim` and `cgvf report` as real processes through the venv's console script."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+CGVF = Path(sys.executable).parent / "cgvf"
+
+
+def _run(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    return subprocess.run([str(CGVF), *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env,
+                          start_new_session=True)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def sim_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    out = tmp_path_factory.mktemp("cli") / "paper"
+    result = _run("sim", "scenarios/paper-torus.toml", "--duration", "5", "--out", str(out))
+    return out, result
+
+
+def test_console_script_is_installed() -> None:
+    assert CGVF.exists(), "install the project: make venv"
+
+
+def test_sim_paper_torus_short(sim_dir: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    out, result = sim_dir
+    # 5 s is too short to converge: exit 1 means "ran fine, objectives not met"
+    assert result.returncode in (0, 1), result.stderr
+    assert "Traceback" not in result.stderr
+    assert "sim t =" in result.stderr and "min pair distance" in result.stderr
+    assert "surface convergence" in result.stdout and ("PASS" in result.stdout or "FAIL" in result.stdout)
+    with np.load(out / "trajectory.npz") as data:
+        assert data["x"].shape == (101, 22, 3)
+        assert float(data["t"][-1]) == pytest.approx(5.0)
+        assert float(np.min(data["min_pair_distance"])) > 0.4
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["source"] == "sim" and len(metrics["ordering"]) == 22
+    assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > 0.4
+    assert (out / "figures" / "formation.pdf").exists()
+    assert "duration_s = 5.0" in (out / "scenario.toml").read_text()
+
+
+def test_report_subcommand_rereads_the_run(sim_dir: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    out, first = sim_dir
+    (out / "figures" / "phi.png").unlink()
+    result = _run("report", str(out))
+    assert result.returncode == first.returncode, result.stderr
+    assert (out / "figures" / "phi.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--duration", "-3"), "--duration"),
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--seed", "one"), "--seed"),
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--method", "euler"), "--method"),
+        (("sim", "scenarios/paper-torus.toml"), "--out"),
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--case", "case9"), "case9"),
+        (("sim", "scenarios/no-such.toml", "--out", "x"), "no-such.toml"),
+        (("report", "/nonexistent/run"), "/nonexistent/run"),
+        (("simulate",), "simulate"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], named: str, tmp_path: Path) -> None:
+    result = _run(*[a if a != "x" else str(tmp_path / "x") for a in args], timeout=60)
+    assert result.returncode == 2
+    lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("usage:")]
+    assert len(lines) == 1, result.stderr
+    assert named in lines[0] and "Traceback" not in result.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_bad_scenario_value_exit_2_naming_field(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text((REPO / "scenarios" / "paper-torus.toml").read_text().replace("safe_radius = 0.4", "safe_radius = 0.7"))
+    result = _run("sim", str(bad), "--out", str(tmp_path / "out"), timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip() == "cgvf sim: error: law.safe_radius: must be < law.sensing_radius (0.6), got 0.7"

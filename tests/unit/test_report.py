@@ -1,0 +1,101 @@
+"""The report on a short real simulation: metrics.json keys, merged keys kept, all figures written."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import pytest
+
+from swarm.cli import run_sim
+from swarm.report import FIGURES, format_objectives, make_report
+from swarm.rundir import read_run, write_metrics, write_run
+from swarm.scenario import loads_scenario
+
+SMALL = """
+name = "small"
+[surface]
+kind = "torus"
+[robots]
+count = 5
+seed = 3
+[run]
+duration_s = 2.0
+sample_dt_s = 0.1
+metrics_window_s = 1.0
+"""
+
+REQUIRED = [
+    ("surface_convergence", "max_abs_phi"), ("surface_convergence", "ok"),
+    ("surface_maneuvering", "max_rate_error"), ("surface_maneuvering", "ok"),
+    ("ordering_flexible", "centroid_error"), ("ordering_flexible", "min_pair_distance_all_time"),
+    ("ordering_flexible", "neighbour_distance_min"), ("ordering_flexible", "neighbour_distance_max"),
+    ("ordering_flexible", "ok"),
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    run_sim(loads_scenario(SMALL), out, report=False, stdout=io.StringIO())
+    return out
+
+
+def test_sim_writes_run_directory_with_metrics(sim_run: Path) -> None:
+    metrics = json.loads((sim_run / "metrics.json").read_text())
+    for section, key in REQUIRED:
+        assert key in metrics[section], (section, key)
+    assert metrics["source"] == "sim"
+    assert sorted(metrics["ordering"]) == [0, 1, 2, 3, 4]
+    assert isinstance(metrics["physical_min_distance"], float)
+    run = read_run(sim_run)
+    assert run.arrays["x"].shape == (21, 5, 3)
+    # 2 s from scattered initial states cannot have converged: the verdict must say so
+    assert metrics["surface_convergence"]["ok"] is False
+    assert metrics["surface_convergence"]["max_abs_phi"] > 1e-3
+
+
+def test_report_writes_all_figures_and_keeps_foreign_keys(sim_run: Path) -> None:
+    previous = json.loads((sim_run / "metrics.json").read_text())
+    write_metrics(sim_run, {**previous, "links": {"dropped": 3}, "recorder": {"gaps_total": 0}})
+    metrics = make_report(sim_run)
+    for name in FIGURES:
+        for suffix in ("png", "pdf"):
+            path = sim_run / "figures" / f"{name}.{suffix}"
+            assert path.stat().st_size > 5000, path
+    on_disk = json.loads((sim_run / "metrics.json").read_text())
+    assert on_disk["links"] == {"dropped": 3} and on_disk["recorder"] == {"gaps_total": 0}
+    assert on_disk["source"] == "sim"
+    assert on_disk["surface_convergence"] == metrics["surface_convergence"]
+    assert sorted(on_disk["figures"]) == sorted(FIGURES)
+
+
+def test_report_recomputes_from_arrays(sim_run: Path, tmp_path: Path) -> None:
+    """A swarm-like run (no eta, u, omega_rate, min_pair_distance) gets the same treatment."""
+    run = read_run(sim_run)
+    minimal = {k: run.arrays[k] for k in ("t", "robot_ids", "x", "omega", "omega_target")}
+    write_run(tmp_path, run.scenario, minimal, {"source": "swarm"})
+    metrics = make_report(tmp_path)
+    assert metrics["source"] == "swarm"
+    full = make_report(sim_run, figures=False)
+    assert metrics["surface_convergence"]["max_abs_phi"] == pytest.approx(full["surface_convergence"]["max_abs_phi"])
+    assert metrics["ordering"] == full["ordering"]
+    assert (tmp_path / "figures" / "coordination.png").exists()
+
+
+def test_objectives_table_says_pass_and_fail() -> None:
+    metrics = {
+        "surface_convergence": {"max_abs_phi": 1e-6, "ok": True},
+        "surface_maneuvering": {"max_rate_error": 0.5, "ok": False},
+        "ordering_flexible": {"centroid_error": 1e-5, "min_pair_distance_all_time": 0.41,
+                              "neighbour_distance_min": 0.45, "neighbour_distance_max": 0.55, "ok": True},
+        "physical_min_distance": 1.2, "ordering": [2, 0, 1],
+        "thresholds": {"max_abs_phi": 1e-3, "max_rate_error": 1e-3, "centroid_error": 1e-3,
+                       "safe_radius": 0.4, "sensing_radius": 0.6},
+    }  # fmt: skip
+    table = format_objectives(metrics).splitlines()
+    assert "PASS" in table[2] and "surface convergence" in table[2]
+    assert "FAIL" in table[3] and "0.5 rad/s" in table[3]
+    assert "final ordering: [2, 0, 1]" in table[-1]
+    assert "1e-06 m" in table[2]
