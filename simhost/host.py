@@ -182,6 +182,7 @@ class MavlinkEndpoint:
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 reason = str(getattr(msg, "reason", "bad data"))
+                log.debug("vehicle %d: dropped %s", self.config.system_id, reason)
                 self.stats.dropped["bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
                 continue
             self.stats.received += 1

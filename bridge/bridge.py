@@ -1,0 +1,423 @@
+"""Zenoh <-> MAVLink for one vehicle or many: the agent's ENU velocity in, the vehicle's pose out.
+
+Per vehicle a :class:`VehicleLink` owns a pymavlink connection (any pymavlink connection string:
+``udpout:127.0.0.1:14560``, ``udpin:0.0.0.0:14550``, ``tcp:127.0.0.1:5760``), the start-up
+sequence (:mod:`bridge.startup`), the frame transform (:mod:`bridge.frames`) and a ``.tlog``.
+It streams SET_POSITION_TARGET_LOCAL_NED velocity-only (type_mask 0x0DC7, MAV_FRAME_LOCAL_NED) at
+a steady rate repeating the latest command; an agent silent for longer than ``agent_timeout_s``
+gets zero velocity streamed instead (and a log line); a vehicle silent for longer than
+``vehicle_timeout_s`` is reconnected and the sequence resumes.
+
+:class:`Bridge` runs every link in one thread (a selector over their sockets) and connects them
+to Zenoh: VelocityCommand on ``cgvf/<swarm>/cmd/<id>`` in, VehiclePose on ``cgvf/<swarm>/pose/<id>``
+out. Zenoh callbacks only store the latest command with its receive time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import selectors
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from cgvf.types import FloatArray
+
+from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, saturate_velocity
+from .startup import Phase, StartupConfig, StartupSequence
+from .tlog import TlogWriter
+
+log = logging.getLogger("bridge")
+
+HEARTBEAT_INTERVAL_S = 1.0
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One vehicle's link settings.
+
+    Parameters
+    ----------
+    robot_id : int
+    url : str
+        pymavlink connection string.
+    transform : VehicleTransform
+        Swarm frame -> vehicle local frame.
+    startup : StartupConfig
+    setpoint_rate_hz : float
+        SET_POSITION_TARGET_LOCAL_NED stream rate (>= 10 Hz keeps PX4's and ArduPilot's timeouts far).
+    max_speed_m_s, max_climb_m_s : float
+        Saturation applied to every command [m/s].
+    agent_timeout_s, vehicle_timeout_s : float
+        Silence after which the agent's command is replaced by zero / the vehicle is reconnected [s].
+    tlog_path : path or None
+    signing_key : bytes or None
+        32-byte MAVLink 2 key: outgoing signed, unsigned input rejected.
+    source_system, source_component : int
+        Our MAVLink ids (default: a companion computer, 255/191).
+    """
+
+    robot_id: int
+    url: str
+    transform: VehicleTransform = VehicleTransform()
+    startup: StartupConfig = StartupConfig()
+    setpoint_rate_hz: float = 20.0
+    max_speed_m_s: float = 15.0
+    max_climb_m_s: float = 5.0
+    agent_timeout_s: float = 0.5
+    vehicle_timeout_s: float = 3.0
+    tlog_path: Path | None = None
+    signing_key: bytes | None = None
+    source_system: int = 255
+    source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+
+    def __post_init__(self) -> None:
+        for name in ("setpoint_rate_hz", "max_speed_m_s", "max_climb_m_s", "agent_timeout_s", "vehicle_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError(f"signing_key: must be 32 bytes, got {len(self.signing_key)}")
+
+
+@dataclass
+class LinkStats:
+    """What a link did; ``dropped`` counts rejected input by reason."""
+
+    received: int = 0
+    sent: int = 0
+    setpoints_sent: int = 0
+    commands_received: int = 0
+    poses_published: int = 0
+    reconnects: int = 0
+    agent_silences: int = 0
+    dropped: Counter[str] = field(default_factory=Counter)
+
+
+class VehicleLink:
+    """One vehicle: MAVLink connection, start-up sequence, setpoint stream, tlog.
+
+    Parameters
+    ----------
+    config : LinkConfig
+    clock : callable
+        Swarm time [s] (monotonic).
+    unix_clock : callable
+        Wall clock [s] for tlog stamps.
+    publish_pose : callable, optional
+        Called with (robot_id, t_swarm_s, pos_enu_m (3,), vel_enu_m_s (3,)) per LOCAL_POSITION_NED.
+    """
+
+    def __init__(
+        self,
+        config: LinkConfig,
+        clock: Callable[[], float],
+        unix_clock: Callable[[], float] = time.time,
+        publish_pose: Callable[[int, float, FloatArray, FloatArray], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.clock = clock
+        self.unix_clock = unix_clock
+        self.publish_pose = publish_pose
+        self.stats = LinkStats()
+        self.sequence = StartupSequence(config.startup, name=f"vehicle {config.robot_id}")
+        self.tlog = TlogWriter(config.tlog_path) if config.tlog_path is not None else None
+        self._command: tuple[FloatArray, float] | None = None
+        self._agent_silent = True
+        self._next_setpoint_t = -math.inf
+        self._next_heartbeat_t = -math.inf
+        self._connected_t = 0.0
+        self.last_setpoint_ned_m_s = np.zeros(3)
+        self.generation = 0
+        self.conn: Any = None
+        self.connect()
+
+    # -- connection --------------------------------------------------------------------------
+    def connect(self) -> None:
+        """(Re)open the MAVLink connection; the sequence keeps what it knew to resume.
+
+        A connection that cannot be opened yet (a TCP SITL still booting) is retried after
+        ``vehicle_timeout_s`` by :meth:`tick`.
+        """
+        if self.conn is not None:
+            try:
+                self.conn.close()
+            except OSError:
+                pass
+            self.conn = None
+        self._connected_t = self.clock()
+        self._next_heartbeat_t = -math.inf
+        self.generation += 1
+        try:
+            conn = mavutil.mavlink_connection(
+                self.config.url,
+                source_system=self.config.source_system,
+                source_component=self.config.source_component,
+                autoreconnect=True,
+                retries=0,
+            )
+        except (OSError, ConnectionError, ValueError) as exc:
+            self.stats.dropped[f"connect:{type(exc).__name__}"] += 1
+            log.warning("vehicle %d: cannot open %s (%s): retrying", self.config.robot_id, self.config.url, exc)
+            return
+        # mavutil starts on MAVLink 1 unless $MAVLINK20 is set and, on the first v2 byte, replaces
+        # conn.mav by a fresh object (dropping signing) after writing os.environ. Give it our own
+        # MAVLink 2 parser up front and switch the auto-detection off.
+        conn.mav = mavlink.MAVLink(conn, srcSystem=self.config.source_system, srcComponent=self.config.source_component)
+        conn.mav.robust_parsing = True
+        conn.first_byte = False
+        conn.WIRE_PROTOCOL_VERSION = "2.0"
+        if self.config.signing_key is not None:
+            conn.setup_signing(
+                self.config.signing_key,
+                sign_outgoing=True,
+                allow_unsigned_callback=lambda _mav, msg_id: msg_id == mavlink.MAVLINK_MSG_ID_RADIO_STATUS,
+            )
+        self.conn = conn
+        log.info("vehicle %d: connected %s", self.config.robot_id, self.config.url)
+
+    def fileno(self) -> int | None:
+        """The socket to wait on (None while not connected)."""
+        fd = getattr(self.conn, "fd", None)
+        return int(fd) if fd is not None else None
+
+    def close(self) -> None:
+        """Close the connection and the tlog."""
+        if self.conn is not None:
+            try:
+                self.conn.close()
+            except OSError:
+                pass
+        if self.tlog is not None:
+            self.tlog.close()
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Pack (and sign), send, and record one message."""
+        if self.conn is None:
+            return
+        buf = msg.pack(self.conn.mav)
+        self.conn.mav.seq = (self.conn.mav.seq + 1) % 256
+        self.conn.mav.total_packets_sent += 1
+        try:
+            self.conn.write(buf)
+        except OSError as exc:
+            self.stats.dropped[f"send:{type(exc).__name__}"] += 1
+            return
+        self.stats.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(buf, self.unix_clock())
+
+    # -- agent side --------------------------------------------------------------------------
+    def on_command(self, vel_enu_m_s: Sequence[float], t_received: float) -> None:
+        """Store the agent's latest velocity [m/s, swarm ENU]; called from Zenoh's thread."""
+        vel = np.asarray(vel_enu_m_s, dtype=np.float64)
+        if vel.shape != (3,) or not np.all(np.isfinite(vel)):
+            self.stats.dropped["command_invalid"] += 1
+            return
+        self._command = (vel, t_received)  # one reference assignment: atomic for the loop thread
+        self.stats.commands_received += 1
+
+    def commanded_ned_m_s(self, t: float) -> FloatArray:
+        """The velocity to stream now [m/s, NED]: the sequence's override, the agent's, or zero if silent."""
+        override = self.sequence.velocity_override_ned()
+        if override is not None:
+            return override
+        command = self._command
+        silent = command is None or t - command[1] > self.config.agent_timeout_s
+        if silent and not self._agent_silent:
+            self.stats.agent_silences += 1
+            age = math.inf if command is None else t - command[1]
+            log.warning("vehicle %d: agent silent for %.2f s: commanding zero velocity", self.config.robot_id, age)
+        elif not silent and self._agent_silent:
+            log.info("vehicle %d: agent commands received: streaming them", self.config.robot_id)
+        self._agent_silent = silent
+        if silent or command is None:
+            return np.zeros(3)
+        vel_ned = VehicleTransform.vel_enu_to_ned(command[0])
+        return saturate_velocity(vel_ned, self.config.max_speed_m_s, self.config.max_climb_m_s)
+
+    # -- vehicle side ------------------------------------------------------------------------
+    def pump(self) -> int:
+        """Read every waiting MAVLink message; returns how many were handled."""
+        handled = 0
+        if self.conn is None:
+            return 0
+        for _ in range(1000):  # bounded: a flood on one link must not starve the others
+            try:
+                msg = self.conn.recv_msg()
+            except (OSError, ConnectionError) as exc:
+                self.stats.dropped[f"recv:{type(exc).__name__}"] += 1
+                break
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA":
+                reason = str(getattr(msg, "reason", ""))
+                self.stats.dropped["bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
+                continue
+            t = self.clock()
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf(), self.unix_clock())
+            self.stats.received += 1
+            handled += 1
+            self.sequence.on_message(msg, t)
+            if msg.get_type() == "LOCAL_POSITION_NED" and self.publish_pose is not None:
+                pos_enu = self.config.transform.pos_local_ned_to_swarm_enu(np.array([msg.x, msg.y, msg.z]))
+                vel_enu = VehicleTransform.vel_ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+                if np.all(np.isfinite(pos_enu)) and np.all(np.isfinite(vel_enu)):
+                    self.publish_pose(self.config.robot_id, t, pos_enu, vel_enu)
+                    self.stats.poses_published += 1
+                else:
+                    self.stats.dropped["pose_non_finite"] += 1
+        return handled
+
+    def tick(self, t: float) -> float:
+        """Do what is due at swarm time ``t``; returns the next time something is due [s]."""
+        seq = self.sequence
+        silent_since = max(seq.vehicle.last_heartbeat_t, self._connected_t)
+        if t - silent_since > self.config.vehicle_timeout_s:
+            self.stats.reconnects += 1
+            log.warning(
+                "vehicle %d: silent for %.1f s (phase %s): reconnecting",
+                self.config.robot_id,
+                t - silent_since,
+                seq.phase.value,
+            )
+            if seq.phase != Phase.WAIT_HEARTBEAT:
+                seq.reset(t, "vehicle silent")
+            self.connect()
+        if t >= self._next_heartbeat_t:
+            # A companion's heartbeat: lets udpout links be heard and GCS-loss failsafes stay quiet.
+            self.send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+                )
+            )
+            self._next_heartbeat_t = t + HEARTBEAT_INTERVAL_S
+        for msg in seq.poll(t):
+            self.send(msg)
+        period = 1.0 / self.config.setpoint_rate_hz
+        if seq.streaming and t >= self._next_setpoint_t:
+            vel_ned = self.commanded_ned_m_s(t)
+            self.last_setpoint_ned_m_s = vel_ned
+            v = seq.vehicle
+            self.send(
+                mavlink.MAVLink_set_position_target_local_ned_message(
+                    int(t * 1000) & 0xFFFFFFFF,
+                    v.system_id,
+                    v.component_id,
+                    mavlink.MAV_FRAME_LOCAL_NED,
+                    TYPE_MASK_VELOCITY_ONLY,
+                    0.0, 0.0, 0.0,
+                    *(float(c) for c in vel_ned),
+                    0.0, 0.0, 0.0,
+                    0.0, 0.0,
+                )
+            )  # fmt: skip
+            self.stats.setpoints_sent += 1
+            # Keep the phase steady; after a stall, restart the grid instead of bursting.
+            self._next_setpoint_t = max(self._next_setpoint_t + period, t)
+        next_due = min(self._next_heartbeat_t, t + 0.05)
+        if seq.streaming:
+            next_due = min(next_due, self._next_setpoint_t)
+        return next_due
+
+
+class Bridge:
+    """Many :class:`VehicleLink` in one thread, wired to a Zenoh session (or to nothing, in tests).
+
+    Parameters
+    ----------
+    links : sequence of LinkConfig
+    swarm_id : str
+    clock : callable
+        Swarm time [s].
+    session : zenoh.Session, optional
+        Open session; None runs MAVLink only (commands via :meth:`VehicleLink.on_command`).
+    """
+
+    def __init__(
+        self,
+        links: Sequence[LinkConfig],
+        swarm_id: str,
+        clock: Callable[[], float],
+        session: Any | None = None,
+        unix_clock: Callable[[], float] = time.time,
+    ) -> None:
+        from swarm.messages import RejectCounter, SequenceGuard, keys
+
+        self.swarm_id = swarm_id
+        self.clock = clock
+        self.session = session
+        self.rejects = RejectCounter()
+        self.guard = SequenceGuard()
+        self._pose_seq: dict[int, int] = {}
+        self._publishers: dict[int, Any] = {}
+        self._subscribers: list[Any] = []
+        self.links = {cfg.robot_id: VehicleLink(cfg, clock, unix_clock, self._publish_pose) for cfg in links}
+        if session is not None:
+            for robot_id in self.links:
+                self._publishers[robot_id] = session.declare_publisher(keys.pose(swarm_id, robot_id))
+            self._subscribers.append(session.declare_subscriber(keys.cmd_all(swarm_id), self._on_sample))
+
+    def _on_sample(self, sample: Any) -> None:
+        from swarm.messages import VelocityCommand, decode_or_count
+
+        cmd = decode_or_count(VelocityCommand, sample.payload.to_bytes(), sample.key_expr, self.rejects, self.guard)
+        if cmd is None:
+            return
+        link = self.links.get(cmd.robot_id)
+        if link is not None:
+            link.on_command(cmd.vel_enu_m_s, self.clock())
+
+    def _publish_pose(self, robot_id: int, t: float, pos_enu_m: FloatArray, vel_enu_m_s: FloatArray) -> None:
+        publisher = self._publishers.get(robot_id)
+        if publisher is None:
+            return
+        from swarm.messages import VehiclePose
+
+        seq = self._pose_seq.get(robot_id, 0) + 1
+        self._pose_seq[robot_id] = seq
+        pose = VehiclePose(robot_id, seq, t, tuple(pos_enu_m.tolist()), tuple(vel_enu_m_s.tolist()))
+        publisher.put(pose.to_bytes())
+
+    def run(self, stop: threading.Event) -> None:
+        """Serve every link until ``stop`` is set, then close them."""
+        selector = selectors.DefaultSelector()
+        registered: dict[int, tuple[int, int | None]] = {}
+        try:
+            while not stop.is_set():
+                for robot_id, link in self.links.items():
+                    # Re-register after a reconnect: a closed fd's number may be reused by the new socket.
+                    fd = link.fileno()
+                    if registered.get(robot_id) != (link.generation, fd):
+                        old = registered.pop(robot_id, None)
+                        if old is not None and old[1] is not None:
+                            try:
+                                selector.unregister(old[1])
+                            except (KeyError, ValueError, OSError):
+                                pass
+                        if fd is not None:
+                            selector.register(fd, selectors.EVENT_READ, robot_id)
+                        registered[robot_id] = (link.generation, fd)
+                t = self.clock()
+                next_due = min(link.tick(t) for link in self.links.values())
+                timeout = min(max(0.0, next_due - self.clock()), 0.05)
+                for key, _ in selector.select(timeout):
+                    self.links[key.data].pump()
+        finally:
+            selector.close()
+            for link in self.links.values():
+                link.close()
+            for sub in self._subscribers:
+                sub.undeclare()
+            for pub in self._publishers.values():
+                pub.undeclare()

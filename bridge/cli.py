@@ -1,0 +1,192 @@
+"""``cgvf-bridge``: Zenoh <-> MAVLink for one vehicle (``--id 3``) or many (``--ids 0-21``).
+
+Vehicle i is reached at ``--mavlink-url`` with ``{port}`` = base_port + i and ``{id}`` = i
+substituted (default ``udpout:127.0.0.1:{port}``, the simhost's layout; ArduPilot SITL instance i
+is ``tcp:127.0.0.1:{sitl}`` with ``{sitl}`` = 5760 + 10 i). With ``--scenario`` the ``[mavlink]``
+section and the robots' initial heights give the rates, limits, origin and take-off altitudes;
+flags override them. Each vehicle's MAVLink traffic goes to ``--tlog-dir/vehicle_<id>.tlog``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from .bridge import Bridge, LinkConfig
+from .frames import VehicleTransform
+from .startup import StartupConfig
+
+log = logging.getLogger("bridge")
+
+MIN_TAKEOFF_ALT_M = 2.0
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """A bridge process: which vehicles, where, and the swarm it serves."""
+
+    swarm_id: str
+    epoch: float
+    links: tuple[LinkConfig, ...]
+
+
+def parse_ids(text: str) -> tuple[int, ...]:
+    """"0-3,7" -> (0, 1, 2, 3, 7) (same grammar as the simhost's)."""
+    from simhost.cli import parse_ids as _parse
+
+    return _parse(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command line; numeric flags default to None so the scenario's values show through."""
+    from swarm.zenoh_session import add_zenoh_arguments
+
+    p = argparse.ArgumentParser(prog="cgvf-bridge", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", help="scenario TOML ([mavlink], [swarm], robots' initial positions)")
+    p.add_argument("--case", help="scenario case name")
+    p.add_argument("--swarm", help="swarm id (default: the scenario's, else 'demo')")
+    p.add_argument("--epoch", type=float, help="swarm time zero as time.time() (default: now)")
+    ids = p.add_mutually_exclusive_group()
+    ids.add_argument("--id", type=int, help="one vehicle (a companion computer's bridge)")
+    ids.add_argument("--ids", help="many vehicles, e.g. 0-21 or 0,3,5")
+    p.add_argument("--mavlink-url", default="udpout:127.0.0.1:{port}", help="pymavlink connection string template")
+    p.add_argument("--base-port", type=int, help="{port} = base_port + id (default 14560)")
+    p.add_argument("--setpoint-rate-hz", type=float)
+    p.add_argument("--telemetry-rate-hz", type=float)
+    p.add_argument("--max-speed-m-s", type=float)
+    p.add_argument("--max-climb-m-s", type=float, default=5.0)
+    p.add_argument("--origin-enu-m", help="x,y,z: swarm origin in the vehicles' local ENU frame (default 0,0,10)")
+    p.add_argument("--takeoff-alt-m", type=float, help="take-off height (default: origin z + initial z)")
+    p.add_argument("--agent-timeout-s", type=float, default=0.5)
+    p.add_argument("--vehicle-timeout-s", type=float, default=3.0)
+    p.add_argument("--tlog-dir", help="write vehicle_<id>.tlog here")
+    p.add_argument("--signing-key-hex", help="MAVLink 2 signing key (64 hex digits)")
+    p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")
+    p.add_argument("--log-level", default="INFO")
+    add_zenoh_arguments(p)
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> BridgeConfig:
+    """Merge scenario and flags into a :class:`BridgeConfig`; bad input raises ValueError naming the flag."""
+    from simhost.cli import parse_signing_key
+
+    swarm_id = "demo"
+    ids: tuple[int, ...] = (0,)
+    base_port = 14560
+    setpoint_rate_hz, telemetry_rate_hz, max_speed_m_s = 20.0, 20.0, 15.0
+    origin = (0.0, 0.0, 10.0)
+    initial_up: dict[int, float] = {}
+    if args.scenario:
+        from swarm.scenario import initial_state, load_scenario
+
+        scenario = load_scenario(args.scenario, case=args.case)
+        mav = scenario.mavlink
+        swarm_id, ids, base_port = scenario.swarm.id, scenario.robots.ids, mav.base_port
+        setpoint_rate_hz, telemetry_rate_hz = mav.setpoint_rate_hz, mav.telemetry_rate_hz
+        max_speed_m_s = mav.max_speed_m_s
+        origin = tuple(float(v) for v in mav.origin_enu_m)  # type: ignore[assignment]
+        x0, _, _ = initial_state(scenario)
+        if x0.shape[1] == 3:
+            initial_up = {robot_id: float(x0[row, 2]) for row, robot_id in enumerate(ids)}
+    if args.swarm:
+        swarm_id = args.swarm
+    if args.id is not None:
+        ids = (args.id,)
+    elif args.ids:
+        ids = parse_ids(args.ids)
+    base_port = args.base_port if args.base_port is not None else base_port
+    setpoint_rate_hz = args.setpoint_rate_hz or setpoint_rate_hz
+    telemetry_rate_hz = args.telemetry_rate_hz or telemetry_rate_hz
+    max_speed_m_s = args.max_speed_m_s or max_speed_m_s
+    if args.origin_enu_m:
+        try:
+            origin = tuple(float(v) for v in args.origin_enu_m.split(","))  # type: ignore[assignment]
+        except ValueError:
+            raise ValueError(f"--origin-enu-m: expected x,y,z, got {args.origin_enu_m!r}") from None
+        if len(origin) != 3:
+            raise ValueError(f"--origin-enu-m: expected 3 numbers, got {args.origin_enu_m!r}")
+    transform = VehicleTransform(origin)
+    key = parse_signing_key(args.signing_key_hex)
+    links = []
+    for robot_id in ids:
+        takeoff = args.takeoff_alt_m
+        if takeoff is None:
+            # Take off to the robot's scenario start height in the vehicle's frame.
+            takeoff = max(MIN_TAKEOFF_ALT_M, origin[2] + initial_up.get(robot_id, 0.0))
+        try:
+            url = args.mavlink_url.format(id=robot_id, port=base_port + robot_id, sitl=5760 + 10 * robot_id)
+        except (KeyError, IndexError):
+            raise ValueError(f"--mavlink-url: unknown placeholder in {args.mavlink_url!r}") from None
+        links.append(
+            LinkConfig(
+                robot_id=robot_id,
+                url=url,
+                transform=transform,
+                startup=StartupConfig(takeoff_alt_m=takeoff, telemetry_rate_hz=telemetry_rate_hz),
+                setpoint_rate_hz=setpoint_rate_hz,
+                max_speed_m_s=max_speed_m_s,
+                max_climb_m_s=args.max_climb_m_s,
+                agent_timeout_s=args.agent_timeout_s,
+                vehicle_timeout_s=args.vehicle_timeout_s,
+                tlog_path=Path(args.tlog_dir) / f"vehicle_{robot_id}.tlog" if args.tlog_dir else None,
+                signing_key=key,
+            )
+        )
+    epoch = args.epoch if args.epoch is not None else time.time()
+    return BridgeConfig(swarm_id=swarm_id, epoch=epoch, links=tuple(links))
+
+
+def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge:
+    """Serve until ``stop`` is set; returns the bridge for its statistics."""
+    from swarm.clock import SwarmClock
+
+    clock = SwarmClock(cfg.epoch)
+    bridge = Bridge(cfg.links, cfg.swarm_id, clock.now, session)
+    bridge.run(stop)
+    return bridge
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``cgvf-bridge``: parse, open Zenoh, wire signals, run."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = config_from_args(args)
+    except ValueError as exc:
+        print(f"cgvf-bridge: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    print(f"bridge ready: vehicles {[link.robot_id for link in cfg.links]}", flush=True)
+    if args.no_zenoh:
+        bridge = run(cfg, None, stop)
+    else:
+        import zenoh
+
+        from swarm.zenoh_session import config_from_args as zenoh_config_from_args
+
+        with zenoh.open(zenoh_config_from_args(args)) as session:
+            bridge = run(cfg, session, stop)
+    for robot_id, link in bridge.links.items():
+        log.info("vehicle %d: %s phase=%s", robot_id, link.stats, link.sequence.phase.value)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,262 @@
+"""``cgvf-simhost``: N kinematic vehicles speaking MAVLink 2 over UDP, one process.
+
+Vehicle with robot id i is MAVLink system ``sysid_base + i`` (default i + 1), component 1, and
+listens on UDP ``base_port + i`` (default 14560 + i, i.e. 14560..14581 for the paper's 22; with
+``--base-port 0`` every vehicle takes an ephemeral port, printed in the ready line). Settings come
+from the scenario's ``[mavlink]`` section when ``--scenario`` is given; flags override them.
+It starts each vehicle on the ground below its scenario initial position (in its local frame,
+shifted by ``origin_enu_m``) and prints ``simhost ready: ...`` once the sockets are bound.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from types import FrameType
+
+import numpy as np
+
+from .host import EndpointConfig, MavlinkEndpoint, SimHost
+from .profiles import PROFILES, make_profile
+from .vehicle import Fleet, VehicleParams
+
+log = logging.getLogger("simhost")
+
+
+@dataclass(frozen=True)
+class SimhostConfig:
+    """Everything a simhost process needs (frozen; built from flags and/or the scenario).
+
+    Parameters
+    ----------
+    ids : tuple of int
+        Robot ids hosted.
+    profiles : tuple of str
+        Autopilot profile per id ("ardupilot" | "px4").
+    start_ned_m : tuple of (north, east, down) per id
+        Initial local NED positions [m].
+    """
+
+    ids: tuple[int, ...]
+    profiles: tuple[str, ...]
+    start_ned_m: tuple[tuple[float, float, float], ...]
+    sysid_base: int = 1
+    base_port: int = 14560
+    bind_host: str = "127.0.0.1"
+    physics_rate_hz: float = 200.0
+    telemetry_rate_hz: float = 20.0
+    velocity_lag_s: float = 0.1
+    max_speed_m_s: float = 15.0
+    max_accel_m_s2: float = 20.0
+    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    signing_key: bytes | None = None
+    prearm_delay_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.ids:
+            raise ValueError("ids: at least one vehicle is needed")
+        if len(set(self.ids)) != len(self.ids):
+            raise ValueError(f"ids: duplicates in {self.ids}")
+        if not (len(self.profiles) == len(self.start_ned_m) == len(self.ids)):
+            raise ValueError("profiles, start_ned_m: need one entry per id")
+        for profile in self.profiles:
+            if profile not in PROFILES:
+                raise ValueError(f"profile: must be one of {sorted(PROFILES)}, got {profile!r}")
+        if not 0 <= self.base_port <= 65535 - max(self.ids):
+            raise ValueError(f"base_port: {self.base_port} + ids must stay within 0..65535")
+        if any(not 1 <= self.sysid_base + i <= 254 for i in self.ids):
+            raise ValueError(f"sysid_base: {self.sysid_base} + ids must stay within 1..254")
+
+    def port_of(self, robot_id: int) -> int:
+        """UDP port of one vehicle (0 = ephemeral)."""
+        return 0 if self.base_port == 0 else self.base_port + robot_id
+
+
+def parse_ids(text: str) -> tuple[int, ...]:
+    """"0-3,7" -> (0, 1, 2, 3, 7); raises ValueError naming ``--ids`` on bad input."""
+    ids: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                low, high = (int(v) for v in part.split("-", 1))
+                if high < low:
+                    raise ValueError
+                ids.extend(range(low, high + 1))
+            elif part:
+                ids.append(int(part))
+    except ValueError:
+        raise ValueError(f"--ids: expected e.g. '0-21' or '0,3,5', got {text!r}") from None
+    if not ids or min(ids) < 0:
+        raise ValueError(f"--ids: expected non-negative ids, got {text!r}")
+    return tuple(ids)
+
+
+def parse_signing_key(text: str | None) -> bytes | None:
+    """Hex string of 32 bytes -> key; None stays None."""
+    if text is None:
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ValueError("--signing-key-hex: not a hex string") from None
+    if len(key) != 32:
+        raise ValueError(f"--signing-key-hex: must be 32 bytes (64 hex digits), got {len(key)} bytes")
+    return key
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line; every numeric flag defaults to None so the scenario's value shows through."""
+    p = argparse.ArgumentParser(prog="cgvf-simhost", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", help="scenario TOML; its [mavlink] section and robots' initial positions")
+    p.add_argument("--case", help="scenario case name")
+    p.add_argument("--ids", help="robot ids hosted, e.g. 0-21 or 0,2,5 (default: the scenario's, or 0)")
+    p.add_argument("--profile", choices=sorted(PROFILES), help="autopilot profile for every vehicle")
+    p.add_argument("--px4-ids", help="ids that use the px4 profile (the others use --profile)")
+    p.add_argument("--sysid-base", type=int, default=1, help="MAVLink system id = sysid_base + robot id")
+    p.add_argument("--base-port", type=int, help="vehicle i listens on UDP base_port + i (0: ephemeral)")
+    p.add_argument("--bind", default="127.0.0.1", help="address to bind the UDP sockets to")
+    p.add_argument("--physics-rate-hz", type=float)
+    p.add_argument("--telemetry-rate-hz", type=float)
+    p.add_argument("--velocity-lag-s", type=float)
+    p.add_argument("--max-speed-m-s", type=float)
+    p.add_argument("--max-accel-m-s2", type=float)
+    p.add_argument("--home", help="lat,lon,alt_m of local origin")
+    p.add_argument("--prearm-delay-s", type=float, default=1.0, help="arming refused until this long after boot")
+    p.add_argument("--signing-key-hex", help="MAVLink 2 signing key (64 hex digits); unsigned input is rejected")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> SimhostConfig:
+    """Merge the scenario (if any) and the flags into a :class:`SimhostConfig`."""
+    values: dict[str, object] = {}
+    ids: tuple[int, ...] = (0,)
+    profile_of: Callable[[int], str] = lambda _i: "ardupilot"  # noqa: E731
+    start: dict[int, tuple[float, float, float]] = {}
+    if args.scenario:
+        from swarm.scenario import initial_state, load_scenario
+
+        scenario = load_scenario(args.scenario, case=args.case)
+        mav = scenario.mavlink
+        ids = scenario.robots.ids
+        profile_of = mav.profile_of
+        values.update(
+            base_port=mav.base_port,
+            physics_rate_hz=mav.physics_rate_hz,
+            telemetry_rate_hz=mav.telemetry_rate_hz,
+            velocity_lag_s=mav.velocity_lag_s,
+            max_speed_m_s=mav.max_speed_m_s,
+            max_accel_m_s2=mav.max_accel_m_s2,
+            home=tuple(mav.home),
+        )
+        x0, _, _ = initial_state(scenario)
+        origin = np.asarray(mav.origin_enu_m, dtype=float)
+        for row, robot_id in enumerate(ids):
+            local_enu = np.asarray(x0[row][:3], dtype=float) + origin if x0.shape[1] == 3 else origin
+            # On the ground below its start: ENU (e, n, u) -> NED (n, e, 0).
+            start[robot_id] = (float(local_enu[1]), float(local_enu[0]), 0.0)
+    if args.ids:
+        ids = parse_ids(args.ids)
+    if args.profile:
+        chosen = args.profile
+        profile_of = lambda _i: chosen  # noqa: E731
+    px4_ids = set(parse_ids(args.px4_ids)) if args.px4_ids else set()
+    profiles = tuple("px4" if i in px4_ids else profile_of(i) for i in ids)
+    flag_map = {
+        "base_port": args.base_port,
+        "physics_rate_hz": args.physics_rate_hz,
+        "telemetry_rate_hz": args.telemetry_rate_hz,
+        "velocity_lag_s": args.velocity_lag_s,
+        "max_speed_m_s": args.max_speed_m_s,
+        "max_accel_m_s2": args.max_accel_m_s2,
+    }
+    values.update({k: v for k, v in flag_map.items() if v is not None})
+    if args.home:
+        try:
+            lat, lon, alt = (float(v) for v in args.home.split(","))
+        except ValueError:
+            raise ValueError(f"--home: expected lat,lon,alt_m, got {args.home!r}") from None
+        values["home"] = (lat, lon, alt)
+    return SimhostConfig(
+        ids=ids,
+        profiles=profiles,
+        # Vehicles without a scenario start on the ground 5 m apart so they never overlap.
+        start_ned_m=tuple(start.get(i, (0.0, 5.0 * i, 0.0)) for i in ids),
+        sysid_base=args.sysid_base,
+        bind_host=args.bind,
+        signing_key=parse_signing_key(args.signing_key_hex),
+        prearm_delay_s=args.prearm_delay_s,
+        **values,  # type: ignore[arg-type]
+    )
+
+
+def build_host(cfg: SimhostConfig) -> SimHost:
+    """Bind the sockets and build the fleet and endpoints (not yet serving)."""
+    params = VehicleParams.uniform(len(cfg.ids), cfg.velocity_lag_s, cfg.max_speed_m_s, cfg.max_accel_m_s2)
+    fleet = Fleet(np.array(cfg.start_ned_m, dtype=float), params)
+    endpoints = [
+        MavlinkEndpoint(
+            EndpointConfig(
+                system_id=cfg.sysid_base + robot_id,
+                home_lat_lon_alt=cfg.home,
+                telemetry_rate_hz=cfg.telemetry_rate_hz,
+                signing_key=cfg.signing_key,
+            ),
+            make_profile(profile, cfg.prearm_delay_s, cfg.max_speed_m_s),
+        )
+        for robot_id, profile in zip(cfg.ids, cfg.profiles, strict=True)
+    ]
+    ports = [cfg.port_of(i) for i in cfg.ids]
+    return SimHost(fleet, endpoints, ports, cfg.physics_rate_hz, cfg.bind_host)
+
+
+def run(cfg: SimhostConfig, stop: threading.Event, on_ready: Callable[[SimHost], None] | None = None) -> SimHost:
+    """Serve ``cfg``'s vehicles until ``stop`` is set; returns the (closed) host for its statistics."""
+    host = build_host(cfg)
+    try:
+        if on_ready is not None:
+            on_ready(host)
+        host.run(stop)
+    finally:
+        host.close()
+    return host
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``cgvf-simhost``: parse, wire signals, run."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = config_from_args(args)
+    except ValueError as exc:
+        print(f"cgvf-simhost: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    def ready(host: SimHost) -> None:
+        listing = " ".join(
+            f"{i}:sys{cfg.sysid_base + i}:{prof}:udp/{cfg.bind_host}:{port}"
+            for i, prof, port in zip(cfg.ids, cfg.profiles, host.ports, strict=True)
+        )
+        print(f"simhost ready: {len(cfg.ids)} vehicles {listing}", flush=True)
+
+    host = run(cfg, stop, ready)
+    log.info("stopped: %s", host.stats)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
