@@ -372,6 +372,10 @@ class RobotState(_Message):
         Omega_i [rad].
     omega_rate_rad_s : tuple of 2 floats
         dOmega_i/dt (desired_law) [rad/s], for extrapolating a late neighbour.
+    speed_bound_rad_s : float
+        The sender's promise: its speed relative to the target's drift stays below this while the
+        message is younger than the neighbour timeout [rad/s] (``cgvf.networked.SpeedPromises``);
+        receivers bound how far it can be from its prediction by this times the message's age.
     """
 
     TYPE: ClassVar[int] = 1
@@ -382,6 +386,7 @@ class RobotState(_Message):
         ("t_send", "d", 0),
         ("omega_rad", "d", 2),
         ("omega_rate_rad_s", "d", 2),
+        ("speed_bound_rad_s", "d", 0),
     )
 
     robot_id: int
@@ -389,6 +394,7 @@ class RobotState(_Message):
     t_send: float
     omega_rad: tuple[float, float]
     omega_rate_rad_s: tuple[float, float]
+    speed_bound_rad_s: float = 50.0
 
 
 @dataclass(frozen=True, slots=True)

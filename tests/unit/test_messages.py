@@ -74,7 +74,7 @@ def test_round_trip_every_message(msg: m.Message) -> None:
 
 @given(robot_states)
 def test_robot_state_is_compact(msg: RobotState) -> None:
-    assert len(msg.to_bytes()) == 4 + 4 + 4 + 8 * 5
+    assert len(msg.to_bytes()) == 4 + 4 + 4 + 8 * 6  # header, id, seq, then t, omega, rate, speed bound
 
 
 def test_numpy_inputs_are_accepted_and_stored_as_tuples() -> None:
