@@ -208,8 +208,16 @@ def _scipy_driver(
     duration = float(samples[-1])
 
     def make(t: float, y: FloatArray, max_step: float, first_step: float | None) -> OdeSolver:
-        extra = {} if first_step is None else {"first_step": min(first_step, duration - t)}
-        return solver_class(loop, t, y, duration, max_step=max_step, rtol=rtol, atol=atol, **extra)
+        # scipy's initial-step heuristic probes a trial state, which can lie beyond the barrier;
+        # then start with an explicit, smaller first step (which needs only f(t, y))
+        while True:
+            extra = {} if first_step is None else {"first_step": min(first_step, duration - t)}
+            try:
+                return solver_class(loop, t, y, duration, max_step=max_step, rtol=rtol, atol=atol, **extra)
+            except BarrierViolation:
+                first_step = 0.25 * (first_step or min(max_step, float(samples[1] - samples[0])))
+                if first_step < min_step_s:
+                    raise SimulationError(f"barrier: cannot start the integrator at t = {t:.6g} s") from None
 
     cap = max_step_s
     solver = make(0.0, y0, cap, None)
@@ -231,8 +239,12 @@ def _scipy_driver(
             pending = [ts for ts in samples[recorder.next_index :] if ts <= solver.t]
             interpolated: list[tuple[FloatArray, float]] = []
             if not violated and pending:
-                dense = solver.dense_output()
-                for ts in pending:
+                try:
+                    # DOP853's interpolant evaluates extra stages, which may lie beyond the barrier
+                    dense = solver.dense_output()
+                except BarrierViolation:
+                    violated = True
+                for ts in pending if not violated else []:
                     y_s = solver.y if ts == solver.t else dense(ts)
                     d_s = loop.min_distance(y_s)
                     violated = violated or d_s <= r + tiny
