@@ -988,6 +988,7 @@ def initial_state(scenario: Scenario) -> tuple[FloatArray, FloatArray, str]:
             robots.position_spread_m,
             robots.omega_spread_rad,
             scenario.law.safe_radius,
+            omega_center=np.array(scenario.target.omega0),
         )
     except ValueError as exc:
         raise ScenarioError(f"robots: cannot generate initial states: {str(exc).splitlines()[0]}") from exc
