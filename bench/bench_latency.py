@@ -1,21 +1,24 @@
 """Omega publish -> neighbour receive latency over Zenoh, against raw UDP on loopback, in one run.
 
-Variants (sender and receiver are separate OS processes, multiprocessing "spawn"):
+Variants (every participant is a separate OS process, multiprocessing "spawn"):
 
-- ``router``: both are clients of a ``python -m swarm.router`` process (the swarm's topology).
-- ``peer``: the receiver is a peer listening on loopback, the sender a peer connected to it
-  directly (no router hop).
 - ``udp``: a raw UDP ping-pong between two processes on 127.0.0.1; one-way = RTT / 2.
+- ``router xK``: K sender processes -> one receiver, all clients of a ``python -m swarm.router``
+  process (the swarm's topology).
+- ``peer xK``: the same with no router: the receiver is a peer listening on loopback, each sender
+  a peer connected to it.
+- ``--all-to-all K``: K processes that each publish their Omega and subscribe to everyone's, as
+  agents do, through the router and as a peer mesh (gossip lets the peers find each other).
+- ``--express``: also the router variants with ``express=True`` publishers (no batching).
 
 The Zenoh latencies are one-way, measured directly: on one machine ``time.perf_counter`` is
 CLOCK_MONOTONIC, shared by every process, so the sender stamps it into the RobotState's
 ``t_send`` and the receiver subtracts it on arrival (after decoding, as an agent would).
-Messages go at the swarm's publish rate (default 50 Hz), because idle wake-ups, not throughput,
-dominate at that rate. CPU per message is the processes' user+system time over the messages.
+Messages go at the swarm's publish rate (default 50 Hz) because at that rate idle wake-ups, not
+throughput, dominate. CPU is each process's user+system time (all threads) over the measured phase.
 
-With ``--senders 1,10`` the receiver also hears K senders at once (a neighbour's real load).
-
-Run: ``.venv/bin/python bench/bench_latency.py [--count 500] [--rate-hz 50] [--senders 1,10]``
+Run: ``.venv/bin/python bench/bench_latency.py [--count 500] [--rate-hz 50] [--senders 1,20]
+[--all-to-all 10] [--express]``
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
+from multiprocessing.sharedctypes import Synchronized
 from multiprocessing.synchronize import Event
 from typing import Any
 
@@ -34,12 +39,7 @@ import numpy as np
 
 WARMUP, MEASURE, DONE = 0.0, 1.0, 2.0  # the omega_rad[0] flag of each message
 SWARM = "bench"
-START_TIMEOUT_S = 30.0
-
-
-def _cpu_s() -> float:
-    # CLOCK_PROCESS_CPUTIME_ID: every thread of the process (Zenoh's runtime too), ns resolution.
-    return time.process_time()
+START_TIMEOUT_S = 60.0
 
 
 def _proc_cpu_s(pid: int) -> float:
@@ -48,8 +48,23 @@ def _proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _zenoh_receiver(mode: str, connect: list[str], listen: list[str], ready: Event, first: Event,
-                    senders: int, results: Any) -> None:
+@dataclass(frozen=True)
+class _Role:
+    robot_id: int
+    publish: bool
+    hear: frozenset[int]  # the senders this process must hear (empty: it does not subscribe)
+
+
+def _bump_and_wait(counter: Synchronized[int], total: int, keep_busy: Any, deadline: float) -> None:
+    with counter.get_lock():
+        counter.value += 1
+    while counter.value < total and time.monotonic() < deadline:
+        keep_busy()
+
+
+def _zenoh_worker(mode: str, connect: list[str], listen: list[str], role: _Role, express: bool,
+                  count: int, rate_hz: float, warm_count: Synchronized[int], done_count: Synchronized[int],
+                  workers: int, results: Any) -> None:
     import zenoh
 
     from swarm.messages import RobotState, keys
@@ -58,66 +73,55 @@ def _zenoh_receiver(mode: str, connect: list[str], listen: list[str], ready: Eve
     latencies_s: list[float] = []
     warm: set[int] = set()
     finished: set[int] = set()
-    cpu_start = [0.0]
 
     def on_sample(sample: zenoh.Sample) -> None:
         now = time.perf_counter()
         msg = RobotState.from_bytes(sample.payload.to_bytes(), sample.key_expr)
         flag = msg.omega_rad[0]
-        if flag == WARMUP:
-            warm.add(msg.robot_id)
-            if len(warm) == senders and not first.is_set():  # every sender's route exists
-                cpu_start[0] = _cpu_s()
-                first.set()
-        elif flag == MEASURE:
+        if flag == MEASURE:
             latencies_s.append(now - msg.t_send)
+        elif flag == WARMUP:
+            warm.add(msg.robot_id)
         elif flag == DONE:
             finished.add(msg.robot_id)
 
     config = zenoh_config(mode=mode, connect=connect or None, listen=listen or None)
     with zenoh.open(config) as session:
-        session.declare_subscriber(keys.omega_all(SWARM), on_sample)
-        ready.set()
-        deadline = time.monotonic() + 600
-        while len(finished) < senders and time.monotonic() < deadline:
-            time.sleep(0.01)
-        cpu = _cpu_s() - cpu_start[0]
-    results.put(("receiver", latencies_s, cpu))
+        if role.hear:
+            # An agent does not need its own samples back; without this a session hears itself.
+            session.declare_subscriber(keys.omega_all(SWARM), on_sample, allowed_origin=zenoh.Locality.REMOTE)
+        publisher = session.declare_publisher(keys.omega(SWARM, role.robot_id), express=express)
+        seq = [0]
 
+        def send(flag: float) -> None:
+            if role.publish:
+                seq[0] += 1
+                msg = RobotState(role.robot_id, seq[0], time.perf_counter(), (flag, 0.0), (0.0, 0.0))
+                publisher.put(msg.to_bytes())
 
-def _zenoh_sender(mode: str, connect: list[str], listen: list[str], ready: Event, first: Event,
-                  robot_id: int, count: int, rate_hz: float, results: Any) -> None:
-    import zenoh
-
-    from swarm.messages import RobotState, keys
-    from swarm.zenoh_session import zenoh_config
-
-    config = zenoh_config(mode=mode, connect=connect or None, listen=listen or None)
-    with zenoh.open(config) as session:
-        publisher = session.declare_publisher(keys.omega(SWARM, robot_id))
-        ready.wait(START_TIMEOUT_S)
-        seq = 0
         deadline = time.monotonic() + START_TIMEOUT_S
-        while not first.is_set() and time.monotonic() < deadline:  # until the route exists
-            seq += 1
-            warmup = RobotState(robot_id, seq, time.perf_counter(), (WARMUP, 0.0), (0.0, 0.0))
-            publisher.put(warmup.to_bytes())
-            first.wait(0.05)
+        while not role.hear <= warm and time.monotonic() < deadline:  # routes propagate asynchronously
+            send(WARMUP)
+            time.sleep(0.05)
+        _bump_and_wait(warm_count, workers, lambda: (send(WARMUP), time.sleep(0.05)), deadline)
+
         period = 1.0 / rate_hz
-        cpu0 = _cpu_s()
-        next_t = time.perf_counter()
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        next_t = wall0
         for _ in range(count):
             next_t += period
             time.sleep(max(0.0, next_t - time.perf_counter()))
-            seq += 1
-            measured = RobotState(robot_id, seq, time.perf_counter(), (MEASURE, 0.0), (0.0, 0.0))
-            publisher.put(measured.to_bytes())
-        cpu = _cpu_s() - cpu0
-        for _ in range(20):  # DONE may be lost only if the session dies; repeat to be sure
-            seq += 1
-            publisher.put(RobotState(robot_id, seq, time.perf_counter(), (DONE, 0.0), (0.0, 0.0)).to_bytes())
+            send(MEASURE)
+        if not role.publish:
+            time.sleep(max(0.0, next_t - time.perf_counter()))
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not role.hear <= finished and time.monotonic() < deadline:
+            send(DONE)
             time.sleep(0.01)
-    results.put(("sender", [], cpu))
+        _bump_and_wait(done_count, workers, lambda: (send(DONE), time.sleep(0.01)), deadline)
+    results.put((role, latencies_s, cpu, wall))
 
 
 def _udp_echo(port_out: Any, stop: Event) -> None:
@@ -133,7 +137,7 @@ def _udp_echo(port_out: Any, stop: Event) -> None:
             sock.sendto(data, address)
 
 
-def bench_udp(count: int, rate_hz: float, payload: bytes) -> list[float]:
+def bench_udp(count: int, rate_hz: float, payload: bytes) -> dict[str, Any]:
     """One-way latencies [s] = RTT / 2 of a UDP ping-pong to an echo process."""
     ctx = mp.get_context("spawn")
     port_q, stop = ctx.Queue(), ctx.Event()
@@ -155,61 +159,72 @@ def bench_udp(count: int, rate_hz: float, payload: bytes) -> list[float]:
             one_way.append((time.perf_counter_ns() - t0) / 2e9)
     stop.set()
     echo.join(5)
-    return one_way
+    return {"latencies_s": one_way, "lost": 0, "processes": 2, "cpu_pct": float("nan"), "router_pct": 0.0}
 
 
-def bench_zenoh(variant: str, count: int, rate_hz: float, senders: int = 1) -> dict[str, Any]:
-    """Run one Zenoh variant ("router" or "peer") with ``senders`` publishing to one receiver.
+def bench_zenoh(topology: str, roles: list[_Role], count: int, rate_hz: float,
+                express: bool = False) -> dict[str, Any]:
+    """Run one Zenoh variant, ``topology`` "router" (clients of a router process) or "peer".
 
-    Returns the receiver's latencies [s], the messages lost, and CPU per message [s] (sender: the
-    mean over senders of their CPU per message sent; receiver and router: per message delivered).
+    Returns the latencies [s] of every measured message heard by every subscriber, how many of
+    the expected deliveries were lost, the mean CPU per process [% of one core] and the router's.
     """
     from swarm.zenoh_session import free_tcp_port, tcp_endpoint
 
     ctx = mp.get_context("spawn")
-    ready, first, results = ctx.Event(), ctx.Event(), ctx.Queue()
+    results = ctx.Queue()
+    warm_count, done_count = ctx.Value("i", 0), ctx.Value("i", 0)
     endpoint = tcp_endpoint(free_tcp_port())
     router = None
-    if variant == "router":
+    if topology == "router":
         router = subprocess.Popen([sys.executable, "-m", "swarm.router", "--listen", endpoint],
                                   stdout=subprocess.PIPE, text=True)
         assert router.stdout is not None
         router.stdout.readline()
-        rx_args: tuple[Any, ...] = ("client", [endpoint], [])
-        tx_args: tuple[Any, ...] = ("client", [endpoint], [])
-    else:
-        rx_args = ("peer", [], [endpoint])
-        tx_args = ("peer", [endpoint], [])
-    processes = [ctx.Process(target=_zenoh_receiver, args=(*rx_args, ready, first, senders, results))]
-    processes += [
-        ctx.Process(target=_zenoh_sender, args=(*tx_args, ready, first, robot_id, count, rate_hz, results))
-        for robot_id in range(1, senders + 1)
-    ]
+    processes = []
+    for index, role in enumerate(roles):
+        if topology == "router":
+            mode, connect, listen = "client", [endpoint], []
+        elif index == 0:  # the first peer is the one everybody dials
+            mode, connect, listen = "peer", [], [endpoint]
+        else:
+            mode, connect, listen = "peer", [endpoint], ["tcp/127.0.0.1:0"]
+        processes.append(ctx.Process(target=_zenoh_worker, args=(
+            mode, connect, listen, role, express, count, rate_hz, warm_count, done_count, len(roles), results)))
     for process in processes:
         process.start()
-    router_cpu0 = _proc_cpu_s(router.pid) if router else 0.0
+    router_cpu0, wall0 = (_proc_cpu_s(router.pid) if router else 0.0), time.perf_counter()
     latencies: list[float] = []
-    sender_cpu, receiver_cpu = [], 0.0
+    cpu_pct: list[float] = []
+    expected = 0
     for _ in processes:
-        role, values, cpu = results.get(timeout=count / rate_hz + 120)
-        if role == "receiver":
-            latencies, receiver_cpu = values, cpu
-        else:
-            sender_cpu.append(cpu)
-    router_cpu = (_proc_cpu_s(router.pid) - router_cpu0) if router else 0.0
+        role, values, cpu, wall = results.get(timeout=count / rate_hz + 4 * START_TIMEOUT_S)
+        latencies.extend(values)
+        cpu_pct.append(100.0 * cpu / wall)
+        expected += count * len(role.hear)
+    router_pct = 0.0
+    if router is not None:
+        router_pct = 100.0 * (_proc_cpu_s(router.pid) - router_cpu0) / (time.perf_counter() - wall0)
     for process in processes:
         process.join(10)
     if router is not None:
         router.terminate()
         router.wait(10)
         router.stdout.close()  # type: ignore[union-attr]
-    delivered = max(len(latencies), 1)
-    return {
-        "latencies_s": latencies,
-        "lost": count * senders - len(latencies),
-        "cpu_per_msg_s": {"sender": float(np.mean(sender_cpu)) / count, "receiver": receiver_cpu / delivered,
-                          "router": router_cpu / delivered},
-    }
+    return {"latencies_s": latencies, "lost": expected - len(latencies), "processes": len(roles),
+            "cpu_pct": float(np.mean(cpu_pct)), "router_pct": router_pct}
+
+
+def fan_in(senders: int) -> list[_Role]:
+    """One receiver (id 0) hearing ``senders`` senders (ids 1..K)."""
+    ids = frozenset(range(1, senders + 1))
+    return [_Role(0, publish=False, hear=ids)] + [_Role(i, publish=True, hear=frozenset()) for i in ids]
+
+
+def all_to_all(count: int) -> list[_Role]:
+    """``count`` agents, each publishing and hearing every other."""
+    ids = frozenset(range(count))
+    return [_Role(i, publish=True, hear=ids - {i}) for i in ids]
 
 
 def _summary(latencies_s: list[float]) -> tuple[float, float, float]:
@@ -218,33 +233,38 @@ def _summary(latencies_s: list[float]) -> tuple[float, float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run every variant and print a table of one-way latencies [us] and CPU per message."""
+    """Run every variant and print one-way latencies [us], losses and CPU [% of a core]."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--count", type=int, default=500, help="measured messages per variant")
+    parser.add_argument("--count", type=int, default=500, help="measured messages per sender and variant")
     parser.add_argument("--rate-hz", type=float, default=50.0, help="publish rate")
     parser.add_argument("--senders", type=str, default="1",
-                        help="comma-separated numbers of sender processes publishing to the one receiver")
+                        help="comma-separated numbers of senders publishing to one receiver")
+    parser.add_argument("--all-to-all", type=str, default="",
+                        help="comma-separated numbers of agents each hearing all the others")
+    parser.add_argument("--express", action="store_true", help="also router variants with express publishers")
     args = parser.parse_args(argv)
 
     from swarm.messages import RobotState
 
     payload = RobotState(1, 1, 0.0, (0.0, 0.0), (0.0, 0.0)).to_bytes()
-    rows: dict[str, dict[str, Any]] = {}
-    udp = bench_udp(args.count, args.rate_hz, payload)
-    rows["udp (RTT/2)"] = {"latencies_s": udp, "lost": 0, "cpu_per_msg_s": {}}
-    for senders in (int(k) for k in args.senders.split(",")):
-        for variant in ("router", "peer"):
-            rows[f"zenoh {variant} x{senders}"] = bench_zenoh(variant, args.count, args.rate_hz, senders)
+    rows: dict[str, dict[str, Any]] = {"udp (RTT/2)": bench_udp(args.count, args.rate_hz, payload)}
+    cases = [(f"x{k}", fan_in(int(k))) for k in args.senders.split(",") if k]
+    cases += [(f"all-to-all {k}", all_to_all(int(k))) for k in args.all_to_all.split(",") if k]
+    for label, roles in cases:
+        rows[f"router {label}"] = bench_zenoh("router", roles, args.count, args.rate_hz)
+        if args.express:
+            rows[f"router express {label}"] = bench_zenoh("router", roles, args.count, args.rate_hz, express=True)
+        rows[f"peer {label}"] = bench_zenoh("peer", roles, args.count, args.rate_hz)
 
-    udp_p50 = _summary(udp)[0]
-    print(f"{len(payload)}-byte RobotState, {args.count} messages at {args.rate_hz:g} Hz per variant, "
-          f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
-    print(f"{'variant':<18} {'p50 us':>8} {'p99 us':>8} {'mean us':>8} {'x udp p50':>9} {'lost':>5}"
-          "  cpu us/msg")
+    udp_p50 = _summary(rows["udp (RTT/2)"]["latencies_s"])[0]
+    print(f"{len(payload)}-byte RobotState, {args.count} messages per sender at {args.rate_hz:g} Hz, "
+          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the end")
+    print(f"{'variant':<28} {'procs':>5} {'p50 us':>8} {'p99 us':>8} {'mean us':>8} {'x udp':>6} {'lost':>5}"
+          f" {'cpu %/proc':>10} {'router %':>8}")
     for name, row in rows.items():
         p50, p99, mean = _summary(row["latencies_s"])
-        cpu = " ".join(f"{k}={v * 1e6:.0f}" for k, v in row["cpu_per_msg_s"].items())
-        print(f"{name:<18} {p50:8.0f} {p99:8.0f} {mean:8.0f} {p50 / udp_p50:9.1f} {row['lost']:5d}  {cpu}")
+        print(f"{name:<28} {row['processes']:5d} {p50:8.0f} {p99:8.0f} {mean:8.0f} {p50 / udp_p50:6.1f}"
+              f" {row['lost']:5d} {row['cpu_pct']:10.1f} {row['router_pct']:8.1f}")
     return 0
 
 
