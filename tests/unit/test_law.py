@@ -184,3 +184,61 @@ def test_chi_hgh_never_zero(
     gram = np.array([[f1 @ f1, f1 @ f2], [f1 @ f2, f2 @ f2]])
     np.testing.assert_allclose(out.omega_rate[0], (np.eye(2) + gram) @ [s * m2, -s * m1], rtol=1e-9, atol=1e-9)
     assert np.linalg.norm(out.omega_rate[0]) >= np.hypot(m1, m2) * (1 - 1e-9)
+
+
+# --- diagnostics: V of eq. (V_1), coordination terms, degeneracy ---------------------------------
+
+
+def test_lyapunov_by_hand() -> None:
+    from cgvf.diagnostics import lyapunov
+
+    params = LawParams(k=[0.6, 0.6, 0.6], c=3.0, sensing_radius=R, safe_radius=r)
+    omega = np.array([[0.0, 0.0], [0.5, 0.0]])
+    x = Torus().evaluate(omega).f + np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    # 0.6 * 1 / 2 + 3 (0.1^2 + 0.4^2) / 2 + 2 int_0.5^0.6 alpha (each directed pair counted)
+    barrier = float(alpha_integral(0.5, R, r))
+    want = 0.3 + 1.5 * (0.1**2 + 0.4**2) + 2 * barrier
+    assert lyapunov(x, omega, np.array([0.1, 0.0]), Torus(), params) == pytest.approx(want, rel=1e-12)
+
+
+def test_lyapunov_never_increases_along_the_closed_loop() -> None:
+    # with exact target knowledge (e = 0) eq. (dot_V2) gives dV/dt <= 0
+    from cgvf.diagnostics import lyapunov
+    from cgvf.simulate import generate_initial_state, simulate
+
+    params = LawParams(k=[0.6, 0.6, 0.6], c=3.0, sensing_radius=R, safe_radius=r)
+    init = generate_initial_state(8, 3, 5, Torus(), 2.0, 1.0, r)
+    result = simulate(Torus(), params, init.x0, init.omega0, 3.0, sample_dt_s=0.05)
+    values = np.array(
+        [lyapunov(x, w, tgt, Torus(), params) for x, w, tgt in zip(result.x, result.omega, result.omega_target)]
+    )
+    assert values[-1] < 0.5 * values[0]
+    assert np.all(np.diff(values) <= 1e-7 * values[0])
+
+
+def test_coordination_terms_vanish_only_relative_to_the_estimate() -> None:
+    from cgvf.diagnostics import coordination_terms
+
+    omega = np.array([[[1.0, 2.0], [3.0, 4.0]]])  # (T=1, N=2, 2)
+    hat = np.array([[[0.5, 2.0], [3.0, 3.0]]])
+    eta = np.array([[[1.5, 0.0], [0.0, 2.0]]])
+    np.testing.assert_allclose(coordination_terms(omega, hat, eta, 3.0), [[[0.0, 0.0], [0.0, 1.0]]])
+    np.testing.assert_allclose(coordination_terms(omega[0], hat[0], eta[0], np.array([3.0, 1.0])), [[0, 0], [0, -1]])
+
+
+def test_degeneracy_warns_near_the_sphere_pole_only() -> None:
+    from cgvf.diagnostics import degeneracy, jacobian_singular_values
+
+    sphere = Sphere(2.0)
+    # at latitude phi the singular values are 2 and 2 cos(phi)
+    np.testing.assert_allclose(jacobian_singular_values(sphere, [[np.pi / 3, 0.4]]), [[2.0, 1.0]], rtol=1e-12)
+    # Omega gaps of 1 rad in longitude, but at latitude 89.9 degrees the robots nearly coincide
+    omega = np.array([[np.radians(89.9), 0.0], [np.radians(89.9), 1.0], [0.0, 0.0]])
+    warning = degeneracy(sphere, omega)
+    assert warning is not None
+    assert warning.robots.tolist() == [0, 1]
+    assert warning.omega_min_distance == pytest.approx(1.0)
+    assert warning.physical_min_distance < 0.01
+    assert "physical minimum distance" in warning.message
+    assert degeneracy(sphere, omega[2:]) is None
+    assert degeneracy(Torus(), np.array([[0.0, 0.0], [1.0, 2.0]])) is None
