@@ -246,20 +246,22 @@ def _interp_rows(t_grid: FloatArray, t_samples: FloatArray, values: FloatArray) 
     return np.stack([np.interp(t_grid, t_samples, values[:, j]) for j in range(values.shape[1])], axis=1)
 
 
-def lost_robots(recording: Recording, lost_after_s: float = 1.0) -> list[int]:
-    """Robots whose samples stop more than ``lost_after_s`` before the latest robot's do.
+def lost_robots(recording: Recording, lost_after_s: float = 2.0) -> list[int]:
+    """Robots whose samples stop more than ``lost_after_s`` before most robots' do.
 
     A robot that died mid-run (a fault test kills one) cannot be interpolated to the end;
-    :func:`resample` leaves it out of the arrays and metrics.json names it.
+    :func:`resample` leaves it out of the arrays and metrics.json names it. "Most robots" is
+    the median of the last sample times, so one robot that runs late does not make the
+    others look lost.
     """
     last = {i: float(cols["t"][-1]) for i, cols in recording.columns().items() if len(cols["t"])}
     if not last:
         return []
-    latest = max(last.values())
-    return sorted(i for i, t in last.items() if t < latest - lost_after_s)
+    typical = float(np.median(list(last.values())))
+    return sorted(i for i, t in last.items() if t < typical - lost_after_s)
 
 
-def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 1.0) -> dict[str, FloatArray]:
+def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0) -> dict[str, FloatArray]:
     """The run directory's arrays from a recording (shapes as in docs/ARCHITECTURE.md).
 
     Parameters

@@ -109,3 +109,13 @@ def test_a_robot_lost_mid_run_is_left_out_and_named() -> None:
     assert arrays["t"][-1] > 3.9
     np.testing.assert_allclose(arrays["min_pair_distance"], 2.0)
     assert recorder_metrics(rec)["recorder"]["robots_lost"] == [1]
+
+
+def test_robots_ending_at_slightly_different_times_are_not_lost() -> None:
+    rec = Recording([0, 1, 2, 3])
+    for i, end in enumerate((10.0, 9.2, 8.6, 10.0)):  # an overloaded machine: ends spread by ~1.4 s
+        _feed(rec, i, np.arange(0.0, end, 0.02), lambda t, i=i: (t, float(i)))
+    _feed_target(rec, np.arange(0.0, 10.0, 0.05))
+    arrays = resample(rec, 0.05)
+    assert list(arrays["robot_ids"]) == [0, 1, 2, 3]
+    assert arrays["t"][-1] == pytest.approx(8.55)
