@@ -166,7 +166,7 @@ class MavlinkEndpoint:
 
     # -- input -------------------------------------------------------------------------------
     def receive(self, data: bytes, t: float) -> int:
-        """Parse and handle ``data`` at time ``t`` [s since boot]; returns accepted messages.
+        """Parse and handle one datagram ``data`` at time ``t`` [s since boot]; returns accepted messages.
 
         Nothing here raises: every failure is counted in ``stats.dropped`` by reason.
         """
@@ -175,9 +175,12 @@ class MavlinkEndpoint:
             messages = self.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises for some corrupt frames even when robust
             self.stats.dropped[f"parse:{type(exc).__name__}"] += 1
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
-            return 0
+            messages = []
+        if self.mav.buf_len() > 0:
+            # A UDP datagram carries whole frames: a partial one left over is garbage, and keeping
+            # it would swallow the start of the next (valid) datagram.
+            self.stats.dropped["partial_frame"] += 1
+        self._reset_parser()
         accepted = 0
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
@@ -193,6 +196,12 @@ class MavlinkEndpoint:
                 self.stats.dropped[f"handler:{type(exc).__name__}"] += 1
                 log.exception("vehicle %d: error handling %s", self.config.system_id, msg.get_type())
         return accepted
+
+    def _reset_parser(self) -> None:
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        self.mav.have_prefix_error = False
 
     def _for_me(self, msg: mavlink.MAVLink_message) -> bool:
         target = getattr(msg, "target_system", 0)
