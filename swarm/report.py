@@ -206,7 +206,9 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
     mesh = _surface_mesh(surface, omega)
     if n == 2:
         fig, ax = plt.subplots(figsize=(6.4, 5.2))
-        ax.plot(mesh[..., 0], mesh[..., 1], color="tab:green", alpha=0.15, lw=0.5)
+        coarse = mesh[::4, ::4]
+        ax.plot(coarse[..., 0], coarse[..., 1], color="tab:green", alpha=0.25, lw=0.5)
+        ax.plot(coarse[..., 0].T, coarse[..., 1].T, color="tab:green", alpha=0.25, lw=0.5)
         for i in range(len(ids)):
             ax.plot(x[:, i, 0], x[:, i, 1], "--", color=colors[i], lw=0.8)
         ax.scatter(x[0, :, 0], x[0, :, 1], c="black", s=14, label="initial", zorder=3)

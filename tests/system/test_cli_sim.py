@@ -86,3 +86,12 @@ def test_bad_scenario_value_exit_2_naming_field(tmp_path: Path) -> None:
     result = _run("sim", str(bad), "--out", str(tmp_path / "out"), timeout=60)
     assert result.returncode == 2
     assert result.stderr.strip() == "cgvf sim: error: law.safe_radius: must be < law.sensing_radius (0.6), got 0.7"
+
+
+def test_missing_subcommand_module_does_not_break_cgvf() -> None:
+    help_text = _run("--help", timeout=60)
+    assert help_text.returncode == 0 and "sim" in help_text.stdout and "report" in help_text.stdout
+    assert "up" in help_text.stdout
+    result = _run("inspect", "whatever", timeout=60)
+    if "not available" in result.stderr:  # until swarm.inspect exists
+        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1

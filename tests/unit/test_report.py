@@ -99,3 +99,34 @@ def test_objectives_table_says_pass_and_fail() -> None:
     assert "FAIL" in table[3] and "0.5 rad/s" in table[3]
     assert "final ordering: [2, 0, 1]" in table[-1]
     assert "1e-06 m" in table[2]
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_progress_line_in_place_on_tty_and_throttled_in_logs() -> None:
+    from swarm.progress import ProgressLine
+
+    clock = _Clock()
+    tty = io.StringIO()
+    line = ProgressLine(tty, clock=clock, tty=True, tty_interval_s=0.1)
+    assert line.update("t = 1.00 long text")
+    assert not line.update("t = 1.01")  # too soon: not drawn
+    clock.now = 0.2
+    assert line.update("t = 2")
+    line.finish()
+    assert tty.getvalue() == "\rt = 1.00 long text\rt = 2" + " " * 13 + "\n"
+
+    clock.now = 0.0
+    log = io.StringIO()
+    line = ProgressLine(log, clock=clock, tty=False, log_interval_s=5.0)
+    for k in range(100):
+        clock.now = 0.1 * k
+        line.update(f"step {k}")
+    line.finish()
+    assert log.getvalue().splitlines() == ["step 0", "step 50", "step 99"]
