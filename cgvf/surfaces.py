@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
-import sympy as sp
 
 from .types import FloatArray
 
@@ -283,14 +282,46 @@ class Plane:
 # a scenario file is ever evaluated as Python (sympy's own parse_expr calls eval). Only arithmetic,
 # numbers, the variables, named constants and the whitelisted smooth functions below are accepted.
 
-_FUNCTIONS: dict[str, Any] = {
-    "sin": sp.sin, "cos": sp.cos, "tan": sp.tan,
-    "asin": sp.asin, "acos": sp.acos, "atan": sp.atan, "atan2": sp.atan2,
-    "sinh": sp.sinh, "cosh": sp.cosh, "tanh": sp.tanh,
-    "asinh": sp.asinh, "acosh": sp.acosh, "atanh": sp.atanh,
-    "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt,
-}  # fmt: skip
-_NAMED_CONSTANTS: dict[str, Any] = {"pi": sp.pi, "E": sp.E}
+_FUNCTION_NAMES = (
+    "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh",
+    "asinh", "acosh", "atanh", "exp", "log", "sqrt",
+)  # fmt: skip
+_CONSTANT_NAMES = ("pi", "E")
+
+
+class _LazySympy:
+    """sympy, imported on first use: it takes about a second to import (20 s on a loaded 2-core
+    machine starting 22 agents), and only user-defined surfaces need it."""
+
+    def __getattr__(self, name: str) -> Any:
+        import sympy
+
+        return getattr(sympy, name)
+
+
+sp: Any = _LazySympy()
+
+
+class _Table(Mapping[str, Any]):
+    """A read-only name -> sympy object table that resolves through the lazy import."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self._names = tuple(names)
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self._names:
+            raise KeyError(name)
+        return getattr(sp, name)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+
+_FUNCTIONS: Mapping[str, Any] = _Table(_FUNCTION_NAMES)
+_NAMED_CONSTANTS: Mapping[str, Any] = _Table(_CONSTANT_NAMES)
 _BINARY: dict[type, Any] = {
     ast.Add: lambda a, b: a + b,
     ast.Sub: lambda a, b: a - b,

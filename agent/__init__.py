@@ -1,0 +1,1 @@
+"""One robot of the swarm as its own OS process (``cgvf-agent``)."""

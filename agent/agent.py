@@ -1,0 +1,456 @@
+"""One robot of the swarm: neighbours' Omega in, its own Omega and a velocity command out.
+
+The control loop runs at its own rate (default 50 Hz) with a random phase, so that robots do
+not publish in lockstep (``../shared/NETWORKED-LAW.md``: lockstep publication lets a converged
+formation drift apart). Zenoh callbacks only decode, validate, pass the sample through the
+link model and park it in a delay line; the loop takes what is due, forms N_i(t), integrates
+its own Omega with ``cgvf.networked.advance`` (sub-steps, safety rule, speed promises), and
+publishes its state, its velocity command, its estimate of Omega* and diagnostics.
+
+Neighbours not heard for ``neighbour_timeout_s`` are dropped explicitly (and logged), as are
+robots whose liveliness token disappears.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import random
+import resource
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cgvf.estimator import build_graph
+from cgvf.law import target_rate
+from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance
+from cgvf.surfaces import Surface
+from cgvf.types import FloatArray
+from swarm import messages as wire
+from swarm.clock import Clock
+from swarm.link import TARGET, DelayLine, LinkModel
+from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
+
+log = logging.getLogger("cgvf.agent")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Everything one agent needs, resolved from the scenario and the command line.
+
+    Parameters
+    ----------
+    robot_id : this robot's id (one of ``scenario.robots.ids``).
+    scenario : the resolved scenario.
+    duration_s : stop at this swarm time [s].
+    vehicles : ``ideal`` (the agent integrates x' = u itself) or ``mavlink`` (x from the bridge).
+    control_rate_hz, publish_rate_hz : loop and state-publication rates [Hz].
+    neighbour_timeout_s : drop a neighbour not heard for this long [s].
+    safety : the integrator's sub-step and safety rule.
+    promise_floor_rad_s : the smallest speed promise [rad/s].
+    pose_timeout_s : in mavlink mode, how old the vehicle's pose may be before the agent holds
+        its command at zero [s].
+    """
+
+    robot_id: int
+    scenario: Scenario
+    duration_s: float
+    vehicles: str = "ideal"
+    control_rate_hz: float = 50.0
+    publish_rate_hz: float = 50.0
+    neighbour_timeout_s: float = 0.5
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    promise_floor_rad_s: float = 0.3
+    pose_timeout_s: float = 1.0
+    phase_seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.robot_id not in self.scenario.robots.ids:
+            raise ValueError(f"--id: robot {self.robot_id} is not in the scenario (ids {self.scenario.robots.ids})")
+        if self.vehicles not in ("ideal", "mavlink"):
+            raise ValueError(f"--vehicles: must be ideal or mavlink, got {self.vehicles!r}")
+        for name in ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+
+
+@dataclass
+class _Neighbour:
+    omega: FloatArray
+    t_sent: float
+    speed_bound: float
+    last_heard: float
+
+
+@dataclass
+class AgentCounters:
+    """Cumulative counters, reported in Diagnostics and ProcessStats."""
+
+    ticks: int = 0
+    missed_deadlines: int = 0
+    messages_rx: int = 0
+    messages_tx: int = 0
+    neighbours_dropped: int = 0
+    limited_substeps: int = 0
+
+
+class Agent:
+    """The robot's state and its handling of messages; ``step`` is one control tick.
+
+    Pure with respect to time and transport: ``step(t)`` takes the swarm time, the ``on_*``
+    methods take raw payloads, and publishing goes through the ``publish`` callable
+    ``(key, payload) -> None``. ``run()`` wires it to Zenoh and a clock.
+    """
+
+    def __init__(self, cfg: AgentConfig, publish: Callable[[str, bytes], None]) -> None:
+        self.cfg = cfg
+        self.publish = publish
+        scenario = cfg.scenario
+        self.swarm = scenario.swarm.id
+        self.surface: Surface = build_surface(scenario)
+        self.params = build_law_params(scenario)
+        self.n = self.surface.n
+        ids = list(scenario.robots.ids)
+        self.index = ids.index(cfg.robot_id)
+        x0, omega0, _ = initial_state(scenario)
+        self.x = np.array(x0[self.index : self.index + 1], dtype=float)
+        self.omega = np.array(omega0[self.index : self.index + 1], dtype=float)
+        self.drift = target_rate(self.n, self.params.m)
+        # law parameters of this robot alone (per-robot gains select the row)
+        k = np.asarray(self.params.k, dtype=float)
+        c = np.asarray(self.params.c, dtype=float)
+        from cgvf.law import LawParams
+
+        self.params = LawParams(
+            k=k[self.index] if k.ndim == 2 else k,
+            c=float(c[self.index]) if c.ndim == 1 else float(c),
+            sensing_radius=self.params.sensing_radius,
+            safe_radius=self.params.safe_radius,
+            m=self.params.m,
+        )
+        # target: heard directly, or estimated (Remark 2) over the estimator graph
+        heard_by = scenario.target.heard_by
+        self.hears_target = heard_by == "all" or cfg.robot_id in heard_by
+        self.target_omega0 = np.array(scenario.target.omega0, dtype=float)
+        self.target: tuple[FloatArray, float, FloatArray] = (self.target_omega0, 0.0, self.drift)
+        self.omega_hat = self.target_omega0.copy()
+        adjacency = build_graph(scenario.estimator.graph, len(ids))
+        self.estimator_neighbours = [ids[j] for j in np.nonzero(adjacency[self.index])[0]]
+        self.estimator_gain = scenario.estimator.gain
+        self.estimates: dict[int, tuple[FloatArray, float]] = {}
+        # reception
+        self.link = LinkModel(build_link_config(scenario), cfg.robot_id)
+        self.inbox: DelayLine[Any] = DelayLine()
+        self.rejects = wire.RejectCounter()
+        self.guard = wire.SequenceGuard()
+        self.neighbours: dict[int, _Neighbour] = {}
+        self.gone: set[int] = set()
+        self.pose: tuple[FloatArray, FloatArray, float] | None = None
+        # own bookkeeping
+        self.promises = SpeedPromises(cfg.neighbour_timeout_s, cfg.promise_floor_rad_s, cfg.safety.max_relative_speed)
+        self.wanted_speed = 0.0
+        self.actual_speed = 0.0
+        self.t_last: float | None = None
+        self.last_publish = -math.inf
+        self.seq = 0
+        self.counters = AgentCounters()
+        self.law = None
+        self.min_distance_bound = math.inf
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ receiving (Zenoh threads)
+
+    def on_robot_state(self, payload: bytes, key: str, t_receive: float) -> None:
+        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard)
+        if msg is None or msg.robot_id == self.cfg.robot_id:
+            return
+        self.counters.messages_rx += 1
+        deliver_at = self.link.decide(msg.robot_id, t_receive, msg.t_send)
+        if deliver_at is not None:
+            self.inbox.push(deliver_at, msg)
+
+    def on_target_state(self, payload: bytes, key: str, t_receive: float) -> None:
+        if not self.hears_target:
+            return
+        msg = wire.decode_or_count(wire.TargetState, payload, key, self.rejects, self.guard)
+        if msg is None:
+            return
+        self.counters.messages_rx += 1
+        deliver_at = self.link.decide(TARGET, t_receive, msg.t_send)
+        if deliver_at is not None:
+            self.inbox.push(deliver_at, msg)
+
+    def on_estimate(self, payload: bytes, key: str, t_receive: float) -> None:
+        msg = wire.decode_or_count(wire.EstimateState, payload, key, self.rejects, None)
+        if msg is None or msg.robot_id not in self.estimator_neighbours:
+            return
+        self.counters.messages_rx += 1
+        deliver_at = self.link.decide(msg.robot_id, t_receive, msg.t_send)
+        if deliver_at is not None:
+            self.inbox.push(deliver_at, msg)
+
+    def on_pose(self, payload: bytes, key: str, t_receive: float) -> None:
+        msg = wire.decode_or_count(wire.VehiclePose, payload, key, self.rejects, None)
+        if msg is None or msg.robot_id != self.cfg.robot_id:
+            return
+        self.counters.messages_rx += 1
+        with self._lock:
+            if self.pose is None or msg.t_send >= self.pose[2]:
+                self.pose = (np.array(msg.pos_enu_m[: self.n]), np.array(msg.vel_enu_m_s[: self.n]), msg.t_send)
+
+    def on_liveliness(self, robot_id: int, alive: bool) -> None:
+        """A robot's token appeared (it (re)started: accept its sequence from 0) or vanished."""
+        if robot_id == self.cfg.robot_id:
+            return
+        with self._lock:
+            if alive:
+                self.gone.discard(robot_id)
+                self.guard.reset(robot_id)
+            else:
+                self.gone.add(robot_id)
+
+    # ------------------------------------------------------------------ the control tick
+
+    def _take_inbox(self, t: float) -> None:
+        for msg in self.inbox.pop_due(t):
+            if isinstance(msg, wire.RobotState):
+                old = self.neighbours.get(msg.robot_id)
+                if old is None or msg.t_send >= old.t_sent:
+                    self.neighbours[msg.robot_id] = _Neighbour(
+                        np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, t
+                    )
+            elif isinstance(msg, wire.TargetState):
+                if msg.t_send >= self.target[1]:
+                    self.target = (np.array(msg.omega_rad), msg.t_send, np.array(msg.omega_rate_rad_s))
+            elif isinstance(msg, wire.EstimateState):
+                old_estimate = self.estimates.get(msg.robot_id)
+                if old_estimate is None or msg.t_send >= old_estimate[1]:
+                    self.estimates[msg.robot_id] = (np.array(msg.omega_hat_rad), msg.t_send)
+
+    def _drop_stale(self, t: float) -> None:
+        timeout = self.cfg.neighbour_timeout_s
+        with self._lock:
+            gone = set(self.gone)
+        for robot_id in list(self.neighbours):
+            neighbour = self.neighbours[robot_id]
+            if robot_id in gone or t - neighbour.t_sent > timeout:
+                reason = "liveliness token gone" if robot_id in gone else f"not heard for {t - neighbour.t_sent:.2f} s"
+                log.warning("robot %d: dropping neighbour %d (%s)", self.cfg.robot_id, robot_id, reason)
+                del self.neighbours[robot_id]
+                self.counters.neighbours_dropped += 1
+        for robot_id in list(self.estimates):
+            if robot_id in gone or t - self.estimates[robot_id][1] > timeout:
+                del self.estimates[robot_id]
+
+    def _view(self) -> NeighbourView:
+        if not self.neighbours:
+            return NeighbourView.empty()
+        ids = np.fromiter(self.neighbours, dtype=np.intp, count=len(self.neighbours))
+        values = list(self.neighbours.values())
+        return NeighbourView(
+            rows=np.zeros(len(ids), dtype=np.intp),
+            omega_sent=np.array([v.omega for v in values]),
+            t_sent=np.array([v.t_sent for v in values]),
+            ids=ids,
+            speed_bound=np.array([v.speed_bound for v in values]),
+        )
+
+    def _target_now(self, t: float) -> FloatArray:
+        omega, t_sent, rate = self.target
+        return omega + (t - t_sent) * rate
+
+    def _estimate_rate(self, t: float) -> FloatArray:
+        """d(hat_i)/dt of the consensus estimator (cgvf.estimator), neighbours predicted with the drift."""
+        if self.hears_target:
+            return self.drift
+        correction = np.zeros(2)
+        for hat_j, t_sent in self.estimates.values():
+            correction += self.omega_hat - (hat_j + (t - t_sent) * self.drift)
+        return self.drift - self.estimator_gain * correction
+
+    def step(self, t: float) -> None:
+        """One control tick at swarm time ``t``."""
+        started = time.perf_counter()
+        if self.t_last is None:
+            self.t_last = t
+        self._take_inbox(t)
+        self._drop_stale(t)
+        t0 = self.t_last
+        if self.hears_target:
+            self.omega_hat = self._target_now(t0)
+        hat_rate = self._estimate_rate(t0)
+        x_velocity = None
+        x = self.x
+        if self.cfg.vehicles == "mavlink":
+            with self._lock:
+                pose = self.pose
+            if pose is not None:
+                pos, vel, t_meas = pose
+                x = (pos + (t0 - t_meas) * vel)[None, :]
+                x_velocity = vel[None, :]
+            else:
+                x_velocity = np.zeros((1, self.n))
+        cap = self.promises.cap(t0)
+        result = advance(
+            t0, t, x, self.omega, self.omega_hat[None, :], hat_rate[None, :], self._view(),
+            self.surface, self.params, self.cfg.safety, x_velocity=x_velocity, speed_cap=np.array([cap]),
+        )  # fmt: skip
+        span = t - t0
+        if span > 0:
+            self.actual_speed = float(np.linalg.norm((result.omega[0] - self.omega[0]) / span - self.drift))
+        self.omega = result.omega
+        self.x = result.x
+        self.omega_hat = self.omega_hat + (t - t0) * hat_rate
+        if self.hears_target:
+            self.omega_hat = self._target_now(t)
+        self.law = result.law
+        self.min_distance_bound = float(result.min_distance_bound[0])
+        self.counters.limited_substeps += int(result.limited[0])
+        self.wanted_speed = float(np.linalg.norm(result.law.omega_rate[0] - self.drift))
+        self.t_last = t
+        self.counters.ticks += 1
+        self._publish(t, time.perf_counter() - started)
+
+    def publish_initial(self, t_valid: float) -> None:
+        """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
+        promise = self.promises.promise(t_valid, 0.0, 0.0)
+        self._send(wire.RobotState(self.cfg.robot_id, self._next_seq(), t_valid, tuple(self.omega[0]),
+                                   tuple(self.drift), promise))
+
+    def _next_seq(self) -> int:
+        self.seq += 1
+        return self.seq
+
+    def _send(self, msg: Any) -> None:
+        self.publish(msg.key(self.swarm), msg.to_bytes())
+        self.counters.messages_tx += 1
+
+    def _publish(self, t: float, compute_s: float) -> None:
+        law = self.law
+        assert law is not None
+        rid = self.cfg.robot_id
+        seq = self._next_seq()
+        if t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6:
+            promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
+            self._send(wire.RobotState(rid, seq, t, tuple(self.omega[0]), tuple(law.omega_rate[0]), promise))
+            self._send(wire.EstimateState(rid, seq, t, tuple(self.omega_hat)))
+            self.last_publish = t
+        velocity = np.zeros(3)
+        velocity[: min(self.n, 3)] = law.u[0, :3]
+        if self.cfg.vehicles == "mavlink" and self.pose is None:
+            velocity[:] = 0.0
+        self._send(wire.VelocityCommand(rid, seq, t, tuple(velocity)))
+        pairs_ids = sorted(int(i) for i, nb in self.neighbours.items()
+                           if np.linalg.norm(self.omega[0] - nb.omega - (t - nb.t_sent) * self.drift)
+                           < self.params.sensing_radius)
+        nearest = math.inf
+        for nb in self.neighbours.values():
+            d = float(np.linalg.norm(self.omega[0] - nb.omega - (t - nb.t_sent) * self.drift))
+            if d < self.params.sensing_radius:
+                nearest = min(nearest, d)
+        totals = self.link.totals()
+        self._send(wire.Diagnostics(
+            robot_id=rid, seq=seq, t_s=t, x=tuple(self.x[0]), omega=tuple(self.omega[0]),
+            omega_hat=tuple(self.omega_hat), omega_rate=tuple(law.omega_rate[0]), phi=tuple(law.phi[0]),
+            eta=tuple(law.eta[0]), u=tuple(law.u[0]), min_neighbour_distance=nearest,
+            neighbour_ids=tuple(pairs_ids), missed_deadlines=self.counters.missed_deadlines,
+            link_dropped=totals.dropped, link_delayed=totals.delayed, rx_rejected=self.rejects.total,
+            t_compute_s=compute_s,
+        ))  # fmt: skip
+
+    def stats(self, t: float) -> wire.ProcessStats:
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        totals = self.link.totals()
+        return wire.ProcessStats(
+            robot_id=self.cfg.robot_id, seq=self._next_seq(), t_s=t,
+            messages_rx=self.counters.messages_rx, messages_tx=self.counters.messages_tx,
+            missed_deadlines=self.counters.missed_deadlines, link_dropped=totals.dropped,
+            link_delayed=totals.delayed, rx_rejected=self.rejects.total,
+            cpu_s=usage.ru_utime + usage.ru_stime, rss_bytes=float(usage.ru_maxrss * 1024),
+        )  # fmt: skip
+
+
+def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | None = None) -> AgentCounters:
+    """Run one agent on an open Zenoh session until ``cfg.duration_s`` (or ``stop``)."""
+    stop = stop or threading.Event()
+    swarm = cfg.scenario.swarm.id
+    keys = wire.keys
+    publishers: dict[str, Any] = {}
+
+    def publish(key: str, payload: bytes) -> None:
+        publisher = publishers.get(key)
+        if publisher is None:
+            publisher = publishers[key] = session.declare_publisher(key)
+        publisher.put(payload)
+
+    agent = Agent(cfg, publish)
+
+    def subscriber(key: str, handler: Callable[[bytes, str, float], None]) -> Any:
+        def callback(sample: Any) -> None:
+            handler(sample.payload.to_bytes(), str(sample.key_expr), clock.now())
+
+        return session.declare_subscriber(key, callback)
+
+    subscriptions = [
+        subscriber(keys.omega_all(swarm), agent.on_robot_state),
+        subscriber(keys.target(swarm), agent.on_target_state),
+        subscriber(keys.estimate_all(swarm), agent.on_estimate),
+    ]
+    if cfg.vehicles == "mavlink":
+        subscriptions.append(subscriber(keys.pose(swarm, cfg.robot_id), agent.on_pose))
+
+    def on_token(sample: Any) -> None:
+        try:
+            robot_id = wire.parse_robot_id(str(sample.key_expr))
+        except ValueError:
+            return
+        agent.on_liveliness(robot_id, str(sample.kind).endswith("PUT"))
+
+    liveliness = session.liveliness()
+    token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
+    watcher = liveliness.declare_subscriber(keys.alive_all(swarm, "agent"), on_token)
+
+    period = 1.0 / cfg.control_rate_hz
+    rng = random.Random(cfg.phase_seed if cfg.phase_seed is not None else (os.getpid() << 8) ^ cfg.robot_id)
+    phase = rng.uniform(0.0, period)
+    try:
+        # before the epoch: announce the initial state so neighbours know it at t = 0
+        while not stop.is_set() and clock.now() < 0.0:
+            agent.publish_initial(0.0)
+            clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
+        tick = phase
+        next_stats = 1.0
+        agent.t_last = 0.0
+        while not stop.is_set():
+            if not clock.sleep_until(tick, stop):
+                break
+            now = clock.now()
+            t = min(now, cfg.duration_s)
+            agent.step(t)
+            if t >= next_stats:
+                stats = agent.stats(t)
+                publish(stats.key(swarm, "agent"), stats.to_bytes())
+                next_stats += 1.0
+            if t >= cfg.duration_s:
+                break
+            tick += period
+            late = clock.now() - tick
+            if late > 0:  # the tick overran the next deadline: count it and skip to the future
+                skipped = int(late // period) + 1
+                agent.counters.missed_deadlines += skipped
+                tick += skipped * period
+            tick = min(tick, cfg.duration_s)
+    finally:
+        for sub in subscriptions:
+            sub.undeclare()
+        watcher.undeclare()
+        token.undeclare()
+        for publisher in publishers.values():
+            publisher.undeclare()
+    return agent.counters

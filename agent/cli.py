@@ -1,0 +1,92 @@
+"""``cgvf-agent``: one robot as its own process. Thin: parse, wire, call ``agent.agent.run``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+
+from cgvf.networked import SafetyConfig
+from swarm.clock import SwarmClock
+from swarm.scenario import ScenarioError, load_scenario
+from swarm.zenoh_session import add_zenoh_arguments
+from swarm.zenoh_session import config_from_args as zenoh_config_from_args
+
+from .agent import AgentConfig, run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cgvf-agent", description="One CGVF robot as its own process.")
+    parser.add_argument("--scenario", required=True, help="scenario TOML (the launcher passes the resolved one)")
+    parser.add_argument("--case", default=None, help="case of the scenario")
+    parser.add_argument("--id", type=int, required=True, help="this robot's id")
+    parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
+    parser.add_argument("--epoch", type=float, default=None,
+                        help="time.time() of swarm time 0 (default: now + 2 s)")
+    parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
+    parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None)
+    parser.add_argument("--control-rate", type=float, default=None, help="control loop rate [Hz]")
+    parser.add_argument("--publish-rate", type=float, default=None, help="state publication rate [Hz]")
+    parser.add_argument("--neighbour-timeout", type=float, default=None, help="drop silent neighbours after [s]")
+    parser.add_argument("--substep", type=float, default=None, help="inner integration step [s]")
+    parser.add_argument("--gap-rate", type=float, default=None, help="safety rule gain [1/s]")
+    parser.add_argument("--log-level", default="INFO")
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
+    """The agent's config: the scenario, with the command line's overrides."""
+    overrides = {}
+    if args.swarm is not None:
+        overrides["swarm.id"] = args.swarm
+    scenario = load_scenario(args.scenario, case=args.case, overrides=overrides or None)
+    swarm = scenario.swarm
+    defaults = SafetyConfig()
+    safety = SafetyConfig(
+        substep_s=args.substep if args.substep is not None else defaults.substep_s,
+        gap_rate=args.gap_rate if args.gap_rate is not None else defaults.gap_rate,
+    )
+    return AgentConfig(
+        robot_id=args.id,
+        scenario=scenario,
+        duration_s=args.duration if args.duration is not None else scenario.run.duration_s,
+        vehicles=args.vehicles or swarm.vehicles,
+        control_rate_hz=args.control_rate or swarm.control_rate_hz,
+        publish_rate_hz=args.publish_rate or swarm.publish_rate_hz,
+        neighbour_timeout_s=args.neighbour_timeout or swarm.neighbour_timeout_s,
+        safety=safety,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import time
+
+    import zenoh
+
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s agent-%(process)d %(levelname)s %(message)s")
+    try:
+        cfg = agent_config_from_args(args)
+        zconf = zenoh_config_from_args(args)
+    except (ScenarioError, ValueError, OSError) as error:
+        print(f"cgvf-agent: {str(error).splitlines()[0]}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    epoch = args.epoch if args.epoch is not None else time.time() + 2.0
+    with zenoh.open(zconf) as session:
+        counters = run(cfg, session, SwarmClock(epoch), stop)
+    logging.getLogger("cgvf.agent").info(
+        "robot %d done: %d ticks, %d missed deadlines, %d neighbours dropped",
+        cfg.robot_id, counters.ticks, counters.missed_deadlines, counters.neighbours_dropped,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

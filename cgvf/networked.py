@@ -1,0 +1,433 @@
+"""The sampled-data CGVF integrator that every agent runs, pure (no clock, no I/O).
+
+The paper's law (desired_law) assumes every robot knows its neighbours' Omega exactly and
+continuously. An agent only knows them through messages that arrive at 20-50 Hz, late,
+or not at all (``../shared/NETWORKED-LAW.md`` measures what that does to the law as
+written). This module is the design that keeps the barrier's promise -- no pair ever at
+Omega-distance <= r -- under those conditions, and still reproduces the paper's objectives.
+
+Design, and why
+---------------
+1. **The own Omega is integrated continuously**, in sub-steps of ``substep_s`` (5 ms by
+   default) between control ticks, not held for a control period (holding it makes the
+   period map unstable at 20 Hz, NETWORKED-LAW.md). Each sub-step is *linearly implicit*
+   in the robot's own Omega: ``dOmega = h (I - h J)^-1 g`` with ``J`` the 2x2 Jacobian of
+   ``-c_i (Omega_i - hat_i) + eta_i`` with respect to Omega_i. The barrier makes the loop
+   stiff (about 655 1/s at the paper's converged formation); the implicit treatment of the
+   robot's own share of it keeps a 5 ms step stable where explicit Euler would need < 3 ms.
+
+2. **Neighbours are predicted with the common drift, not held and not extrapolated with
+   their own rate**: ``P_k(t) = Omega_k(t_sent) + (t - t_sent) dOmega*/dt``. Holding is wrong
+   by |dOmega*/dt| * age (0.07 rad at 20 Hz, a third of the band (r, R)). Extrapolating with
+   the neighbour's own reported rate feeds back the derivative of a delayed state: near the
+   formation the pair's gap obeys d' = -a d(t) - a [d(t-tau) + tau d'(t-tau)] with a of the
+   order of the barrier stiffness, a neutral delay equation that is unstable once a*tau > 1
+   (a few milliseconds here). The drift is known to everyone and exact at the formation.
+
+3. **Each robot's speed relative to the drift is bounded by its gap** (the safety rule):
+   ``|dOmega_i/dt - dOmega*/dt| <= min(max_relative_speed, gap_rate * (dhat_i - r))`` where
+   ``dhat_i`` is the smallest *predicted* distance to any robot it hears (within R or not).
+   Why this is safe whatever the delay: if every robot obeys it, two robots close their gap
+   g = d - r at most at 2 * gap_rate * g' where g' is a believed gap; while the information
+   used is at most tau_max old, the believed gap exceeds the true one by at most the distance
+   the neighbour travelled, ``gap_rate * tau_max * g``-ish, so g' <= g (1 + gap_rate*tau_max)
+   / (1 - gap_rate*tau_max) and ``g(t) >= g(0) exp(-L t)`` with a finite L while
+   ``gap_rate * tau_max < 1``. A gap that can only decay exponentially never reaches 0: no pair
+   reaches r. Discretely, one sub-step moves a robot by at most ``h * gap_rate * g``, so two
+   robots shrink a gap by at most a factor (1 - 2 h gap_rate) per step, positive for
+   h * gap_rate < 1/2 (checked in ``SafetyConfig``). The bound is what the tests prove on the
+   real processes, with delay and loss.
+
+   What it does not cover, stated: a neighbour whose messages are all lost for longer than
+   ``neighbour_timeout_s`` is dropped (assumed gone) and no longer avoided; a neighbour that
+   does not run this rule (a different implementation) is not bounded.
+
+4. The bound is inactive in free space (the gap is large) and near the formation (relative
+   speeds there are small), so the paper's law is what runs almost all the time; it acts in
+   the first second, where the law moves Omega at up to ~50 rad/s. ``cgvf.metrics`` on a run
+   tells whether the objectives are met with it, and ``cgvf sim`` runs the exact law to
+   compare against.
+
+The integrator is vectorized over robots: an agent process calls it with one row; the
+networked simulator (``swarm.netsim``) with all N rows, each row with its own stale view
+of the others (``Pairs`` whose ``others`` differ per receiver).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .law import LawOutput, LawParams, Pairs, cgvf, target_rate
+from .surfaces import Surface
+from .types import BoolArray, FloatArray, IntArray
+
+BARRIER_FLOOR = 0.01
+"""Fraction of (R - r) above r at which the law is evaluated for a neighbour predicted closer."""
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Tuning of the sampled-data integrator (see the module docstring).
+
+    Parameters
+    ----------
+    substep_s : inner integration step [s].
+    gap_rate : the safety rule's gain [1/s]: speed relative to the drift <= gap_rate * gap.
+    max_relative_speed : ceiling of the speed relative to the drift [rad/s].
+    """
+
+    substep_s: float = 0.005
+    gap_rate: float = 4.0
+    max_relative_speed: float = 50.0
+
+    def __post_init__(self) -> None:
+        if not (0 < self.substep_s <= 0.05):
+            raise ValueError(f"substep_s: must be in (0, 0.05] s, got {self.substep_s}")
+        if self.gap_rate <= 0 or self.max_relative_speed <= 0:
+            raise ValueError("gap_rate and max_relative_speed must be > 0")
+        if self.substep_s * self.gap_rate >= 0.5:
+            raise ValueError(
+                f"substep_s * gap_rate must be < 0.5 for a discrete step to keep gaps positive, "
+                f"got {self.substep_s * self.gap_rate:g}"
+            )
+
+
+@dataclass(frozen=True)
+class NeighbourView:
+    """What each robot last heard of the others: directed pairs with send times.
+
+    rows : (P,) index of the receiving robot; omega_sent : (P, 2) the neighbour's Omega at
+    its send time; t_sent : (P,) that send time [s, swarm time]; ids : (P,) neighbour ids;
+    speed_bound : (P,) the speed relative to the drift the neighbour promised not to exceed
+    while this message is younger than the neighbour timeout [rad/s] (``SpeedPromises``).
+    """
+
+    rows: IntArray
+    omega_sent: FloatArray
+    t_sent: FloatArray
+    ids: IntArray
+    speed_bound: FloatArray
+
+    @staticmethod
+    def empty() -> NeighbourView:
+        z = np.zeros(0, dtype=np.intp)
+        return NeighbourView(z, np.zeros((0, 2)), np.zeros(0), z, np.zeros(0))
+
+    def predicted(self, t: float, drift: FloatArray) -> FloatArray:
+        """P_k(t) = Omega_k(t_sent) + (t - t_sent) * drift, shape (P, 2)."""
+        age = np.maximum(t - self.t_sent, 0.0)
+        return self.omega_sent + age[:, None] * drift
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """State after ``advance``: x (M, n), omega (M, 2), the law at the end (LawOutput); the
+    smallest lower bound on the true distance to any heard robot over the sub-steps (M,)
+    (predicted distance minus max_relative_speed * age); the number of sub-steps and how many
+    of them the safety rule limited (M,)."""
+
+    x: FloatArray
+    omega: FloatArray
+    law: LawOutput
+    min_distance_bound: FloatArray
+    substeps: int
+    limited: IntArray
+
+
+def _own_jacobian(
+    omega: FloatArray, pairs: Pairs, c: FloatArray, sensing_radius: float, safe_radius: float
+) -> FloatArray:
+    """d/dOmega_i of (-c_i (Omega_i - hat_i) + eta_i), shape (M, 2, 2).
+
+    With d = Omega_i - P_k, s = |d|, beta(s) = alpha(s)/s: d(beta d)/dd = beta I +
+    beta'(s) d d^T / s, beta' = alpha'/s - alpha/s^2 (eqs. exam_poten_func, derivative_poten_func).
+    """
+    m = len(omega)
+    jac = np.zeros((m, 2, 2))
+    jac[:, 0, 0] = -c
+    jac[:, 1, 1] = -c
+    if len(pairs.rows) == 0:
+        return jac
+    diff = omega[pairs.rows] - pairs.others
+    s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    R, r = sensing_radius, safe_radius
+    active = s < R
+    s, diff, rows = s[active], diff[active], pairs.rows[active]
+    a = (s - R) ** 2 / (s - r) ** 2
+    da = 2.0 * (s - R) * (R - r) / (s - r) ** 3
+    beta = a / s
+    dbeta = da / s - a / s**2
+    block = beta[:, None, None] * np.eye(2) + (dbeta / s)[:, None, None] * np.einsum(
+        "pi,pj->pij", diff, diff
+    )
+    np.add.at(jac, rows, block)
+    return jac
+
+
+@dataclass(frozen=True)
+class _Constraints:
+    """The safety rule as constraints on each robot's velocity v relative to the drift.
+
+    For every heard neighbour p of robot ``rows[p]``: its believed direction e_p (unit, from the
+    neighbour's prediction to the robot), the bound eps_p on the error of that direction, and
+    the allowed closing speed B_p = gap_rate * max(gap lower bound, 0). A velocity v is safe when
+
+        -v . e_p + |v| eps_p <= B_p      for every p,   and   |v| <= max_relative_speed.
+
+    The left side bounds the robot's share of the pair's true closing speed (the direction may be
+    off by eps_p because the neighbour is only known within ``uncertainty`` of its prediction).
+    v = 0 always satisfies them, and scaling v down keeps a satisfied constraint satisfied.
+    """
+
+    rows: IntArray
+    direction: FloatArray
+    direction_error: FloatArray
+    closing_allowed: FloatArray
+
+    @staticmethod
+    def none() -> _Constraints:
+        z = np.zeros(0, dtype=np.intp)
+        return _Constraints(z, np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+
+    @staticmethod
+    def build(
+        rows: IntArray,
+        diff: FloatArray,
+        distance: FloatArray,
+        uncertainty: FloatArray,
+        gap_bound: FloatArray,
+        safety: SafetyConfig,
+    ) -> _Constraints:
+        safe_distance = np.maximum(distance, 1e-12)
+        direction = diff / safe_distance[:, None]
+        # sin of the largest angle between the believed and the true direction; when the
+        # uncertainty ball contains the robot, the direction is unknown: error 2 (any direction)
+        ratio = uncertainty / safe_distance
+        direction_error = np.where(ratio < 1.0, 2.0 * ratio, 2.0)
+        closing_allowed = safety.gap_rate * np.maximum(gap_bound, 0.0)
+        return _Constraints(rows, direction, direction_error, closing_allowed)
+
+    def filter(
+        self, velocity: FloatArray, max_speed: FloatArray, passes: int = 3
+    ) -> tuple[FloatArray, BoolArray]:
+        """The safe velocity closest (approximately) to the desired one, per robot.
+
+        A few passes project out the worst violated constraint's excess along its direction
+        (sliding past a neighbour stays allowed); whatever still violates is then scaled down,
+        which is always feasible because v = 0 is.
+        """
+        v = np.array(velocity, dtype=float)
+        count = len(v)
+        speed = np.linalg.norm(v, axis=1)
+        limited = speed > max_speed
+        v[limited] *= (max_speed[limited] / speed[limited])[:, None]
+        if len(self.rows) == 0:
+            return v, limited
+        for _ in range(passes):
+            excess = self._excess(v)
+            worst = np.full(count, 0.0)
+            np.maximum.at(worst, self.rows, excess)
+            if not np.any(worst > 0):
+                return v, limited
+            pick = (excess > 0) & (excess >= worst[self.rows])
+            rows = self.rows[pick]
+            # remove the excess along the approach direction -e (moves v away from the neighbour)
+            v[rows] += excess[pick, None] * self.direction[pick]
+            limited[rows] = True
+        approach = -np.einsum("ij,ij->i", v[self.rows], self.direction) + np.linalg.norm(
+            v[self.rows], axis=1
+        ) * self.direction_error
+        with np.errstate(divide="ignore", invalid="ignore"):
+            factor = np.where(approach > self.closing_allowed, self.closing_allowed / approach, 1.0)
+        scale = np.ones(count)
+        np.minimum.at(scale, self.rows, factor)
+        scale = np.clip(scale, 0.0, 1.0)
+        limited |= scale < 1.0
+        speed = np.linalg.norm(v, axis=1)
+        over = speed > max_speed
+        scale[over] = np.minimum(scale[over], max_speed[over] / speed[over])
+        return v * scale[:, None], limited
+
+    def _excess(self, v: FloatArray) -> FloatArray:
+        vr = v[self.rows]
+        approach = -np.einsum("ij,ij->i", vr, self.direction) + np.linalg.norm(vr, axis=1) * self.direction_error
+        return approach - self.closing_allowed
+
+
+def _believed_pairs(
+    omega: FloatArray,
+    view: NeighbourView,
+    t: float,
+    drift: FloatArray,
+    safety: SafetyConfig,
+    params: LawParams,
+) -> tuple[Pairs, FloatArray, _Constraints]:
+    """Pairs within R from the predicted neighbours, a lower bound on each robot's true
+    distance to its nearest heard robot, and the safety rule's constraints.
+
+    A stale prediction can put a neighbour at or inside r although the true pair is outside:
+    the law is undefined there, so for the law (only) such a neighbour is pushed out radially
+    to r + BARRIER_FLOOR * (R - r). The safety rule still sees the unclipped distance and
+    freezes the robot's relative motion until fresher information arrives.
+    """
+    m = len(omega)
+    if len(view.rows) == 0:
+        empty = np.zeros(0, dtype=np.intp)
+        return Pairs(empty, np.zeros((0, 2)), empty), np.full(m, np.inf), _Constraints.none()
+    others = view.predicted(t, drift)
+    diff = omega[view.rows] - others
+    s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    # the neighbour is within max_relative_speed * age of its prediction: a lower bound on the
+    # true distance, so the safety rule never acts on an optimistic gap
+    uncertainty = view.speed_bound * np.maximum(t - view.t_sent, 0.0)
+    bound = s - uncertainty
+    nearest = np.full(m, np.inf)
+    np.minimum.at(nearest, view.rows, bound)
+    R, r = params.sensing_radius, params.safe_radius
+    constraints = _Constraints.build(view.rows, diff, s, uncertainty, bound - r, safety)
+    within = s < R
+    floor = r + BARRIER_FLOOR * (R - r)
+    close = within & (s < floor)
+    if np.any(close):
+        others = others.copy()
+        direction = np.where(s[close, None] > 0, diff[close] / np.maximum(s[close, None], 1e-300), [1.0, 0.0])
+        others[close] = omega[view.rows[close]] - direction * floor
+    return Pairs(view.rows[within], others[within], view.ids[within]), nearest, constraints
+
+
+def advance(
+    t0_s: float,
+    t1_s: float,
+    x: FloatArray,
+    omega: FloatArray,
+    omega_hat: FloatArray,
+    omega_hat_rate: FloatArray,
+    view: NeighbourView,
+    surface: Surface,
+    params: LawParams,
+    safety: SafetyConfig,
+    x_velocity: FloatArray | None = None,
+    speed_cap: FloatArray | None = None,
+) -> StepResult:
+    """Advance M robots' Omega (and, in ``ideal`` mode, positions) from t0 to t1.
+
+    Parameters
+    ----------
+    t0_s, t1_s : interval [s, swarm time].
+    x : (M, n) positions at t0 [m, swarm frame].
+    omega : (M, 2) own virtual coordinates at t0 [rad].
+    omega_hat, omega_hat_rate : (M, 2) estimate of Omega* at t0 and its rate over the interval.
+    view : what each robot heard of the others.
+    surface, params : the law.
+    safety : the sub-step and the safety rule.
+    x_velocity : None for ``ideal`` vehicles (x integrates u, eq. kinetic_F); else (M, n) the
+        measured vehicle velocity [m/s], with which x is predicted between measurements.
+    speed_cap : (M,) each robot's speed limit relative to the drift over the interval, the
+        smallest of the promises it made within the neighbour timeout (``SpeedPromises.cap``);
+        None means ``safety.max_relative_speed``.
+
+    Returns
+    -------
+    StepResult
+    """
+    x = np.array(x, dtype=float)
+    omega = np.array(omega, dtype=float)
+    m = len(omega)
+    drift = target_rate(surface.n, params.m)
+    c = np.broadcast_to(np.asarray(params.c, dtype=float), (m,))
+    k_gain = np.broadcast_to(np.asarray(params.k, dtype=float), x.shape)
+    cap = np.full(m, safety.max_relative_speed) if speed_cap is None else np.minimum(
+        np.broadcast_to(np.asarray(speed_cap, dtype=float), (m,)), safety.max_relative_speed)
+    span = max(t1_s - t0_s, 0.0)
+    steps = max(1, int(np.ceil(span / safety.substep_s - 1e-9)))
+    h = span / steps
+    r, R = params.safe_radius, params.sensing_radius
+    min_seen = np.full(m, np.inf)
+    limited = np.zeros(m, dtype=np.intp)
+    t = t0_s
+    law: LawOutput | None = None
+    for _ in range(steps if h > 0 else 0):
+        pairs, nearest, constraints = _believed_pairs(omega, view, t, drift, safety, params)
+        min_seen = np.minimum(min_seen, nearest)
+        hat = omega_hat + (t - t0_s) * omega_hat_rate
+        law = cgvf(x, omega, hat, surface, params, pairs)
+        jac = _own_jacobian(omega, pairs, c, R, r)
+        # Linearly implicit Euler on the own Omega in the frame moving with the drift, where the
+        # predicted neighbours and the target stand still: (I - h J) dz = h (g - drift).
+        # (Applied to g itself, the implicit factor would also shrink the common drift.)
+        lhs = np.eye(2)[None] - h * jac
+        relative = np.linalg.solve(lhs, h * (law.omega_rate - drift)[:, :, None])[:, :, 0]
+        velocity, was_limited = constraints.filter(relative / h, cap)
+        relative = velocity * h
+        limited += was_limited
+        omega_next = omega + h * drift + relative
+        if x_velocity is None:
+            # x' = u = F . drift - K phi (desired_law), integrated through phi = x - f(Omega):
+            # phi' = -K phi - F (Omega' - drift). Stepping phi (exactly in its decay, midpoint in the
+            # coupling) and setting x = f(Omega) + phi moves x along the curved surface with the
+            # drift exactly; explicit Euler on x instead leaves a steady bias of about
+            # h |f''| |drift|^2 / (2 k) in phi (0.03 m on the paper's torus at h = 5 ms).
+            point_next = surface.evaluate(omega_next)
+            f1 = 0.5 * (law.point.f1 + point_next.f1)
+            f2 = 0.5 * (law.point.f2 + point_next.f2)
+            decay = np.exp(-k_gain * h)
+            phi = decay * law.phi - (f1 * relative[:, :1] + f2 * relative[:, 1:]) * (1 - decay) / (k_gain * h)
+            x = point_next.f + phi
+        else:
+            x = x + h * np.asarray(x_velocity, dtype=float)
+        omega = omega_next
+        t += h
+    pairs, nearest, _ = _believed_pairs(omega, view, t1_s, drift, safety, params)
+    min_seen = np.minimum(min_seen, nearest)
+    hat = omega_hat + span * omega_hat_rate
+    law = cgvf(x, omega, hat, surface, params, pairs)
+    return StepResult(x, omega, law, min_seen, steps, limited)
+
+
+class SpeedPromises:
+    """The speed promises of one robot (safety rule, module docstring point 3).
+
+    Every published state carries a promise p: "my speed relative to the drift stays <= p while
+    this message is younger than the neighbour timeout". A receiver bounds the sender's
+    deviation from its prediction by p * age, which is exact whatever was lost or delayed since.
+    To keep every outstanding promise the robot's cap is the smallest promise it made within
+    the timeout; a robot that needs to go faster promises more, and its cap rises once its lower
+    promises have expired (one timeout later). At the formation, relative speeds are tiny and so
+    are the promises, so stale neighbours are known precisely.
+
+    Parameters
+    ----------
+    timeout_s : the neighbour timeout [s] (receivers drop older information).
+    floor, ceiling : the smallest and largest promise [rad/s].
+    headroom : a promise is headroom * the speed the law asks for.
+    """
+
+    def __init__(self, timeout_s: float, floor: float, ceiling: float, headroom: float = 2.0) -> None:
+        if not (timeout_s > 0 and 0 < floor <= ceiling and headroom >= 1):
+            raise ValueError("SpeedPromises: need timeout_s > 0, 0 < floor <= ceiling, headroom >= 1")
+        self.timeout_s = timeout_s
+        self.floor = floor
+        self.ceiling = ceiling
+        self.headroom = headroom
+        self._made: list[tuple[float, float]] = []
+
+    def promise(self, t_s: float, wanted_speed: float, actual_speed: float) -> float:
+        """Record and return the promise to publish with the state stamped ``t_s``.
+
+        The promise follows what the robot wants but grows at most ``headroom`` times faster
+        than what it actually did: a robot squeezed by its neighbours (it wants to move fast but
+        the safety rule holds it) keeps promising little, so its neighbours still know where it
+        is and can make room, instead of freezing around a large uncertainty.
+        """
+        value = min(self.headroom * wanted_speed, self.headroom * max(actual_speed, self.floor))
+        value = float(np.clip(value, self.floor, self.ceiling))
+        self._made.append((t_s, value))
+        return value
+
+    def cap(self, t_s: float) -> float:
+        """The speed limit now: the smallest promise made within the timeout before ``t_s``."""
+        horizon = t_s - self.timeout_s
+        self._made = [(t, p) for t, p in self._made if t >= horizon]
+        return min((p for _, p in self._made), default=self.ceiling)

@@ -1,0 +1,1 @@
+"""The virtual target: Omega*(t) broadcast over Zenoh (``cgvf-target``)."""
