@@ -26,7 +26,7 @@ import numpy as np
 
 from .progress import ProgressLine
 from .rundir import RunDirError, write_metrics, write_run
-from .scenario import ScenarioError, Scenario, build_law_params, build_surface, initial_state, load_scenario
+from .scenario import Scenario, ScenarioError, build_law_params, build_surface, initial_state, load_scenario
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "up": ("swarm.launcher:register", "run the multi-process swarm on this machine"),
@@ -57,11 +57,15 @@ class _OneLineParser(argparse.ArgumentParser):
 # cgvf sim
 
 
-def _progress_text(t: float, duration_s: float, info: dict[str, Any], started: float, clock: Callable[[], float]) -> str:
+def _progress_text(
+    t: float, duration_s: float, info: dict[str, Any], started: float, clock: Callable[[], float]
+) -> str:
     gap = info.get("min_pair_distance")
     gap_text = f"{gap:.4f}" if isinstance(gap, float) and math.isfinite(gap) else "-"
-    return (f"sim t = {t:7.2f} / {duration_s:g} s  min pair distance {gap_text} rad  "
-            f"wall {clock() - started:6.1f} s")  # fmt: skip
+    return (
+        f"sim t = {t:7.2f} / {duration_s:g} s  min pair distance {gap_text} rad  "
+        f"wall {clock() - started:6.1f} s"
+    )
 
 
 def run_sim(
@@ -86,9 +90,11 @@ def run_sim(
     surface = build_surface(scenario)
     params = build_law_params(scenario)
     x0, omega0, init_report = initial_state(scenario)
-    print(f"{scenario.name}{f' [{scenario.case}]' if scenario.case else ''}: {scenario.robots.count} robots, "
-          f"{scenario.surface.kind} in R^{scenario.n}, {scenario.run.duration_s:g} s, {scenario.run.method}",
-          file=stdout)  # fmt: skip
+    print(
+        f"{scenario.name}{f' [{scenario.case}]' if scenario.case else ''}: {scenario.robots.count} robots, "
+        f"{scenario.surface.kind} in R^{scenario.n}, {scenario.run.duration_s:g} s, {scenario.run.method}",
+        file=stdout,
+    )
     print(init_report, file=stdout)
     ids = scenario.robots.ids
     estimator = None
@@ -111,10 +117,20 @@ def run_sim(
     run = scenario.run
     try:
         result = simulate(
-            surface, params, x0, omega0, duration,
-            target_omega0=np.array(scenario.target.omega0), sample_dt_s=run.sample_dt_s, estimator=estimator,
-            method=run.method, fixed_step_s=run.fixed_step_s, rtol=run.rtol, atol=run.atol, progress=on_progress,
-        )  # fmt: skip
+            surface,
+            params,
+            x0,
+            omega0,
+            duration,
+            target_omega0=np.array(scenario.target.omega0),
+            sample_dt_s=run.sample_dt_s,
+            estimator=estimator,
+            method=run.method,
+            fixed_step_s=run.fixed_step_s,
+            rtol=run.rtol,
+            atol=run.atol,
+            progress=on_progress,
+        )
     finally:
         if progress is not None:
             progress.finish()
@@ -182,9 +198,12 @@ def _seed(text: str) -> int:
 
 
 def _add_sim(subparsers: Any) -> None:
-    p = subparsers.add_parser("sim", help="run the reference simulator on a scenario and report",
-                              description="Run the reference simulator (exact neighbour knowledge) and write a "
-                                          "run directory: scenario.toml, trajectory.npz, metrics.json, figures/.")  # fmt: skip
+    p = subparsers.add_parser(
+        "sim",
+        help="run the reference simulator on a scenario and report",
+        description="Run the reference simulator (exact neighbour knowledge) and write a "
+        "run directory: scenario.toml, trajectory.npz, metrics.json, figures/.",
+    )
     p.add_argument("scenario", type=Path, help="scenario TOML file (docs/SCENARIO.md)")
     p.add_argument("--out", required=True, type=Path, help="run directory to write")
     p.add_argument("--case", help="[cases.NAME] variant (default: the file's case key, else its first case)")
@@ -196,7 +215,9 @@ def _add_sim(subparsers: Any) -> None:
 
 
 def _add_report(subparsers: Any) -> None:
-    p = subparsers.add_parser("report", help="figures, metrics.json and the objectives table of a run directory")
+    p = subparsers.add_parser(
+        "report", help="figures, metrics.json and the objectives table of a run directory"
+    )
     p.add_argument("dir", type=Path, help="run directory (written by cgvf sim or by the swarm's recorder)")
     p.set_defaults(func=_cmd_report)
 
@@ -227,7 +248,9 @@ def _register_external(subparsers: Any, name: str, target: str, help_text: str) 
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The ``cgvf`` parser; only the ``selected`` external subcommand's module is imported."""
-    parser = _OneLineParser(prog="cgvf", description="Coordinated guiding vector fields for robot swarms on surfaces.")
+    parser = _OneLineParser(
+        prog="cgvf", description="Coordinated guiding vector fields for robot swarms on surfaces."
+    )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_OneLineParser)
     subparsers.required = True
     _add_sim(subparsers)

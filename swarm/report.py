@@ -41,7 +41,7 @@ from cgvf.law import all_pairs, repulsion, target_rate  # noqa: E402
 from cgvf.surfaces import Surface  # noqa: E402
 from cgvf.types import FloatArray  # noqa: E402
 
-from .rundir import FIGURES_DIR, Run, read_metrics, read_run, write_metrics  # noqa: E402
+from .rundir import Run, read_metrics, read_run, write_metrics  # noqa: E402
 from .scenario import Scenario, build_law_params, build_surface  # noqa: E402
 
 FIGURES = ("trajectories_3d", "top_view", "phi", "coordination", "formation", "min_distance")
@@ -194,7 +194,8 @@ def _velocity(run: Run, index: int) -> FloatArray:
 
 def _title(scenario: Scenario) -> str:
     case = f" ({scenario.case})" if scenario.case else ""
-    return f"{scenario.name}{case}: N = {scenario.robots.count}, {scenario.surface.kind} in $\\mathbb{{R}}^{scenario.n}$"
+    space = f"$\\mathbb{{R}}^{scenario.n}$"
+    return f"{scenario.name}{case}: N = {scenario.robots.count}, {scenario.surface.kind} in {space}"
 
 
 def _fig_trajectories(run: Run, surface: Surface) -> Figure:
@@ -217,8 +218,16 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
     else:
         fig = plt.figure(figsize=(7.2, 5.6))
         ax = fig.add_subplot(projection="3d")
-        ax.plot_surface(mesh[..., 0], mesh[..., 1], mesh[..., 2], color="tab:green", alpha=0.18,
-                        linewidth=0, antialiased=True, shade=True)  # fmt: skip
+        ax.plot_surface(
+            mesh[..., 0],
+            mesh[..., 1],
+            mesh[..., 2],
+            color="tab:green",
+            alpha=0.18,
+            linewidth=0,
+            antialiased=True,
+            shade=True,
+        )
         for i in range(len(ids)):
             ax.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], "--", color=colors[i], lw=0.7)
         ax.scatter(x[0, :, 0], x[0, :, 1], x[0, :, 2], c="black", s=12, label="initial", depthshade=False)
@@ -252,9 +261,19 @@ def _fig_top_view(run: Run, surface: Surface) -> Figure:
         v = _velocity(run, index)[:, :2]
         norm = np.linalg.norm(v, axis=1, keepdims=True)
         direction = np.divide(v, norm, out=np.zeros_like(v), where=norm > 0)
-        ax.quiver(x[index, :, 0], x[index, :, 1], direction[:, 0] * arrow, direction[:, 1] * arrow, color=color,
-                  angles="xy", scale_units="xy", scale=1, width=0.004, label=f"{label} (along velocity)",
-                  zorder=3)  # fmt: skip
+        ax.quiver(
+            x[index, :, 0],
+            x[index, :, 1],
+            direction[:, 0] * arrow,
+            direction[:, 1] * arrow,
+            color=color,
+            angles="xy",
+            scale_units="xy",
+            scale=1,
+            width=0.004,
+            label=f"{label} (along velocity)",
+            zorder=3,
+        )
     ax.set(xlabel="$x_1$ [m]", ylabel="$x_2$ [m]", aspect="equal")
     ax.legend(loc="upper right")
     ax.set_title(f"Top view - {_title(run.scenario)}")
@@ -267,7 +286,9 @@ def _fig_phi(run: Run, phi: FloatArray) -> Figure:
     ids = np.asarray(run.arrays["robot_ids"])
     colors = _colors(len(ids))
     n = phi.shape[2]
-    fig, axes = plt.subplots(n, 1, figsize=(6.4, 1.6 + 1.5 * n), sharex=True, squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(
+        n, 1, figsize=(6.4, 1.6 + 1.5 * n), sharex=True, squeeze=False, layout="constrained"
+    )
     for j in range(n):
         ax = axes[j, 0]
         for i in range(len(ids)):
@@ -275,8 +296,10 @@ def _fig_phi(run: Run, phi: FloatArray) -> Figure:
         ax.set_ylabel(f"$\\phi_{{i,{j + 1}}}$ [m]")
     axes[-1, 0].set_xlabel("time $t$ [s]")
     final = float(np.nanmax(np.abs(phi[-1])))
-    axes[0, 0].set_title(f"Surface errors $\\phi_{{i,j}} = x_{{i,j}} - f_{{i,j}}(\\Omega_i)$, "
-                         f"final max $|\\phi|$ = {final:.2e} m")  # fmt: skip
+    axes[0, 0].set_title(
+        f"Surface errors $\\phi_{{i,j}} = x_{{i,j}} - f_{{i,j}}(\\Omega_i)$, "
+        f"final max $|\\phi|$ = {final:.2e} m"
+    )
     _robot_colorbar(fig, axes[:, 0].tolist(), ids)
     fig.suptitle(_title(run.scenario), fontsize=9)
     return fig
@@ -292,13 +315,22 @@ def _fig_coordination(run: Run, terms: FloatArray) -> Figure:
             ax.plot(t, terms[:, i, j], color=colors[i], lw=0.8)
         # symlog: the first instants reach tens of rad/s, the limit is 0; both must be visible
         ax.set_yscale("symlog", linthresh=1e-2)
-        ax.set_ylabel(f"$c_i(\\omega_{{i,{j + 1}}} - \\hat\\omega_{{i,{j + 1}}}) - \\eta_{{i,{j + 1}}}$ [rad/s]")
+        ax.set_ylabel(
+            f"$c_i(\\omega_{{i,{j + 1}}} - \\hat\\omega_{{i,{j + 1}}}) - \\eta_{{i,{j + 1}}}$ [rad/s]"
+        )
     axes[-1].set_xlabel("time $t$ [s]")
-    axes[0].set_title("Coordination terms $c_i(\\omega_{i,j} - \\hat\\omega_{i,j}) - \\eta_{i,j}$ (tend to 0)")
-    fig.text(0.01, -0.01, "The paper's caption writes $c_i\\omega_{i,j} - \\eta_{i,j}$, which tends to "
-             "$c_i\\omega^*_j$ and cannot vanish while $\\Omega^*$ moves;\nplotted is what does vanish "
-             "($-\\epsilon_i$ of eq. (replace_coordination) with $\\hat\\Omega_i$ for $\\Omega^*$).",
-             fontsize=7, va="top")  # fmt: skip
+    axes[0].set_title(
+        "Coordination terms $c_i(\\omega_{i,j} - \\hat\\omega_{i,j}) - \\eta_{i,j}$ (tend to 0)"
+    )
+    fig.text(
+        0.01,
+        -0.01,
+        "The paper's caption writes $c_i\\omega_{i,j} - \\eta_{i,j}$, which tends to "
+        "$c_i\\omega^*_j$ and cannot vanish while $\\Omega^*$ moves;\nplotted is what does vanish "
+        "($-\\epsilon_i$ of eq. (replace_coordination) with $\\hat\\Omega_i$ for $\\Omega^*$).",
+        fontsize=7,
+        va="top",
+    )
     _robot_colorbar(fig, axes.tolist(), ids)
     fig.suptitle(_title(run.scenario), fontsize=9)
     return fig
@@ -318,16 +350,35 @@ def _fig_formation(run: Run) -> Figure:
     if np.any(upper):
         segments = np.stack([rel[pairs.rows[upper]], rel[pairs.ids[upper]]], axis=1)
         distance = np.linalg.norm(segments[:, 0] - segments[:, 1], axis=1)
-        lines = LineCollection(segments, cmap="viridis", norm=matplotlib.colors.Normalize(small_r, big_r), lw=1.6)
+        lines = LineCollection(
+            segments, cmap="viridis", norm=matplotlib.colors.Normalize(small_r, big_r), lw=1.6
+        )
         lines.set_array(distance)
         ax.add_collection(lines)
         bar = fig.colorbar(lines, ax=ax, shrink=0.8, pad=0.02)
         bar.set_label(r"neighbour distance $\|\Omega_i - \Omega_k\|$ [rad]")
     for k, point in enumerate(rel):
-        ax.add_patch(Circle(point, small_r / 2, fill=True, alpha=0.25, color="tab:blue",
-                            label="radius $r/2$" if k == 0 else None))  # fmt: skip
-        ax.add_patch(Circle(point, big_r / 2, fill=False, ls="--", lw=0.6, color="gray",
-                            label="radius $R/2$" if k == 0 else None))  # fmt: skip
+        ax.add_patch(
+            Circle(
+                point,
+                small_r / 2,
+                fill=True,
+                alpha=0.25,
+                color="tab:blue",
+                label="radius $r/2$" if k == 0 else None,
+            )
+        )
+        ax.add_patch(
+            Circle(
+                point,
+                big_r / 2,
+                fill=False,
+                ls="--",
+                lw=0.6,
+                color="gray",
+                label="radius $R/2$" if k == 0 else None,
+            )
+        )
     ax.scatter(rel[:, 0], rel[:, 1], s=8, c="black", zorder=3)
     if len(rel) <= 40:
         for point, robot in zip(rel, ids[good], strict=True):
@@ -335,14 +386,20 @@ def _fig_formation(run: Run) -> Figure:
     centroid = rel.mean(axis=0)
     ax.scatter([0], [0], marker="*", s=120, c="red", zorder=4, label=r"target $\Omega^*$")
     ax.scatter([centroid[0]], [centroid[1]], marker="x", s=60, c="black", zorder=4, label="centroid")
-    ax.set(xlabel=r"$\omega_{i,1} - \omega^*_1$ [rad]", ylabel=r"$\omega_{i,2} - \omega^*_2$ [rad]", aspect="equal")
+    ax.set(
+        xlabel=r"$\omega_{i,1} - \omega^*_1$ [rad]",
+        ylabel=r"$\omega_{i,2} - \omega^*_2$ [rad]",
+        aspect="equal",
+    )
     ax.autoscale_view()
     lim = np.abs(rel).max() + big_r
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.legend(loc="upper right")
-    ax.set_title(f"Final formation in $\\Omega$-space at t = {float(run.arrays['t'][-1]):.1f} s "
-                 f"(r = {small_r:g}, R = {big_r:g} rad)")  # fmt: skip
+    ax.set_title(
+        f"Final formation in $\\Omega$-space at t = {float(run.arrays['t'][-1]):.1f} s "
+        f"(r = {small_r:g}, R = {big_r:g} rad)"
+    )
     fig.tight_layout()
     return fig
 
@@ -359,8 +416,10 @@ def _fig_min_distance(run: Run, min_omega: FloatArray) -> Figure:
     axes[0].set_ylabel("min pair distance [rad]")
     axes[0].legend(loc="upper right")
     lowest = float(np.nanmin(min_omega))
-    axes[0].set_title(f"Smallest pairwise distances (over the run: {lowest:.4f} rad in $\\Omega$, "
-                      f"{float(np.nanmin(physical)):.3f} m physical)")  # fmt: skip
+    axes[0].set_title(
+        f"Smallest pairwise distances (over the run: {lowest:.4f} rad in $\\Omega$, "
+        f"{float(np.nanmin(physical)):.3f} m physical)"
+    )
     axes[1].plot(t, physical, color="tab:purple", lw=1.0)
     axes[1].set_ylabel("min physical distance [m]")
     axes[1].set_xlabel("time $t$ [s]")
@@ -429,8 +488,15 @@ def make_report(
     return metrics
 
 
-_COMPUTED = ("surface_convergence", "surface_maneuvering", "ordering_flexible", "physical_min_distance",
-             "ordering", "thresholds", "figures")  # fmt: skip
+_COMPUTED = (
+    "surface_convergence",
+    "surface_maneuvering",
+    "ordering_flexible",
+    "physical_min_distance",
+    "ordering",
+    "thresholds",
+    "figures",
+)
 
 
 def _verdict(ok: Any) -> str:
@@ -452,22 +518,53 @@ def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = Non
     of = metrics.get("ordering_flexible", {})
     th = metrics.get("thresholds", {})
     rows = [
-        ("1 surface convergence", "max |phi| in final window", _fmt(sc.get("max_abs_phi"), "m"),
-         f"< {_fmt(th.get('max_abs_phi'))}", _verdict(sc.get("ok")), "phi, trajectories_3d"),
-        ("2 surface maneuvering", "max |dOmega_i/dt - dOmega*/dt|", _fmt(sm.get("max_rate_error"), "rad/s"),
-         f"< {_fmt(th.get('max_rate_error'))}", _verdict(sm.get("ok")), "coordination, top_view"),
-        ("3 ordering-flexible (a)", "centroid error |mean Omega - Omega*|", _fmt(of.get("centroid_error"), "rad"),
-         f"< {_fmt(th.get('centroid_error'))}", "", "formation"),
-        ("  (b) neighbours", "final neighbour distances [min, max]",
-         f"[{_fmt(of.get('neighbour_distance_min'))}, {_fmt(of.get('neighbour_distance_max'))}] rad",
-         f"in ({_fmt(th.get('safe_radius'))}, {_fmt(th.get('sensing_radius'))})", "", "formation"),
-        ("  (b) barrier", "min pair distance over the run", _fmt(of.get("min_pair_distance_all_time"), "rad"),
-         f"> {_fmt(th.get('safe_radius'))}", _verdict(of.get("ok")), "min_distance"),
-    ]  # fmt: skip
+        (
+            "1 surface convergence",
+            "max |phi| in final window",
+            _fmt(sc.get("max_abs_phi"), "m"),
+            f"< {_fmt(th.get('max_abs_phi'))}",
+            _verdict(sc.get("ok")),
+            "phi, trajectories_3d",
+        ),
+        (
+            "2 surface maneuvering",
+            "max |dOmega_i/dt - dOmega*/dt|",
+            _fmt(sm.get("max_rate_error"), "rad/s"),
+            f"< {_fmt(th.get('max_rate_error'))}",
+            _verdict(sm.get("ok")),
+            "coordination, top_view",
+        ),
+        (
+            "3 ordering-flexible (a)",
+            "centroid error |mean Omega - Omega*|",
+            _fmt(of.get("centroid_error"), "rad"),
+            f"< {_fmt(th.get('centroid_error'))}",
+            "",
+            "formation",
+        ),
+        (
+            "  (b) neighbours",
+            "final neighbour distances [min, max]",
+            f"[{_fmt(of.get('neighbour_distance_min'))}, {_fmt(of.get('neighbour_distance_max'))}] rad",
+            f"in ({_fmt(th.get('safe_radius'))}, {_fmt(th.get('sensing_radius'))})",
+            "",
+            "formation",
+        ),
+        (
+            "  (b) barrier",
+            "min pair distance over the run",
+            _fmt(of.get("min_pair_distance_all_time"), "rad"),
+            f"> {_fmt(th.get('safe_radius'))}",
+            _verdict(of.get("ok")),
+            "min_distance",
+        ),
+    ]
     header = ("objective", "measure", "value", "required", "result", "figures")
     widths = [max(len(str(r[c])) for r in [header, *rows]) for c in range(len(header))]
-    lines = ["  ".join(str(cell).ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
-             for row in [header, *rows]]  # fmt: skip
+    lines = [
+        "  ".join(str(cell).ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
+        for row in [header, *rows]
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     lines.append(f"physical min distance (final window): {_fmt(metrics.get('physical_min_distance'), 'm')}")
     ordering = metrics.get("ordering")

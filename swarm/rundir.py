@@ -94,7 +94,9 @@ def validate_arrays(arrays: Mapping[str, Any], n: int | None = None) -> dict[str
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise RunDirError("t: must be finite and strictly increasing")
     if ids.ndim != 1 or ids.dtype.kind not in "iu" or len(ids) == 0:
-        raise RunDirError(f"robot_ids: must be a non-empty integer array of shape (N,), got {ids.dtype} {ids.shape}")
+        raise RunDirError(
+            f"robot_ids: must be a non-empty integer array of shape (N,), got {ids.dtype} {ids.shape}"
+        )
     if len(np.unique(ids)) != len(ids):
         raise RunDirError("robot_ids: ids must be unique")
     count, samples = len(ids), len(t)
@@ -117,8 +119,14 @@ def validate_arrays(arrays: Mapping[str, Any], n: int | None = None) -> dict[str
                 f"{'' if width is None else f', n={width}'}), got {_shape_text(out[name].shape)}"
             )
     for name, arr in out.items():
-        if name not in expected and name not in ("t", "robot_ids") and (arr.ndim == 0 or arr.shape[0] != samples):
-            raise RunDirError(f"{name}: an extra array must have T={samples} rows first, got {_shape_text(arr.shape)}")
+        if (
+            name not in expected
+            and name not in ("t", "robot_ids")
+            and (arr.ndim == 0 or arr.shape[0] != samples)
+        ):
+            raise RunDirError(
+                f"{name}: an extra array must have T={samples} rows first, got {_shape_text(arr.shape)}"
+            )
     return out
 
 

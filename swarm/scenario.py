@@ -404,7 +404,7 @@ def _read_law(raw: Any, n: int, count: int) -> LawConfig:
 
 def _read_ids(value: Any, name: str, ids: Sequence[int]) -> tuple[int, ...]:
     if not isinstance(value, list) or not value:
-        raise ScenarioError(f"{name}: must be \"all\" or a non-empty list of robot ids, got {_render(value)}")
+        raise ScenarioError(f'{name}: must be "all" or a non-empty list of robot ids, got {_render(value)}')
     out = []
     for i, item in enumerate(value):
         robot = _number(item, f"{name}[{i}]", integer=True)
@@ -430,7 +430,9 @@ def _read_target(raw: Any, ids: Sequence[int]) -> TargetConfig:
     heard_by: str | tuple[int, ...]
     if isinstance(heard, str):
         if heard != "all":
-            raise ScenarioError(f"target.heard_by: must be \"all\" or a list of robot ids, got {_render(heard)}")
+            raise ScenarioError(
+                f'target.heard_by: must be "all" or a list of robot ids, got {_render(heard)}'
+            )
         heard_by = "all"
     else:
         heard_by = _read_ids(heard, "target.heard_by", ids)
@@ -476,7 +478,9 @@ def _read_robots(raw: Any, n: int) -> RobotsConfig:
     initial_raw = table.get("initial", [])
     initial: list[RobotInitial] = []
     if not isinstance(initial_raw, list):
-        raise ScenarioError(f"robots.initial: must be an array of tables [[robots.initial]], got {_render(initial_raw)}")
+        raise ScenarioError(
+            f"robots.initial: must be an array of tables [[robots.initial]], got {_render(initial_raw)}"
+        )
     for i, item in enumerate(initial_raw):
         entry = _Table(item, f"robots.initial[{i}]")
         robot_id = _number(entry.get("id"), f"robots.initial[{i}].id", ge=0, integer=True)
@@ -491,7 +495,8 @@ def _read_robots(raw: Any, n: int) -> RobotsConfig:
         count = _number(count_raw, "robots.count", ge=1, integer=True)
         if count != len(initial):
             raise ScenarioError(
-                f"robots.count: must equal the number of [[robots.initial]] entries ({len(initial)}), got {count}"
+                f"robots.count: must equal the number of [[robots.initial]] entries ({len(initial)}), "
+                f"got {count}"
             )
     else:
         count = _number(table.get("count", 22), "robots.count", ge=1, integer=True)
@@ -533,7 +538,8 @@ def _read_swarm(raw: Any) -> SwarmConfig:
     swarm_id = _string(table.get("id", "demo"), "swarm.id")
     if not _SWARM_ID.match(swarm_id):
         raise ScenarioError(
-            f"swarm.id: must be letters, digits, '_' or '-' (it is part of Zenoh keys), got {_render(swarm_id)}"
+            "swarm.id: must be letters, digits, '_' or '-' (it is part of Zenoh keys), "
+            f"got {_render(swarm_id)}"
         )
     control = _number(table.get("control_rate_hz", 50.0), "swarm.control_rate_hz", gt=0)
     publish = _number(table.get("publish_rate_hz", 50.0), "swarm.publish_rate_hz", gt=0)
@@ -578,7 +584,9 @@ def _read_link(raw: Any, ids: Sequence[int]) -> Mapping[str, Any]:
     out["seed"] = _number(table.get("seed", 0), "link.seed", ge=0, integer=True)
     overrides_raw = table.get("override", [])
     if not isinstance(overrides_raw, list):
-        raise ScenarioError(f"link.override: must be an array of tables [[link.override]], got {_render(overrides_raw)}")
+        raise ScenarioError(
+            f"link.override: must be an array of tables [[link.override]], got {_render(overrides_raw)}"
+        )
     overrides = []
     for o, item in enumerate(overrides_raw):
         entry = _Table(item, f"link.override[{o}]")
@@ -628,17 +636,23 @@ def _read_mavlink(raw: Any, ids: Sequence[int]) -> MavlinkConfig:
     if not -90 <= home[0] <= 90:
         raise ScenarioError(f"mavlink.home[0]: latitude must be in [-90, 90] degrees, got {_render(home[0])}")
     if not -180 <= home[1] <= 180:
-        raise ScenarioError(f"mavlink.home[1]: longitude must be in [-180, 180] degrees, got {_render(home[1])}")
+        raise ScenarioError(
+            f"mavlink.home[1]: longitude must be in [-180, 180] degrees, got {_render(home[1])}"
+        )
     signing = _boolean(table.get("signing", True), "mavlink.signing")
     vehicles_raw = table.get("vehicle", [])
     if not isinstance(vehicles_raw, list):
-        raise ScenarioError(f"mavlink.vehicle: must be an array of tables [[mavlink.vehicle]], got {_render(vehicles_raw)}")
+        raise ScenarioError(
+            f"mavlink.vehicle: must be an array of tables [[mavlink.vehicle]], got {_render(vehicles_raw)}"
+        )
     vehicles: list[MavlinkVehicle] = []
     for v, item in enumerate(vehicles_raw):
         entry = _Table(item, f"mavlink.vehicle[{v}]")
         robot = _number(entry.get("id"), entry.name("id"), ge=0, integer=True)
         if robot not in ids:
-            raise ScenarioError(f"{entry.name('id')}: no robot with id {robot} (robots have ids {_id_range(ids)})")
+            raise ScenarioError(
+                f"{entry.name('id')}: no robot with id {robot} (robots have ids {_id_range(ids)})"
+            )
         if any(x.id == robot for x in vehicles):
             raise ScenarioError(f"{entry.name('id')}: vehicle {robot} listed twice")
         vehicle_profile = _string(entry.get("profile", profile), entry.name("profile"), MAVLINK_PROFILES)
@@ -646,8 +660,18 @@ def _read_mavlink(raw: Any, ids: Sequence[int]) -> MavlinkConfig:
         vehicles.append(MavlinkVehicle(robot, vehicle_profile))
     table.finish()
     return MavlinkConfig(
-        profile, base_port, physics, telemetry, setpoint, lag, speed, accel,
-        (origin[0], origin[1], origin[2]), (home[0], home[1], home[2]), signing, tuple(vehicles),
+        profile,
+        base_port,
+        physics,
+        telemetry,
+        setpoint,
+        lag,
+        speed,
+        accel,
+        (origin[0], origin[1], origin[2]),
+        (home[0], home[1], home[2]),
+        signing,
+        tuple(vehicles),
     )
 
 
@@ -675,8 +699,21 @@ def _check_estimator_graph(estimator: EstimatorConfig, target: TargetConfig, ids
 # ---------------------------------------------------------------------------------------
 # Cases, overrides, loading
 
-_TOP_KEYS = ("name", "description", "case", "cases", "surface", "law", "target", "estimator", "robots",
-             "run", "swarm", "link", "mavlink")
+_TOP_KEYS = (
+    "name",
+    "description",
+    "case",
+    "cases",
+    "surface",
+    "law",
+    "target",
+    "estimator",
+    "robots",
+    "run",
+    "swarm",
+    "link",
+    "mavlink",
+)
 
 
 def _deep_merge(base: Mapping[str, Any], patch: Mapping[str, Any]) -> dict[str, Any]:
@@ -770,8 +807,9 @@ def parse_scenario(
     swarm = _read_swarm(top.get("swarm", {}))
     link = _read_link(top.get("link", {}), ids)
     mavlink = _read_mavlink(top.get("mavlink", {}), ids)
-    return Scenario(name, description, chosen, surface, law, target, estimator, robots, run, swarm, link,
-                    mavlink, n)
+    return Scenario(
+        name, description, chosen, surface, law, target, estimator, robots, run, swarm, link, mavlink, n
+    )
 
 
 _TOML_LINE = re.compile(r"\(at line (\d+), column (\d+)\)")
@@ -791,7 +829,9 @@ def loads_scenario(
         where = _TOML_LINE.search(message)
         if where:
             message = _TOML_LINE.sub("", message).strip()
-            raise ScenarioError(f"{source}:{where.group(1)}: invalid TOML: {message} (column {where.group(2)})") from exc
+            raise ScenarioError(
+                f"{source}:{where.group(1)}: invalid TOML: {message} (column {where.group(2)})"
+            ) from exc
         if "end of document" in message:
             last = text.rstrip("\n").count("\n") + 1
             raise ScenarioError(f"{source}:{last}: invalid TOML: {message}") from exc
@@ -894,8 +934,10 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "heard_by": heard if isinstance(heard, str) else list(heard),
     }
     graph = scenario.estimator.graph
-    out["estimator"] = {"graph": graph if isinstance(graph, str) else [list(e) for e in graph],
-                        "gain": scenario.estimator.gain}
+    out["estimator"] = {
+        "graph": graph if isinstance(graph, str) else [list(e) for e in graph],
+        "gain": scenario.estimator.gain,
+    }
     out["robots"] = {
         "count": robots.count,
         "seed": robots.seed,
@@ -903,22 +945,40 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "omega_spread_rad": robots.omega_spread_rad,
     }
     if robots.initial:
-        out["robots"]["initial"] = [{"id": r.id, "x": list(r.x), "omega": list(r.omega)} for r in robots.initial]
+        out["robots"]["initial"] = [
+            {"id": r.id, "x": list(r.x), "omega": list(r.omega)} for r in robots.initial
+        ]
     run = scenario.run
     out["run"] = {
-        "duration_s": run.duration_s, "sample_dt_s": run.sample_dt_s, "metrics_window_s": run.metrics_window_s,
-        "method": run.method, "fixed_step_s": run.fixed_step_s, "rtol": run.rtol, "atol": run.atol,
+        "duration_s": run.duration_s,
+        "sample_dt_s": run.sample_dt_s,
+        "metrics_window_s": run.metrics_window_s,
+        "method": run.method,
+        "fixed_step_s": run.fixed_step_s,
+        "rtol": run.rtol,
+        "atol": run.atol,
     }
     sw = scenario.swarm
-    out["swarm"] = {"id": sw.id, "control_rate_hz": sw.control_rate_hz, "publish_rate_hz": sw.publish_rate_hz,
-                    "neighbour_timeout_s": sw.neighbour_timeout_s, "vehicles": sw.vehicles}
+    out["swarm"] = {
+        "id": sw.id,
+        "control_rate_hz": sw.control_rate_hz,
+        "publish_rate_hz": sw.publish_rate_hz,
+        "neighbour_timeout_s": sw.neighbour_timeout_s,
+        "vehicles": sw.vehicles,
+    }
     out["link"] = _thaw(scenario.link)
     mv = scenario.mavlink
     out["mavlink"] = {
-        "profile": mv.profile, "base_port": mv.base_port, "physics_rate_hz": mv.physics_rate_hz,
-        "telemetry_rate_hz": mv.telemetry_rate_hz, "setpoint_rate_hz": mv.setpoint_rate_hz,
-        "velocity_lag_s": mv.velocity_lag_s, "max_speed_m_s": mv.max_speed_m_s,
-        "max_accel_m_s2": mv.max_accel_m_s2, "origin_enu_m": list(mv.origin_enu_m), "home": list(mv.home),
+        "profile": mv.profile,
+        "base_port": mv.base_port,
+        "physics_rate_hz": mv.physics_rate_hz,
+        "telemetry_rate_hz": mv.telemetry_rate_hz,
+        "setpoint_rate_hz": mv.setpoint_rate_hz,
+        "velocity_lag_s": mv.velocity_lag_s,
+        "max_speed_m_s": mv.max_speed_m_s,
+        "max_accel_m_s2": mv.max_accel_m_s2,
+        "origin_enu_m": list(mv.origin_enu_m),
+        "home": list(mv.home),
         "signing": mv.signing,
     }
     if mv.vehicle:
@@ -929,7 +989,11 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
 def scenario_to_toml(scenario: Scenario) -> str:
     """The resolved scenario as TOML text; :func:`loads_scenario` reads it back to an equal Scenario."""
     header = f"# Resolved scenario {scenario.name!r}" + (f", case {scenario.case!r}" if scenario.case else "")
-    return header + " (every default filled in; written by swarm.scenario)\n" + dumps_toml(scenario_to_dict(scenario))
+    return (
+        header
+        + " (every default filled in; written by swarm.scenario)\n"
+        + dumps_toml(scenario_to_dict(scenario))
+    )
 
 
 # ---------------------------------------------------------------------------------------

@@ -17,8 +17,15 @@ CGVF = Path(sys.executable).parent / "cgvf"
 
 def _run(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    return subprocess.run([str(CGVF), *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env,
-                          start_new_session=True)  # fmt: skip
+    return subprocess.run(
+        [str(CGVF), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+        env=env,
+        start_new_session=True,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -82,10 +89,17 @@ def test_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], named: str, t
 
 def test_bad_scenario_value_exit_2_naming_field(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
-    bad.write_text((REPO / "scenarios" / "paper-torus.toml").read_text().replace("safe_radius = 0.4", "safe_radius = 0.7"))
+    bad.write_text(
+        (REPO / "scenarios" / "paper-torus.toml")
+        .read_text()
+        .replace("safe_radius = 0.4", "safe_radius = 0.7")
+    )
     result = _run("sim", str(bad), "--out", str(tmp_path / "out"), timeout=60)
     assert result.returncode == 2
-    assert result.stderr.strip() == "cgvf sim: error: law.safe_radius: must be < law.sensing_radius (0.6), got 0.7"
+    assert (
+        result.stderr.strip()
+        == "cgvf sim: error: law.safe_radius: must be < law.sensing_radius (0.6), got 0.7"
+    )
 
 
 def test_missing_subcommand_module_does_not_break_cgvf() -> None:

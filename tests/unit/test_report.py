@@ -27,12 +27,16 @@ metrics_window_s = 1.0
 """
 
 REQUIRED = [
-    ("surface_convergence", "max_abs_phi"), ("surface_convergence", "ok"),
-    ("surface_maneuvering", "max_rate_error"), ("surface_maneuvering", "ok"),
-    ("ordering_flexible", "centroid_error"), ("ordering_flexible", "min_pair_distance_all_time"),
-    ("ordering_flexible", "neighbour_distance_min"), ("ordering_flexible", "neighbour_distance_max"),
+    ("surface_convergence", "max_abs_phi"),
+    ("surface_convergence", "ok"),
+    ("surface_maneuvering", "max_rate_error"),
+    ("surface_maneuvering", "ok"),
+    ("ordering_flexible", "centroid_error"),
+    ("ordering_flexible", "min_pair_distance_all_time"),
+    ("ordering_flexible", "neighbour_distance_min"),
+    ("ordering_flexible", "neighbour_distance_max"),
     ("ordering_flexible", "ok"),
-]  # fmt: skip
+]
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +83,9 @@ def test_report_recomputes_from_arrays(sim_run: Path, tmp_path: Path) -> None:
     metrics = make_report(tmp_path)
     assert metrics["source"] == "swarm"
     full = make_report(sim_run, figures=False)
-    assert metrics["surface_convergence"]["max_abs_phi"] == pytest.approx(full["surface_convergence"]["max_abs_phi"])
+    assert metrics["surface_convergence"]["max_abs_phi"] == pytest.approx(
+        full["surface_convergence"]["max_abs_phi"]
+    )
     assert metrics["ordering"] == full["ordering"]
     assert (tmp_path / "figures" / "coordination.png").exists()
 
@@ -88,12 +94,23 @@ def test_objectives_table_says_pass_and_fail() -> None:
     metrics = {
         "surface_convergence": {"max_abs_phi": 1e-6, "ok": True},
         "surface_maneuvering": {"max_rate_error": 0.5, "ok": False},
-        "ordering_flexible": {"centroid_error": 1e-5, "min_pair_distance_all_time": 0.41,
-                              "neighbour_distance_min": 0.45, "neighbour_distance_max": 0.55, "ok": True},
-        "physical_min_distance": 1.2, "ordering": [2, 0, 1],
-        "thresholds": {"max_abs_phi": 1e-3, "max_rate_error": 1e-3, "centroid_error": 1e-3,
-                       "safe_radius": 0.4, "sensing_radius": 0.6},
-    }  # fmt: skip
+        "ordering_flexible": {
+            "centroid_error": 1e-5,
+            "min_pair_distance_all_time": 0.41,
+            "neighbour_distance_min": 0.45,
+            "neighbour_distance_max": 0.55,
+            "ok": True,
+        },
+        "physical_min_distance": 1.2,
+        "ordering": [2, 0, 1],
+        "thresholds": {
+            "max_abs_phi": 1e-3,
+            "max_rate_error": 1e-3,
+            "centroid_error": 1e-3,
+            "safe_radius": 0.4,
+            "sensing_radius": 0.6,
+        },
+    }
     table = format_objectives(metrics).splitlines()
     assert "PASS" in table[2] and "surface convergence" in table[2]
     assert "FAIL" in table[3] and "0.5 rad/s" in table[3]

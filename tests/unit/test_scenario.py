@@ -52,24 +52,33 @@ def test_defaults_are_the_papers_case() -> None:
 @pytest.mark.parametrize(
     ("patch", "field"),
     [
-        ("[law]\nk = 0.6\nsensing_radius = 0.6\nsafe_radius = 0.7\n", "law.safe_radius: must be < law.sensing_radius (0.6), got 0.7"),
+        (
+            "[law]\nk = 0.6\nsensing_radius = 0.6\nsafe_radius = 0.7\n",
+            "law.safe_radius: must be < law.sensing_radius (0.6), got 0.7",
+        ),
         ("[law]\nk = -1.0\n", "law.k: must be a number > 0, got -1.0"),
         ("[law]\nk = [0.6, 0.6]\n", "law.k: must be a list of 3 numbers, got 2"),
         ("[law]\nk = [0.6, 0.0, 0.6]\n", "law.k[1]: must be a number > 0"),
         ("[law]\nk = [[0.6, 0.6, 0.6]]\n", "law.k: per-robot gains need 4 rows"),
-        ("[law]\nc = \"3\"\n", 'law.c: must be a number > 0, got "3"'),
+        ('[law]\nc = "3"\n', 'law.c: must be a number > 0, got "3"'),
         ("[law]\nc = [1.0, 2.0]\n", "law.c: must be a list of 4 numbers, got 2"),
         ("[law]\nm = [0.0, 1.0]\n", "law.m[0]: must be non-zero"),
         ("[law]\nsensing_raduis = 0.6\n", "law.sensing_raduis: unknown key (did you mean sensing_radius?)"),
-        ("[robots]\ncount = \"x\"\n", 'robots.count: must be an integer >= 1, got "x"'),
+        ('[robots]\ncount = "x"\n', 'robots.count: must be an integer >= 1, got "x"'),
         ("[robots]\ncount = 0\n", "robots.count: must be an integer >= 1, got 0"),
         ("[robots]\ncount = 2.5\n", "robots.count: must be an integer >= 1, got 2.5"),
         ("[robots]\ncount = true\n", "robots.count: must be an integer >= 1, got true"),
         ("[robots]\nseed = -3\n", "robots.seed: must be an integer >= 0"),
         ("[robots]\nomega_spread_rad = 0\n", "robots.omega_spread_rad: must be a number > 0"),
         ("[robots]\ncolour = 1\n", "robots.colour: unknown key"),
-        ("[[robots.initial]]\nid = 0\nx = [1.0, 2.0]\nomega = [0.0, 0.0]\n", "robots.initial[0].x: must be a list of 3 numbers"),
-        ("[[robots.initial]]\nid = 0\nx = [1.0, 2.0, 3.0]\n", "robots.initial[0].omega: required key is missing"),
+        (
+            "[[robots.initial]]\nid = 0\nx = [1.0, 2.0]\nomega = [0.0, 0.0]\n",
+            "robots.initial[0].x: must be a list of 3 numbers",
+        ),
+        (
+            "[[robots.initial]]\nid = 0\nx = [1.0, 2.0, 3.0]\n",
+            "robots.initial[0].omega: required key is missing",
+        ),
         (
             "[[robots.initial]]\nid = 0\nx = [0.0, 0.0, 0.0]\nomega = [0.0, 0.0]\n"
             "[[robots.initial]]\nid = 1\nx = [0.0, 0.0, 0.0]\nomega = [0.3, 0.0]\n",
@@ -80,34 +89,40 @@ def test_defaults_are_the_papers_case() -> None:
             "[[robots.initial]]\nid = 7\nx = [0.0, 0.0, 0.0]\nomega = [1.0, 0.0]\n",
             "robots.initial[1].id: robot id 7 used twice",
         ),
-        ("[[robots.initial]]\nid = 0\nx = [0.0, 0.0, 0.0]\nomega = [0.0, 0.0]\nspeed = 1\n", "robots.initial[0].speed: unknown key"),
-        ("[surface]\nkind = \"donut\"\n", 'surface.kind: must be one of torus | sphere'),
+        (
+            "[[robots.initial]]\nid = 0\nx = [0.0, 0.0, 0.0]\nomega = [0.0, 0.0]\nspeed = 1\n",
+            "robots.initial[0].speed: unknown key",
+        ),
+        ('[surface]\nkind = "donut"\n', "surface.kind: must be one of torus | sphere"),
         ("[target]\nomega0 = [0.0]\n", "target.omega0: must be a list of 2 numbers, got 1"),
         ("[target]\nrate_hz = 0\n", "target.rate_hz: must be a number > 0, got 0"),
-        ("[target]\nheard_by = \"some\"\n", 'target.heard_by: must be "all" or a list of robot ids'),
+        ('[target]\nheard_by = "some"\n', 'target.heard_by: must be "all" or a list of robot ids'),
         ("[target]\nheard_by = [0, 9]\n", "target.heard_by[1]: no robot with id 9 (robots have ids 0..3)"),
         ("[target]\nheard_by = [1, 1]\n", "target.heard_by[1]: robot id 1 listed twice"),
-        ("[estimator]\ngraph = \"star\"\n", "estimator.graph: must be one of ring | complete | path"),
+        ('[estimator]\ngraph = "star"\n', "estimator.graph: must be one of ring | complete | path"),
         ("[estimator]\ngraph = [[0, 0]]\n", "estimator.graph[0]: an edge must join two different robots"),
         ("[estimator]\ngraph = [[0, 5]]\n", "estimator.graph[0]: no robot with id 5"),
         ("[estimator]\ngain = -1\n", "estimator.gain: must be a number > 0"),
         ("[run]\nduration_s = 0\n", "run.duration_s: must be a number > 0, got 0"),
         ("[run]\nduration_s = 10\nsample_dt_s = 20\n", "run.sample_dt_s: must be a number > 0 and <= 10"),
-        ("[run]\nmethod = \"euler\"\n", 'run.method: must be one of RK45'),
+        ('[run]\nmethod = "euler"\n', "run.method: must be one of RK45"),
         ("[run]\nmetrics_window_s = inf\n", "run.metrics_window_s: must be a number > 0"),
-        ("[swarm]\nid = \"a/b\"\n", "swarm.id: must be letters, digits"),
-        ("[swarm]\nvehicles = \"drones\"\n", "swarm.vehicles: must be one of ideal | mavlink"),
+        ('[swarm]\nid = "a/b"\n', "swarm.id: must be letters, digits"),
+        ('[swarm]\nvehicles = "drones"\n', "swarm.vehicles: must be one of ideal | mavlink"),
         ("[swarm]\ncontrol_rate_hz = -50\n", "swarm.control_rate_hz: must be a number > 0"),
         ("[link]\nloss = 1.5\n", "link.loss: must be a number >= 0 and <= 1, got 1.5"),
         ("[link]\nreorder = 1\n", "link.reorder: must be true or false, got 1"),
         ("[link.burst]\np_good_to_bad = 0.1\n", "link.burst.p_bad_to_good: required key is missing"),
         ("[[link.override]]\nfrom = 99\nloss = 0.5\n", "link.override[0].from: no robot with id 99"),
-        ("[[link.override]]\nfrom = 1\nlos = 0.5\n", "link.override[0].los: unknown key (did you mean loss?)"),
-        ("[mavlink]\nprofile = \"inav\"\n", "mavlink.profile: must be one of ardupilot | px4"),
+        (
+            "[[link.override]]\nfrom = 1\nlos = 0.5\n",
+            "link.override[0].los: unknown key (did you mean loss?)",
+        ),
+        ('[mavlink]\nprofile = "inav"\n', "mavlink.profile: must be one of ardupilot | px4"),
         ("[mavlink]\nbase_port = 80\n", "mavlink.base_port: must be an integer >= 1024"),
         ("[mavlink]\nhome = [91.0, 8.5, 400.0]\n", "mavlink.home[0]: latitude must be in [-90, 90]"),
-        ("[mavlink]\nsigning = \"yes\"\n", 'mavlink.signing: must be true or false, got "yes"'),
-        ("[[mavlink.vehicle]]\nid = 12\nprofile = \"px4\"\n", "mavlink.vehicle[0].id: no robot with id 12"),
+        ('[mavlink]\nsigning = "yes"\n', 'mavlink.signing: must be true or false, got "yes"'),
+        ('[[mavlink.vehicle]]\nid = 12\nprofile = "px4"\n', "mavlink.vehicle[0].id: no robot with id 12"),
         ("[lawx]\nk = 1\n", "lawx: unknown key (did you mean law?)"),
         ("[cases.a]\nrun = { duraton_s = 5 }\n", "run.duraton_s: unknown key (did you mean duration_s?)"),
         ("name = 3\n", "name: must be a string, got 3"),
@@ -166,13 +181,16 @@ def test_file_errors_name_the_file(tmp_path: Path) -> None:
     assert str(info.value).startswith(f"{bad}:1: invalid TOML")
 
 
-CASES = BASE + """
+CASES = (
+    BASE
+    + """
 [cases.first]
 robots = { seed = 11 }
 [cases.second]
 robots = { seed = 12, count = 6 }
 law = { c = 2.0 }
 """
+)
 
 
 def test_cases_merge_deep_and_default_to_first() -> None:
@@ -202,9 +220,10 @@ def test_overrides_apply_last_and_are_validated() -> None:
         loads_scenario(BASE, overrides={"runs.duration_s": 1.0})
 
 
-ROUND_TRIP = 'description = "every kind of value: \\"quotes\\", unicode \u03a9, tabs\\t"\n' + BASE.replace(
-    "count = 4\nseed = 1\n", ""
-) + """[[robots.initial]]
+ROUND_TRIP = (
+    'description = "every kind of value: \\"quotes\\", unicode \u03a9, tabs\\t"\n'
+    + BASE.replace("count = 4\nseed = 1\n", "")
+    + """[[robots.initial]]
 id = 3
 x = [8.0, 0.0, 0.0]
 omega = [0.0, 0.0]
@@ -232,6 +251,7 @@ delay_s = 0.25
 id = 3
 profile = "px4"
 """
+)
 
 
 def test_round_trip_scenario_toml_scenario() -> None:
@@ -257,8 +277,11 @@ def test_round_trip_keeps_the_case() -> None:
 
 
 def test_per_robot_gains_round_trip_and_build() -> None:
-    text = _patched(BASE, "[law]\nk = [[0.6, 0.6, 0.6], [0.5, 0.5, 0.5], [0.4, 0.4, 0.4], [1, 1, 1]]\n"
-                          "c = [1.0, 2.0, 3.0, 4.0]\n")
+    text = _patched(
+        BASE,
+        "[law]\nk = [[0.6, 0.6, 0.6], [0.5, 0.5, 0.5], [0.4, 0.4, 0.4], [1, 1, 1]]\n"
+        "c = [1.0, 2.0, 3.0, 4.0]\n",
+    )
     scenario = loads_scenario(text)
     assert loads_scenario(scenario_to_toml(scenario)) == scenario
     params = build_law_params(scenario)
