@@ -79,7 +79,7 @@ class SafetyConfig:
     """
 
     substep_s: float = 0.005
-    gap_rate: float = 4.0
+    gap_rate: float = 10.0
     max_relative_speed: float = 50.0
 
     def __post_init__(self) -> None:

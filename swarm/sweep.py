@@ -3,7 +3,7 @@
 Each cell of the grid is one run with the same link delay and loss on every directed
 link: by default a whole multi-process swarm (one ``cgvf up`` per cell, sequentially,
 so cells do not compete for the two cores), or, with ``--engine sim``, the networked
-simulator ``cgvf.networked.simulate_networked`` (same sampling, delay and loss in one
+simulator ``swarm.netsim.simulate_networked`` (same sampling, delay and loss in one
 process, for fast exploration).
 
 Outputs: ``DIR/sweep.csv`` (one row per cell), ``DIR/sweep.md`` (the same as a table
@@ -371,10 +371,10 @@ def run_swarm_cell(
 def run_sim_cell(
     scenario: Any, cell_dir: Path, delay_s: float, loss: float, *, duration_s: float | None
 ) -> CellResult:
-    """One cell with the networked simulator (``cgvf.networked.simulate_networked``): the
+    """One cell with the networked simulator (``swarm.netsim.simulate_networked``): the
     same sampling, delay and loss as the swarm, in this process; written and reported like
     any run directory."""
-    from cgvf.networked import simulate_networked
+    from .netsim import simulate_networked
 
     from .report import make_report
     from .rundir import write_run
