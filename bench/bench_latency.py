@@ -189,8 +189,9 @@ def bench_zenoh(topology: str, roles: list[_Role], count: int, rate_hz: float,
             mode, connect, listen = "peer", [], [endpoint]
         else:
             mode, connect, listen = "peer", [endpoint], ["tcp/127.0.0.1:0"]
-        processes.append(ctx.Process(target=_zenoh_worker, args=(
-            mode, connect, listen, role, express, count, rate_hz, warm_count, done_count, len(roles), results)))
+        worker_args = (mode, connect, listen, role, express, count, rate_hz, warm_count, done_count,
+                       len(roles), results)
+        processes.append(ctx.Process(target=_zenoh_worker, args=worker_args))
     for process in processes:
         process.start()
     router_cpu0, wall0 = (_proc_cpu_s(router.pid) if router else 0.0), time.perf_counter()
@@ -253,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     for label, roles in cases:
         rows[f"router {label}"] = bench_zenoh("router", roles, args.count, args.rate_hz)
         if args.express:
-            rows[f"router express {label}"] = bench_zenoh("router", roles, args.count, args.rate_hz, express=True)
+            rows[f"router express {label}"] = bench_zenoh("router", roles, args.count, args.rate_hz,
+                                                          express=True)
         rows[f"peer {label}"] = bench_zenoh("peer", roles, args.count, args.rate_hz)
 
     udp_p50 = _summary(rows["udp (RTT/2)"]["latencies_s"])[0]
