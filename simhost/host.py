@@ -36,6 +36,7 @@ from .vehicle import Fleet
 log = logging.getLogger("simhost")
 
 PEER_TIMEOUT_S = 10.0
+MAX_CATCH_UP_STEP_S = 0.02  # < velocity_lag_s / 2 for the default lag: explicit step stays accurate
 EARTH_RADIUS_M = 6_378_137.0
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 STREAMED = {
@@ -523,12 +524,15 @@ class SimHost:
             if now < next_tick:
                 continue
             behind = int((now - next_tick) / self.dt_s)
+            dt_s = self.dt_s
             if behind > 0:
-                # Fell behind (CPU starved): skip ticks rather than integrate a burst.
+                # Fell behind (CPU starved): one longer step keeps vehicle time with the wall clock
+                # (what the bridge and agents see); capped so the velocity lag stays stable.
                 self.stats.overruns += behind
+                dt_s = min((behind + 1) * self.dt_s, MAX_CATCH_UP_STEP_S)
                 next_tick += behind * self.dt_s
             t = next_tick - self.t0
-            step_endpoints(self.fleet, self.endpoints, t, self.dt_s)
+            step_endpoints(self.fleet, self.endpoints, t, dt_s)
             self.stats.ticks += 1
             next_tick += self.dt_s
             for index in range(len(self.endpoints)):
