@@ -77,7 +77,8 @@ def test_up_writes_a_run_directory_that_report_reads(tmp_path: Path) -> None:
     assert metrics["source"] == "swarm"
     for objective in ("surface_convergence", "surface_maneuvering", "ordering_flexible"):
         assert objective in metrics, f"report did not add {objective}: {sorted(metrics)}"
-        assert objective in output  # the report's table is printed
+    for row in ("surface convergence", "surface maneuvering", "ordering-flexible"):
+        assert row in output  # the report's table is printed
     recorder = metrics["recorder"]
     assert recorder["robots_heard"] == list(range(ROBOTS)) and recorder["robots_lost"] == []
     assert recorder["gaps_total"] == 0, recorder["gaps_per_robot"]
