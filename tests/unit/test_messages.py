@@ -38,7 +38,7 @@ def vec(k: int) -> st.SearchStrategy[tuple[float, ...]]:
     return st.tuples(*([finite] * k))
 
 
-robot_states = st.builds(RobotState, ids, seqs, finite, vec(2), vec(2))
+robot_states = st.builds(RobotState, ids, seqs, finite, vec(2), vec(2), st.floats(0, 1e3))
 target_states = st.builds(TargetState, seqs, finite, vec(2), vec(2))
 estimates = st.builds(EstimateState, ids, seqs, finite, vec(2))
 commands = st.builds(VelocityCommand, ids, seqs, finite, vec(3))
@@ -221,3 +221,19 @@ def test_keys() -> None:
     assert parse_robot_id("cgvf/demo/omega/17") == 17
     with pytest.raises(ValueError, match="robot id"):
         parse_robot_id("cgvf/demo/omega/-1")
+
+
+def test_buffers_other_than_bytes_decode() -> None:
+    buf = GOOD.to_bytes()
+    assert RobotState.from_bytes(bytearray(buf)) == GOOD
+    assert RobotState.from_bytes(memoryview(buf)) == GOOD
+    diag = _sample_diag()
+    assert Diagnostics.from_bytes(memoryview(diag.to_bytes())) == diag
+
+
+def test_process_stats_key_carries_the_role() -> None:
+    stats = ProcessStats(robot_id=4, seq=1, t_s=2.0, messages_rx=10)
+    key = stats.key("demo", "agent")
+    assert key == "cgvf/demo/stats/agent/4"
+    assert ProcessStats.from_bytes(stats.to_bytes(), key) == stats
+    assert _reason(ProcessStats, stats.to_bytes(), "cgvf/demo/stats/agent/5") == "id_mismatch"
