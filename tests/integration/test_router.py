@@ -113,3 +113,44 @@ def test_router_rejects_a_bad_endpoint() -> None:
                              capture_output=True, text=True, timeout=DEADLINE_S)
     assert process.returncode == 2
     assert "zenoh listen" in process.stderr
+
+
+_TOKEN_HOLDER = """
+import sys, time, zenoh
+from swarm.zenoh_session import zenoh_config
+session = zenoh.open(zenoh_config(connect=[sys.argv[1]]))
+token = session.liveliness().declare_token(sys.argv[2])
+print("declared", flush=True)
+time.sleep(120)
+"""
+
+
+def test_token_of_a_sigkilled_process_disappears(router: tuple[str, subprocess.Popen[str]]) -> None:
+    endpoint, _ = router
+    key = keys.alive("rtest", "agent", 5)
+    present: set[str] = set()
+
+    def on_change(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            present.add(str(sample.key_expr))
+        else:
+            present.discard(str(sample.key_expr))
+
+    with zenoh.open(zenoh_config(connect=[endpoint])) as watcher:
+        watcher.liveliness().declare_subscriber(keys.alive_all("rtest"), on_change, history=True)
+        holder = subprocess.Popen([sys.executable, "-c", _TOKEN_HOLDER, endpoint, key],
+                                  stdout=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            assert wait_for(lambda: key in present), "token never appeared"
+            t_kill = time.monotonic()
+            os.killpg(holder.pid, signal.SIGKILL)  # no chance to undeclare or close
+            holder.wait(DEADLINE_S)
+            assert wait_for(lambda: key not in present), "token of a dead process stayed"
+            # the kernel closes the dead process's socket, so the router notices at once, not after a lease
+            assert time.monotonic() - t_kill < 5.0
+        finally:
+            if holder.poll() is None:
+                os.killpg(holder.pid, signal.SIGKILL)
+                holder.wait()
+            assert holder.stdout is not None
+            holder.stdout.close()
