@@ -81,7 +81,13 @@ class LinkConfig:
     source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
     def __post_init__(self) -> None:
-        for name in ("setpoint_rate_hz", "max_speed_m_s", "max_climb_m_s", "agent_timeout_s", "vehicle_timeout_s"):
+        for name in (
+            "setpoint_rate_hz",
+            "max_speed_m_s",
+            "max_climb_m_s",
+            "agent_timeout_s",
+            "vehicle_timeout_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
@@ -167,12 +173,16 @@ class VehicleLink:
             )
         except (OSError, ConnectionError, ValueError) as exc:
             self.stats.dropped[f"connect:{type(exc).__name__}"] += 1
-            log.warning("vehicle %d: cannot open %s (%s): retrying", self.config.robot_id, self.config.url, exc)
+            log.warning(
+                "vehicle %d: cannot open %s (%s): retrying", self.config.robot_id, self.config.url, exc
+            )
             return
         # mavutil starts on MAVLink 1 unless $MAVLINK20 is set and, on the first v2 byte, replaces
         # conn.mav by a fresh object (dropping signing) after writing os.environ. Give it our own
         # MAVLink 2 parser up front and switch the auto-detection off.
-        conn.mav = mavlink.MAVLink(conn, srcSystem=self.config.source_system, srcComponent=self.config.source_component)
+        conn.mav = mavlink.MAVLink(
+            conn, srcSystem=self.config.source_system, srcComponent=self.config.source_component
+        )
         conn.mav.robust_parsing = True
         conn.first_byte = False
         conn.WIRE_PROTOCOL_VERSION = "2.0"
@@ -236,7 +246,9 @@ class VehicleLink:
         if silent and not self._agent_silent:
             self.stats.agent_silences += 1
             age = math.inf if command is None else t - command[1]
-            log.warning("vehicle %d: agent silent for %.2f s: commanding zero velocity", self.config.robot_id, age)
+            log.warning(
+                "vehicle %d: agent silent for %.2f s: commanding zero velocity", self.config.robot_id, age
+            )
         elif not silent and self._agent_silent:
             log.info("vehicle %d: agent commands received: streaming them", self.config.robot_id)
         self._agent_silent = silent
@@ -371,7 +383,9 @@ class Bridge:
     def _on_sample(self, sample: Any) -> None:
         from swarm.messages import VelocityCommand, decode_or_count
 
-        cmd = decode_or_count(VelocityCommand, sample.payload.to_bytes(), sample.key_expr, self.rejects, self.guard)
+        cmd = decode_or_count(
+            VelocityCommand, sample.payload.to_bytes(), sample.key_expr, self.rejects, self.guard
+        )
         if cmd is None:
             return
         link = self.links.get(cmd.robot_id)

@@ -40,7 +40,7 @@ class BridgeConfig:
 
 
 def parse_ids(text: str) -> tuple[int, ...]:
-    """"0-3,7" -> (0, 1, 2, 3, 7) (same grammar as the simhost's)."""
+    """ "0-3,7" -> (0, 1, 2, 3, 7) (same grammar as the simhost's)."""
     from simhost.cli import parse_ids as _parse
 
     return _parse(text)
@@ -48,9 +48,15 @@ def parse_ids(text: str) -> tuple[int, ...]:
 
 def build_parser() -> argparse.ArgumentParser:
     """Command line; numeric flags default to None so the scenario's values show through."""
+    p = argparse.ArgumentParser(prog="cgvf-bridge", description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return p
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags, shared by ``cgvf-bridge`` and ``cgvf bridge``."""
     from swarm.zenoh_session import add_zenoh_arguments
 
-    p = argparse.ArgumentParser(prog="cgvf-bridge", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", help="scenario TOML ([mavlink], [swarm], robots' initial positions)")
     p.add_argument("--case", help="scenario case name")
     p.add_argument("--swarm", help="swarm id (default: the scenario's, else 'demo')")
@@ -58,13 +64,17 @@ def build_parser() -> argparse.ArgumentParser:
     ids = p.add_mutually_exclusive_group()
     ids.add_argument("--id", type=int, help="one vehicle (a companion computer's bridge)")
     ids.add_argument("--ids", help="many vehicles, e.g. 0-21 or 0,3,5")
-    p.add_argument("--mavlink-url", default="udpout:127.0.0.1:{port}", help="pymavlink connection string template")
+    p.add_argument(
+        "--mavlink-url", default="udpout:127.0.0.1:{port}", help="pymavlink connection string template"
+    )
     p.add_argument("--base-port", type=int, help="{port} = base_port + id (default 14560)")
     p.add_argument("--setpoint-rate-hz", type=float)
     p.add_argument("--telemetry-rate-hz", type=float)
     p.add_argument("--max-speed-m-s", type=float)
     p.add_argument("--max-climb-m-s", type=float, default=5.0)
-    p.add_argument("--origin-enu-m", help="x,y,z: swarm origin in the vehicles' local ENU frame (default 0,0,10)")
+    p.add_argument(
+        "--origin-enu-m", help="x,y,z: swarm origin in the vehicles' local ENU frame (default 0,0,10)"
+    )
     p.add_argument("--takeoff-alt-m", type=float, help="take-off height (default: origin z + initial z)")
     p.add_argument("--agent-timeout-s", type=float, default=0.5)
     p.add_argument("--vehicle-timeout-s", type=float, default=3.0)
@@ -73,7 +83,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_arguments(p)
-    return p
 
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:
@@ -156,9 +165,15 @@ def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge
     return bridge
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``cgvf-bridge``: parse, open Zenoh, wire signals, run."""
-    args = build_parser().parse_args(argv)
+def register(subparsers: Any) -> None:
+    """Add ``cgvf bridge`` (the same process as ``cgvf-bridge``) to the ``cgvf`` CLI."""
+    parser = subparsers.add_parser("bridge", help="Zenoh <-> MAVLink bridge for vehicles")
+    add_arguments(parser)
+    parser.set_defaults(func=run_from_args)
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Wire signals and run from parsed arguments; returns the exit status."""
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         cfg = config_from_args(args)
@@ -186,6 +201,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for robot_id, link in bridge.links.items():
         log.info("vehicle %d: %s phase=%s", robot_id, link.stats, link.sequence.phase.value)
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``cgvf-bridge``."""
+    return run_from_args(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

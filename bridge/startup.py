@@ -92,7 +92,13 @@ class StartupConfig:
     alt_tolerance_m: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("takeoff_alt_m", "telemetry_rate_hz", "ack_timeout_s", "retry_interval_s", "climb_rate_m_s"):
+        for name in (
+            "takeoff_alt_m",
+            "telemetry_rate_hz",
+            "ack_timeout_s",
+            "retry_interval_s",
+            "climb_rate_m_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
@@ -271,13 +277,20 @@ class StartupSequence:
             pending = self._pending = _Pending(command, params, t)
             self._log(t, f"sending {command_name(command)} {tuple(round(p, 3) for p in params)}")
         v = self.vehicle
-        msg = mavlink.MAVLink_command_long_message(v.system_id, v.component_id, command, pending.confirmation, *params)
+        msg = mavlink.MAVLink_command_long_message(
+            v.system_id, v.component_id, command, pending.confirmation, *params
+        )
         return [msg], None
 
     def _wait_heartbeat(self, t: float) -> list:
         if self.vehicle.last_heartbeat_t > -math.inf:
-            self._log(t, f"heartbeat from system {self.vehicle.system_id}: autopilot {self.vehicle.autopilot}")
-            self._rates_todo = [mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE]
+            self._log(
+                t, f"heartbeat from system {self.vehicle.system_id}: autopilot {self.vehicle.autopilot}"
+            )
+            self._rates_todo = [
+                mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+            ]
             self._enter(Phase.REQUEST_RATES, t)
         return []
 
@@ -286,13 +299,17 @@ class StartupSequence:
             self._enter(Phase.PRESTREAM if self.vehicle.autopilot == "px4" else Phase.SET_MODE, t)
             return self.poll(t)
         msg_id = self._rates_todo[0]
-        rate_hz = self.config.telemetry_rate_hz if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED else 2.0
+        rate_hz = (
+            self.config.telemetry_rate_hz if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED else 2.0
+        )
         out, result = self._command(
             t, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate_hz, 0, 0, 0, 0, 0)
         )
         if result is not None:
             if result != mavlink.MAV_RESULT_ACCEPTED:
-                self._log(t, f"message {msg_id} rate refused ({result_name(result)}): continuing with its default")
+                self._log(
+                    t, f"message {msg_id} rate refused ({result_name(result)}): continuing with its default"
+                )
             self._rates_todo.pop(0)
             self._pending = None
         return out
@@ -310,7 +327,15 @@ class StartupSequence:
         if self.vehicle.autopilot == "px4":
             params = (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 6.0, 0.0, 0, 0, 0, 0)
         else:
-            params = (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(ARDUPILOT_GUIDED), 0.0, 0, 0, 0, 0)
+            params = (
+                float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                float(ARDUPILOT_GUIDED),
+                0.0,
+                0,
+                0,
+                0,
+                0,
+            )
         out, _ = self._command(t, mavlink.MAV_CMD_DO_SET_MODE, params)
         # ACCEPTED is confirmed by the next heartbeat's custom_mode; a refusal retries in _command.
         return out
@@ -335,7 +360,9 @@ class StartupSequence:
             return []
         if v.landed_state == mavlink.MAV_LANDED_STATE_TAKEOFF:
             return []  # climbing; ArduPilot ignores guided targets until the take-off completes
-        out, _ = self._command(t, mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, self.config.takeoff_alt_m))
+        out, _ = self._command(
+            t, mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, self.config.takeoff_alt_m)
+        )
         return out
 
     def _climb(self, t: float) -> list:

@@ -18,6 +18,7 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import FrameType
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +79,7 @@ class SimhostConfig:
 
 
 def parse_ids(text: str) -> tuple[int, ...]:
-    """"0-3,7" -> (0, 1, 2, 3, 7); raises ValueError naming ``--ids`` on bad input."""
+    """ "0-3,7" -> (0, 1, 2, 3, 7); raises ValueError naming ``--ids`` on bad input."""
     ids: list[int] = []
     try:
         for part in text.split(","):
@@ -113,6 +114,12 @@ def parse_signing_key(text: str | None) -> bytes | None:
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every numeric flag defaults to None so the scenario's value shows through."""
     p = argparse.ArgumentParser(prog="cgvf-simhost", description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return p
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags, shared by ``cgvf-simhost`` and ``cgvf simhost``."""
     p.add_argument("--scenario", help="scenario TOML; its [mavlink] section and robots' initial positions")
     p.add_argument("--case", help="scenario case name")
     p.add_argument("--ids", help="robot ids hosted, e.g. 0-21 or 0,2,5 (default: the scenario's, or 0)")
@@ -127,10 +134,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-speed-m-s", type=float)
     p.add_argument("--max-accel-m-s2", type=float)
     p.add_argument("--home", help="lat,lon,alt_m of local origin")
-    p.add_argument("--prearm-delay-s", type=float, default=1.0, help="arming refused until this long after boot")
-    p.add_argument("--signing-key-hex", help="MAVLink 2 signing key (64 hex digits); unsigned input is rejected")
+    p.add_argument(
+        "--prearm-delay-s", type=float, default=1.0, help="arming refused until this long after boot"
+    )
+    p.add_argument(
+        "--signing-key-hex", help="MAVLink 2 signing key (64 hex digits); unsigned input is rejected"
+    )
     p.add_argument("--log-level", default="INFO")
-    return p
 
 
 def config_from_args(args: argparse.Namespace) -> SimhostConfig:
@@ -216,7 +226,9 @@ def build_host(cfg: SimhostConfig) -> SimHost:
     return SimHost(fleet, endpoints, ports, cfg.physics_rate_hz, cfg.bind_host)
 
 
-def run(cfg: SimhostConfig, stop: threading.Event, on_ready: Callable[[SimHost], None] | None = None) -> SimHost:
+def run(
+    cfg: SimhostConfig, stop: threading.Event, on_ready: Callable[[SimHost], None] | None = None
+) -> SimHost:
     """Serve ``cfg``'s vehicles until ``stop`` is set; returns the (closed) host for its statistics."""
     host = build_host(cfg)
     try:
@@ -228,9 +240,15 @@ def run(cfg: SimhostConfig, stop: threading.Event, on_ready: Callable[[SimHost],
     return host
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``cgvf-simhost``: parse, wire signals, run."""
-    args = build_parser().parse_args(argv)
+def register(subparsers: Any) -> None:
+    """Add ``cgvf simhost`` (the same process as ``cgvf-simhost``) to the ``cgvf`` CLI."""
+    parser = subparsers.add_parser("simhost", help="kinematic vehicles speaking MAVLink 2 over UDP")
+    add_arguments(parser)
+    parser.set_defaults(func=run_from_args)
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Wire signals and run from parsed arguments; returns the exit status."""
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         cfg = config_from_args(args)
@@ -256,6 +274,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     host = run(cfg, stop, ready)
     log.info("stopped: %s", host.stats)
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``cgvf-simhost``."""
+    return run_from_args(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cgvf.types import FloatArray
 
-from .profiles import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Profile
+from .profiles import ACCEPTED, DENIED, UNSUPPORTED, Profile
 from .vehicle import Fleet
 
 log = logging.getLogger("simhost")
@@ -156,7 +156,8 @@ class MavlinkEndpoint:
         self._out: list[bytes] = []
         default_interval = 1.0 / config.telemetry_rate_hz
         self.intervals_s: dict[int, float] = {
-            msg_id: default_interval if interval is None else interval for msg_id, interval in STREAMED.items()
+            msg_id: default_interval if interval is None else interval
+            for msg_id, interval in STREAMED.items()
         }
         self._defaults = dict(self.intervals_s)
         self._next_due: dict[int, float] = dict.fromkeys(self.intervals_s, 0.0)
@@ -229,7 +230,9 @@ class MavlinkEndpoint:
                 result = self.profile.set_mode(msg.base_mode, (float(main), float(sub)), t)
             else:
                 result = self.profile.set_mode(msg.base_mode, (float(msg.custom_mode), 0.0), t)
-            self._ack(self.profile.set_mode_ack_command(), result, msg.get_srcSystem(), msg.get_srcComponent())
+            self._ack(
+                self.profile.set_mode_ack_command(), result, msg.get_srcSystem(), msg.get_srcComponent()
+            )
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._setpoint(msg, t)
         elif kind == "PARAM_REQUEST_LIST":
@@ -240,7 +243,11 @@ class MavlinkEndpoint:
         elif kind == "PARAM_SET":
             self._param_set(msg)
         elif kind == "MISSION_REQUEST_LIST":
-            self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
+            self._send(
+                self.mav.mission_count_encode(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+                )
+            )
         elif kind == "REQUEST_DATA_STREAM":
             # Legacy stream requests (MAVProxy sends them): map any nonzero rate onto the telemetry.
             if msg.start_stop and msg.req_message_rate > 0:
@@ -249,11 +256,15 @@ class MavlinkEndpoint:
                     mavlink.MAVLINK_MSG_ID_ATTITUDE,
                     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                 ):
-                    self.intervals_s[msg_id] = min(self.intervals_s[msg_id] or math.inf, 1.0 / msg.req_message_rate)
+                    self.intervals_s[msg_id] = min(
+                        self.intervals_s[msg_id] or math.inf, 1.0 / msg.req_message_rate
+                    )
         else:
             self.stats.dropped[f"unhandled:{kind}"] += 1
 
-    def _command(self, command: int, params: tuple[float, ...], t: float, src_sys: int, src_comp: int) -> None:
+    def _command(
+        self, command: int, params: tuple[float, ...], t: float, src_sys: int, src_comp: int
+    ) -> None:
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(params[0], params[1], t)
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
@@ -305,7 +316,11 @@ class MavlinkEndpoint:
     def _param_value(self, name: str, index: int) -> None:
         self._send(
             self.mav.param_value_encode(
-                name.encode(), self.profile.params[name], mavlink.MAV_PARAM_TYPE_REAL32, len(self.profile.params), index
+                name.encode(),
+                self.profile.params[name],
+                mavlink.MAV_PARAM_TYPE_REAL32,
+                len(self.profile.params),
+                index,
             )
         )
 
@@ -335,14 +350,16 @@ class MavlinkEndpoint:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.stats.sent += 1
 
-    def update_state(self, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray, accel_ned_m_s2: FloatArray) -> None:
+    def update_state(
+        self, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray, accel_ned_m_s2: FloatArray
+    ) -> None:
         """Give the endpoint the vehicle's latest physics snapshot (copied)."""
         self._pos_ned_m = np.array(pos_ned_m, dtype=np.float64)
         self._vel_ned_m_s = np.array(vel_ned_m_s, dtype=np.float64)
         self._accel_ned_m_s2 = np.array(accel_ned_m_s2, dtype=np.float64)
 
     def poll(self, t: float) -> list[bytes]:
-        """Queue due telemetry and STATUSTEXTs at ``t`` [s since boot]; return and clear all outgoing bytes."""
+        """Queue due telemetry and STATUSTEXTs at ``t`` [s since boot]; return and clear the frames."""
         self._t = t
         for severity, text in self.profile.events:
             self._send(self.mav.statustext_encode(severity, text.encode()[:50]))

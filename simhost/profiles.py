@@ -407,7 +407,9 @@ class PX4Profile(Profile):
             if sp.kind == "velocity":
                 velocity = sp.value_ned
             else:
-                velocity = position_hold_velocity(sp.value_ned, pos_ned_m, POSITION_GAIN_1_S, self.max_speed_m_s)
+                velocity = position_hold_velocity(
+                    sp.value_ned, pos_ned_m, POSITION_GAIN_1_S, self.max_speed_m_s
+                )
             self._update_landed(pos_ned_m, velocity)
             return velocity
         if self.landed_state == IN_AIR:

@@ -56,8 +56,13 @@ def simhost(profiles: tuple[str, ...], key: bytes | None = None) -> Iterator[Sim
 
 
 @contextmanager
-def bridge(host: SimHost, ids: tuple[int, ...], key: bytes | None = None, tlog_dir: Path | None = None,
-           agent_timeout_s: float = 60.0) -> Iterator[Bridge]:
+def bridge(
+    host: SimHost,
+    ids: tuple[int, ...],
+    key: bytes | None = None,
+    tlog_dir: Path | None = None,
+    agent_timeout_s: float = 60.0,
+) -> Iterator[Bridge]:
     t0 = time.monotonic()
     links = [
         LinkConfig(
@@ -87,15 +92,17 @@ def streaming(b: Bridge) -> bool:
 
 
 def accepted(b: Bridge, robot_id: int, command: int) -> bool:
-    return any(e.command == command and e.result == mavlink.MAV_RESULT_ACCEPTED
-               for e in b.links[robot_id].sequence.events)
+    return any(
+        e.command == command and e.result == mavlink.MAV_RESULT_ACCEPTED
+        for e in b.links[robot_id].sequence.events
+    )
 
 
 def test_full_startup_both_profiles_then_setpoint_loss_holds(tmp_path: Path) -> None:
     with simhost(("ardupilot", "px4")) as host:
         ardupilot, px4 = host.endpoints
         with bridge(host, (0, 1), tlog_dir=tmp_path) as b:
-            assert wait_for(lambda: streaming(b)), {i: l.sequence.phase for i, l in b.links.items()}
+            assert wait_for(lambda: streaming(b)), {i: link.sequence.phase for i, link in b.links.items()}
             for command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM):
                 assert accepted(b, 0, command) and accepted(b, 1, command)
             assert accepted(b, 0, mavlink.MAV_CMD_NAV_TAKEOFF)  # ArduPilot takes off by command
@@ -109,7 +116,9 @@ def test_full_startup_both_profiles_then_setpoint_loss_holds(tmp_path: Path) -> 
         t_stop = time.monotonic()
         assert wait_for(lambda: px4.profile.mode_name() == "AUTO.LOITER", 5.0, 0.005)
         px4_hold_s = time.monotonic() - t_stop
-        assert 0.9 <= px4_hold_s <= 1.0 + 0.5, px4_hold_s  # COM_OF_LOSS_T = 1 s (+ one setpoint period + load)
+        assert 0.9 <= px4_hold_s <= 1.0 + 0.5, (
+            px4_hold_s
+        )  # COM_OF_LOSS_T = 1 s (+ one setpoint period + load)
         assert host.fleet.vel_ned_m_s[0, 0] > 1.8  # ArduPilot still flies its last target...
         assert wait_for(lambda: abs(host.fleet.vel_ned_m_s[0, 0]) < 0.1, 8.0, 0.005)
         ardupilot_stop_s = time.monotonic() - t_stop
@@ -131,7 +140,9 @@ def test_signing_rejects_unsigned_commands() -> None:
                 deadline = time.monotonic() + 3.0
                 while time.monotonic() < deadline:
                     intruder.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-                    intruder.mav.command_long_send(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                    intruder.mav.command_long_send(
+                        2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+                    )
                     msg = intruder.recv_match(blocking=True, timeout=0.2)
                     if msg is not None:
                         heard.append(msg.get_type())
@@ -154,7 +165,8 @@ def test_garbage_leaves_the_other_vehicles_served() -> None:
             valid = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs)
             bad_crc = valid[:-1] + bytes([valid[-1] ^ 0x55])
             nan_sp = mavlink.MAVLink_set_position_target_local_ned_message(
-                0, 1, 1, 1, 0x0DC7, 0, 0, 0, float("nan"), 1e9, -1e9, 0, 0, 0, 0, 0).pack(gcs)
+                0, 1, 1, 1, 0x0DC7, 0, 0, 0, float("nan"), 1e9, -1e9, 0, 0, 0, 0, 0
+            ).pack(gcs)
             t_end = time.monotonic() + 3.0
             sent = 0
             while time.monotonic() < t_end:
@@ -174,13 +186,18 @@ def test_garbage_leaves_the_other_vehicles_served() -> None:
             acks: list[mavlink.MAVLink_message] = []
             deadline = time.monotonic() + 10.0
             while not acks and time.monotonic() < deadline:
-                sock.sendto(mavlink.MAVLink_command_long_message(1, 1, 511, 0, 32, 1e5, 0, 0, 0, 0, 0).pack(gcs),
-                            ("127.0.0.1", host.ports[0]))
+                sock.sendto(
+                    mavlink.MAVLink_command_long_message(1, 1, 511, 0, 32, 1e5, 0, 0, 0, 0, 0).pack(gcs),
+                    ("127.0.0.1", host.ports[0]),
+                )
                 try:
                     while not acks:
                         data, _ = sock.recvfrom(65535)
-                        acks += [m for m in parser.parse_buffer(data) or [] if m.get_type() == "COMMAND_ACK"
-                                 and m.command == 511]
+                        acks += [
+                            m
+                            for m in parser.parse_buffer(data) or []
+                            if m.get_type() == "COMMAND_ACK" and m.command == 511
+                        ]
                 except TimeoutError:
                     continue
             assert acks and acks[0].result == mavlink.MAV_RESULT_ACCEPTED
@@ -193,8 +210,12 @@ def test_garbage_leaves_the_other_vehicles_served() -> None:
 def test_vehicle_silence_reconnects_and_resumes(profile: str) -> None:
     with simhost((profile,)) as host:
         t0 = time.monotonic()
-        link_cfg = LinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{host.ports[0]}",
-                              startup=StartupConfig(takeoff_alt_m=3.0), vehicle_timeout_s=1.0)
+        link_cfg = LinkConfig(
+            robot_id=0,
+            url=f"udpout:127.0.0.1:{host.ports[0]}",
+            startup=StartupConfig(takeoff_alt_m=3.0),
+            vehicle_timeout_s=1.0,
+        )
         b = Bridge([link_cfg], "itest", lambda: time.monotonic() - t0)
         stop = threading.Event()
         thread = threading.Thread(target=b.run, args=(stop,), daemon=True)

@@ -34,24 +34,42 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bo
 def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO, logger="bridge")
     endpoint = tcp_endpoint(free_tcp_port())
-    host = build_host(SimhostConfig(ids=(4,), profiles=("px4",), start_ned_m=((1.0, 2.0, 0.0),), base_port=0,
-                                    prearm_delay_s=0.2))
+    host = build_host(
+        SimhostConfig(
+            ids=(4,), profiles=("px4",), start_ned_m=((1.0, 2.0, 0.0),), base_port=0, prearm_delay_s=0.2
+        )
+    )
     stop = threading.Event()
     threads = [threading.Thread(target=host.run, args=(stop,), daemon=True)]
     origin = (0.0, 0.0, 5.0)
-    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as agent_side, \
-            zenoh.open(zenoh_config(mode="peer", connect=[endpoint], listen=[])) as bridge_side:
+    with (
+        zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as agent_side,
+        zenoh.open(zenoh_config(mode="peer", connect=[endpoint], listen=[])) as bridge_side,
+    ):
         t0 = time.monotonic()
         clock = lambda: time.monotonic() - t0  # noqa: E731
-        b = Bridge([LinkConfig(robot_id=4, url=f"udpout:127.0.0.1:{host.ports[0]}",
-                               transform=VehicleTransform(origin), startup=StartupConfig(takeoff_alt_m=5.0),
-                               agent_timeout_s=0.5, max_speed_m_s=3.0)],
-                   SWARM, clock, bridge_side)
+        b = Bridge(
+            [
+                LinkConfig(
+                    robot_id=4,
+                    url=f"udpout:127.0.0.1:{host.ports[0]}",
+                    transform=VehicleTransform(origin),
+                    startup=StartupConfig(takeoff_alt_m=5.0),
+                    agent_timeout_s=0.5,
+                    max_speed_m_s=3.0,
+                )
+            ],
+            SWARM,
+            clock,
+            bridge_side,
+        )
         threads.append(threading.Thread(target=b.run, args=(stop,), daemon=True))
         poses: list[VehiclePose] = []
         rejects = RejectCounter()
         sub = agent_side.declare_subscriber(
-            keys.pose(SWARM, 4), lambda s: poses.append(VehiclePose.from_bytes(s.payload.to_bytes(), s.key_expr)))
+            keys.pose(SWARM, 4),
+            lambda s: poses.append(VehiclePose.from_bytes(s.payload.to_bytes(), s.key_expr)),
+        )
         pub = agent_side.declare_publisher(keys.cmd(SWARM, 4))
         for thread in threads:
             thread.start()

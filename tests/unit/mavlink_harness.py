@@ -16,8 +16,13 @@ DT_S = 0.005
 class SimVehicle:
     """One simhost vehicle (fleet of one + endpoint) and a pymavlink peer that talks to it in bytes."""
 
-    def __init__(self, profile: str, prearm_delay_s: float = 1.0, signing_key: bytes | None = None,
-                 telemetry_rate_hz: float = 20.0) -> None:
+    def __init__(
+        self,
+        profile: str,
+        prearm_delay_s: float = 1.0,
+        signing_key: bytes | None = None,
+        telemetry_rate_hz: float = 20.0,
+    ) -> None:
         self.fleet = Fleet(np.zeros((1, 3)), VehicleParams.uniform(1, 0.1, 15.0, 20.0))
         self.endpoint = MavlinkEndpoint(
             EndpointConfig(system_id=1, signing_key=signing_key, telemetry_rate_hz=telemetry_rate_hz),
@@ -55,10 +60,17 @@ class SimVehicle:
         acks = [m for m in replies if m.get_type() == "COMMAND_ACK" and m.command == command]
         return acks[-1].result if acks else None
 
-    def velocity(self, vel_ned_m_s: tuple[float, float, float], type_mask: int = 0x0DC7,
-                 frame: int = mavlink.MAV_FRAME_LOCAL_NED) -> list:
-        return self.send(mavlink.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, frame, type_mask, 0, 0, 0, *vel_ned_m_s, 0, 0, 0, 0, 0))
+    def velocity(
+        self,
+        vel_ned_m_s: tuple[float, float, float],
+        type_mask: int = 0x0DC7,
+        frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+    ) -> list:
+        return self.send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, frame, type_mask, 0, 0, 0, *vel_ned_m_s, 0, 0, 0, 0, 0
+            )
+        )
 
     def run(self, duration_s: float, every_s: float | None = None, action=None) -> None:  # noqa: ANN001
         """Advance physics and telemetry by ``duration_s``; call ``action()`` every ``every_s``."""
@@ -80,11 +92,16 @@ class SimVehicle:
         return found[-1] if found else None
 
 
-def pump_startup(vehicle: SimVehicle, config: StartupConfig, duration_s: float,
-                 agent_vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 drop=None, setpoint_rate_hz: float = 20.0,  # noqa: ANN001
-                 seq: StartupSequence | None = None) -> StartupSequence:
-    """Run a StartupSequence (new, or ``seq`` to continue one) on the virtual clock, streaming as the bridge does.
+def pump_startup(
+    vehicle: SimVehicle,
+    config: StartupConfig,
+    duration_s: float,
+    agent_vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    drop=None,
+    setpoint_rate_hz: float = 20.0,  # noqa: ANN001
+    seq: StartupSequence | None = None,
+) -> StartupSequence:
+    """Run a StartupSequence (new, or ``seq`` continued) on the virtual clock, streaming as the bridge does.
 
     ``drop(msg) -> bool`` lets a test lose outgoing messages.
     """
@@ -97,8 +114,11 @@ def pump_startup(vehicle: SimVehicle, config: StartupConfig, duration_s: float,
         if seq.streaming and vehicle.t >= next_sp - 1e-12:
             override = seq.velocity_override_ned()
             vel = agent_vel_ned if override is None else tuple(override)
-            out.append(mavlink.MAVLink_set_position_target_local_ned_message(
-                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, *vel, 0, 0, 0, 0, 0))
+            out.append(
+                mavlink.MAVLink_set_position_target_local_ned_message(
+                    0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, *vel, 0, 0, 0, 0, 0
+                )
+            )
             next_sp += period
         for msg in out:
             if drop is not None and drop(msg):

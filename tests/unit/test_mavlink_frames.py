@@ -54,7 +54,9 @@ def test_transform_round_trip(pos: list[float], origin: list[float]) -> None:
 
 
 def test_velocity_ignores_origin_offset() -> None:
-    np.testing.assert_array_equal(VehicleTransform.vel_enu_to_ned(np.array([1.0, 0.0, 0.5])), [0.0, 1.0, -0.5])
+    np.testing.assert_array_equal(
+        VehicleTransform.vel_enu_to_ned(np.array([1.0, 0.0, 0.5])), [0.0, 1.0, -0.5]
+    )
 
 
 def test_transform_rejects_bad_origin() -> None:

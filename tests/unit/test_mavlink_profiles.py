@@ -32,6 +32,7 @@ def ardupilot_flying(alt_m: float = 5.0) -> SimVehicle:
 
 # -- ArduPilot -------------------------------------------------------------------------------
 
+
 def test_ardupilot_arm_refused_until_prearm_passes() -> None:
     v = SimVehicle("ardupilot", prearm_delay_s=2.0)
     assert v.command(ARM, 1) == R.MAV_RESULT_FAILED
@@ -129,13 +130,17 @@ def test_absurd_velocities_rejected(value: float) -> None:
 
 def test_position_setpoint_flown() -> None:
     v = ardupilot_flying()
-    v.send(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DF8, 4.0, -3.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    v.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DF8, 4.0, -3.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     v.run(10.0)
     np.testing.assert_allclose(v.fleet.pos_ned_m[0], [4.0, -3.0, -5.0], atol=0.05)
 
 
 # -- PX4 -------------------------------------------------------------------------------------
+
 
 def test_px4_offboard_needs_setpoints_first() -> None:
     v = SimVehicle("px4", prearm_delay_s=0.0)
@@ -190,10 +195,18 @@ def test_px4_com_of_loss_t_is_a_parameter() -> None:
 
 # -- common ----------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("profile", ["ardupilot", "px4"])
 def test_every_command_is_acked(profile: str) -> None:
     v = SimVehicle(profile)
-    for command in (ARM, SET_MODE, TAKEOFF, mavlink.MAV_CMD_DO_REPOSITION, 31999, mavlink.MAV_CMD_REQUEST_MESSAGE):
+    for command in (
+        ARM,
+        SET_MODE,
+        TAKEOFF,
+        mavlink.MAV_CMD_DO_REPOSITION,
+        31999,
+        mavlink.MAV_CMD_REQUEST_MESSAGE,
+    ):
         assert v.command(command, math.nan, 1) is not None, command
 
 

@@ -20,7 +20,11 @@ def test_ardupilot_full_sequence() -> None:
     assert seq.phase == Phase.STREAM
     phases = [e.text for e in seq.events if e.text.startswith("->")]
     assert phases == ["-> request_rates", "-> set_mode", "-> arm", "-> takeoff", "-> stream"]
-    for command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF):
+    for command in (
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink.MAV_CMD_NAV_TAKEOFF,
+    ):
         assert results(seq, command) == [mavlink.MAV_RESULT_ACCEPTED]
     assert v.profile.mode_name() == "GUIDED" and v.profile.armed
     assert v.fleet.vel_ned_m_s[0, 0] > 0.9  # the agent's velocity is flown once streaming
@@ -50,8 +54,12 @@ def test_px4_full_sequence() -> None:
 def test_px4_offboard_refused_without_prestream_then_retried() -> None:
     v = SimVehicle("px4", prearm_delay_s=0.0)
     # Lose the first 0.8 s of setpoints: the first OFFBOARD request finds no signal.
-    seq = pump_startup(v, StartupConfig(takeoff_alt_m=3.0, prestream_s=0.5), 10.0,
-                       drop=lambda m: m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and v.t < 1.2)
+    seq = pump_startup(
+        v,
+        StartupConfig(takeoff_alt_m=3.0, prestream_s=0.5),
+        10.0,
+        drop=lambda m: m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and v.t < 1.2,
+    )
     modes = results(seq, mavlink.MAV_CMD_DO_SET_MODE)
     assert modes[0] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and modes[-1] == mavlink.MAV_RESULT_ACCEPTED
     assert seq.phase == Phase.STREAM
@@ -62,7 +70,11 @@ def test_lost_command_is_resent_with_confirmation() -> None:
     lost = []
 
     def drop(msg: mavlink.MAVLink_message) -> bool:
-        if msg.get_type() == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and not lost:
+        if (
+            msg.get_type() == "COMMAND_LONG"
+            and msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+            and not lost
+        ):
             lost.append(msg)
             return True
         return False
@@ -78,8 +90,13 @@ def test_px4_failsafe_hold_is_recovered() -> None:
     assert seq.phase == Phase.STREAM
     # Starve the vehicle of setpoints for 1.5 s: PX4 holds; the sequence notices and re-enters OFFBOARD.
     t_cut = v.t
-    pump_startup(v, CFG, 6.0, seq=seq,
-                 drop=lambda m: m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and v.t < t_cut + 1.5)
+    pump_startup(
+        v,
+        CFG,
+        6.0,
+        seq=seq,
+        drop=lambda m: m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and v.t < t_cut + 1.5,
+    )
     assert any("left the control mode" in e.text for e in seq.events)
     assert seq.phase == Phase.STREAM and v.profile.mode_name() == "OFFBOARD"
 
