@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import zenoh
 from test_launcher_up import ROBOTS, _poll, all_children_running, finish, small_scenario, start_up
 
@@ -23,6 +24,7 @@ TIMEOUT_S = 0.5  # swarm.neighbour_timeout_s of the scenario
 MARGIN_S = 0.5  # one control period, a publish period and scheduling on two busy cores
 
 
+@pytest.mark.slow
 def test_kill_9_of_one_agent_is_survived_and_reported(tmp_path: Path) -> None:
     out = tmp_path / "run"
     scenario = small_scenario(tmp_path, duration_s=14.0)

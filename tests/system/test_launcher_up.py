@@ -68,6 +68,7 @@ def all_children_running(out: Path, robots: int) -> bool:
     return len(pids_with_tag(str(out))) >= robots + 3 + 1  # + the launcher itself
 
 
+@pytest.mark.slow
 def test_up_writes_a_run_directory_that_report_reads(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = start_up(small_scenario(tmp_path), out)
@@ -127,3 +128,21 @@ def test_a_child_dying_is_fatal_and_named(tmp_path: Path) -> None:
     finally:
         for pid in pids_with_tag(str(out)):
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_up_in_mavlink_mode_runs_the_full_chain(tmp_path: Path) -> None:
+    """Agents -> bridge -> MAVLink 2 (signed, fresh key) -> simhost and back, through cgvf up."""
+    out = tmp_path / "run"
+    proc = start_up(small_scenario(tmp_path, robots=3), out, "--vehicles", "mavlink")
+    output = finish(proc, 180.0)
+    assert proc.returncode == 0, output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["recorder"]["robots_heard"] == [0, 1, 2]
+    assert sorted(p.name for p in (out / "tlogs").glob("*.tlog")) == [f"vehicle_{i}.tlog" for i in range(3)]
+    assert all(p.stat().st_size > 1000 for p in (out / "tlogs").glob("*.tlog"))
+    for name in ("simhost", "bridge"):
+        assert (out / "logs" / f"{name}.log").stat().st_size > 0
+    argv = " ".join(json.loads((out / "launch.json").read_text())["pids"])
+    assert "simhost" in argv and "bridge" in argv
+    assert _poll(lambda: pids_with_tag(str(out)) == [], 10.0)
