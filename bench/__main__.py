@@ -9,7 +9,9 @@ import bench
 
 
 def main() -> None:
-    names = sorted(info.name for info in pkgutil.iter_modules(bench.__path__) if info.name.startswith("bench_"))
+    names = sorted(
+        info.name for info in pkgutil.iter_modules(bench.__path__) if info.name.startswith("bench_")
+    )
     for name in names:
         print(f"\n##### bench.{name}")
         importlib.import_module(f"bench.{name}").main()

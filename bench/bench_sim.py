@@ -10,19 +10,29 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 
 import numpy as np
 
 from cgvf.law import LawParams, all_pairs, cgvf, target_rate
 from cgvf.metrics import compute_metrics
-from cgvf.simulate import _ClosedLoop, _gaps_keep_half, _rk4, _stiffness_rad_s, generate_initial_state, simulate
+from cgvf.simulate import (
+    _ClosedLoop,
+    _gaps_keep_half,
+    _rk4,
+    _stiffness_rad_s,
+    generate_initial_state,
+    simulate,
+)
 from cgvf.surfaces import Torus
 
 PAPER = LawParams(k=[0.6, 0.6, 0.6], c=3.0, sensing_radius=0.6, safe_radius=0.4)
 SIZES = (22, 200, 2000, 20000)
 
 
-def loop_law(x: np.ndarray, omega: np.ndarray, omega_hat: np.ndarray, surface: Torus, params: LawParams) -> tuple:
+def loop_law(
+    x: np.ndarray, omega: np.ndarray, omega_hat: np.ndarray, surface: Torus, params: LawParams
+) -> tuple:
     """The law of eq. (desired_law) written robot by robot, the way a first implementation would:
     each robot evaluates its own f, F1, F2 and scans every other robot for neighbours."""
     count, n = x.shape
@@ -62,7 +72,7 @@ def spread_state(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def best_time(func: Callable[[], object], budget_s: float = 0.3, repeats: int = 3) -> float:
-    """Smallest mean time [s] of one call over a few repeats, each at least ``budget_s`` long (or one call)."""
+    """Smallest mean time [s] of one call over a few repeats, each at least ``budget_s`` (or one call)."""
     best = np.inf
     for _ in range(repeats):
         calls, start = 0, time.perf_counter()
@@ -96,16 +106,26 @@ def paper_case(duration_s: float) -> dict[str, float]:
             "min_pair": result.min_pair_distance_all_time}  # fmt: skip
 
 
+def _fixed_step(loop: _ClosedLoop, y: np.ndarray) -> None:
+    """One step of the "fixed" driver: stability bound, RK4, barrier check."""
+    h = min(1e-3, 2.0 / _stiffness_rad_s(loop, y))
+    _gaps_keep_half(loop, y, _rk4(loop, 0.0, y, h))
+
+
 def _mean_neighbours(omega: np.ndarray) -> float:
     return len(all_pairs(omega, PAPER.sensing_radius).rows) / len(omega)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--paper-duration", type=float, default=60.0, help="simulated seconds of the paper's case")
+    parser.add_argument(
+        "--paper-duration", type=float, default=60.0, help="simulated seconds of the paper's case"
+    )
     args = parser.parse_args(argv)
 
-    print(f"== Reference simulator: paper's case (22 robots, torus, RK45 rtol 1e-8, {args.paper_duration:g} s)")
+    print(
+        f"== Reference simulator: paper's case (22 robots, torus, RK45 rtol 1e-8, {args.paper_duration:g} s)"
+    )
     paper = paper_case(args.paper_duration)
     print(f"wall {paper['wall_s']:.1f} s, {paper['steps']} steps, {paper['rhs']} law evaluations "
           f"({1e3 * paper['wall_s'] / paper['rhs']:.2f} ms per evaluation incl. solver), "
@@ -113,7 +133,10 @@ def main(argv: Sequence[str] | None = None) -> None:
           f"min pair distance {paper['min_pair']:.4f} > r = 0.4")  # fmt: skip
 
     print("\n== Cost per law evaluation and per fixed RK4 step (spread Omega, bounded neighbour counts)")
-    header = f"{'N':>6} {'nbrs':>5} {'vector eval':>12} {'loop eval':>11} {'ratio':>7} {'vector step':>12} {'per robot':>10}"
+    header = (
+        f"{'N':>6} {'nbrs':>5} {'vector eval':>12} {'loop eval':>11} {'ratio':>7} "
+        f"{'vector step':>12} {'per robot':>10}"
+    )
     print(header)
     surface = Torus()
     vector_evals, loop_evals, steps = [], [], []
@@ -126,23 +149,22 @@ def main(argv: Sequence[str] | None = None) -> None:
         np.testing.assert_allclose(u_loop, out.u, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(rate_loop, out.omega_rate, rtol=1e-10, atol=1e-10)
         neighbours = _mean_neighbours(omega)
-        vector = best_time(lambda: cgvf(x, omega, hat, surface, PAPER))
-        looped = best_time(lambda: loop_law(x, omega, hat, surface, PAPER), budget_s=0.0, repeats=1 if count > 2000 else 3)
+        vector = best_time(partial(cgvf, x, omega, hat, surface, PAPER))
+        repeats = 1 if count > 2000 else 3
+        looped = best_time(partial(loop_law, x, omega, hat, surface, PAPER), budget_s=0.0, repeats=repeats)
         loop = _ClosedLoop(surface, PAPER, count, np.zeros(2), None)
-        y = loop.pack(x, omega, None)
-
-        def fixed_step() -> None:
-            h = min(1e-3, 2.0 / _stiffness_rad_s(loop, y))
-            _gaps_keep_half(loop, y, _rk4(loop, 0.0, y, h))
-
-        step = best_time(fixed_step)
+        step = best_time(partial(_fixed_step, loop, loop.pack(x, omega, None)))
         vector_evals.append(vector)
         loop_evals.append(looped)
         steps.append(step)
-        print(f"{count:>6} {neighbours:>5.1f} {1e3 * vector:>9.3f} ms {1e3 * looped:>8.1f} ms {looped / vector:>6.0f}x "
+        print(f"{count:>6} {neighbours:>5.1f} {1e3 * vector:>9.3f} ms {1e3 * looped:>8.1f} ms "
+              f"{looped / vector:>6.0f}x "
               f"{1e3 * step:>9.3f} ms {1e6 * step / count:>7.2f} us")  # fmt: skip
-    print(f"growth exponent (cost ~ N^p): vector eval p = {growth_exponent(SIZES, vector_evals):.2f}, "
-          f"vector step p = {growth_exponent(SIZES, steps):.2f}, loop eval p = {growth_exponent(SIZES, loop_evals):.2f}")
+    print(
+        f"growth exponent (cost ~ N^p): vector eval p = {growth_exponent(SIZES, vector_evals):.2f}, "
+        f"vector step p = {growth_exponent(SIZES, steps):.2f}, "
+        f"loop eval p = {growth_exponent(SIZES, loop_evals):.2f}"
+    )
     print(f"from N = 2000 to 20000: vector eval p = {growth_exponent(SIZES[2:], vector_evals[2:]):.2f}")
 
 

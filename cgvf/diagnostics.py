@@ -26,8 +26,10 @@ def lyapunov(
     params: LawParams,
     pairs: Pairs | None = None,
 ) -> float:
-    """V = sum_i [Phi_i^T K_i Phi_i / 2 + c_i |Omega_i - Omega*|^2 / 2] + sum_i sum_{k in N_i} int_{|Omega_ik|}^R alpha,
-    eq. (V_1).
+    """The Lyapunov function of eq. (V_1):
+
+    V = sum_i [Phi_i^T K_i Phi_i / 2 + c_i |Omega_i - Omega*|^2 / 2]
+        + sum_i sum_{k in N_i} int_{|Omega_ik|}^R alpha(s) ds.
 
     As in the paper, the barrier sum runs over *directed* pairs (i, k) and (k, i) both.
 
@@ -55,7 +57,9 @@ def lyapunov(
     return float(quadratic + np.sum(barrier))
 
 
-def coordination_terms(omega: FloatArray, omega_hat: FloatArray, eta: FloatArray, c: FloatArray | float) -> FloatArray:
+def coordination_terms(
+    omega: FloatArray, omega_hat: FloatArray, eta: FloatArray, c: FloatArray | float
+) -> FloatArray:
     """c_i (w_ij - hat_ij) - eta_ij, shape like ``omega`` ((N, 2) or (T, N, 2)).
 
     This is -epsilon_i of eq. (replace_coordination) when hat = Omega*, and tends to 0. The
@@ -152,6 +156,7 @@ def degeneracy(
     message = (
         f"degenerate parametrization at {bad.size} robot(s) {bad[:10].tolist()}: |F1 x F2| nearly 0 "
         f"(smallest singular value {float(np.min(singular[bad, 1])):.3g} m/rad); Omega gaps do not imply "
-        f"physical gaps there: min Omega distance {omega_gap:.3g} rad, physical minimum distance {physical:.3g} m"
+        f"physical gaps there: min Omega distance {omega_gap:.3g} rad, "
+        f"physical minimum distance {physical:.3g} m"
     )
     return DegeneracyWarning(bad, singular[bad, 1], omega_gap, float(physical), message)

@@ -96,7 +96,9 @@ def build_graph(spec: str | Sequence[Sequence[int]], count: int) -> FloatArray:
             raise EstimatorError(f"estimator.graph[{p}]: an edge is [i, j], got {edge!r}")
         i, j = edge
         if not all(isinstance(v, int | np.integer) and 0 <= v < count for v in (i, j)):
-            raise EstimatorError(f"estimator.graph[{p}]: robot indices must be integers in [0, {count}), got {edge!r}")
+            raise EstimatorError(
+                f"estimator.graph[{p}]: robot indices must be integers in [0, {count}), got {edge!r}"
+            )
         if i == j:
             raise EstimatorError(f"estimator.graph[{p}]: self-loop [{i}, {j}]")
         adjacency[i, j] = adjacency[j, i] = 1.0
@@ -123,7 +125,8 @@ def check_estimator_graph(adjacency: FloatArray, pinned: BoolArray) -> None:
     arr = _as_adjacency(adjacency, len(pinned_mask))
     if not np.any(pinned_mask):
         raise EstimatorError(
-            "target.heard_by: no robot hears the target, so no estimate can converge to Omega*; pin at least one"
+            "target.heard_by: no robot hears the target, so no estimate can converge to Omega*; "
+            "pin at least one"
         )
     # information flows along j -> i when a_ij > 0, i.e. along the transposed adjacency
     order = csgraph.breadth_first_order
@@ -136,7 +139,8 @@ def check_estimator_graph(adjacency: FloatArray, pinned: BoolArray) -> None:
         raise EstimatorError(
             f"estimator.graph: robots {lost} cannot be reached from any robot that hears the target "
             f"(pinned {np.flatnonzero(pinned_mask).tolist()}); their estimation error would not vanish. "
-            "Every robot needs a path from a pinned robot (undirected: each connected component needs a pinned robot)"
+            "Every robot needs a path from a pinned robot "
+            "(undirected: each connected component needs a pinned robot)"
         )
 
 

@@ -89,7 +89,9 @@ def compute_metrics(
     limits = {**DEFAULT_THRESHOLDS, **(thresholds or {})}
     unknown = sorted(set(limits) - set(DEFAULT_THRESHOLDS))
     if unknown:
-        raise ValueError(f"thresholds.{unknown[0]}: unknown threshold (known: {', '.join(DEFAULT_THRESHOLDS)})")
+        raise ValueError(
+            f"thresholds.{unknown[0]}: unknown threshold (known: {', '.join(DEFAULT_THRESHOLDS)})"
+        )
     t = np.asarray(t, dtype=float)
     if t.ndim != 1 or len(t) == 0:
         raise ValueError(f"t: must be a non-empty (T,) array, got shape {t.shape}")
@@ -144,7 +146,9 @@ def compute_metrics(
             "min_pair_distance_all_time": min_all_time,
             "neighbour_distance_min": neighbour_min,
             "neighbour_distance_max": neighbour_max,
-            "ok": bool(centroid_error < limits["centroid_error"] and min_all_time > safe_radius and neighbours_ok),
+            "ok": bool(
+                centroid_error < limits["centroid_error"] and min_all_time > safe_radius and neighbours_ok
+            ),
         },
         "physical_min_distance": physical_w,
         "ordering": formation_ordering(final, rate, robot_ids),

@@ -126,7 +126,9 @@ class _ClosedLoop:
         self.evaluations = 0
 
     def pack(self, x: FloatArray, omega: FloatArray, hat: FloatArray | None) -> FloatArray:
-        parts = [x.ravel(), omega.ravel()] + ([hat.ravel()] if self.estimator is not None and hat is not None else [])
+        parts = [x.ravel(), omega.ravel()] + (
+            [hat.ravel()] if self.estimator is not None and hat is not None else []
+        )
         return np.concatenate(parts)
 
     def unpack(self, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None]:
@@ -233,7 +235,9 @@ def _scipy_driver(
             violated = True
         else:
             if solver.status == "failed":
-                raise SimulationError(f"integrator {solver_class.__name__} failed at t = {t_prev:.6g} s: {message}")
+                raise SimulationError(
+                    f"integrator {solver_class.__name__} failed at t = {t_prev:.6g} s: {message}"
+                )
             end_distance = loop.min_distance(solver.y)
             violated = end_distance <= r + tiny
             pending = [ts for ts in samples[recorder.next_index :] if ts <= solver.t]
@@ -257,7 +261,8 @@ def _scipy_driver(
             cap = 0.25 * min(failed_h, cap)
             if cap < min_step_s:
                 raise SimulationError(
-                    f"barrier: a pair would reach ||Omega_i - Omega_k|| <= r = {r:g} at t ~ {t_prev:.6g} s even with "
+                    f"barrier: a pair would reach ||Omega_i - Omega_k|| <= r = {r:g} at t ~ {t_prev:.6g} s "
+                    "even with "
                     f"steps of {cap:.3g} s; refusing to continue below r"
                 )
             solver = make(t_prev, y_prev, cap, cap)
@@ -399,7 +404,9 @@ def _solver_class(method: str | type[OdeSolver]) -> type[OdeSolver]:
     if method in _SCIPY_METHODS:
         cls: type[OdeSolver] = getattr(scipy.integrate, str(method))
         return cls
-    raise ValueError(f"method: unknown integrator {method!r} (one of {', '.join(_SCIPY_METHODS)}, or 'fixed')")
+    raise ValueError(
+        f"method: unknown integrator {method!r} (one of {', '.join(_SCIPY_METHODS)}, or 'fixed')"
+    )
 
 
 def simulate(
@@ -451,7 +458,11 @@ def simulate(
         raise ValueError(f"x0: must be (N, {surface.n}) finite [m], got shape {x0.shape}")
     if omega0.shape != (count, 2) or not np.all(np.isfinite(omega0)):
         raise ValueError(f"omega0: must be ({count}, 2) finite [rad], got shape {omega0.shape}")
-    for name, value in (("duration_s", duration_s), ("sample_dt_s", sample_dt_s), ("fixed_step_s", fixed_step_s)):
+    for name, value in (
+        ("duration_s", duration_s),
+        ("sample_dt_s", sample_dt_s),
+        ("fixed_step_s", fixed_step_s),
+    ):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
     if estimator is not None and len(estimator.pinned) != count:
@@ -459,7 +470,8 @@ def simulate(
     start_gap = omega_min_distance(omega0)
     if start_gap <= params.safe_radius:
         raise ValueError(
-            f"omega0: Assumption 2 violated, min pairwise Omega distance {start_gap:.6g} <= r = {params.safe_radius:g}"
+            f"omega0: Assumption 2 violated, min pairwise Omega distance {start_gap:.6g} "
+            f"<= r = {params.safe_radius:g}"
         )
     loop = _ClosedLoop(surface, params, count, np.asarray(target_omega0, dtype=float), estimator)
     hat0 = None
@@ -473,13 +485,20 @@ def simulate(
     def report(t: float, _y: FloatArray) -> None:
         if progress is not None:
             filled = recorder.min_distance[: recorder.next_index]
-            progress(t, {"sample": recorder.next_index - 1, "samples": len(samples),
-                         "min_pair_distance": float(np.min(filled)), "rhs_evaluations": loop.evaluations})  # fmt: skip
+            info = {
+                "sample": recorder.next_index - 1,
+                "samples": len(samples),
+                "min_pair_distance": float(np.min(filled)),
+                "rhs_evaluations": loop.evaluations,
+            }
+            progress(t, info)
 
     if method == "fixed":
         stats = _fixed_driver(loop, y0, recorder, float(fixed_step_s), min_step_s, report)
     else:
-        stats = _scipy_driver(loop, y0, recorder, _solver_class(method), rtol, atol, max_step_s, min_step_s, report)
+        stats = _scipy_driver(
+            loop, y0, recorder, _solver_class(method), rtol, atol, max_step_s, min_step_s, report
+        )
     method_name = method if isinstance(method, str) else method.__name__
     stats = {"method": method_name, "rhs_evaluations": loop.evaluations, **stats}
     return _assemble(loop, recorder, stats)
@@ -543,7 +562,10 @@ def generate_initial_state(
         raise ValueError(f"robots.count: must be an integer >= 1, got {count!r}")
     if n != surface.n:
         raise ValueError(f"n: {n} does not match the surface, which lives in R^{surface.n}")
-    for name, value in (("robots.position_spread_m", position_spread_m), ("robots.omega_spread_rad", omega_spread_rad)):
+    for name, value in (
+        ("robots.position_spread_m", position_spread_m),
+        ("robots.omega_spread_rad", omega_spread_rad),
+    ):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
     if not (np.isfinite(safe_radius) and safe_radius > 0):
@@ -554,7 +576,8 @@ def generate_initial_state(
     # the square grown by one radius on each side)
     if count > 1 and count * np.pi * spacing**2 / 4.0 > 0.5 * (side + spacing) ** 2:
         raise ValueError(
-            f"robots.omega_spread_rad: {count} robots with pairwise Omega distance > r = {safe_radius:g} do not fit "
+            f"robots.omega_spread_rad: {count} robots with pairwise Omega distance > r = {safe_radius:g} "
+            "do not fit "
             f"in +-{omega_spread_rad:g} rad; increase the spread or reduce robots.count"
         )
     rng = np.random.default_rng(seed)
@@ -565,7 +588,8 @@ def generate_initial_state(
     while len(accepted) < count:
         if attempts >= max_attempts:
             raise ValueError(
-                f"robots.omega_spread_rad: placed only {len(accepted)} of {count} robots with Omega distance > r "
+                f"robots.omega_spread_rad: placed only {len(accepted)} of {count} robots "
+                "with Omega distance > r "
                 f"after {attempts} tries; increase the spread"
             )
         batch = center + rng.uniform(-omega_spread_rad, omega_spread_rad, size=(256, 2))

@@ -273,7 +273,9 @@ class Plane:
         return SurfaceCurvature(zero, zero.copy(), zero.copy())
 
     def __repr__(self) -> str:
-        return f"Plane(origin={self.origin.tolist()}, span1={self.span1.tolist()}, span2={self.span2.tolist()})"
+        return (
+            f"Plane(origin={self.origin.tolist()}, span1={self.span1.tolist()}, span2={self.span2.tolist()})"
+        )
 
 
 # --- user-defined surfaces -------------------------------------------------------------------------
@@ -334,7 +336,11 @@ _BINARY: dict[type, Any] = {
 def _to_sympy(node: ast.AST, symbols: dict[str, Any], field: str) -> Any:
     if isinstance(node, ast.Expression):
         return _to_sympy(node.body, symbols, field)
-    if isinstance(node, ast.Constant) and isinstance(node.value, int | float) and not isinstance(node.value, bool):
+    if (
+        isinstance(node, ast.Constant)
+        and isinstance(node.value, int | float)
+        and not isinstance(node.value, bool)
+    ):
         return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
     if isinstance(node, ast.Name):
         if node.id in symbols:
@@ -344,8 +350,7 @@ def _to_sympy(node: ast.AST, symbols: dict[str, Any], field: str) -> Any:
         if node.id in _FUNCTIONS:
             raise SurfaceError(f"{field}: function '{node.id}' used without arguments")
         raise SurfaceError(
-            f"{field}: unknown symbol '{node.id}' (variables: {', '.join(sorted(symbols))}; "
-            f"constants: pi, E)"
+            f"{field}: unknown symbol '{node.id}' (variables: {', '.join(sorted(symbols))}; constants: pi, E)"
         )
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
         operand = _to_sympy(node.operand, symbols, field)
@@ -517,7 +522,8 @@ def _check_surface(obj: object, field: str) -> Surface:
         curvature = obj.second_derivatives(probe)
     except Exception as exc:  # a user hook may fail in any way; report it as a surface error
         raise SurfaceError(f"{field}: evaluating the surface failed: {exc}") from exc
-    for name, value in [*zip(("f", "f1", "f2"), point), *zip(("f11", "f12", "f22"), curvature)]:
+    named = [*zip(("f", "f1", "f2"), point, strict=True), *zip(("f11", "f12", "f22"), curvature, strict=True)]
+    for name, value in named:
         if np.shape(value) != (2, n):
             raise SurfaceError(f"{field}: {name} has shape {np.shape(value)}, expected (N, {n}) = (2, {n})")
     return obj
@@ -591,7 +597,8 @@ def make_surface(kind: str, **params: object) -> Surface:
         unknown = sorted(set(params) - allowed)
         if unknown:
             raise SurfaceError(
-                f"surface.{unknown[0]}: unknown parameter for kind '{kind}' (allowed: {', '.join(sorted(allowed))})"
+                f"surface.{unknown[0]}: unknown parameter for kind '{kind}' "
+                f"(allowed: {', '.join(sorted(allowed))})"
             )
         required = {"graph": "g", "expression": "f"}.get(kind)
         if required is not None and required not in params:
@@ -600,5 +607,7 @@ def make_surface(kind: str, **params: object) -> Surface:
     else:
         raise SurfaceError(f"surface.kind: unknown kind {kind!r} (known: {', '.join(SURFACE_KINDS)})")
     if expected_n is not None and expected_n != surface.n:
-        raise SurfaceError(f"surface.n: {expected_n!r} does not match the {kind} surface, which lives in R^{surface.n}")
+        raise SurfaceError(
+            f"surface.n: {expected_n!r} does not match the {kind} surface, which lives in R^{surface.n}"
+        )
     return surface

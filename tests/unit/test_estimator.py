@@ -74,7 +74,9 @@ def test_convergence_rate_by_hand() -> None:
 def test_estimator_rate_by_hand() -> None:
     adjacency = build_graph("path", 3)
     hat = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 2.0]])
-    rate = estimator_rate(hat, [True, False, False], adjacency, np.array([0.5, 0.5]), np.array([-1.0, -1.0]), 2.0)
+    rate = estimator_rate(
+        hat, [True, False, False], adjacency, np.array([0.5, 0.5]), np.array([-1.0, -1.0]), 2.0
+    )
     # row 0: -1 - 2 [(hat0 - hat1) + (hat0 - target)] = -1 - 2 [(1, 0) + (0.5, -0.5)]
     np.testing.assert_allclose(rate[0], [-4.0, 0.0])
     # row 1: -1 - 2 [(hat1 - hat0) + (hat1 - hat2)] = -1 - 2 (-1, -2)

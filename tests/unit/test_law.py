@@ -88,7 +88,9 @@ def test_single_agent_path_equals_all_robot_path() -> None:
     everyone = cgvf(x, omega, np.zeros(2), Torus(), params)
     for i in range(4):
         others = np.delete(omega, i, axis=0)
-        alone = cgvf(x[i : i + 1], omega[i], np.zeros(2), Torus(), params, pairs_from_others(omega[i], others, R))
+        alone = cgvf(
+            x[i : i + 1], omega[i], np.zeros(2), Torus(), params, pairs_from_others(omega[i], others, R)
+        )
         np.testing.assert_allclose(alone.u[0], everyone.u[i], rtol=1e-13)
         np.testing.assert_allclose(alone.omega_rate[0], everyone.omega_rate[i], rtol=1e-13, atol=1e-14)
 
@@ -119,17 +121,23 @@ def test_closed_loop_identity_dynamic_path_4_general_K(m: tuple[float, float]) -
     for i in range(len(x)):
         f1, f2, p = F1[i], F2[i], phi[i]
         # the correct form for general K: -(K + F1 F1^T K + F2 F2^T K) Phi - F1 (eps1 + e1) - F2 (eps2 + e2)
-        want = -(K + np.outer(f1, f1) @ K + np.outer(f2, f2) @ K) @ p - f1 * (eps[i, 0] + e[i, 0]) - f2 * (
-            eps[i, 1] + e[i, 1]
+        want = (
+            -(K + np.outer(f1, f1) @ K + np.outer(f2, f2) @ K) @ p
+            - f1 * (eps[i, 0] + e[i, 0])
+            - f2 * (eps[i, 1] + e[i, 1])
         )
         np.testing.assert_allclose(phi_dot[i], want, rtol=1e-12, atol=1e-12)
         # the tilde-Omega rows of (dynamic_path_4), relative to the target's own motion
         tilde_dot = rate[i] - target_rate(3, m)
-        np.testing.assert_allclose(tilde_dot, [p @ K @ f1 + eps[i, 0] + e[i, 0], p @ K @ f2 + eps[i, 1] + e[i, 1]])
+        np.testing.assert_allclose(
+            tilde_dot, [p @ K @ f1 + eps[i, 0] + e[i, 0], p @ K @ f2 + eps[i, 1] + e[i, 1]]
+        )
         # the paper writes -K (I + F1 F1^T + F2 F2^T) Phi: with non-uniform K that differs wherever
         # K does not commute with F F^T (not at Omega = 0, where F1, F2 are axis-aligned)
-        paper = -K @ (np.eye(3) + np.outer(f1, f1) + np.outer(f2, f2)) @ p - f1 * (eps[i, 0] + e[i, 0]) - f2 * (
-            eps[i, 1] + e[i, 1]
+        paper = (
+            -K @ (np.eye(3) + np.outer(f1, f1) + np.outer(f2, f2)) @ p
+            - f1 * (eps[i, 0] + e[i, 0])
+            - f2 * (eps[i, 1] + e[i, 1])
         )
         paper_differs.append(not np.allclose(paper, want))
     assert sum(paper_differs) >= 2
@@ -145,8 +153,10 @@ def test_closed_loop_paper_form_holds_for_uniform_k() -> None:
     K = 0.6 * np.eye(3)
     for i in range(len(x)):
         f1, f2 = F1[i], F2[i]
-        paper = -K @ (np.eye(3) + np.outer(f1, f1) + np.outer(f2, f2)) @ phi[i] - f1 * (eps[i, 0] + e[i, 0]) - f2 * (
-            eps[i, 1] + e[i, 1]
+        paper = (
+            -K @ (np.eye(3) + np.outer(f1, f1) + np.outer(f2, f2)) @ phi[i]
+            - f1 * (eps[i, 0] + e[i, 0])
+            - f2 * (eps[i, 1] + e[i, 1])
         )
         np.testing.assert_allclose(phi_dot[i], paper, rtol=1e-12, atol=1e-12)
 
@@ -182,7 +192,9 @@ def test_chi_hgh_never_zero(
     np.testing.assert_allclose(out.u, 0.0, atol=1e-9)
     f1, f2 = point.f1[0], point.f2[0]
     gram = np.array([[f1 @ f1, f1 @ f2], [f1 @ f2, f2 @ f2]])
-    np.testing.assert_allclose(out.omega_rate[0], (np.eye(2) + gram) @ [s * m2, -s * m1], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        out.omega_rate[0], (np.eye(2) + gram) @ [s * m2, -s * m1], rtol=1e-9, atol=1e-9
+    )
     assert np.linalg.norm(out.omega_rate[0]) >= np.hypot(m1, m2) * (1 - 1e-9)
 
 
@@ -210,7 +222,10 @@ def test_lyapunov_never_increases_along_the_closed_loop() -> None:
     init = generate_initial_state(8, 3, 5, Torus(), 2.0, 1.0, r)
     result = simulate(Torus(), params, init.x0, init.omega0, 3.0, sample_dt_s=0.05)
     values = np.array(
-        [lyapunov(x, w, tgt, Torus(), params) for x, w, tgt in zip(result.x, result.omega, result.omega_target)]
+        [
+            lyapunov(x, w, tgt, Torus(), params)
+            for x, w, tgt in zip(result.x, result.omega, result.omega_target, strict=True)
+        ]
     )
     assert values[-1] < 0.5 * values[0]
     assert np.all(np.diff(values) <= 1e-7 * values[0])
@@ -223,7 +238,9 @@ def test_coordination_terms_vanish_only_relative_to_the_estimate() -> None:
     hat = np.array([[[0.5, 2.0], [3.0, 3.0]]])
     eta = np.array([[[1.5, 0.0], [0.0, 2.0]]])
     np.testing.assert_allclose(coordination_terms(omega, hat, eta, 3.0), [[[0.0, 0.0], [0.0, 1.0]]])
-    np.testing.assert_allclose(coordination_terms(omega[0], hat[0], eta[0], np.array([3.0, 1.0])), [[0, 0], [0, -1]])
+    np.testing.assert_allclose(
+        coordination_terms(omega[0], hat[0], eta[0], np.array([3.0, 1.0])), [[0, 0], [0, -1]]
+    )
 
 
 def test_degeneracy_warns_near_the_sphere_pole_only() -> None:

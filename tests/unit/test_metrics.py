@@ -39,7 +39,9 @@ def test_perfect_formation_passes_with_exact_numbers() -> None:
     assert metrics["surface_maneuvering"] == {"max_rate_error": 0.0, "ok": True}
     flex = metrics["ordering_flexible"]
     assert flex["ok"] and flex["centroid_error"] == pytest.approx(0.0, abs=1e-12)
-    assert flex["neighbour_distance_min"] == pytest.approx(0.5) and flex["neighbour_distance_max"] == pytest.approx(0.5)
+    assert flex["neighbour_distance_min"] == pytest.approx(0.5) and flex[
+        "neighbour_distance_max"
+    ] == pytest.approx(0.5)
     assert flex["min_pair_distance_all_time"] == pytest.approx(0.5)
     assert metrics["physical_min_distance"] == pytest.approx(0.5)
     assert metrics["thresholds"]["window"] == [5.0, 10.0]
@@ -92,4 +94,9 @@ def test_ordering_is_by_angle_in_the_target_frame() -> None:
     # moving along +w2 instead rotates the frame: robot 0 is now ahead
     assert formation_ordering(omega, [0.0, 1.0]) == [0, 3, 1, 2]
     # translation and robot ids
-    assert formation_ordering(omega + 5.0, [1.0, 0.0], robot_ids=np.array([10, 11, 12, 13])) == [12, 10, 13, 11]
+    assert formation_ordering(omega + 5.0, [1.0, 0.0], robot_ids=np.array([10, 11, 12, 13])) == [
+        12,
+        10,
+        13,
+        11,
+    ]

@@ -50,7 +50,9 @@ def test_jacobian_matches_finite_differences(name: str) -> None:
     point = surface.evaluate(OMEGA)
     assert point.f.shape == point.f1.shape == point.f2.shape == (len(OMEGA), surface.n)
     for axis, exact in ((0, point.f1), (1, point.f2)):
-        numeric = (surface.evaluate(_shift(OMEGA, axis, H)).f - surface.evaluate(_shift(OMEGA, axis, -H)).f) / (2 * H)
+        numeric = (
+            surface.evaluate(_shift(OMEGA, axis, H)).f - surface.evaluate(_shift(OMEGA, axis, -H)).f
+        ) / (2 * H)
         np.testing.assert_allclose(exact, numeric, rtol=1e-6, atol=1e-7)
 
 
@@ -109,7 +111,10 @@ def test_constant_components_broadcast_over_robots() -> None:
     ("f", "needle"),
     [
         (["w1", "w3"], "surface.f[1]: unknown symbol 'w3'"),
-        (["w1", "__import__('os').system('true')"], "surface.f[1]: function '__import__('os').system' is not allowed"),
+        (
+            ["w1", "__import__('os').system('true')"],
+            "surface.f[1]: function '__import__('os').system' is not allowed",
+        ),
         (["w1", "w1.real"], "surface.f[1]:"),
         (["w1", "w2^2"], "surface.f[1]: '^' is not a power"),
         (["w1", "sin(w2"], "surface.f[1]: syntax error"),
@@ -134,7 +139,11 @@ def test_bad_expression_names_field_and_component(f: object, needle: str) -> Non
         ("sphere", {"radius": -1.0}, "surface.radius: must be a finite number > 0"),
         ("torus", {"minor_radius": "two"}, "surface.minor_radius"),
         ("ellipsoid", {"a": 1.0, "b": float("nan")}, "surface.b"),
-        ("plane", {"span1": [1, 0, 0], "span2": [2, 0, 0]}, "surface.span2: span1 and span2 must be linearly"),
+        (
+            "plane",
+            {"span1": [1, 0, 0], "span2": [2, 0, 0]},
+            "surface.span2: span1 and span2 must be linearly",
+        ),
         ("plane", {"origin": [0, 0, 0], "span1": [1, 0]}, "surface.span1"),
         ("graph", {"g": "z*x"}, "surface.g: unknown symbol 'z'"),
         ("graph", {}, "surface.g: required"),
