@@ -371,21 +371,27 @@ def run_swarm_cell(
 def run_sim_cell(
     scenario: Any, cell_dir: Path, delay_s: float, loss: float, *, duration_s: float | None
 ) -> CellResult:
-    """One cell with the networked simulator (``swarm.netsim.simulate_networked``): the
-    same sampling, delay and loss as the swarm, in this process; written and reported like
-    any run directory."""
+    """One cell with the networked simulator (``swarm.netsim.simulate_networked``): the same
+    integrator, sampling, delay and loss as the agents, in this process; written and reported
+    like any run directory."""
     from .netsim import simulate_networked
-
     from .report import make_report
     from .rundir import write_run
 
     started = time.monotonic()
     try:
-        arrays, link_stats = simulate_networked(scenario, delay_s=delay_s, loss=loss, duration_s=duration_s)
+        arrays, raw = simulate_networked(scenario, delay_s=delay_s, loss=loss, duration_s=duration_s)
     except Exception as exc:  # a diverging cell is a result of the sweep, not a crash of it
         wall = time.monotonic() - started
         return CellResult(delay_s, loss, "failed", {}, wall, f"{type(exc).__name__}: {exc}")
-    write_run(cell_dir, scenario, arrays, {"source": "netsim", "links": link_stats})
+    # The same names as the swarm recorder's "links" section, plus the raw counters.
+    links = {
+        "received": raw.get("received"),
+        "dropped": int(raw.get("dropped_loss", 0)) + int(raw.get("dropped_burst", 0)),
+        "delayed": raw.get("delayed"),
+        **raw,
+    }
+    write_run(cell_dir, scenario, arrays, {"source": "netsim", "links": links})
     metrics = make_report(cell_dir)
     return CellResult(delay_s, loss, "completed", metrics, time.monotonic() - started)
 
