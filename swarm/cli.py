@@ -226,28 +226,27 @@ def _add_report(subparsers: Any) -> None:
 # Parser and entry point
 
 
-def _unavailable(name: str, reason: str) -> Callable[[argparse.Namespace], int]:
-    def handler(_args: argparse.Namespace) -> int:
-        sys.stderr.write(f"cgvf {name}: not available in this installation ({reason})\n")
-        return 2
-
-    return handler
+class SubcommandUnavailable(ImportError):
+    """A subcommand's module (or its ``register``) cannot be imported in this installation."""
 
 
-def _register_external(subparsers: Any, name: str, target: str, help_text: str) -> None:
-    module_name, _, function = target.partition(":")
+def _load_register(name: str) -> Callable[[Any], None]:
+    module_name, _, function = SUBCOMMANDS[name][0].partition(":")
     try:
-        register = getattr(importlib.import_module(module_name), function)
+        register: Callable[[Any], None] = getattr(importlib.import_module(module_name), function)
     except (ImportError, AttributeError) as exc:
-        p = subparsers.add_parser(name, help=f"{help_text} (unavailable)", add_help=False)
-        p.add_argument("rest", nargs=argparse.REMAINDER)
-        p.set_defaults(func=_unavailable(name, str(exc).splitlines()[0]))
-        return
-    register(subparsers)
+        raise SubcommandUnavailable(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
+    return register
 
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
-    """The ``cgvf`` parser; only the ``selected`` external subcommand's module is imported."""
+    """The ``cgvf`` parser; only the ``selected`` external subcommand's module is imported.
+
+    Raises
+    ------
+    SubcommandUnavailable
+        If ``selected`` names a subcommand whose module cannot be imported.
+    """
     parser = _OneLineParser(
         prog="cgvf", description="Coordinated guiding vector fields for robot swarms on surfaces."
     )
@@ -255,12 +254,12 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     subparsers.required = True
     _add_sim(subparsers)
     _add_report(subparsers)
-    for name, (target, help_text) in SUBCOMMANDS.items():
+    for name, (_target, help_text) in SUBCOMMANDS.items():
         if name == selected:
-            _register_external(subparsers, name, target, help_text)
+            _load_register(name)(subparsers)
         else:
-            p = subparsers.add_parser(name, help=help_text, add_help=False)
-            p.add_argument("rest", nargs=argparse.REMAINDER)
+            # listed for --help only; when run, this name is the selected one and registers itself
+            subparsers.add_parser(name, help=help_text)
     return parser
 
 
@@ -268,7 +267,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse, dispatch, and turn domain errors into one-line messages with exit status 2."""
     args_list = list(sys.argv[1:] if argv is None else argv)
     selected = next((a for a in args_list if not a.startswith("-")), None)
-    parser = build_parser(selected if selected in SUBCOMMANDS else None)
+    try:
+        parser = build_parser(selected if selected in SUBCOMMANDS else None)
+    except SubcommandUnavailable as exc:
+        sys.stderr.write(f"cgvf {selected}: not available in this installation ({exc})\n")
+        return 2
     args = parser.parse_args(args_list)
     try:
         return int(args.func(args))

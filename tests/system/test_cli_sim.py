@@ -102,10 +102,19 @@ def test_bad_scenario_value_exit_2_naming_field(tmp_path: Path) -> None:
     )
 
 
-def test_missing_subcommand_module_does_not_break_cgvf() -> None:
-    help_text = _run("--help", timeout=60)
-    assert help_text.returncode == 0 and "sim" in help_text.stdout and "report" in help_text.stdout
-    assert "up" in help_text.stdout
-    result = _run("inspect", "whatever", timeout=60)
-    if "not available" in result.stderr:  # until swarm.inspect exists
-        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+def test_missing_subcommand_module_does_not_break_cgvf(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarm import cli
+
+    monkeypatch.setitem(cli.SUBCOMMANDS, "ghost", ("swarm.no_such_module:register", "a module nobody wrote"))
+    assert cli.main(["ghost", "--help"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["cgvf ghost: not available in this installation (No module named 'swarm.no_such_module')"]
+    # the others still parse, and --help lists the table without importing it
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "ghost" in out and "sim" in out and "report" in out
+    assert cli.build_parser().parse_args(["report", "somewhere"]).func is not None
