@@ -55,6 +55,13 @@ def cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / TICKS_S
 
 
+def machine_busy_s() -> tuple[float, float]:
+    """(busy, total) CPU seconds of the whole machine since boot, from /proc/stat."""
+    values = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    idle = values[3] + values[4]
+    return (sum(values) - idle) / TICKS_S, sum(values) / TICKS_S
+
+
 def rss_mib(pid: int) -> float | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -81,16 +88,20 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
             time.sleep(0.2)
         launch = json.loads((out / "launch.json").read_text())
         agents = {k: v for k, v in launch["pids"].items() if k.startswith("agent-")}
+        infra = {k: v for k, v in launch["pids"].items() if not k.startswith("agent-")}
+        infra["launcher"] = proc.pid
         epoch = launch["epoch_s"]
         # Sample the middle of the run: after start-up and the first transient, before the end.
         t0, t1 = 0.25 * duration_s, 0.85 * duration_s
         while time.time() - epoch < t0 and proc.poll() is None:
             time.sleep(0.1)
-        cpu0 = {k: cpu_s(p) for k, p in agents.items()}
+        cpu0 = {k: cpu_s(p) for k, p in {**agents, **infra}.items()}
+        machine0 = machine_busy_s()
         wall0 = time.monotonic()
         while time.time() - epoch < t1 and proc.poll() is None:
             time.sleep(0.1)
-        cpu1 = {k: cpu_s(p) for k, p in agents.items()}
+        cpu1 = {k: cpu_s(p) for k, p in {**agents, **infra}.items()}
+        machine1 = machine_busy_s()
         wall = time.monotonic() - wall0
         rss = [r for r in (rss_mib(p) for p in agents.values()) if r is not None]
         code = proc.wait(timeout=duration_s + 300)
@@ -104,6 +115,12 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         for k in agents
         if cpu0.get(k) is not None and cpu1.get(k) is not None
     ]
+    infra_cpu = {
+        k: 100.0 * (cpu1[k] - cpu0[k]) / wall
+        for k in infra
+        if cpu0.get(k) is not None and cpu1.get(k) is not None
+    }
+    busy = 100.0 * (machine1[0] - machine0[0]) / (machine1[1] - machine0[1])
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
     links = metrics.get("links", {})
     recorder = metrics.get("recorder", {})
@@ -120,6 +137,9 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         "cpu_pct_mean": sum(cpu) / len(cpu) if cpu else None,
         "cpu_pct_max": max(cpu) if cpu else None,
         "rss_mib_mean": sum(rss) / len(rss) if rss else None,
+        "agents_cpu_total_pct": sum(cpu),
+        "infra_cpu_pct": infra_cpu,
+        "machine_busy_pct": busy,
         "latency_p50_ms": None if "p50" not in latency else 1e3 * latency["p50"],
         "latency_p99_ms": None if "p99" not in latency else 1e3 * latency["p99"],
         "gaps": recorder.get("gaps_total"),
@@ -165,6 +185,13 @@ def main(argv: Sequence[str] | None = None) -> None:
             rows.append(measure(n, args.duration, Path(tmp)))
             print(table(rows[-1:], args.duration).splitlines()[2], flush=True)
     print(table(rows, args.duration))
+    for r in rows:
+        infra = ", ".join(f"{k} {v:.0f}" for k, v in sorted(r["infra_cpu_pct"].items()))
+        print(
+            f"N = {r['n']}: agents together {r['agents_cpu_total_pct']:.0f} % of one core; {infra} "
+            f"(% of one core); machine busy {r['machine_busy_pct']:.0f} % of all cores "
+            f"(other work on the machine included)"
+        )
 
 
 if __name__ == "__main__":
