@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from .progress import ProgressLine
-from .rundir import RunDirError, write_metrics, write_run
+from .rundir import RunDirError, write_run
 from .scenario import Scenario, ScenarioError, build_law_params, build_surface, initial_state, load_scenario
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -84,7 +84,7 @@ def run_sim(
     from cgvf.estimator import build_graph
     from cgvf.simulate import EstimatorSetup, simulate
 
-    from .report import format_objectives, make_report, run_metrics
+    from .report import format_objectives, make_report
 
     stdout = sys.stdout if stdout is None else stdout
     surface = build_surface(scenario)
@@ -139,13 +139,7 @@ def run_sim(
     arrays["robot_ids"] = np.array(ids, dtype=np.int64)
     write_run(out_dir, scenario, arrays, {"source": "sim"})
     extra = {"source": "sim", "simulator": {**result.stats, "wall_time_s": wall_s}}
-    if report:
-        metrics = make_report(out_dir, extra=extra)
-    else:
-        from .rundir import read_run
-
-        metrics = {**run_metrics(read_run(out_dir)), **extra}
-        write_metrics(out_dir, metrics)
+    metrics = make_report(out_dir, figures=report, extra=extra)
     print(format_objectives(metrics, figures_dir=out_dir / "figures" if report else None), file=stdout)
     print(f"run directory: {out_dir}  (simulated {duration:g} s in {wall_s:.1f} s wall)", file=stdout)
     return metrics

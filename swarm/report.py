@@ -36,7 +36,7 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from cgvf.diagnostics import coordination_terms, physical_min_distance  # noqa: E402
+from cgvf.diagnostics import coordination_terms, degeneracy, physical_min_distance  # noqa: E402
 from cgvf.law import all_pairs, repulsion, target_rate  # noqa: E402
 from cgvf.surfaces import Surface  # noqa: E402
 from cgvf.types import FloatArray  # noqa: E402
@@ -478,6 +478,7 @@ def make_report(
     previous = read_metrics(run.path)
     metrics: dict[str, Any] = {k: previous[k] for k in previous if k not in _COMPUTED}
     metrics.update(run_metrics(run))
+    metrics["degeneracy"] = _degeneracy_message(run)
     if extra:
         metrics.update(extra)
     metrics.setdefault("source", "sim")
@@ -488,6 +489,15 @@ def make_report(
     return metrics
 
 
+def _degeneracy_message(run: Run) -> str | None:
+    """Beyond the paper: where f is nearly singular, Omega gaps do not imply physical gaps."""
+    omega = np.asarray(run.arrays["omega"][-1], dtype=float)
+    x = np.asarray(run.arrays["x"][-1], dtype=float)
+    good = np.all(np.isfinite(omega), axis=1) & np.all(np.isfinite(x), axis=1)
+    warning = degeneracy(build_surface(run.scenario), omega[good], x[good])
+    return None if warning is None else warning.message
+
+
 _COMPUTED = (
     "surface_convergence",
     "surface_maneuvering",
@@ -495,6 +505,7 @@ _COMPUTED = (
     "physical_min_distance",
     "ordering",
     "thresholds",
+    "degeneracy",
     "figures",
 )
 
@@ -567,6 +578,8 @@ def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = Non
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     lines.append(f"physical min distance (final window): {_fmt(metrics.get('physical_min_distance'), 'm')}")
+    if metrics.get("degeneracy"):
+        lines.append(f"warning: {metrics['degeneracy']}")
     ordering = metrics.get("ordering")
     if ordering is not None:
         lines.append(f"final ordering: {ordering}")
