@@ -19,12 +19,19 @@ Two minimum pair distances are kept, because neither alone is the truth:
 - ``min_pair_distance[k]``, the array ``cgvf report`` judges the barrier on, is the smaller of
   the two: a breach seen by either counts.
 
+Zenoh callbacks only queue the raw payload (~5 us); decoding and validation (~0.1 ms per
+Diagnostics in Python) run in :meth:`Recording.drain`, after the run, so the recorder does not
+take CPU from the agents it is measuring.
+
 Sequence gaps are counted per robot and per stream (a Diagnostics seq jumping from 7 to 10
-is 2 lost); on loopback with no link model there must be none.
+is 2 lost); on loopback with no link model there must be none. This assumes each stream's
+sequence numbers are consecutive (one counter per published key); a sender that shares one
+counter across several keys shows the other keys' numbers as gaps.
 """
 
 from __future__ import annotations
 
+import sys
 import threading
 from array import array
 from dataclasses import dataclass, field
@@ -92,12 +99,58 @@ class Recording:
         self.targets: list[TargetState] = []
         self.latencies_s = array("d")
         self.stats: dict[int, ProcessStats] = {}
+        # Callbacks only append (payload, key, receive time); decoding and validating a
+        # Diagnostics costs ~0.1 ms in Python, which at 100 robots x 50 Hz would take half a
+        # core from the agents during the run. It happens in drain(), after the run or when
+        # the recorder has time, in arrival order (so sequence checks see what arrived when).
+        self._pending: list[tuple[str, bytes, str, float]] = []
+        self._drain_lock = threading.Lock()
+
+    def drain(self) -> int:
+        """Decode and store every payload received so far; returns how many were processed."""
+        with self._drain_lock:
+            with self._lock:
+                pending, self._pending = self._pending, []
+            for stream, payload, key, t_receive_s in pending:
+                if stream == "diag":
+                    self._ingest_diagnostics(payload, key)
+                elif stream == "omega":
+                    self._ingest_robot_state(payload, key, t_receive_s)
+                elif stream == "target":
+                    self._ingest_target(payload, key)
+                else:
+                    self._ingest_stats(payload, key)
+        return len(pending)
+
+    def _queue(self, stream: str, payload: bytes, key: object, t_receive_s: float = 0.0) -> None:
+        with self._lock:
+            # keys repeat (one per robot and stream): interning stores each once
+            self._pending.append((stream, bytes(payload), sys.intern(str(key)), t_receive_s))
+
+    def on_diagnostics(self, payload: bytes, key: object) -> None:
+        """Callback body for ``cgvf/<swarm>/diag/*``; never raises on bad input."""
+        self._queue("diag", payload, key)
+
+    def on_target(self, payload: bytes, key: object) -> None:
+        """Callback body for ``cgvf/<swarm>/target``."""
+        self._queue("target", payload, key)
+
+    def on_robot_state(self, payload: bytes, key: object, t_receive_s: float) -> None:
+        """Callback body for ``cgvf/<swarm>/omega/*``: counts gaps and the delivery latency.
+
+        ``t_receive_s`` is swarm time at reception; latency = t_receive_s - t_send, meaningful
+        on one machine (one clock).
+        """
+        self._queue("omega", payload, key, t_receive_s)
+
+    def on_stats(self, payload: bytes, key: object) -> None:
+        """Callback body for ``cgvf/<swarm>/stats/**``: keeps each agent's latest counters."""
+        self._queue("stats", payload, key)
 
     def _decode(self, cls: Any, stream: str, payload: bytes, key: object) -> Any:
         return decode_or_count(cls, payload, key, self.rejects, self._guards[stream])
 
-    def on_diagnostics(self, payload: bytes, key: object) -> None:
-        """Callback body for ``cgvf/<swarm>/diag/*``; never raises on bad input."""
+    def _ingest_diagnostics(self, payload: bytes, key: object) -> None:
         msg = self._decode(Diagnostics, "diag", payload, key)
         if msg is None:
             return
@@ -115,8 +168,7 @@ class Recording:
             rows.append(msg.min_neighbour_distance)
             self._latest[msg.robot_id] = msg
 
-    def on_target(self, payload: bytes, key: object) -> None:
-        """Callback body for ``cgvf/<swarm>/target``."""
+    def _ingest_target(self, payload: bytes, key: object) -> None:
         msg = self._decode(TargetState, "target", payload, key)
         if msg is None:
             return
@@ -124,12 +176,7 @@ class Recording:
             self._streams["target"].note(-1, msg.seq)
             self.targets.append(msg)
 
-    def on_robot_state(self, payload: bytes, key: object, t_receive_s: float) -> None:
-        """Callback body for ``cgvf/<swarm>/omega/*``: counts gaps and the delivery latency.
-
-        ``t_receive_s`` is swarm time at reception; latency = t_receive_s - t_send, meaningful
-        on one machine (one clock).
-        """
+    def _ingest_robot_state(self, payload: bytes, key: object, t_receive_s: float) -> None:
         msg = self._decode(RobotState, "omega", payload, key)
         if msg is None:
             return
@@ -137,8 +184,7 @@ class Recording:
             self._streams["omega"].note(msg.robot_id, msg.seq)
             self.latencies_s.append(t_receive_s - msg.t_send)
 
-    def on_stats(self, payload: bytes, key: object) -> None:
-        """Callback body for ``cgvf/<swarm>/stats/agent/*``: keeps each agent's latest counters."""
+    def _ingest_stats(self, payload: bytes, key: object) -> None:
         if "/stats/agent/" not in str(key):
             return
         msg = self._decode(ProcessStats, "stats", payload, key)
@@ -148,17 +194,20 @@ class Recording:
             self.stats[msg.robot_id] = msg
 
     def sample_count(self) -> int:
+        self.drain()
         with self._lock:
             return sum(self._streams["diag"].accepted.values())
 
     def latest(self) -> dict[int, Diagnostics]:
-        """The latest Diagnostics of every robot heard (for a live progress line)."""
+        """The latest Diagnostics of every robot heard."""
+        self.drain()
         with self._lock:
             return dict(self._latest)
 
     def columns(self) -> dict[int, dict[str, FloatArray]]:
         """Every robot's samples as columns sorted by time: t (S,), min_neighbour_distance (S,),
         and each of :data:`DIAG_VECTORS` as (S, width)."""
+        self.drain()
         with self._lock:
             snapshot = {i: np.array(rows) for i, rows in self._rows.items()}
             n = self._n
@@ -180,6 +229,7 @@ class Recording:
 
     def summary(self) -> dict[str, Any]:
         """metrics.json's "recorder" section: samples, gaps per robot, rejects by reason, latency."""
+        self.drain()
         with self._lock:
             diag, omega, target = self._streams["diag"], self._streams["omega"], self._streams["target"]
             latencies = np.asarray(self.latencies_s)
