@@ -1,7 +1,6 @@
 """The swarm's recorder: every Diagnostics, TargetState and RobotState sample, into a run directory.
 
-A :class:`Recording` is fed raw Zenoh payloads from the subscriber callbacks (tiny: decode,
-check the sequence, append under a lock) and turned at the end into the arrays of
+A :class:`Recording` is fed raw Zenoh payloads from the subscriber callbacks and turned at the end into the arrays of
 ``docs/ARCHITECTURE.md`` ("Run directory") by :func:`resample`, so ``cgvf report`` treats a
 multi-process run exactly like ``cgvf sim``.
 
