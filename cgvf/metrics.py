@@ -22,9 +22,12 @@ from .types import FloatArray, IntArray
 
 DEFAULT_THRESHOLDS: dict[str, float] = {
     "max_abs_phi": 1e-3,
-    # 0.7 % of |dOmega*/dt| = sqrt(2): in the paper's case the formation keeps re-settling as
-    # pairs drift across R, and each such event gives a rate transient of ~1e-3 (measured
-    # 1.6e-3 in the last 5 s of a 60 s run at rtol 1e-8) while phi and the centroid stay < 1e-4
+    # 0.7 % of |dOmega*/dt| = sqrt(2). The rate is the law evaluated at the state, which the
+    # barrier makes stiff (~1e3 /s at the formation's gaps): an explicit solver at its stability
+    # limit leaves tolerance-level chatter in the state that the rate amplifies. In the paper's
+    # case RK45 at rtol 1e-8 shows up to 1.6e-3 in the last 5 s of 60 s; BDF and Radau show
+    # 3e-4 .. 7e-4 at t = 20-24 s (the formation still settling), while phi and the centroid
+    # error are below 1e-4.
     "max_rate_error": 1e-2,
     "centroid_error": 1e-3,
 }
