@@ -62,8 +62,10 @@ def _progress_text(
 ) -> str:
     gap = info.get("min_pair_distance")
     gap_text = f"{gap:.4f}" if isinstance(gap, float) and math.isfinite(gap) else "-"
+    phi = info.get("max_abs_phi")
+    phi_text = f"max|phi| {phi:.2e} m  " if isinstance(phi, float) and math.isfinite(phi) else ""
     return (
-        f"sim t = {t:7.2f} / {duration_s:g} s  min pair distance {gap_text} rad  "
+        f"sim t = {t:7.2f} / {duration_s:g} s  {phi_text}min pair distance {gap_text} rad  "
         f"wall {clock() - started:6.1f} s"
     )
 
