@@ -33,10 +33,9 @@ from typing import Any
 import numpy as np
 
 from cgvf.law import LawParams
-from cgvf.surfaces import Surface
+from cgvf.surfaces import SURFACE_KINDS, Surface
 from cgvf.types import FloatArray
 
-SURFACE_KINDS = ("torus", "sphere", "ellipsoid", "cylinder", "plane", "graph", "expression", "hook")
 ESTIMATOR_GRAPHS = ("ring", "complete", "path")
 VEHICLE_KINDS = ("ideal", "mavlink")
 MAVLINK_PROFILES = ("ardupilot", "px4")
