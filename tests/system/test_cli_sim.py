@@ -118,3 +118,42 @@ def test_missing_subcommand_module_does_not_break_cgvf(
     out = capsys.readouterr().out
     assert "ghost" in out and "sim" in out and "report" in out
     assert cli.build_parser().parse_args(["report", "somewhere"]).func is not None
+
+
+def _paper_requirements(metrics: dict) -> None:
+    """Issue 2's numbers for the paper's case."""
+    of = metrics["ordering_flexible"]
+    assert metrics["surface_convergence"]["max_abs_phi"] < 1e-3
+    assert of["centroid_error"] < 1e-3
+    assert 0.4 < of["neighbour_distance_min"] and of["neighbour_distance_max"] < 0.6
+    assert of["min_pair_distance_all_time"] > 0.4
+
+
+@pytest.mark.slow
+def test_shipped_paper_cases_end_in_different_orderings(tmp_path: Path) -> None:
+    orderings = []
+    for case in ("case1", "case2"):
+        out = tmp_path / case
+        result = _run(
+            "sim", "scenarios/paper-torus.toml", "--case", case, "--out", str(out), "--no-report", timeout=900
+        )
+        assert result.returncode in (0, 1), result.stderr
+        metrics = json.loads((out / "metrics.json").read_text())
+        _paper_requirements(metrics)
+        orderings.append(metrics["ordering"])
+    assert sorted(orderings[0]) == sorted(orderings[1]) == list(range(22))
+    assert orderings[0] != orderings[1]
+
+
+@pytest.mark.slow
+def test_shipped_estimator_scenario_meets_the_papers_numbers(tmp_path: Path) -> None:
+    result = _run(
+        "sim", "scenarios/paper-torus-estimator.toml", "--out", str(tmp_path), "--no-report", timeout=900
+    )
+    assert result.returncode in (0, 1), result.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    _paper_requirements(metrics)
+    with np.load(tmp_path / "trajectory.npz") as data:
+        error = np.linalg.norm(data["omega_hat"] - data["omega_target"][:, None, :], axis=2).max(axis=1)
+    # Remark 2: the estimation error vanishes (exponentially; here: by orders of magnitude)
+    assert error[-1] < 1e-6 < error[0]
