@@ -381,7 +381,9 @@ class MavlinkEndpoint:
             base, custom, status = prof.heartbeat_fields()
             return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, prof.autopilot, base, custom, status)
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            return mav.sys_status_encode(SENSORS, SENSORS, SENSORS, 100, 12600, 500, 100, 0, 0, 0, 0, 0, 0)
+            # As ArduPilot: a subsystem that is absent (geofence) reports healthy, not failed.
+            health = SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
+            return mav.sys_status_encode(SENSORS, SENSORS, health, 100, 12600, 500, 100, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, prof.landed_state)
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:

@@ -1,0 +1,199 @@
+"""Interop with tools nobody here wrote: MAVProxy flies a simhost vehicle; mavlogdump.py reads the tlogs.
+
+Real processes through their console scripts, each in its own session, stopped by SIGINT to the
+group (SIGKILL only if that fails).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+DEADLINE_S = 60.0
+
+
+def script(name: str) -> str:
+    path = BIN / name
+    if not path.exists():
+        pytest.skip(f"{name} not installed (make venv installs it)")
+    return str(path)
+
+
+class Child:
+    """A child process whose merged output a thread collects line by line (no select on a buffered pipe)."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    def send(self, text: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(text)
+        self.proc.stdin.flush()
+
+    def read_until(self, pattern: str, timeout_s: float = DEADLINE_S) -> str:
+        """Wait until an output line matches ``pattern`` (searching from the start); returns it."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        while time.monotonic() < deadline:
+            lines = self.lines[:]
+            for line in lines[seen:]:
+                if regex.search(line):
+                    return line
+            seen = len(lines)
+            time.sleep(0.05)
+        raise AssertionError(f"{pattern!r} not seen; output:\n{''.join(self.lines[-40:])}")
+
+
+@contextmanager
+def process(args: list[str], **kwargs: object) -> Iterator[Child]:
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+        start_new_session=True,
+        **kwargs,
+    )  # type: ignore[call-overload]
+    child = Child(proc)
+    try:
+        yield child
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+        child._reader.join(10)
+        for pipe in (proc.stdin, proc.stdout):
+            if pipe is not None:
+                pipe.close()
+
+
+@contextmanager
+def simhost(profile: str = "ardupilot") -> Iterator[int]:
+    """A one-vehicle simhost on an ephemeral UDP port; yields the port."""
+    with process(
+        [
+            script("cgvf-simhost"),
+            "--ids",
+            "0",
+            "--base-port",
+            "0",
+            "--profile",
+            profile,
+            "--prearm-delay-s",
+            "0.5",
+        ]
+    ) as sim:
+        ready = sim.read_until(r"simhost ready")
+        port = int(re.search(r"udp/127\.0\.0\.1:(\d+)", ready).group(1))  # type: ignore[union-attr]
+        yield port
+        assert sim.proc.poll() is None, "simhost died"
+
+
+def mavlogdump(*args: str) -> str:
+    result = subprocess.run(
+        [sys.executable, script("mavlogdump.py"), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    return result.stdout
+
+
+def test_mavproxy_sees_heartbeat_mode_and_position(tmp_path: Path) -> None:
+    with (
+        simhost() as port,
+        process(
+            [
+                script("mavproxy.py"),
+                f"--master=udpout:127.0.0.1:{port}",
+                f"--logfile={tmp_path / 'mav.tlog'}",
+                "--default-modules=mode,arm,cmdlong,param,log",
+            ],
+            stdin=subprocess.PIPE,
+            cwd=tmp_path,
+        ) as mp,
+    ):
+        mp.read_until(r"online system 1")
+        mp.read_until(r"Mode STABILIZE")  # decoded from HEARTBEAT as ArduCopter's mode 0
+        mp.send("mode GUIDED\n")
+        mp.read_until(r"DO_SET_MODE: ACCEPTED")
+        mp.read_until(r"Mode GUIDED")
+        mp.send("arm throttle\n")
+        mp.read_until(r"COMPONENT_ARM_DISARM: ACCEPTED")
+        mp.send("status LOCAL_POSITION_NED\n")
+        mp.read_until(r"LOCAL_POSITION_NED \{time_boot_ms")
+        mp.send("status GLOBAL_POSITION_INT\n")
+        mp.read_until(r"GLOBAL_POSITION_INT \{time_boot_ms : \d+, lat : 4739774\d\d")  # around home
+
+
+def test_bridge_tlog_read_by_mavlogdump_and_inspect(tmp_path: Path) -> None:
+    tlogs = tmp_path / "tlogs"
+    with (
+        simhost("px4") as port,
+        process(
+            [
+                script("cgvf-bridge"),
+                "--id",
+                "0",
+                "--base-port",
+                str(port),
+                "--no-zenoh",
+                "--tlog-dir",
+                str(tlogs),
+                "--takeoff-alt-m",
+                "3",
+            ]
+        ) as bridge,
+    ):
+        bridge.read_until(r"\[stream\] -> stream")
+        time.sleep(1.0)  # let a second of setpoints stream into the tlog
+    tlog = tlogs / "vehicle_0.tlog"
+    table = mavlogdump("--format", "csv", "--types", "SET_POSITION_TARGET_LOCAL_NED", str(tlog))
+    rows = list(csv.DictReader(io.StringIO(table)))
+    assert len(rows) >= 20
+    assert {r["SET_POSITION_TARGET_LOCAL_NED.type_mask"] for r in rows} == {"3527"}
+    assert {r["SET_POSITION_TARGET_LOCAL_NED.coordinate_frame"] for r in rows} == {"1"}
+    acks = mavlogdump("--types", "COMMAND_ACK", str(tlog))
+    assert (
+        "command : 176, result : 0" in acks and "command : 400, result : 0" in acks
+    )  # both directions logged
+    out = subprocess.run(
+        [script("cgvf"), "inspect", str(tmp_path), "--csv", "--rate-hz", "20"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    (row,) = list(csv.DictReader(io.StringIO(out)))
+    assert row["vehicle"] == "0" and row["autopilot"] == "px4" and row["mode"] == "OFFBOARD"
+    assert row["frame"] == "MAV_FRAME_LOCAL_NED" and row["type_mask"].startswith("0x0DC7 velocity-only")
+    assert 15.0 <= float(row["rate_hz"]) <= 25.0
+    assert "DO_SET_MODE:ACCEPTED" in row["acks"] and "COMPONENT_ARM_DISARM:ACCEPTED" in row["acks"]
