@@ -93,6 +93,17 @@ def test_adaptive_solver_never_goes_below_r_even_with_loose_tolerances(method: s
     assert np.all(np.isfinite(result.x))
 
 
+@pytest.mark.parametrize("method", ["BDF", "Radau", "LSODA"])
+def test_implicit_solvers_agree_with_rk45(method: str) -> None:
+    x0, omega0 = _crowd_start()
+    reference = simulate(Torus(), PAPER, x0, omega0, 1.0, sample_dt_s=0.1)
+    result = simulate(Torus(), PAPER, x0, omega0, 1.0, method=method, sample_dt_s=0.1)
+    assert result.stats["method"] == method
+    assert result.min_pair_distance_all_time > r
+    np.testing.assert_allclose(result.omega, reference.omega, atol=1e-6)
+    np.testing.assert_allclose(result.x, reference.x, atol=1e-6)
+
+
 def test_result_shapes_and_between_sample_minimum() -> None:
     x0, omega0 = _crowd_start()
     result = simulate(Torus(), PAPER, x0, omega0, 1.0, sample_dt_s=0.25, target_omega0=(0.1, 0.2))
