@@ -20,7 +20,8 @@ Order of events, and why:
    ``cgvf report DIR`` runs; its table is printed.
 
 Exit codes: 0 the run completed (objective verdicts are printed, not encoded), 1 a process
-failed or the run directory could not be written, 2 bad input, 3 with
+failed, the run directory could not be written, or it misses robots never recorded (it is
+still written and reported, for diagnosis), 2 bad input, 3 with
 ``--require-objectives`` when an objective failed, 130 interrupted (Ctrl-C / SIGTERM).
 
 Files: ``DIR/logs/<name>.log`` per process, ``DIR/launch.json`` (router endpoint, epoch,
@@ -48,6 +49,8 @@ from .procs import ProcessGroup
 
 OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_OBJECTIVES, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+RECORDER_INCOMPLETE = 4
+"""cgvf-recorder's exit status for a run directory written without some robot (swarm.recorder_cli)."""
 
 
 @dataclass(frozen=True)
@@ -360,9 +363,13 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if not group.wait(["recorder"], timeout_s=30.0 + 0.1 * len(specs)):
             group.stop(["recorder"], sigint_timeout_s=30.0)
         group.stop()
-        if recorder.poll() != 0:
+        incomplete = recorder.poll() == RECORDER_INCOMPLETE
+        if recorder.poll() != 0 and not incomplete:
             out(f"cgvf up: the recorder failed (exit {recorder.poll()}):\n{_tail(recorder.log_path)}")
             return EXIT_FAILED
+        if incomplete:
+            # Still reported (the figures show what happened), but the run did not complete.
+            out(f"cgvf up: incomplete recording:\n{_tail(recorder.log_path, 1)}")
         out(
             f"cgvf up: run directory {out_dir}" + (f"; processes lost: {', '.join(deaths)}" if deaths else "")
         )
@@ -375,6 +382,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         # cgvf report exits 1 when an objective fails: a verdict, not a failed run.
         if report.returncode not in (0, 1):
             out(f"cgvf up: cgvf report failed (exit {report.returncode}): {report.stderr.strip()}")
+            return EXIT_FAILED
+        if incomplete:
             return EXIT_FAILED
         metrics = json.loads((out_dir / "metrics.json").read_text())
         if cfg.require_objectives and not _objectives_met(metrics):

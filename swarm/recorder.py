@@ -310,6 +310,12 @@ def lost_robots(recording: Recording, lost_after_s: float = 2.0) -> list[int]:
     return sorted(i for i, t in last.items() if t < typical - lost_after_s)
 
 
+def unrecordable(recording: Recording) -> list[int]:
+    """Expected robots heard fewer than twice: no trajectory can be interpolated for them."""
+    columns = recording.columns()
+    return [i for i in recording.expected_ids if i not in columns or len(columns[i]["t"]) < 2]
+
+
 def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0) -> dict[str, FloatArray]:
     """The run directory's arrays from a recording (shapes as in docs/ARCHITECTURE.md).
 
@@ -327,11 +333,14 @@ def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0
     u (T, N, n), omega_target (T, 2), min_pair_distance, min_pair_distance_interpolated,
     min_reported_neighbour_distance (T,).
 
+    Robots heard fewer than twice (see :func:`unrecordable`) are left out too: the arrays hold
+    what can be interpolated, and metrics.json names the rest.
+
     Raises
     ------
     RecordingError
-        When an expected robot or the target was never heard, or the common span holds fewer
-        than two grid instants.
+        When no robot or the target was heard twice, or the common span holds fewer than two
+        grid instants.
     """
     if not sample_dt_s > 0:
         raise ValueError(f"sample_dt_s: must be > 0, got {sample_dt_s}")
@@ -340,9 +349,9 @@ def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0
         targets = sorted(recording.targets, key=lambda m: m.t_send)
     lost = set(lost_robots(recording, lost_after_s))
     ids = sorted((set(recording.expected_ids) | set(columns)) - lost)
-    missing = [i for i in ids if i not in columns or len(columns[i]["t"]) < 2]
-    if missing:
-        raise RecordingError(f"robots {missing} were heard fewer than twice; cannot build a trajectory")
+    ids = [i for i in ids if i not in unrecordable(recording)]
+    if not ids:
+        raise RecordingError("no robot was heard twice; cannot build a trajectory")
     if len(targets) < 2:
         raise RecordingError("the target was heard fewer than twice; cannot build omega_target")
     times = {i: columns[i]["t"] for i in ids}
@@ -385,4 +394,5 @@ def recorder_metrics(recording: Recording) -> dict[str, Any]:
     """What the recorder contributes to metrics.json: source, "recorder" and "links"."""
     summary = recording.summary()
     summary["robots_lost"] = lost_robots(recording)
+    summary["robots_unrecorded"] = unrecordable(recording)
     return {"source": "swarm", "recorder": summary, "links": recording.link_summary()}

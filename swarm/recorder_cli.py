@@ -5,7 +5,8 @@ Subscribes to ``cgvf/<swarm>/diag/*``, ``.../target``, ``.../omega/*`` and
 subscribed (the launcher waits for it before the epoch); records until swarm time reaches
 ``--duration`` plus ``--linger`` or until SIGINT/SIGTERM, then resamples (``swarm.recorder``)
 and writes DIR through ``swarm.rundir.write_run``. Exit 0 when the run directory was
-written, 1 when the recording cannot make one (the message says why).
+written, 1 when the recording cannot make one (the message says why), 4 when it was written
+but some expected robot was heard fewer than twice and is missing from it.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from typing import Any
 
 from .messages import keys
 from .recorder import Recording, RecordingError, recorder_metrics, resample
+
+EXIT_INCOMPLETE = 4
 
 
 @dataclass(frozen=True)
@@ -154,8 +157,13 @@ def run_from_args(args: argparse.Namespace) -> int:
     try:
         metrics = write(recording, scenario, cfg)
     except RecordingError as exc:
-        print(f"cgvf-recorder: no run directory written: {exc}", file=sys.stderr)
-        print(f"cgvf-recorder: {recording.summary()}", file=sys.stderr)
+        from .rundir import write_metrics
+
+        # No trajectory, but the counters say why (missed deadlines, gaps, who was heard).
+        cfg.out_dir.mkdir(parents=True, exist_ok=True)
+        write_metrics(cfg.out_dir, {**recorder_metrics(recording), "recorder_error": str(exc)})
+        print(f"cgvf-recorder: no trajectory written: {exc}; counters in {cfg.out_dir}/metrics.json",
+              file=sys.stderr)
         return 1
     summary = metrics["recorder"]
     print(
@@ -163,6 +171,13 @@ def run_from_args(args: argparse.Namespace) -> int:
         f"{summary['gaps_total']} gaps, rejected {summary['rejected'] or 'none'}",
         file=sys.stderr,
     )
+    if summary["robots_unrecorded"]:
+        print(
+            f"cgvf-recorder: incomplete run: robots {summary['robots_unrecorded']} were heard fewer than "
+            "twice and are not in the run directory",
+            file=sys.stderr,
+        )
+        return EXIT_INCOMPLETE
     return 0
 
 

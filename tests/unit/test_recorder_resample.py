@@ -87,8 +87,11 @@ def test_gaps_are_counted_per_robot_and_bad_payloads_by_reason() -> None:
     assert summary["robots_missing"] == [2]
     assert summary["robot_state_latency_s"]["p50"] == pytest.approx(0.004)
     assert metrics["links"]["dropped"] == 7 and metrics["links"]["per_robot"]["1"]["dropped"] == 7
-    with pytest.raises(RecordingError, match=r"robots \[2\]"):
-        resample(rec, 0.05)
+    _feed_target(rec, np.arange(0.0, 1.0, 0.05))
+    assert list(resample(rec, 0.05)["robot_ids"]) == [0, 1]  # robot 2 left out, and named:
+    assert recorder_metrics(rec)["recorder"]["robots_unrecorded"] == [2]
+    with pytest.raises(RecordingError, match="no robot"):
+        resample(Recording([0]), 0.05)
 
 
 def test_resample_needs_the_target() -> None:
