@@ -550,9 +550,12 @@ class SimHost:
                 self.stats.overruns += behind
                 dt_s = min((behind + 1) * self.dt_s, MAX_CATCH_UP_STEP_S)
                 next_tick += behind * self.dt_s
-            t = next_tick - self.t0
-            step_endpoints(self.fleet, self.endpoints, t, dt_s)
-            self.stats.ticks += 1
+            self.tick(next_tick - self.t0, dt_s)
             next_tick += self.dt_s
-            for index in range(len(self.endpoints)):
-                self._flush(index, t)
+
+    def tick(self, t: float, dt_s: float) -> None:
+        """One physics step at ``t`` [s since boot] and the telemetry that is due, sent to the peers."""
+        step_endpoints(self.fleet, self.endpoints, t, dt_s)
+        self.stats.ticks += 1
+        for index in range(len(self.endpoints)):
+            self._flush(index, t)
