@@ -32,9 +32,15 @@ def _simhost_child(count: int, ports_out: Any, results: Any, stop: Any) -> None:
     from simhost.cli import SimhostConfig, build_host
     from simhost.profiles import Profile
 
-    host = build_host(SimhostConfig(ids=tuple(range(count)), profiles=("ardupilot",) * count,
-                                    start_ned_m=tuple((0.0, 3.0 * i, 0.0) for i in range(count)),
-                                    base_port=0, prearm_delay_s=0.0))
+    host = build_host(
+        SimhostConfig(
+            ids=tuple(range(count)),
+            profiles=("ardupilot",) * count,
+            start_ned_m=tuple((0.0, 3.0 * i, 0.0) for i in range(count)),
+            base_port=0,
+            prearm_delay_s=0.0,
+        )
+    )
     applied: dict[tuple[int, int], float] = {}
 
     def hook(index: int, profile: Profile) -> None:
@@ -67,9 +73,17 @@ def _bridge_child(ports: list[int], endpoint: str, rate_hz: float, ready: Any, s
     from bridge.startup import Phase, StartupConfig
     from swarm.zenoh_session import zenoh_config
 
-    links = [LinkConfig(robot_id=i, url=f"udpout:127.0.0.1:{port}", transform=VehicleTransform((0.0, 0.0, 2.0)),
-                        startup=StartupConfig(takeoff_alt_m=2.0), setpoint_rate_hz=rate_hz, agent_timeout_s=5.0)
-             for i, port in enumerate(ports)]
+    links = [
+        LinkConfig(
+            robot_id=i,
+            url=f"udpout:127.0.0.1:{port}",
+            transform=VehicleTransform((0.0, 0.0, 2.0)),
+            startup=StartupConfig(takeoff_alt_m=2.0),
+            setpoint_rate_hz=rate_hz,
+            agent_timeout_s=5.0,
+        )
+        for i, port in enumerate(ports)
+    ]
     t0 = time.monotonic()
     with zenoh.open(zenoh_config(mode="peer", connect=[endpoint], listen=[])) as session:
         bridge = Bridge(links, "bench", lambda: time.monotonic() - t0, session)
@@ -143,8 +157,14 @@ def capacity(count: int, sim_seconds: float) -> dict[str, float]:
     sink.bind(("127.0.0.1", 0))
     sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)  # never read: the kernel drops the excess
     sink_addr = sink.getsockname()
-    host = build_host(SimhostConfig(ids=tuple(range(count)), profiles=("ardupilot",) * count,
-                                    start_ned_m=tuple((0.0, 3.0 * i, 0.0) for i in range(count)), base_port=0))
+    host = build_host(
+        SimhostConfig(
+            ids=tuple(range(count)),
+            profiles=("ardupilot",) * count,
+            start_ned_m=tuple((0.0, 3.0 * i, 0.0) for i in range(count)),
+            base_port=0,
+        )
+    )
     for peers in host.peers:
         peers[sink_addr] = float("inf")  # a peer that never expires
     dt = host.dt_s
@@ -165,14 +185,19 @@ def capacity(count: int, sim_seconds: float) -> dict[str, float]:
             frames = []
             if k % fast_every == 0:
                 ms = int(k * dt * 1000)
-                frames += [mavlink.MAVLink_local_position_ned_message(ms, 1.0, 2.0, -3.0, 0.1, 0.2, 0.0),
-                           mavlink.MAVLink_attitude_message(ms, 0.01, 0.02, 0.0, 0, 0, 0),
-                           mavlink.MAVLink_global_position_int_message(ms, 473977420, 85455940, 491000, 3000,
-                                                                       10, 20, 0, 0)]
+                frames += [
+                    mavlink.MAVLink_local_position_ned_message(ms, 1.0, 2.0, -3.0, 0.1, 0.2, 0.0),
+                    mavlink.MAVLink_attitude_message(ms, 0.01, 0.02, 0.0, 0, 0, 0),
+                    mavlink.MAVLink_global_position_int_message(
+                        ms, 473977420, 85455940, 491000, 3000, 10, 20, 0, 0
+                    ),
+                ]
             if k % slow_every == 0:
-                frames += [mavlink.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3),
-                           mavlink.MAVLink_sys_status_message(1, 1, 1, 100, 12600, 500, 100, 0, 0, 0, 0, 0, 0),
-                           mavlink.MAVLink_extended_sys_state_message(0, 2)]
+                frames += [
+                    mavlink.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3),
+                    mavlink.MAVLink_sys_status_message(1, 1, 1, 100, 12600, 500, 100, 0, 0, 0, 0, 0, 0),
+                    mavlink.MAVLink_extended_sys_state_message(0, 2),
+                ]
             for msg in frames:
                 out.sendto(msg.pack(mav), sink_addr)
                 mav.seq = (mav.seq + 1) % 256
@@ -199,15 +224,23 @@ def main(argv: list[str] | None = None) -> int:
     print("|---:|---:|---:|---:|---:|")
     for rate in (float(r) for r in args.rates.split(",")):
         row = latency(args.vehicles, rate, args.commands)
-        print(f"| {rate:g} | {row['p50_ms']:.1f} | {row['p99_ms']:.1f} | {row['applied_fraction']:.0%} "
-              f"| {row['overrun_fraction']:.0%} |", flush=True)
+        print(
+            f"| {rate:g} | {row['p50_ms']:.1f} | {row['p99_ms']:.1f} | {row['applied_fraction']:.0%} "
+            f"| {row['overrun_fraction']:.0%} |",
+            flush=True,
+        )
     cap = capacity(args.vehicles, args.sim_seconds)
     print("| loop | vehicles per core (real time) | us per vehicle-tick |")
     print("|---|---:|---:|")
-    print(f"| simhost tick (profiles + fleet + telemetry) | {cap['simhost_vehicles_per_core']:.0f} "
-          f"| {cap['simhost_us_per_vehicle_tick']:.1f} |")
+    print(
+        f"| simhost tick (profiles + fleet + telemetry) | {cap['simhost_vehicles_per_core']:.0f} "
+        f"| {cap['simhost_us_per_vehicle_tick']:.1f} |"
+    )
     bare_us = 1e6 / (cap["bare_vehicles_per_core"] * 200.0)
-    print(f"| bare pymavlink pack+send of the same telemetry | {cap['bare_vehicles_per_core']:.0f} | {bare_us:.1f} |")
+    print(
+        f"| bare pymavlink pack+send of the same telemetry | {cap['bare_vehicles_per_core']:.0f} "
+        f"| {bare_us:.1f} |"
+    )
     print(f"ratio simhost / bare = {cap['simhost_vehicles_per_core'] / cap['bare_vehicles_per_core']:.2f}")
     return 0
 

@@ -127,6 +127,7 @@ def mavlogdump(*args: str) -> str:
     return result.stdout
 
 
+@pytest.mark.slow
 def test_mavproxy_sees_heartbeat_mode_and_position(tmp_path: Path) -> None:
     with (
         simhost() as port,
@@ -154,6 +155,7 @@ def test_mavproxy_sees_heartbeat_mode_and_position(tmp_path: Path) -> None:
         mp.read_until(r"GLOBAL_POSITION_INT \{time_boot_ms : \d+, lat : 4739774\d\d")  # around home
 
 
+@pytest.mark.slow
 def test_bridge_tlog_read_by_mavlogdump_and_inspect(tmp_path: Path) -> None:
     tlogs = tmp_path / "tlogs"
     with (
