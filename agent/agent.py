@@ -50,7 +50,9 @@ class AgentConfig:
     duration_s : stop at this swarm time [s].
     vehicles : ``ideal`` (the agent integrates x' = u itself) or ``mavlink`` (x from the bridge).
     control_rate_hz, publish_rate_hz : loop and state-publication rates [Hz].
-    neighbour_timeout_s : drop a neighbour not heard for this long [s].
+    neighbour_timeout_s : a neighbour not heard for this long leaves N_i(t) (the law) [s]; the
+        safety rule keeps avoiding it, with a growing uncertainty, until its liveliness token
+        disappears or it has been silent for ``forget_after_s``.
     safety : the integrator's sub-step and safety rule.
     promise_floor_rad_s : the smallest speed promise [rad/s].
     pose_timeout_s : in mavlink mode, how old the vehicle's pose may be before the agent holds
@@ -66,6 +68,7 @@ class AgentConfig:
     neighbour_timeout_s: float = 0.5
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     promise_floor_rad_s: float = 0.3
+    forget_after_s: float = 10.0
     pose_timeout_s: float = 1.0
     phase_seed: int | None = None
 
@@ -149,7 +152,15 @@ class Agent:
         self.inbox: DelayLine[Any] = DelayLine()
         self.rejects = wire.RejectCounter()
         self.guard = wire.SequenceGuard()
-        self.neighbours: dict[int, _Neighbour] = {}
+        # Everyone starts where the scenario says, moving with the drift until it acts (a
+        # late starter jumps along the drift, see ``step``), promising the floor speed: so a
+        # robot not heard yet is still known, and avoided, from t = 0.
+        self.neighbours: dict[int, _Neighbour] = {
+            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.promise_floor_rad_s, 0.0)
+            for j, robot in enumerate(ids)
+            if robot != cfg.robot_id
+        }
+        self.in_law: set[int] = set(self.neighbours)
         self.gone: set[int] = set()
         self.pose: tuple[FloatArray, FloatArray, float] | None = None
         # own bookkeeping
@@ -237,13 +248,22 @@ class Agent:
         timeout = self.cfg.neighbour_timeout_s
         with self._lock:
             gone = set(self.gone)
+        me = self.cfg.robot_id
         for robot_id in list(self.neighbours):
-            neighbour = self.neighbours[robot_id]
-            if robot_id in gone or t - neighbour.t_sent > timeout:
-                reason = "liveliness token gone" if robot_id in gone else f"not heard for {t - neighbour.t_sent:.2f} s"
-                log.warning("robot %d: dropping neighbour %d (%s)", self.cfg.robot_id, robot_id, reason)
+            age = t - self.neighbours[robot_id].t_sent
+            if robot_id in gone or age > self.cfg.forget_after_s:
+                reason = "its liveliness token is gone" if robot_id in gone else f"silent for {age:.2f} s"
+                log.warning("robot %d: forgetting robot %d (%s)", me, robot_id, reason)
                 del self.neighbours[robot_id]
+                self.in_law.discard(robot_id)
                 self.counters.neighbours_dropped += 1
+            elif age > timeout and robot_id in self.in_law:
+                log.warning("robot %d: dropping robot %d from N_i(t): not heard for %.2f s "
+                            "(still avoided by the safety rule)", me, robot_id, age)
+                self.in_law.discard(robot_id)
+            elif age <= timeout and robot_id not in self.in_law:
+                log.info("robot %d: robot %d heard again", me, robot_id)
+                self.in_law.add(robot_id)
         for robot_id in list(self.estimates):
             if robot_id in gone or t - self.estimates[robot_id][1] > timeout:
                 del self.estimates[robot_id]
@@ -278,6 +298,10 @@ class Agent:
         """One control tick at swarm time ``t``."""
         started = time.perf_counter()
         if self.t_last is None:
+            # Virtual coordinates are virtual: a robot that starts acting late (a slow process
+            # start) has, by convention, moved with the drift since t = 0 -- what its initial
+            # promise (the floor, relative speed 0) says -- so it is where everyone predicts it.
+            self.omega = self.omega + max(t, 0.0) * self.drift
             self.t_last = t
         self._take_inbox(t)
         self._drop_stale(t)
@@ -346,13 +370,13 @@ class Agent:
         if self.cfg.vehicles == "mavlink" and self.pose is None:
             velocity[:] = 0.0
         self._send(wire.VelocityCommand(rid, seq, t, tuple(velocity)))
-        pairs_ids = sorted(int(i) for i, nb in self.neighbours.items()
-                           if np.linalg.norm(self.omega[0] - nb.omega - (t - nb.t_sent) * self.drift)
-                           < self.params.sensing_radius)
+        pairs_ids: list[int] = []
         nearest = math.inf
-        for nb in self.neighbours.values():
+        for robot_id in sorted(self.in_law):
+            nb = self.neighbours[robot_id]
             d = float(np.linalg.norm(self.omega[0] - nb.omega - (t - nb.t_sent) * self.drift))
             if d < self.params.sensing_radius:
+                pairs_ids.append(robot_id)
                 nearest = min(nearest, d)
         totals = self.link.totals()
         self._send(wire.Diagnostics(
@@ -383,10 +407,16 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     keys = wire.keys
     publishers: dict[str, Any] = {}
 
+    import zenoh
+
     def publish(key: str, payload: bytes) -> None:
         publisher = publishers.get(key)
         if publisher is None:
-            publisher = publishers[key] = session.declare_publisher(key)
+            # Diagnostics feed the recorder, which must lose nothing: they block on congestion
+            # rather than drop. State and commands keep Zenoh's default (drop): a fresher one
+            # follows within a period, and the control loop must not wait for a slow peer.
+            congestion = zenoh.CongestionControl.BLOCK if "/diag/" in key else zenoh.CongestionControl.DROP
+            publisher = publishers[key] = session.declare_publisher(key, congestion_control=congestion)
         publisher.put(payload)
 
     agent = Agent(cfg, publish)
@@ -395,7 +425,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         def callback(sample: Any) -> None:
             handler(sample.payload.to_bytes(), str(sample.key_expr), clock.now())
 
-        return session.declare_subscriber(key, callback)
+        # a session never needs its own samples back
+        return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
 
     subscriptions = [
         subscriber(keys.omega_all(swarm), agent.on_robot_state),
@@ -424,9 +455,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         while not stop.is_set() and clock.now() < 0.0:
             agent.publish_initial(0.0)
             clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
-        tick = phase
+        tick = max(phase, clock.now())
         next_stats = 1.0
-        agent.t_last = 0.0
         while not stop.is_set():
             if not clock.sleep_until(tick, stop):
                 break

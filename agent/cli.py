@@ -46,9 +46,11 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
     scenario = load_scenario(args.scenario, case=args.case, overrides=overrides or None)
     swarm = scenario.swarm
     defaults = SafetyConfig()
+    timeout = args.neighbour_timeout or swarm.neighbour_timeout_s
     safety = SafetyConfig(
         substep_s=args.substep if args.substep is not None else defaults.substep_s,
         gap_rate=args.gap_rate if args.gap_rate is not None else defaults.gap_rate,
+        promise_window_s=timeout,
     )
     return AgentConfig(
         robot_id=args.id,
@@ -57,7 +59,7 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
         vehicles=args.vehicles or swarm.vehicles,
         control_rate_hz=args.control_rate or swarm.control_rate_hz,
         publish_rate_hz=args.publish_rate or swarm.publish_rate_hz,
-        neighbour_timeout_s=args.neighbour_timeout or swarm.neighbour_timeout_s,
+        neighbour_timeout_s=timeout,
         safety=safety,
     )
 

@@ -232,8 +232,8 @@ def surface_error(x: FloatArray, f: FloatArray) -> FloatArray:
 def _per_robot(value: FloatArray | float, count: int, width: int | None) -> FloatArray:
     arr = np.asarray(value, dtype=float)
     if width is None:
-        return np.broadcast_to(arr, (count,)) if arr.ndim <= 1 else arr
-    return np.broadcast_to(arr, (count, width))
+        return arr if arr.shape == (count,) else np.broadcast_to(arr, (count,))
+    return arr if arr.shape == (count, width) else np.broadcast_to(arr, (count, width))
 
 
 def cgvf(
@@ -243,6 +243,7 @@ def cgvf(
     surface: Surface,
     params: LawParams,
     pairs: Pairs | None = None,
+    point: SurfacePoint | None = None,
 ) -> LawOutput:
     """The CGVF of eq. (desired_law) for N robots at once (N = 1 for an agent).
 
@@ -255,6 +256,8 @@ def cgvf(
     params : gains and radii.
     pairs : directed neighbour pairs; ``None`` means all N robots see each other exactly
         (``all_pairs``).
+    point : ``surface.evaluate(omega)`` when the caller has it already (an integrator that
+        evaluated the surface at the end of its previous step).
 
     Returns
     -------
@@ -270,7 +273,8 @@ def cgvf(
     n = surface.n
     if x.shape[1] != n:
         raise ValueError(f"x has {x.shape[1]} coordinates, the surface lives in R^{n}")
-    point = surface.evaluate(w)
+    if point is None:
+        point = surface.evaluate(w)
     phi = surface_error(x, point.f)
     k = _per_robot(params.k, count, n)
     c = _per_robot(params.c, count, None)

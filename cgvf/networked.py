@@ -8,13 +8,13 @@ Omega-distance <= r -- under those conditions, and still reproduces the paper's 
 
 Design, and why
 ---------------
-1. **The own Omega is integrated continuously**, in sub-steps of ``substep_s`` (5 ms by
+1. **The own Omega is integrated continuously**, in sub-steps of ``substep_s`` (10 ms by
    default) between control ticks, not held for a control period (holding it makes the
    period map unstable at 20 Hz, NETWORKED-LAW.md). Each sub-step is *linearly implicit*
    in the robot's own Omega: ``dOmega = h (I - h J)^-1 g`` with ``J`` the 2x2 Jacobian of
    ``-c_i (Omega_i - hat_i) + eta_i`` with respect to Omega_i. The barrier makes the loop
    stiff (about 655 1/s at the paper's converged formation); the implicit treatment of the
-   robot's own share of it keeps a 5 ms step stable where explicit Euler would need < 3 ms.
+   robot's own share of it keeps a 10 ms step stable where explicit Euler would need < 3 ms.
 
 2. **Neighbours are predicted with the common drift, not held and not extrapolated with
    their own rate**: ``P_k(t) = Omega_k(t_sent) + (t - t_sent) dOmega*/dt``. Holding is wrong
@@ -75,12 +75,17 @@ class SafetyConfig:
     ----------
     substep_s : inner integration step [s].
     gap_rate : the safety rule's gain [1/s]: speed relative to the drift <= gap_rate * gap.
-    max_relative_speed : ceiling of the speed relative to the drift [rad/s].
+    max_relative_speed : ceiling of the speed relative to the drift [rad/s], for every robot.
+    promise_window_s : how long a speed promise binds its sender (the neighbour timeout) [s].
+        Information older than that bounds the sender's deviation by its promise for the
+        window and by ``max_relative_speed`` beyond it; the law ignores it (N_i(t) drops it),
+        the safety rule keeps it until the caller forgets the neighbour.
     """
 
-    substep_s: float = 0.005
+    substep_s: float = 0.01
     gap_rate: float = 10.0
-    max_relative_speed: float = 50.0
+    max_relative_speed: float = 20.0
+    promise_window_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not (0 < self.substep_s <= 0.05):
@@ -92,6 +97,8 @@ class SafetyConfig:
                 f"substep_s * gap_rate must be < 0.5 for a discrete step to keep gaps positive, "
                 f"got {self.substep_s * self.gap_rate:g}"
             )
+        if not self.promise_window_s > 0:
+            raise ValueError(f"promise_window_s: must be > 0, got {self.promise_window_s}")
 
 
 @dataclass(frozen=True)
@@ -281,13 +288,17 @@ def _believed_pairs(
     s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     # the neighbour is within max_relative_speed * age of its prediction: a lower bound on the
     # true distance, so the safety rule never acts on an optimistic gap
-    uncertainty = view.speed_bound * np.maximum(t - view.t_sent, 0.0)
+    age = np.maximum(t - view.t_sent, 0.0)
+    window = safety.promise_window_s
+    uncertainty = view.speed_bound * np.minimum(age, window) + safety.max_relative_speed * np.maximum(
+        age - window, 0.0
+    )
     bound = s - uncertainty
     nearest = np.full(m, np.inf)
     np.minimum.at(nearest, view.rows, bound)
     R, r = params.sensing_radius, params.safe_radius
     constraints = _Constraints.build(view.rows, diff, s, uncertainty, bound - r, safety)
-    within = s < R
+    within = (s < R) & (age <= window)  # N_i(t): neighbours heard within the timeout
     floor = r + BARRIER_FLOOR * (R - r)
     close = within & (s < floor)
     if np.any(close):
@@ -295,6 +306,39 @@ def _believed_pairs(
         direction = np.where(s[close, None] > 0, diff[close] / np.maximum(s[close, None], 1e-300), [1.0, 0.0])
         others[close] = omega[view.rows[close]] - direction * floor
     return Pairs(view.rows[within], others[within], view.ids[within]), nearest, constraints
+
+
+def _relevant(
+    view: NeighbourView,
+    omega: FloatArray,
+    t0_s: float,
+    t1_s: float,
+    drift: FloatArray,
+    cap: FloatArray,
+    safety: SafetyConfig,
+    params: LawParams,
+) -> NeighbourView:
+    """The part of the view that can matter over [t0, t1]: the neighbours that may come within R
+    (the law) or whose safety constraint may bind. A constraint -v.e + |v| eps <= B cannot bind
+    while B >= 3 |v| (eps <= 2), and |v| <= cap; over the interval the robot moves at most
+    cap * span and the neighbour's uncertainty grows to its value at t1. Everything else is
+    dropped for this interval only, which keeps a tick's cost independent of the swarm's size."""
+    if len(view.rows) == 0:
+        return view
+    span = t1_s - t0_s
+    diff = omega[view.rows] - (view.omega_sent + np.maximum(t0_s - view.t_sent, 0.0)[:, None] * drift)
+    s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    age1 = np.maximum(t1_s - view.t_sent, 0.0)
+    window = safety.promise_window_s
+    unc1 = view.speed_bound * np.minimum(age1, window) + safety.max_relative_speed * np.maximum(age1 - window, 0.0)
+    reach = cap[view.rows] * span
+    near = s < params.sensing_radius + reach + unc1
+    binding = s - unc1 - reach - params.safe_radius < 3.0 * cap[view.rows] / safety.gap_rate + 2.0 * reach
+    keep = near | binding
+    if np.all(keep):
+        return view
+    return NeighbourView(view.rows[keep], view.omega_sent[keep], view.t_sent[keep], view.ids[keep],
+                         view.speed_bound[keep])
 
 
 def advance(
@@ -344,15 +388,18 @@ def advance(
     steps = max(1, int(np.ceil(span / safety.substep_s - 1e-9)))
     h = span / steps
     r, R = params.safe_radius, params.sensing_radius
+    full_view = view
+    view = _relevant(view, omega, t0_s, t1_s, drift, cap, safety, params)
     min_seen = np.full(m, np.inf)
     limited = np.zeros(m, dtype=np.intp)
     t = t0_s
     law: LawOutput | None = None
+    point = None
     for _ in range(steps if h > 0 else 0):
         pairs, nearest, constraints = _believed_pairs(omega, view, t, drift, safety, params)
         min_seen = np.minimum(min_seen, nearest)
         hat = omega_hat + (t - t0_s) * omega_hat_rate
-        law = cgvf(x, omega, hat, surface, params, pairs)
+        law = cgvf(x, omega, hat, surface, params, pairs, point)
         jac = _own_jacobian(omega, pairs, c, R, r)
         # Linearly implicit Euler on the own Omega in the frame moving with the drift, where the
         # predicted neighbours and the target stand still: (I - h J) dz = h (g - drift).
@@ -375,14 +422,16 @@ def advance(
             decay = np.exp(-k_gain * h)
             phi = decay * law.phi - (f1 * relative[:, :1] + f2 * relative[:, 1:]) * (1 - decay) / (k_gain * h)
             x = point_next.f + phi
+            point = point_next
         else:
             x = x + h * np.asarray(x_velocity, dtype=float)
+            point = None
         omega = omega_next
         t += h
-    pairs, nearest, _ = _believed_pairs(omega, view, t1_s, drift, safety, params)
+    pairs, nearest, _ = _believed_pairs(omega, full_view, t1_s, drift, safety, params)
     min_seen = np.minimum(min_seen, nearest)
     hat = omega_hat + span * omega_hat_rate
-    law = cgvf(x, omega, hat, surface, params, pairs)
+    law = cgvf(x, omega, hat, surface, params, pairs, point)
     return StepResult(x, omega, law, min_seen, steps, limited)
 
 
@@ -427,7 +476,10 @@ class SpeedPromises:
         return value
 
     def cap(self, t_s: float) -> float:
-        """The speed limit now: the smallest promise made within the timeout before ``t_s``."""
+        """The speed limit now: the smallest promise made within the timeout before ``t_s``,
+        and the last promise in any case (a robot that could not publish for a while, e.g. a
+        stalled process, is still bound by what it said last)."""
         horizon = t_s - self.timeout_s
-        self._made = [(t, p) for t, p in self._made if t >= horizon]
-        return min((p for _, p in self._made), default=self.ceiling)
+        last = self._made[-1] if self._made else None
+        self._made = [(t, p) for t, p in self._made if t >= horizon] or ([last] if last else [])
+        return min((p for _, p in self._made), default=self.floor)

@@ -83,12 +83,18 @@ class Torus:
     def evaluate(self, omega: FloatArray) -> SurfacePoint:
         w = as_omega(omega)
         a, b = self.major_radius, self.minor_radius
-        c1, s1 = np.cos(w[:, 0]), np.sin(w[:, 0])
-        c2, s2 = np.cos(w[:, 1]), np.sin(w[:, 1])
+        trig = np.empty((4, len(w)))
+        np.cos(w.T, out=trig[:2])
+        np.sin(w.T, out=trig[2:])
+        c1, c2, s1, s2 = trig
         rho = a + b * c1
-        f = np.stack([rho * c2, rho * s2, b * s1], axis=1)
-        f1 = np.stack([-b * s1 * c2, -b * s1 * s2, b * c1], axis=1)
-        f2 = np.stack([-rho * s2, rho * c2, np.zeros_like(c1)], axis=1)
+        # one (3, 3, N) block transposed into f, f1, f2: a few numpy calls instead of a dozen,
+        # which is what an agent evaluating one robot hundreds of times a second pays for
+        out = np.empty((3, 3, len(w)))
+        out[0, 0], out[0, 1], out[0, 2] = rho * c2, rho * s2, b * s1
+        out[1, 0], out[1, 1], out[1, 2] = -b * s1 * c2, -b * s1 * s2, b * c1
+        out[2, 0], out[2, 1], out[2, 2] = -rho * s2, rho * c2, 0.0
+        f, f1, f2 = out.transpose(0, 2, 1)
         return SurfacePoint(f, f1, f2)
 
     def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:

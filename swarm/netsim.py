@@ -82,9 +82,9 @@ def simulate_networked(
     control_dt = 1.0 / scenario.swarm.control_rate_hz
     publish_dt = 1.0 / scenario.swarm.publish_rate_hz
     grid = control_dt / substeps_per_tick
-    safety = SafetyConfig(substep_s=min(safety.substep_s, grid), gap_rate=safety.gap_rate,
-                          max_relative_speed=safety.max_relative_speed)
     timeout = scenario.swarm.neighbour_timeout_s
+    safety = SafetyConfig(substep_s=min(safety.substep_s, grid), gap_rate=safety.gap_rate,
+                          max_relative_speed=safety.max_relative_speed, promise_window_s=timeout)
     link_config = _link_config(scenario, delay_s, loss)
     links = [LinkModel(link_config, robot) for robot in ids]
     rng = np.random.default_rng(seed)
@@ -151,8 +151,7 @@ def simulate_networked(
         view_omega[ticking] = known_omega[ticking]
         view_t[ticking] = known_t[ticking]
         view_bound[ticking] = known_bound[ticking]
-        fresh = (t - view_t[rows_all, cols_all]) <= timeout
-        rows, cols = rows_all[fresh], cols_all[fresh]
+        rows, cols = rows_all, cols_all
         view = NeighbourView(rows.astype(np.intp), view_omega[rows, cols], view_t[rows, cols],
                              cols.astype(np.intp), view_bound[rows, cols])
         # the target estimate: heard (exact between broadcasts) or the consensus estimator

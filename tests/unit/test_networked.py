@@ -1,0 +1,150 @@
+"""The agent's sampled-data integrator (cgvf.networked): safety under stale information.
+
+The central claim: a robot that knows its neighbours only through late, lossy messages never
+brings a pair to Omega-distance <= r, because its speed relative to the drift is bounded by its
+gap to the neighbours' *worst-case* positions (prediction +- promise * age). These tests drive
+robots with adversarially stale views, check the claim on the true positions, and check that
+the same situation does breach r when the rule is effectively switched off (so the tests can fail).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cgvf.law import LawParams, cgvf, target_rate
+from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, _Constraints, advance
+from cgvf.surfaces import Torus
+
+PARAMS = LawParams(k=[0.6, 0.6, 0.6], c=3.0, sensing_radius=0.6, safe_radius=0.4)
+SURFACE = Torus()
+DRIFT = target_rate(3)
+
+
+def _pair_run(delay_s: float, safety: SafetyConfig, duration_s: float = 3.0, publish_dt: float = 0.02,
+              loss: float = 0.0, seed: int = 0, believe_exact: bool = False) -> float:
+    """Two robots pulled together hard (each one's target estimate sits on the other's side) that
+    know each other only through messages ``delay_s`` old; returns the smallest true distance.
+    ``believe_exact``: receivers ignore the senders' promises and take predictions as exact."""
+    rng = np.random.default_rng(seed)
+    omega = np.array([[-0.6, 0.0], [0.6, 0.0]])
+    x = SURFACE.evaluate(omega).f
+    # hat pulls robot 0 to +1.5 and robot 1 to -1.5 along w1: they must cross each other's path
+    hat_offset = np.array([[1.5, 0.0], [-1.5, 0.0]])
+    promises = [SpeedPromises(safety.promise_window_s, 0.3, safety.max_relative_speed) for _ in range(2)]
+    sent: list[list[tuple[float, np.ndarray, float]]] = [[(0.0, omega[k].copy(), 0.3)] for k in range(2)]
+    for p in promises:
+        p.promise(0.0, 0.0, 0.0)
+    h = 0.005
+    t = 0.0
+    smallest = np.inf
+    wanted = np.zeros(2)
+    actual = np.zeros(2)
+    while t < duration_s:
+        new_omega = omega.copy()
+        new_x = x.copy()
+        for i in range(2):
+            k = 1 - i
+            # the newest message from k that has arrived by now (sent at least delay_s ago)
+            arrived = [m for m in sent[k] if m[0] <= t - delay_s] or sent[k][:1]
+            t_sent, value, bound = arrived[-1]
+            bound = 0.0 if believe_exact else bound
+            view = NeighbourView(np.array([0]), value[None], np.array([t_sent]), np.array([k]), np.array([bound]))
+            hat = (hat_offset[i] + t * DRIFT)[None]
+            res = advance(t, t + h, x[i:i + 1], omega[i:i + 1], hat, DRIFT[None], view, SURFACE, PARAMS, safety,
+                          speed_cap=np.array([promises[i].cap(t)]))
+            new_omega[i], new_x[i] = res.omega[0], res.x[0]
+            wanted[i] = np.linalg.norm(res.law.omega_rate[0] - DRIFT)
+            actual[i] = np.linalg.norm((res.omega[0] - omega[i]) / h - DRIFT)
+        omega, x = new_omega, new_x
+        t += h
+        smallest = min(smallest, float(np.linalg.norm(omega[0] - omega[1])))
+        if abs(t / publish_dt - round(t / publish_dt)) < 1e-6:
+            for i in range(2):
+                bound = promises[i].promise(t, wanted[i], actual[i])
+                if rng.random() >= loss:
+                    sent[i].append((t, omega[i].copy(), bound))
+    return smallest
+
+
+@pytest.mark.parametrize("delay_s, loss", [(0.0, 0.0), (0.1, 0.0), (0.3, 0.3)])
+def test_a_pair_pulled_together_never_reaches_r_with_stale_views(delay_s: float, loss: float) -> None:
+    smallest = _pair_run(delay_s, SafetyConfig(substep_s=0.005), loss=loss)
+    assert smallest > PARAMS.safe_radius
+
+
+def test_without_the_rule_the_same_stale_pair_breaches_r() -> None:
+    # predictions taken as exact and a rule that barely binds: the law alone, on information
+    # 0.3 s old, overshoots into the barrier -- this is what the rule prevents
+    off = SafetyConfig(substep_s=0.005, gap_rate=99.0, max_relative_speed=1e6)
+    assert _pair_run(0.3, off, believe_exact=True) <= PARAMS.safe_radius
+
+
+def test_fresh_information_reproduces_the_exact_law() -> None:
+    """No staleness, the rule not binding: one step of advance agrees with the law's rates."""
+    omega = np.array([[0.0, 0.0], [0.5, 0.1], [-0.2, 0.48]])
+    x = SURFACE.evaluate(omega).f + 0.05
+    hat = np.zeros((3, 2))
+    rows, cols = np.nonzero(~np.eye(3, dtype=bool))
+    view = NeighbourView(rows, omega[cols], np.zeros(len(rows)), cols, np.full(len(rows), 1e-9))
+    h = 1e-4
+    safety = SafetyConfig(substep_s=h, gap_rate=1000.0, max_relative_speed=1000.0)
+    res = advance(0.0, h, x, omega, hat, np.tile(DRIFT, (3, 1)), view, SURFACE, PARAMS, safety)
+    exact = cgvf(x, omega, hat, SURFACE, PARAMS)
+    np.testing.assert_allclose((res.omega - omega) / h, exact.omega_rate, rtol=2e-2, atol=2e-2)
+    np.testing.assert_allclose((res.x - x) / h, exact.u, rtol=2e-2, atol=2e-2)
+    assert res.limited.sum() == 0
+
+
+def test_constraints_allow_sliding_and_retreat_but_not_approach() -> None:
+    # one neighbour exactly along -e1 at a small gap
+    constraints = _Constraints(
+        rows=np.array([0]), direction=np.array([[1.0, 0.0]]), direction_error=np.array([0.0]),
+        closing_allowed=np.array([0.0]),
+    )
+    cap = np.array([10.0])
+    towards, _ = constraints.filter(np.array([[-1.0, 0.0]]), cap)
+    sideways, limited = constraints.filter(np.array([[0.0, 1.0]]), cap)
+    away, _ = constraints.filter(np.array([[1.0, 0.0]]), cap)
+    assert towards[0, 0] >= -1e-12  # no approach at all
+    np.testing.assert_allclose(sideways, [[0.0, 1.0]]) and not limited[0]
+    np.testing.assert_allclose(away, [[1.0, 0.0]])
+
+
+def test_unknown_direction_freezes_the_relative_motion() -> None:
+    # a neighbour whose uncertainty covers the robot: any direction might approach it
+    constraints = _Constraints(np.array([0]), np.array([[1.0, 0.0]]), np.array([2.0]), np.array([0.0]))
+    v, limited = constraints.filter(np.array([[0.3, -0.7]]), np.array([10.0]))
+    np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    assert limited[0]
+
+
+def test_filtered_velocity_satisfies_every_constraint() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        count = 5
+        direction = rng.normal(size=(count, 2))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        constraints = _Constraints(np.zeros(count, dtype=np.intp), direction, rng.uniform(0, 0.5, count),
+                                   rng.uniform(0, 1.0, count))
+        v, _ = constraints.filter(rng.normal(scale=3.0, size=(1, 2)), np.array([2.0]))
+        approach = -direction @ v[0] + np.linalg.norm(v[0]) * constraints.direction_error
+        assert np.all(approach <= constraints.closing_allowed + 1e-9)
+        assert np.linalg.norm(v[0]) <= 2.0 + 1e-9
+
+
+def test_speed_promises_keep_the_smallest_within_the_window_and_the_last_always() -> None:
+    promises = SpeedPromises(timeout_s=0.5, floor=0.3, ceiling=20.0)
+    assert promises.promise(0.0, wanted_speed=0.0, actual_speed=0.0) == 0.3
+    # wants 10 but did nothing yet: at most twice what it did (the floor)
+    assert promises.promise(0.1, wanted_speed=10.0, actual_speed=0.0) == pytest.approx(0.6)
+    assert promises.cap(0.2) == pytest.approx(0.3)
+    assert promises.cap(0.55) == pytest.approx(0.6)  # the 0.3 promise of t = 0 has expired
+    # silent for a long time: still bound by the last promise
+    assert promises.cap(100.0) == pytest.approx(0.6)
+    assert promises.promise(100.0, wanted_speed=1e6, actual_speed=1e6) == 20.0
+
+
+def test_safety_config_rejects_a_step_that_could_jump_a_gap() -> None:
+    with pytest.raises(ValueError, match="substep_s \\* gap_rate"):
+        SafetyConfig(substep_s=0.05, gap_rate=10.0)
