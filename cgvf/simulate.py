@@ -482,13 +482,15 @@ def simulate(
     recorder = _Recorder(samples)
     recorder.record(y0, start_gap)
 
-    def report(t: float, _y: FloatArray) -> None:
+    def report(t: float, y: FloatArray) -> None:
         if progress is not None:
             filled = recorder.min_distance[: recorder.next_index]
+            x_now, omega_now, _ = loop.unpack(y)
             info = {
                 "sample": recorder.next_index - 1,
                 "samples": len(samples),
                 "min_pair_distance": float(np.min(filled)),
+                "max_abs_phi": float(np.max(np.abs(x_now - surface.evaluate(omega_now).f))),
                 "rhs_evaluations": loop.evaluations,
             }
             progress(t, info)
