@@ -3,8 +3,9 @@
 Per N, one whole run of the paper's torus (more robots get a proportionally wider initial
 Omega spread so Assumption 2 can hold). Measured:
 
-- missed control deadlines: the agents' own counter (Diagnostics), as a fraction of the
-  control steps N * rate * duration;
+- control steps done: Diagnostics recorded (one per control step) / (N * rate * duration);
+- missed control deadlines: the agents' own counter (their latest Diagnostics), as a fraction
+  of the control steps N * rate * duration;
 - CPU [% of one core] and RSS [MiB] per agent, from /proc/<pid>/stat and /status, sampled
   over the middle of the run (after start-up, before shutdown);
 - delivery latency of RobotState (publish -> recorder receive, one clock), p50 and p99;
@@ -125,6 +126,7 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
     links = metrics.get("links", {})
     recorder = metrics.get("recorder", {})
     steps = n * 50.0 * duration_s
+    ticks_pct = None if "samples" not in recorder else 100.0 * recorder["samples"]["diagnostics"] / steps
     latency = recorder.get("robot_state_latency_s", {})
     objectives = [metrics.get(k, {}).get("ok") for k in ("surface_convergence", "surface_maneuvering",
                                                          "ordering_flexible")]  # fmt: skip
@@ -132,6 +134,7 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         "n": n,
         "exit": code,
         "wall_s": time.monotonic() - started,
+        "ticks_pct": ticks_pct,
         "missed": links.get("missed_deadlines"),
         "missed_pct": None if "missed_deadlines" not in links else 100.0 * links["missed_deadlines"] / steps,
         "cpu_pct_mean": sum(cpu) / len(cpu) if cpu else None,
@@ -154,16 +157,18 @@ def _f(value: Any, spec: str) -> str:
 
 def table(rows: Sequence[dict[str, Any]], duration_s: float) -> str:
     lines = [
-        "| N agents | exit | missed deadlines | CPU per agent mean / max [% core] | RSS per agent [MiB] | "
-        "RobotState latency p50 / p99 [ms] | recorder gaps | min pair [rad] | objectives met |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| N agents | exit | control steps done | missed deadlines | CPU per agent mean / max [% core] | "
+        "RSS per agent [MiB] | RobotState latency p50 / p99 [ms] | recorder gaps | min pair [rad] | "
+        "objectives met |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         names = ("surface", "maneuvering", "ordering")
         met_names = [name for name, ok in zip(names, r["objectives"], strict=True) if ok]
         met = "all three" if len(met_names) == 3 else ", ".join(met_names) or "none"
         lines.append(
-            f"| {r['n']} | {r['exit']} | {_f(r['missed'], 'd')} ({_f(r['missed_pct'], '.2f')} %) | "
+            f"| {r['n']} | {r['exit']} | {_f(r['ticks_pct'], '.1f')} % | "
+            f"{_f(r['missed'], 'd')} ({_f(r['missed_pct'], '.2f')} %) | "
             f"{_f(r['cpu_pct_mean'], '.1f')} / {_f(r['cpu_pct_max'], '.1f')} | "
             f"{_f(r['rss_mib_mean'], '.0f')} | "
             f"{_f(r['latency_p50_ms'], '.1f')} / {_f(r['latency_p99_ms'], '.1f')} | {_f(r['gaps'], 'd')} | "

@@ -1,8 +1,8 @@
-"""The swarm's recorder: every Diagnostics, TargetState and RobotState sample, into a run directory.
+"""The swarm's recorder: every Diagnostics, TargetState and RobotState sample, into a run dir.
 
-A :class:`Recording` is fed raw Zenoh payloads from the subscriber callbacks and turned at the end into the arrays of
-``docs/ARCHITECTURE.md`` ("Run directory") by :func:`resample`, so ``cgvf report`` treats a
-multi-process run exactly like ``cgvf sim``.
+A :class:`Recording` is fed raw Zenoh payloads from the subscriber callbacks and turned at
+the end into the arrays of ``docs/ARCHITECTURE.md`` ("Run directory") by :func:`resample`,
+so ``cgvf report`` treats a multi-process run exactly like ``cgvf sim``.
 
 Resampling: each robot's samples are interpolated linearly (between that robot's own
 samples) onto a common grid ``t_k = k * sample_dt_s`` covering the span every robot was
@@ -181,7 +181,8 @@ class Recording:
             return
         with self._lock:
             self._streams["omega"].note(msg.robot_id, msg.seq)
-            self.latencies_s.append(t_receive_s - msg.t_send)
+            if msg.t_send > 0.0:  # announcements before the epoch are stamped t = 0 in advance
+                self.latencies_s.append(t_receive_s - msg.t_send)
 
     def _ingest_stats(self, payload: bytes, key: object) -> None:
         if "/stats/agent/" not in str(key):
