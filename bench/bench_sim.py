@@ -91,17 +91,18 @@ def growth_exponent(sizes: Sequence[int], costs: Sequence[float]) -> float:
     return float(np.polyfit(np.log(sizes), np.log(costs), 1)[0])
 
 
-def paper_case(duration_s: float) -> dict[str, float]:
+def paper_case(duration_s: float, method: str) -> dict[str, float]:
     surface = Torus()
     init = generate_initial_state(22, 3, 1, surface, 3.0, 2.0, PAPER.safe_radius)
     start = time.perf_counter()
-    result = simulate(surface, PAPER, init.x0, init.omega0, duration_s)
+    result = simulate(surface, PAPER, init.x0, init.omega0, duration_s, method=method)
     wall = time.perf_counter() - start
     metrics = compute_metrics(result.t, result.x, result.omega, result.omega_target, result.omega_rate,
                               result.min_pair_distance, surface=surface, sensing_radius=0.6, safe_radius=0.4,
                               rate_target=target_rate(3))  # fmt: skip
     return {"wall_s": wall, "rhs": result.stats["rhs_evaluations"], "steps": result.stats["steps"],
             "max_abs_phi": metrics["surface_convergence"]["max_abs_phi"],
+        "max_rate_error": metrics["surface_maneuvering"]["max_rate_error"],
             "centroid_error": metrics["ordering_flexible"]["centroid_error"],
             "min_pair": result.min_pair_distance_all_time}  # fmt: skip
 
@@ -123,14 +124,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
 
-    print(
-        f"== Reference simulator: paper's case (22 robots, torus, RK45 rtol 1e-8, {args.paper_duration:g} s)"
-    )
-    paper = paper_case(args.paper_duration)
-    print(f"wall {paper['wall_s']:.1f} s, {paper['steps']} steps, {paper['rhs']} law evaluations "
-          f"({1e3 * paper['wall_s'] / paper['rhs']:.2f} ms per evaluation incl. solver), "
-          f"max|phi| {paper['max_abs_phi']:.2e}, centroid error {paper['centroid_error']:.2e}, "
-          f"min pair distance {paper['min_pair']:.4f} > r = 0.4")  # fmt: skip
+    print(f"== Reference simulator: paper's case (22 robots, torus, rtol 1e-8, {args.paper_duration:g} s)")
+    for method in ("RK45", "BDF"):
+        paper = paper_case(args.paper_duration, method)
+        print(
+            f"{method:>5}: wall {paper['wall_s']:.1f} s, {paper['steps']} steps, "
+            f"{paper['rhs']} law evaluations "
+            f"({1e3 * paper['wall_s'] / paper['rhs']:.2f} ms per evaluation incl. solver), "
+            f"max|phi| {paper['max_abs_phi']:.2e}, rate error {paper['max_rate_error']:.2e}, "
+            f"centroid error {paper['centroid_error']:.2e}, "
+            f"min pair distance {paper['min_pair']:.4f} > r = 0.4"
+        )
 
     print("\n== Cost per law evaluation and per fixed RK4 step (spread Omega, bounded neighbour counts)")
     header = (
