@@ -55,6 +55,8 @@ class AgentConfig:
         disappears or it has been silent for ``forget_after_s``.
     safety : the integrator's sub-step and safety rule.
     promise_floor_rad_s : the smallest speed promise [rad/s].
+    diagnostics_rate_hz : rate of the Diagnostics for the recorder [Hz] (the run directory is
+        sampled at 20 Hz; more would only load the router and the recorder).
     pose_timeout_s : in mavlink mode, how old the vehicle's pose may be before the agent holds
         its command at zero [s].
     """
@@ -69,6 +71,7 @@ class AgentConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     promise_floor_rad_s: float = 0.3
     forget_after_s: float = 10.0
+    diagnostics_rate_hz: float = 20.0
     pose_timeout_s: float = 1.0
     phase_seed: int | None = None
 
@@ -169,6 +172,8 @@ class Agent:
         self.actual_speed = 0.0
         self.t_last: float | None = None
         self.last_publish = -math.inf
+        self.last_diagnostics = -math.inf
+        self.uses_estimator = heard_by != "all"
         self.seq = 0
         self.counters = AgentCounters()
         self.law = None
@@ -363,13 +368,17 @@ class Agent:
         if t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
             self._send(wire.RobotState(rid, seq, t, tuple(self.omega[0]), tuple(law.omega_rate[0]), promise))
-            self._send(wire.EstimateState(rid, seq, t, tuple(self.omega_hat)))
+            if self.uses_estimator:
+                self._send(wire.EstimateState(rid, seq, t, tuple(self.omega_hat)))
             self.last_publish = t
         velocity = np.zeros(3)
         velocity[: min(self.n, 3)] = law.u[0, :3]
         if self.cfg.vehicles == "mavlink" and self.pose is None:
             velocity[:] = 0.0
         self._send(wire.VelocityCommand(rid, seq, t, tuple(velocity)))
+        if t - self.last_diagnostics < 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 and t < self.cfg.duration_s:
+            return
+        self.last_diagnostics = t
         pairs_ids: list[int] = []
         nearest = math.inf
         for robot_id in sorted(self.in_law):
@@ -428,11 +437,11 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         # a session never needs its own samples back
         return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
 
-    subscriptions = [
-        subscriber(keys.omega_all(swarm), agent.on_robot_state),
-        subscriber(keys.target(swarm), agent.on_target_state),
-        subscriber(keys.estimate_all(swarm), agent.on_estimate),
-    ]
+    subscriptions = [subscriber(keys.omega_all(swarm), agent.on_robot_state)]
+    if agent.hears_target:
+        subscriptions.append(subscriber(keys.target(swarm), agent.on_target_state))
+    else:  # only the estimator graph's neighbours' estimates
+        subscriptions += [subscriber(keys.estimate(swarm, j), agent.on_estimate) for j in agent.estimator_neighbours]
     if cfg.vehicles == "mavlink":
         subscriptions.append(subscriber(keys.pose(swarm, cfg.robot_id), agent.on_pose))
 
