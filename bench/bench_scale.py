@@ -3,7 +3,7 @@
 Per N, one whole run of the paper's torus (more robots get a proportionally wider initial
 Omega spread so Assumption 2 can hold). Measured:
 
-- control steps done: Diagnostics recorded (one per control step) / (N * rate * duration);
+- control steps done: the ticks each agent reports on exit, summed, / (N * rate * duration);
 - missed control deadlines: the agents' own counter (their latest Diagnostics), as a fraction
   of the control steps N * rate * duration;
 - CPU [% of one core] and RSS [MiB] per agent, from /proc/<pid>/stat and /status, sampled
@@ -126,7 +126,9 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
     links = metrics.get("links", {})
     recorder = metrics.get("recorder", {})
     steps = n * 50.0 * duration_s
-    ticks_pct = None if "samples" not in recorder else 100.0 * recorder["samples"]["diagnostics"] / steps
+    ticks = [_ticks_done(log) for log in (out / "logs").glob("agent-*.log")]
+    complete = bool(ticks) and None not in ticks
+    ticks_pct = 100.0 * sum(t for t in ticks if t is not None) / steps if complete else None
     latency = recorder.get("robot_state_latency_s", {})
     objectives = [metrics.get(k, {}).get("ok") for k in ("surface_convergence", "surface_maneuvering",
                                                          "ordering_flexible")]  # fmt: skip
@@ -149,6 +151,12 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         "objectives": objectives,
         "min_pair": metrics.get("ordering_flexible", {}).get("min_pair_distance_all_time"),
     }
+
+
+def _ticks_done(log: Path) -> int | None:
+    """Control steps an agent completed, from its closing log line ("robot 3 done: 812 ticks")."""
+    found = re.findall(r"done: (\d+) ticks", log.read_text(errors="replace"))
+    return int(found[-1]) if found else None
 
 
 def _f(value: Any, spec: str) -> str:
