@@ -360,7 +360,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if code != EXIT_OK:
             return code
         recorder = group.processes["recorder"]
-        if not group.wait(["recorder"], timeout_s=30.0 + 0.1 * len(specs)):
+        # The recorder decodes everything after the run (~0.1 ms per message): give it time.
+        if not group.wait(["recorder"], timeout_s=120.0 + 1.0 * len(specs)):
             group.stop(["recorder"], sigint_timeout_s=30.0)
         group.stop()
         incomplete = recorder.poll() == RECORDER_INCOMPLETE
