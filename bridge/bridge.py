@@ -39,6 +39,7 @@ from .tlog import TlogWriter
 log = logging.getLogger("bridge")
 
 HEARTBEAT_INTERVAL_S = 1.0
+SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,8 @@ class LinkConfig:
     max_speed_m_s, max_climb_m_s : float
         Saturation applied to every command [m/s].
     agent_timeout_s, vehicle_timeout_s : float
-        Silence after which the agent's command is replaced by zero / the vehicle is reconnected [s].
+        Silence after which the agent's command is replaced by zero / the vehicle is reconnected [s]
+        (5 s for the vehicle: ArduPilot's default GCS-failsafe timeout).
     tlog_path : path or None
     signing_key : bytes or None
         32-byte MAVLink 2 key: outgoing signed, unsigned input rejected.
@@ -74,7 +76,7 @@ class LinkConfig:
     max_speed_m_s: float = 15.0
     max_climb_m_s: float = 5.0
     agent_timeout_s: float = 0.5
-    vehicle_timeout_s: float = 3.0
+    vehicle_timeout_s: float = 5.0
     tlog_path: Path | None = None
     signing_key: bytes | None = None
     source_system: int = 255
@@ -214,6 +216,11 @@ class VehicleLink:
         """Pack (and sign), send, and record one message."""
         if self.conn is None:
             return
+        if self.conn.mav.signing.sign_outgoing:
+            # pymavlink only adds 1 per message; a peer that reconnects later would reject a
+            # timestamp left behind the wall clock as over a minute old.
+            stamp = int((self.unix_clock() - SIGNING_EPOCH_UNIX_S) * 100_000)
+            self.conn.mav.signing.timestamp = max(self.conn.mav.signing.timestamp, stamp)
         buf = msg.pack(self.conn.mav)
         self.conn.mav.seq = (self.conn.mav.seq + 1) % 256
         self.conn.mav.total_packets_sent += 1

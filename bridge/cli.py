@@ -77,7 +77,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--takeoff-alt-m", type=float, help="take-off height (default: origin z + initial z)")
     p.add_argument("--agent-timeout-s", type=float, default=0.5)
-    p.add_argument("--vehicle-timeout-s", type=float, default=3.0)
+    p.add_argument("--vehicle-timeout-s", type=float, default=5.0)
     p.add_argument("--tlog-dir", help="write vehicle_<id>.tlog here")
     p.add_argument("--signing-key-hex", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")

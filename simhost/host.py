@@ -79,6 +79,15 @@ def signing_timestamp_now(unix_s: float) -> int:
     return int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
+def advance_signing_timestamp(mav: mavlink.MAVLink, unix_s: float) -> None:
+    """Keep the signing timestamp with the wall clock, as autopilots do.
+
+    pymavlink only adds 1 per signed message, so a long-running link falls behind real time and a
+    peer that (re)connects later rejects the stream as more than a minute old.
+    """
+    mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now(unix_s))
+
+
 def setup_signing(mav: mavlink.MAVLink, key: bytes, unix_s: float, link_id: int = 0) -> None:
     """Sign outgoing messages with ``key`` (32 bytes) and reject unsigned input except RADIO_STATUS.
 
@@ -151,6 +160,7 @@ class MavlinkEndpoint:
         self.stats = EndpointStats()
         self.mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=1)
         self.mav.robust_parsing = True
+        self._unix_clock = unix_clock
         if config.signing_key is not None:
             setup_signing(self.mav, config.signing_key, unix_clock())
         self._out: list[bytes] = []
@@ -346,6 +356,8 @@ class MavlinkEndpoint:
 
     # -- output ------------------------------------------------------------------------------
     def _send(self, msg: mavlink.MAVLink_message) -> None:
+        if self.mav.signing.sign_outgoing:
+            advance_signing_timestamp(self.mav, self._unix_clock())
         self._out.append(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
         self.stats.sent += 1

@@ -11,6 +11,7 @@ import io
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -199,3 +200,65 @@ def test_bridge_tlog_read_by_mavlogdump_and_inspect(tmp_path: Path) -> None:
     assert row["frame"] == "MAV_FRAME_LOCAL_NED" and row["type_mask"].startswith("0x0DC7 velocity-only")
     assert 15.0 <= float(row["rate_hz"]) <= 25.0
     assert "DO_SET_MODE:ACCEPTED" in row["acks"] and "COMPONENT_ARM_DISARM:ACCEPTED" in row["acks"]
+
+
+def free_udp_base(count: int) -> int:
+    """A base port with ``count`` consecutive free UDP ports (probed now; the run binds them next)."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            base = probe.getsockname()[1]
+        if base + count > 65535:
+            continue
+        socks = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise AssertionError("no run of free UDP ports")
+
+
+@pytest.mark.slow
+def test_paper_swarm_processes_as_the_launcher_starts_them(tmp_path: Path) -> None:
+    """22 vehicles of the paper's scenario, signed, one simhost and one bridge process; inspect the tlogs."""
+    scenario = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
+    ids = ",".join(str(i) for i in range(22))
+    key = os.urandom(32).hex()
+    base = free_udp_base(22)
+    common = ["--scenario", str(scenario), "--ids", ids, "--signing-key-hex", key, "--base-port", str(base)]
+    with process([script("cgvf-simhost"), *common]) as sim:
+        sim.read_until(r"simhost ready: 22 vehicles")
+        with process(
+            [script("cgvf-bridge"), *common, "--no-zenoh", "--tlog-dir", str(tmp_path / "tlogs")]
+        ) as br:
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and sum("[stream] -> stream" in line for line in br.lines) < 22:
+                time.sleep(0.2)
+            assert sum("[stream] -> stream" in line for line in br.lines) == 22, "".join(br.lines[-30:])
+            time.sleep(2.0)  # two seconds of streaming for the rate
+        (tmp_path / "bridge.log").write_text("".join(br.lines))  # kept by pytest for a post-mortem
+        assert br.proc.returncode == 0  # SIGINT: clean exit
+    assert sim.proc.returncode == 0
+    assert not any("bad_signature" in line for line in sim.lines)
+    out = subprocess.run(
+        [script("cgvf"), "inspect", str(tmp_path), "--csv", "--rate-hz", "20"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    rows = list(csv.DictReader(io.StringIO(out)))
+    assert [r["vehicle"] for r in rows] == [str(i) for i in range(22)]
+    for r in rows:
+        assert r["mode"] == "GUIDED" and r["armed"] == "true", r
+        assert 15.0 <= float(r["rate_hz"]) <= 22.0, r  # the scenario's setpoint_rate_hz = 20
+        # An ack can only be missing when a reconnect moved the bridge to a new socket in between.
+        reconnected = any(f"vehicle {r['vehicle']}: silent" in line for line in br.lines)
+        assert "NAV_TAKEOFF:ACCEPTED" in r["acks"] or reconnected, r
