@@ -10,7 +10,8 @@ gets zero velocity streamed instead (and a log line); a vehicle silent for longe
 
 :class:`Bridge` runs every link in one thread (a selector over their sockets) and connects them
 to Zenoh: VelocityCommand on ``cgvf/<swarm>/cmd/<id>`` in, VehiclePose on ``cgvf/<swarm>/pose/<id>``
-out. Zenoh callbacks only store the latest command with its receive time.
+out, and a liveliness token ``cgvf/<swarm>/alive/bridge/<id>`` per vehicle. Zenoh callbacks only
+store the latest command with its receive time.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cgvf.types import FloatArray
+from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
 
 from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, saturate_velocity
 from .startup import Phase, StartupConfig, StartupSequence
@@ -371,8 +373,6 @@ class Bridge:
         session: Any | None = None,
         unix_clock: Callable[[], float] = time.time,
     ) -> None:
-        from swarm.messages import RejectCounter, SequenceGuard, keys
-
         self.swarm_id = swarm_id
         self.clock = clock
         self.session = session
@@ -381,15 +381,19 @@ class Bridge:
         self._pose_seq: dict[int, int] = {}
         self._publishers: dict[int, Any] = {}
         self._subscribers: list[Any] = []
+        self._tokens: list[Any] = []
         self.links = {cfg.robot_id: VehicleLink(cfg, clock, unix_clock, self._publish_pose) for cfg in links}
         if session is not None:
             for robot_id in self.links:
                 self._publishers[robot_id] = session.declare_publisher(keys.pose(swarm_id, robot_id))
             self._subscribers.append(session.declare_subscriber(keys.cmd_all(swarm_id), self._on_sample))
+            # Presence per vehicle, so the launcher and agents see which vehicles have a bridge.
+            self._tokens = [
+                session.liveliness().declare_token(keys.alive(swarm_id, "bridge", robot_id))
+                for robot_id in self.links
+            ]
 
     def _on_sample(self, sample: Any) -> None:
-        from swarm.messages import VelocityCommand, decode_or_count
-
         cmd = decode_or_count(
             VelocityCommand, sample.payload.to_bytes(), sample.key_expr, self.rejects, self.guard
         )
@@ -403,8 +407,6 @@ class Bridge:
         publisher = self._publishers.get(robot_id)
         if publisher is None:
             return
-        from swarm.messages import VehiclePose
-
         seq = self._pose_seq.get(robot_id, 0) + 1
         self._pose_seq[robot_id] = seq
         pose = VehiclePose(robot_id, seq, t, tuple(pos_enu_m.tolist()), tuple(vel_enu_m_s.tolist()))
@@ -442,3 +444,5 @@ class Bridge:
                 sub.undeclare()
             for pub in self._publishers.values():
                 pub.undeclare()
+            for token in self._tokens:
+                token.undeclare()

@@ -77,6 +77,12 @@ def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptu
             link = b.links[4]
             assert wait_for(lambda: link.sequence.phase == Phase.STREAM), link.sequence.phase
             assert wait_for(lambda: len(poses) > 10)
+            tokens = [
+                str(r.ok.key_expr)
+                for r in agent_side.liveliness().get(keys.alive_all(SWARM, "bridge"))
+                if r.ok
+            ]
+            assert tokens == [keys.alive(SWARM, "bridge", 4)]
             # Vehicle local NED (1, 2, -5) = local ENU (2, 1, 5) = swarm ENU (2, 1, 0).
             np.testing.assert_allclose(poses[-1].pos_enu_m, [2.0, 1.0, 0.0], atol=0.6)
             seq = 0
