@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 from cgvf.networked import SafetyConfig
 from swarm.clock import SwarmClock
@@ -20,6 +21,18 @@ from .agent import AgentConfig, run
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cgvf-agent", description="One CGVF robot as its own process.")
+    return _add_arguments(parser)
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """``cgvf agent``: the same process as ``cgvf-agent``."""
+    parser: argparse.ArgumentParser = subparsers.add_parser("agent", description="One CGVF robot as its own process.")
+    _add_arguments(parser)
+    parser.set_defaults(func=run_args)
+    return parser
+
+
+def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--scenario", required=True, help="scenario TOML (the launcher passes the resolved one)")
     parser.add_argument("--case", default=None, help="case of the scenario")
     parser.add_argument("--id", type=int, required=True, help="this robot's id")
@@ -65,11 +78,15 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    return run_args(build_parser().parse_args(argv))
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """Run the agent for parsed arguments; returns the exit status."""
     import time
 
     import zenoh
 
-    args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s agent-%(process)d %(levelname)s %(message)s")
     try:
         cfg = agent_config_from_args(args)

@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from typing import Any
 
 from swarm.clock import SwarmClock
 from swarm.scenario import ScenarioError, load_scenario
@@ -20,6 +21,18 @@ from .target import TargetConfig, run
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cgvf-target", description="Broadcast the virtual target Omega*(t).")
+    return _add_arguments(parser)
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """``cgvf target``: the same process as ``cgvf-target``."""
+    parser: argparse.ArgumentParser = subparsers.add_parser("target", description="Broadcast the virtual target.")
+    _add_arguments(parser)
+    parser.set_defaults(func=run_args)
+    return parser
+
+
+def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--scenario", required=True)
     parser.add_argument("--case", default=None)
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
@@ -31,9 +44,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    return run_args(build_parser().parse_args(argv))
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """Run the target for parsed arguments; returns the exit status."""
     import zenoh
 
-    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s target %(levelname)s %(message)s")
     try:
         overrides = {"swarm.id": args.swarm} if args.swarm else None
