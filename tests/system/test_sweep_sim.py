@@ -7,11 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from test_launcher_up import small_scenario
 
 BIN = Path(sys.executable).parent
 
 
+@pytest.mark.slow
 def test_two_cell_sim_sweep_writes_table_csv_and_heatmaps(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     scenario = small_scenario(tmp_path, robots=6, duration_s=3.0)
