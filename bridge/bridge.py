@@ -344,8 +344,9 @@ class VehicleLink:
                 )
             )  # fmt: skip
             self.stats.setpoints_sent += 1
-            # Keep the phase steady; after a stall, restart the grid instead of bursting.
-            self._next_setpoint_t = max(self._next_setpoint_t + period, t)
+            # One absolute grid for every link (one wake-up serves them all); after a stall the
+            # next slot is simply the next grid point, never a burst.
+            self._next_setpoint_t = (math.floor(t / period) + 1) * period
         next_due = min(self._next_heartbeat_t, t + 0.05)
         if seq.streaming:
             next_due = min(next_due, self._next_setpoint_t)
@@ -416,6 +417,7 @@ class Bridge:
         """Serve every link until ``stop`` is set, then close them."""
         selector = selectors.DefaultSelector()
         registered: dict[int, tuple[int, int | None]] = {}
+        due: dict[int, float] = {}
         try:
             while not stop.is_set():
                 for robot_id, link in self.links.items():
@@ -432,8 +434,12 @@ class Bridge:
                             selector.register(fd, selectors.EVENT_READ, robot_id)
                         registered[robot_id] = (link.generation, fd)
                 t = self.clock()
-                next_due = min(link.tick(t) for link in self.links.values())
-                timeout = min(max(0.0, next_due - self.clock()), 0.05)
+                # Only links with something due: incoming telemetry wakes the loop ~60 times a
+                # second per vehicle, and ticking every link on each wake-up would cost N times that.
+                for robot_id, link in self.links.items():
+                    if t >= due.get(robot_id, -math.inf):
+                        due[robot_id] = link.tick(t)
+                timeout = min(max(0.0, min(due.values()) - self.clock()), 0.05)
                 for key, _ in selector.select(timeout):
                     self.links[key.data].pump()
         finally:

@@ -170,6 +170,7 @@ class MavlinkEndpoint:
         }
         self._defaults = dict(self.intervals_s)
         self._next_due: dict[int, float] = dict.fromkeys(self.intervals_s, 0.0)
+        self._earliest_due = 0.0
         self._pos_ned_m = np.zeros(3)
         self._vel_ned_m_s = np.zeros(3)
         self._accel_ned_m_s2 = np.zeros(3)
@@ -268,6 +269,7 @@ class MavlinkEndpoint:
                     self.intervals_s[msg_id] = min(
                         self.intervals_s[msg_id] or math.inf, 1.0 / msg.req_message_rate
                     )
+                self._update_earliest_due()
         else:
             self.stats.dropped[f"unhandled:{kind}"] += 1
 
@@ -299,6 +301,7 @@ class MavlinkEndpoint:
         else:
             self.intervals_s[msg_id] = interval_us * 1e-6
         self._next_due[msg_id] = t
+        self._update_earliest_due()
         return ACCEPTED
 
     def _request_message(self, msg_id_f: float, t: float) -> int:
@@ -364,10 +367,13 @@ class MavlinkEndpoint:
     def update_state(
         self, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray, accel_ned_m_s2: FloatArray
     ) -> None:
-        """Give the endpoint the vehicle's latest physics snapshot (copied)."""
-        self._pos_ned_m = np.array(pos_ned_m, dtype=np.float64)
-        self._vel_ned_m_s = np.array(vel_ned_m_s, dtype=np.float64)
-        self._accel_ned_m_s2 = np.array(accel_ned_m_s2, dtype=np.float64)
+        """Give the endpoint the vehicle's latest physics snapshot.
+
+        Views are kept, not copies: telemetry is encoded right after the step that produced them.
+        """
+        self._pos_ned_m = pos_ned_m
+        self._vel_ned_m_s = vel_ned_m_s
+        self._accel_ned_m_s2 = accel_ned_m_s2
 
     def poll(self, t: float) -> list[bytes]:
         """Queue due telemetry and STATUSTEXTs at ``t`` [s since boot]; return and clear the frames."""
@@ -375,14 +381,20 @@ class MavlinkEndpoint:
         for severity, text in self.profile.events:
             self._send(self.mav.statustext_encode(severity, text.encode()[:50]))
         self.profile.events.clear()
-        for msg_id, interval in self.intervals_s.items():
-            if interval <= 0 or t < self._next_due[msg_id]:
-                continue
-            # Keep the phase but never burst to catch up after a stall.
-            self._next_due[msg_id] = max(self._next_due[msg_id] + interval, t)
-            self._send(self._encode(msg_id, t))
+        if t >= self._earliest_due:  # most physics ticks have no telemetry due: skip the scan
+            for msg_id, interval in self.intervals_s.items():
+                if interval <= 0 or t < self._next_due[msg_id]:
+                    continue
+                # Keep the phase but never burst to catch up after a stall.
+                self._next_due[msg_id] = max(self._next_due[msg_id] + interval, t)
+                self._send(self._encode(msg_id, t))
+            self._update_earliest_due()
         out, self._out = self._out, []
         return out
+
+    def _update_earliest_due(self) -> None:
+        streamed = [self._next_due[m] for m, interval in self.intervals_s.items() if interval > 0]
+        self._earliest_due = min(streamed, default=math.inf)
 
     def _encode(self, msg_id: int, t: float) -> mavlink.MAVLink_message:
         mav, prof = self.mav, self.profile
