@@ -174,7 +174,7 @@ class Agent:
         self.last_publish = -math.inf
         self.last_diagnostics = -math.inf
         self.uses_estimator = heard_by != "all"
-        self.seq = 0
+        self.seq: dict[str, int] = {}
         self.counters = AgentCounters()
         self.law = None
         self.min_distance_bound = math.inf
@@ -349,12 +349,14 @@ class Agent:
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
         promise = self.promises.promise(t_valid, 0.0, 0.0)
-        self._send(wire.RobotState(self.cfg.robot_id, self._next_seq(), t_valid, tuple(self.omega[0]),
+        self._send(wire.RobotState(self.cfg.robot_id, self._next_seq("omega"), t_valid, tuple(self.omega[0]),
                                    tuple(self.drift), promise))
 
-    def _next_seq(self) -> int:
-        self.seq += 1
-        return self.seq
+    def _next_seq(self, kind: str) -> int:
+        # One counter per message kind: each key's sequence is then consecutive, so a receiver
+        # (the recorder) can count exactly what it missed.
+        self.seq[kind] = self.seq.get(kind, 0) + 1
+        return self.seq[kind]
 
     def _send(self, msg: Any) -> None:
         self.publish(msg.key(self.swarm), msg.to_bytes())
@@ -364,18 +366,18 @@ class Agent:
         law = self.law
         assert law is not None
         rid = self.cfg.robot_id
-        seq = self._next_seq()
         if t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
-            self._send(wire.RobotState(rid, seq, t, tuple(self.omega[0]), tuple(law.omega_rate[0]), promise))
+            self._send(wire.RobotState(rid, self._next_seq("omega"), t, tuple(self.omega[0]),
+                                       tuple(law.omega_rate[0]), promise))
             if self.uses_estimator:
-                self._send(wire.EstimateState(rid, seq, t, tuple(self.omega_hat)))
+                self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
             self.last_publish = t
         velocity = np.zeros(3)
         velocity[: min(self.n, 3)] = law.u[0, :3]
         if self.cfg.vehicles == "mavlink" and self.pose is None:
             velocity[:] = 0.0
-        self._send(wire.VelocityCommand(rid, seq, t, tuple(velocity)))
+        self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
         if t - self.last_diagnostics < 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 and t < self.cfg.duration_s:
             return
         self.last_diagnostics = t
@@ -389,7 +391,7 @@ class Agent:
                 nearest = min(nearest, d)
         totals = self.link.totals()
         self._send(wire.Diagnostics(
-            robot_id=rid, seq=seq, t_s=t, x=tuple(self.x[0]), omega=tuple(self.omega[0]),
+            robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=tuple(self.x[0]), omega=tuple(self.omega[0]),
             omega_hat=tuple(self.omega_hat), omega_rate=tuple(law.omega_rate[0]), phi=tuple(law.phi[0]),
             eta=tuple(law.eta[0]), u=tuple(law.u[0]), min_neighbour_distance=nearest,
             neighbour_ids=tuple(pairs_ids), missed_deadlines=self.counters.missed_deadlines,
@@ -401,7 +403,7 @@ class Agent:
         usage = resource.getrusage(resource.RUSAGE_SELF)
         totals = self.link.totals()
         return wire.ProcessStats(
-            robot_id=self.cfg.robot_id, seq=self._next_seq(), t_s=t,
+            robot_id=self.cfg.robot_id, seq=self._next_seq("stats"), t_s=t,
             messages_rx=self.counters.messages_rx, messages_tx=self.counters.messages_tx,
             missed_deadlines=self.counters.missed_deadlines, link_dropped=totals.dropped,
             link_delayed=totals.delayed, rx_rejected=self.rejects.total,
