@@ -24,10 +24,9 @@ DEFAULT_THRESHOLDS: dict[str, float] = {
     "max_abs_phi": 1e-3,
     # 0.7 % of |dOmega*/dt| = sqrt(2). The rate is the law evaluated at the state, which the
     # barrier makes stiff (~1e3 /s at the formation's gaps): an explicit solver at its stability
-    # limit leaves tolerance-level chatter in the state that the rate amplifies. In the paper's
-    # case RK45 at rtol 1e-8 shows up to 1.6e-3 in the last 5 s of 60 s; BDF and Radau show
-    # 3e-4 .. 7e-4 at t = 20-24 s (the formation still settling), while phi and the centroid
-    # error are below 1e-4.
+    # limit leaves tolerance-level chatter in the state that the rate amplifies. Paper's case,
+    # last 5 s of 60 s, rtol 1e-8 (bench/README.md): RK45 2.5e-3, BDF 1e-7; phi and the centroid
+    # error stay below 1e-4 with both. Callers using an implicit method can pass 1e-3 or less.
     "max_rate_error": 1e-2,
     "centroid_error": 1e-3,
 }

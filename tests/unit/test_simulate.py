@@ -159,7 +159,7 @@ def test_estimator_variant_short_run_tracks_target() -> None:
 # --- the paper's case: Section IV, 22 robots on the torus, 60 s ---------------------------------
 
 
-def _paper_run(seed: int, estimator: bool = False) -> tuple[SimResult, dict]:
+def _paper_run(seed: int, estimator: bool = False, method: str = "BDF") -> tuple[SimResult, dict]:
     surface = Torus()
     init = generate_initial_state(22, 3, seed, surface, 3.0, 2.0, r)
     setup = None
@@ -167,7 +167,7 @@ def _paper_run(seed: int, estimator: bool = False) -> tuple[SimResult, dict]:
         pinned = np.zeros(22, dtype=bool)
         pinned[[0, 7, 14]] = True
         setup = EstimatorSetup(pinned, build_graph("ring", 22), gain=5.0)
-    result = simulate(surface, PAPER, init.x0, init.omega0, 60.0, estimator=setup)
+    result = simulate(surface, PAPER, init.x0, init.omega0, 60.0, estimator=setup, method=method)
     metrics = compute_metrics(result.t, result.x, result.omega, result.omega_target, result.omega_rate,
                               result.min_pair_distance, surface=surface, sensing_radius=R, safe_radius=r,
                               rate_target=target_rate(3))  # fmt: skip
@@ -176,13 +176,21 @@ def _paper_run(seed: int, estimator: bool = False) -> tuple[SimResult, dict]:
 
 @pytest.fixture(scope="module")
 def paper_runs() -> dict[str, tuple[SimResult, dict]]:
-    return {"seed1": _paper_run(1), "seed2": _paper_run(2), "estimator": _paper_run(1, estimator=True)}
+    # BDF: the barrier makes the loop stiff; an implicit method is 6x cheaper here and its rates
+    # are free of the explicit solvers' stability-limit chatter (see bench/README.md)
+    return {
+        "seed1": _paper_run(1),
+        "seed2": _paper_run(2),
+        "estimator": _paper_run(1, estimator=True),
+        "seed1-rk45": _paper_run(1, method="RK45"),
+    }
 
 
-def _assert_paper_objectives(result: SimResult, metrics: dict) -> None:
+def _assert_paper_objectives(result: SimResult, metrics: dict, rate_tolerance: float) -> None:
     assert metrics["surface_convergence"]["ok"] and metrics["surface_maneuvering"]["ok"]
     assert metrics["ordering_flexible"]["ok"]
     assert metrics["surface_convergence"]["max_abs_phi"] < 1e-3
+    assert metrics["surface_maneuvering"]["max_rate_error"] < rate_tolerance
     assert metrics["ordering_flexible"]["centroid_error"] < 1e-3
     assert r < metrics["ordering_flexible"]["neighbour_distance_min"]
     assert metrics["ordering_flexible"]["neighbour_distance_max"] < R
@@ -191,9 +199,11 @@ def _assert_paper_objectives(result: SimResult, metrics: dict) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", ["seed1", "seed2", "estimator"])
-def test_paper_case_meets_all_three_objectives(paper_runs: dict, case: str) -> None:
-    _assert_paper_objectives(*paper_runs[case])
+@pytest.mark.parametrize(
+    ("case", "rate_tolerance"), [("seed1", 1e-4), ("seed2", 1e-4), ("estimator", 1e-4), ("seed1-rk45", 1e-2)]
+)
+def test_paper_case_meets_all_three_objectives(paper_runs: dict, case: str, rate_tolerance: float) -> None:
+    _assert_paper_objectives(*paper_runs[case], rate_tolerance)
 
 
 @pytest.mark.slow
