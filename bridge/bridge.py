@@ -305,6 +305,10 @@ class VehicleLink:
         seq = self.sequence
         silent_since = max(seq.vehicle.last_heartbeat_t, self._connected_t)
         if t - silent_since > self.config.vehicle_timeout_s:
+            # A starved process must not blame the vehicle: read what is waiting before judging.
+            self.pump()
+            silent_since = max(seq.vehicle.last_heartbeat_t, self._connected_t)
+        if t - silent_since > self.config.vehicle_timeout_s:
             self.stats.reconnects += 1
             log.warning(
                 "vehicle %d: silent for %.1f s (phase %s): reconnecting",

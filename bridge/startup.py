@@ -287,9 +287,14 @@ class StartupSequence:
             self._log(
                 t, f"heartbeat from system {self.vehicle.system_id}: autopilot {self.vehicle.autopilot}"
             )
+            # The bridge needs LOCAL_POSITION_NED fast and the landed state; the GCS-facing
+            # ATTITUDE and GLOBAL_POSITION_INT are slowed to 2 Hz, which cuts the link's traffic
+            # by half (it matters with 22 vehicles on one machine).
             self._rates_todo = [
                 mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+                mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
             ]
             self._enter(Phase.REQUEST_RATES, t)
         return []

@@ -36,7 +36,7 @@ from .vehicle import Fleet
 log = logging.getLogger("simhost")
 
 PEER_TIMEOUT_S = 10.0
-MAX_CATCH_UP_STEP_S = 0.02  # < velocity_lag_s / 2 for the default lag: explicit step stays accurate
+MAX_CATCH_UP_STEP_S = 0.05  # <= velocity_lag_s / 2 (default 0.1 s): the explicit step stays accurate
 EARTH_RADIUS_M = 6_378_137.0
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 STREAMED = {
