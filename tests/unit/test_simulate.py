@@ -211,3 +211,17 @@ def test_paper_case_two_seeds_end_in_different_orderings(paper_runs: dict) -> No
     first, second = paper_runs["seed1"][1]["ordering"], paper_runs["seed2"][1]["ordering"]
     assert sorted(first) == sorted(second) == list(range(22))
     assert first != second
+
+
+@pytest.mark.slow
+def test_paper_case_fixed_step_never_crosses_r_and_matches_bdf() -> None:
+    init = generate_initial_state(22, 3, 1, Torus(), 3.0, 2.0, r)
+    fixed = simulate(Torus(), PAPER, init.x0, init.omega0, 10.0, method="fixed", fixed_step_s=1e-2)
+    assert fixed.min_pair_distance_all_time > r and np.all(fixed.min_pair_distance > r)
+    assert fixed.stats["limited_steps"] > 0
+    reference = simulate(Torus(), PAPER, init.x0, init.omega0, 10.0, method="BDF")
+    # RK4 near its stability bound is stable but only roughly accurate in the first fast transient
+    # (|dOmega/dt| ~ 50 rad/s at t = 0): compare the trajectories loosely, the end tightly
+    difference = np.abs(fixed.omega - reference.omega)
+    assert difference.max() < 1e-2
+    assert difference[-1].max() < 1e-4
