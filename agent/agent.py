@@ -54,7 +54,6 @@ class AgentConfig:
         safety rule keeps avoiding it, with a growing uncertainty, until its liveliness token
         disappears or it has been silent for ``forget_after_s``.
     safety : the integrator's sub-step and safety rule.
-    promise_floor_rad_s : the smallest speed promise [rad/s].
     diagnostics_rate_hz : rate of the Diagnostics for the recorder [Hz] (the run directory is
         sampled at 20 Hz; more would only load the router and the recorder).
     pose_timeout_s : in mavlink mode, how old the vehicle's pose may be before the agent holds
@@ -69,7 +68,6 @@ class AgentConfig:
     publish_rate_hz: float = 50.0
     neighbour_timeout_s: float = 0.5
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    promise_floor_rad_s: float = 0.3
     forget_after_s: float = 10.0
     diagnostics_rate_hz: float = 20.0
     pose_timeout_s: float = 1.0
@@ -159,7 +157,7 @@ class Agent:
         # late starter jumps along the drift, see ``step``), promising the floor speed: so a
         # robot not heard yet is still known, and avoided, from t = 0.
         self.neighbours: dict[int, _Neighbour] = {
-            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.promise_floor_rad_s, 0.0)
+            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.safety.promise_floor, 0.0)
             for j, robot in enumerate(ids)
             if robot != cfg.robot_id
         }
@@ -167,7 +165,7 @@ class Agent:
         self.gone: set[int] = set()
         self.pose: tuple[FloatArray, FloatArray, float] | None = None
         # own bookkeeping
-        self.promises = SpeedPromises(cfg.neighbour_timeout_s, cfg.promise_floor_rad_s, cfg.safety.max_relative_speed)
+        self.promises = SpeedPromises(cfg.neighbour_timeout_s, cfg.safety.promise_floor, cfg.safety.max_relative_speed)
         self.wanted_speed = 0.0
         self.actual_speed = 0.0
         self.t_last: float | None = None

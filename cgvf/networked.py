@@ -8,13 +8,13 @@ Omega-distance <= r -- under those conditions, and still reproduces the paper's 
 
 Design, and why
 ---------------
-1. **The own Omega is integrated continuously**, in sub-steps of ``substep_s`` (10 ms by
+1. **The own Omega is integrated continuously**, in sub-steps of ``substep_s`` (20 ms by
    default) between control ticks, not held for a control period (holding it makes the
    period map unstable at 20 Hz, NETWORKED-LAW.md). Each sub-step is *linearly implicit*
    in the robot's own Omega: ``dOmega = h (I - h J)^-1 g`` with ``J`` the 2x2 Jacobian of
    ``-c_i (Omega_i - hat_i) + eta_i`` with respect to Omega_i. The barrier makes the loop
    stiff (about 655 1/s at the paper's converged formation); the implicit treatment of the
-   robot's own share of it keeps a 10 ms step stable where explicit Euler would need < 3 ms.
+   robot's own share of it keeps a 20 ms step stable where explicit Euler would need < 3 ms.
 
 2. **Neighbours are predicted with the common drift, not held and not extrapolated with
    their own rate**: ``P_k(t) = Omega_k(t_sent) + (t - t_sent) dOmega*/dt``. Holding is wrong
@@ -80,12 +80,16 @@ class SafetyConfig:
         Information older than that bounds the sender's deviation by its promise for the
         window and by ``max_relative_speed`` beyond it; the law ignores it (N_i(t) drops it),
         the safety rule keeps it until the caller forgets the neighbour.
+    promise_floor : the smallest speed promise [rad/s]. Small is good: a neighbour's uncertainty
+        grows at least at this rate with its message's age, and a dense formation whose gaps are
+        smaller than the uncertainty can only move rigidly with the drift (jammed).
     """
 
-    substep_s: float = 0.01
+    substep_s: float = 0.02
     gap_rate: float = 10.0
     max_relative_speed: float = 20.0
     promise_window_s: float = 0.5
+    promise_floor: float = 0.05
 
     def __post_init__(self) -> None:
         if not (0 < self.substep_s <= 0.05):

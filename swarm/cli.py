@@ -205,7 +205,7 @@ def _add_sim(subparsers: Any) -> None:
     p.add_argument("--case", help="[cases.NAME] variant (default: the file's case key, else its first case)")
     p.add_argument("--duration", type=_positive_float, help="override run.duration_s [s]")
     p.add_argument("--seed", type=_seed, help="override robots.seed")
-    p.add_argument("--method", choices=("RK45", "LSODA", "fixed"), help="override run.method")
+    p.add_argument("--method", choices=("BDF", "RK45", "Radau", "LSODA", "fixed"), help="override run.method")
     p.add_argument("--no-report", action="store_true", help="write metrics.json but no figures")
     p.set_defaults(func=_cmd_sim)
 

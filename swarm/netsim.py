@@ -84,13 +84,14 @@ def simulate_networked(
     grid = control_dt / substeps_per_tick
     timeout = scenario.swarm.neighbour_timeout_s
     safety = SafetyConfig(substep_s=min(safety.substep_s, grid), gap_rate=safety.gap_rate,
-                          max_relative_speed=safety.max_relative_speed, promise_window_s=timeout)
+                          max_relative_speed=safety.max_relative_speed, promise_window_s=timeout,
+                          promise_floor=safety.promise_floor)
     link_config = _link_config(scenario, delay_s, loss)
     links = [LinkModel(link_config, robot) for robot in ids]
     rng = np.random.default_rng(seed)
     tick_phase = rng.integers(0, substeps_per_tick, count)
     next_publish = rng.uniform(0.0, publish_dt, count)
-    promises = [SpeedPromises(timeout, 0.3, safety.max_relative_speed) for _ in ids]
+    promises = [SpeedPromises(timeout, safety.promise_floor, safety.max_relative_speed) for _ in ids]
 
     heard_by = scenario.target.heard_by
     hears = np.array([heard_by == "all" or robot in heard_by for robot in ids])
@@ -101,7 +102,7 @@ def simulate_networked(
     # what receiver i last heard from sender k (delivered), and what is in flight
     known_omega = np.tile(omega[None], (count, 1, 1))
     known_t = np.zeros((count, count))
-    known_bound = np.full((count, count), 0.3)
+    known_bound = np.full((count, count), safety.promise_floor)
     known_hat = np.tile(target0, (count, count, 1))
     known_hat_t = np.zeros((count, count))
     view_omega, view_t, view_bound = known_omega.copy(), known_t.copy(), known_bound.copy()

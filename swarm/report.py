@@ -115,7 +115,20 @@ def _omega_rate(run: Run) -> FloatArray:
     return np.gradient(np.asarray(run.arrays["omega"], dtype=float), np.asarray(run.arrays["t"]), axis=0)
 
 
-def run_metrics(run: Run) -> dict[str, Any]:
+SIM_THRESHOLDS = {"max_abs_phi": 1e-3, "max_rate_error": 1e-3, "centroid_error": 1e-3}
+"""The reference simulator (exact neighbour knowledge, BDF by default) is judged at 1e-3."""
+NETWORKED_THRESHOLDS = {"max_abs_phi": 1e-2, "max_rate_error": 1e-2, "centroid_error": 1e-2}
+"""Runs whose robots know each other through messages (the multi-process swarm, the networked
+simulator) are judged at 1e-2, the tolerance issue 3 sets for the swarm: sampled, delayed data
+leaves a residual that exact integration does not."""
+
+
+def thresholds_for(source: str) -> dict[str, float]:
+    """The objectives' thresholds for a run recorded by ``source`` ("sim", "swarm", "netsim")."""
+    return dict(SIM_THRESHOLDS if source == "sim" else NETWORKED_THRESHOLDS)
+
+
+def run_metrics(run: Run, source: str = "sim") -> dict[str, Any]:
     """Definition 1's objectives for a run, from its arrays (``cgvf.metrics.compute_metrics``)."""
     from cgvf.metrics import compute_metrics
 
@@ -136,6 +149,7 @@ def run_metrics(run: Run) -> dict[str, Any]:
             rate_target=target_rate(scenario.n, law.m),
             window_s=scenario.run.metrics_window_s,
             robot_ids=np.asarray(arrays["robot_ids"]),
+            thresholds=thresholds_for(source),
         )
     )
 
@@ -477,7 +491,8 @@ def make_report(
     run = read_run(run_dir)
     previous = read_metrics(run.path)
     metrics: dict[str, Any] = {k: previous[k] for k in previous if k not in _COMPUTED}
-    metrics.update(run_metrics(run))
+    source = str((extra or {}).get("source", metrics.get("source", "sim")))
+    metrics.update(run_metrics(run, source))
     metrics["degeneracy"] = _degeneracy_message(run)
     if extra:
         metrics.update(extra)

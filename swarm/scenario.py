@@ -525,7 +525,9 @@ def _read_run(raw: Any) -> RunConfig:
     sample = _number(table.get("sample_dt_s", 0.05), "run.sample_dt_s", gt=0, le=duration)
     # a window longer than the run (e.g. a short --duration) simply means the whole run
     window = _number(table.get("metrics_window_s", 5.0), "run.metrics_window_s", gt=0)
-    method = _string(table.get("method", "RK45"), "run.method", SIM_METHODS)
+    # BDF: the barrier makes the loop stiff; an implicit method is 6x faster than RK45 on the
+    # paper's case and leaves no solver chatter in the rates (bench/README.md)
+    method = _string(table.get("method", "BDF"), "run.method", SIM_METHODS)
     fixed = _number(table.get("fixed_step_s", 1e-3), "run.fixed_step_s", gt=0, le=sample)
     rtol = _number(table.get("rtol", 1e-8), "run.rtol", gt=0, lt=1)
     atol = _number(table.get("atol", 1e-10), "run.atol", gt=0)
