@@ -72,5 +72,4 @@ def test_paper_case_with_100ms_delay_and_20pct_loss_keeps_every_pair_apart(tmp_p
     links = metrics["links"]
     assert links["dropped"] > 0, "the link model dropped nothing: it was not applied"
     assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
-    recorder = metrics["recorder"]
-    assert recorder["robots_lost"] == []
+    assert metrics["recorder"]["robots_unrecorded"] == []
