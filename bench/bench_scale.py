@@ -87,6 +87,11 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         deadline = time.monotonic() + 120
         while not (out / "launch.json").exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
+        if not (out / "launch.json").exists():
+            proc.wait(60)
+            log.flush()
+            tail = (work / f"up-{n}.log").read_text(errors="replace").strip().splitlines()[-3:]
+            raise RuntimeError(f"N = {n}: cgvf up exited {proc.returncode} before starting: {tail}")
         launch = json.loads((out / "launch.json").read_text())
         agents = {k: v for k, v in launch["pids"].items() if k.startswith("agent-")}
         infra = {k: v for k, v in launch["pids"].items() if not k.startswith("agent-")}
@@ -190,12 +195,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="bench_scale", description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="22,50,100")
     parser.add_argument("--duration", type=float, default=30.0)
+    parser.add_argument("--keep", type=Path, default=None, help="keep the runs (logs, run dirs) here")
     args = parser.parse_args([] if argv is None else argv)
     rows = []
     with tempfile.TemporaryDirectory(prefix="cgvf-scale-") as tmp:
+        work = args.keep or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
         for n in (int(s) for s in args.sizes.split(",")):
             print(f"bench_scale: N = {n} ...", flush=True)
-            rows.append(measure(n, args.duration, Path(tmp)))
+            rows.append(measure(n, args.duration, work))
             print(table(rows[-1:], args.duration).splitlines()[2], flush=True)
     print(table(rows, args.duration))
     for r in rows:
