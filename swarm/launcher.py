@@ -210,15 +210,20 @@ class _Progress:
         self.lock = threading.Lock()
         self.latest_diag: dict[int, bytes] = {}
         self.diag_count = 0
+        self.latest_stats: dict[str, bytes] = {}
         self.alive_agents: set[str] = set()
 
     def on_diag(self, sample: Any) -> None:
         # Keep only the newest payload; decoding happens at the progress rate, not 50 Hz x N.
         payload = bytes(sample.payload.to_bytes())
-        key = str(sample.key_expr)
         with self.lock:
-            self.latest_diag[int(key.rsplit("/", 1)[-1])] = payload
+            self.latest_diag[hash(str(sample.key_expr))] = payload
             self.diag_count += 1
+
+    def on_stats(self, sample: Any) -> None:
+        payload = bytes(sample.payload.to_bytes())
+        with self.lock:
+            self.latest_stats[str(sample.key_expr)] = payload
 
     def on_alive(self, sample: Any) -> None:
         import zenoh
@@ -232,12 +237,19 @@ class _Progress:
 
     def snapshot(self) -> dict[str, Any]:
         """Aggregate figures of the latest Diagnostics of every robot heard."""
-        from .messages import Diagnostics, MessageError
+        from .messages import Diagnostics, MessageError, ProcessStats
 
         with self.lock:
             payloads = dict(self.latest_diag)
+            stats = dict(self.latest_stats)
             count = self.diag_count
             alive = len(self.alive_agents)
+        sent = 0
+        for key, payload in stats.items():
+            try:
+                sent += ProcessStats.from_bytes(payload, key).messages_tx
+            except MessageError:
+                continue
         diags = []
         for payload in payloads.values():
             try:
@@ -245,9 +257,10 @@ class _Progress:
             except MessageError:
                 continue
         if not diags:
-            return {"diag_count": count, "alive": alive, "robots": 0}
+            return {"diag_count": count, "messages_sent": sent, "alive": alive, "robots": 0}
         return {
             "diag_count": count,
+            "messages_sent": sent,
             "alive": alive,
             "robots": len(diags),
             "t_s": max(d.t_s for d in diags),
@@ -417,6 +430,7 @@ def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
     progress = _Progress()
     session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
     session.declare_subscriber(keys.diag_all(swarm), progress.on_diag)
+    session.declare_subscriber(keys.stats_all(swarm), progress.on_stats)
     session.liveliness().declare_subscriber(keys.alive_all(swarm, "agent"), progress.on_alive, history=True)
     return session, progress
 
@@ -466,8 +480,9 @@ def _supervise(
         snap = progress.snapshot()
         now = time.monotonic()
         if now - last_wall >= 1.0:
-            rate_hz = (snap["diag_count"] - last_count) / (now - last_wall)
-            last_count, last_wall = snap["diag_count"], now
+            # every message the agents published (their ProcessStats), not only Diagnostics
+            rate_hz = (snap["messages_sent"] - last_count) / (now - last_wall)
+            last_count, last_wall = snap["messages_sent"], now
         line.update(_progress_text(snap, rate_hz, duration_s, time.time() - epoch_s))
         time.sleep(0.2)
 
