@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import queue
 import random
 import resource
 import threading
@@ -28,7 +29,7 @@ import numpy as np
 
 from cgvf.estimator import build_graph
 from cgvf.law import target_rate
-from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance
+from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance, coast
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
 from swarm import messages as wire
@@ -37,6 +38,10 @@ from swarm.link import TARGET, DelayLine, LinkModel
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
 log = logging.getLogger("cgvf.agent")
+
+MAX_CATCH_UP_PERIODS = 3
+OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
+"""A tick integrates at most this many control periods; time missed beyond is coasted."""
 
 
 @dataclass(frozen=True)
@@ -102,6 +107,8 @@ class AgentCounters:
     messages_tx: int = 0
     neighbours_dropped: int = 0
     limited_substeps: int = 0
+    coasted_s: float = 0.0
+    diagnostics_dropped: int = 0
 
 
 class Agent:
@@ -309,6 +316,14 @@ class Agent:
         self._take_inbox(t)
         self._drop_stale(t)
         t0 = self.t_last
+        behind = t - t0 - MAX_CATCH_UP_PERIODS / self.cfg.control_rate_hz
+        if behind > 0:
+            # bounded work per tick: coast over what was missed, integrate the last periods
+            self.x, self.omega = coast(self.x, self.omega, behind, self.surface, self.params,
+                                       move_x=self.cfg.vehicles == "ideal")
+            self.omega_hat = self.omega_hat + behind * self._estimate_rate(t0)
+            self.counters.coasted_s += behind
+            t0 += behind
         if self.hears_target:
             self.omega_hat = self._target_now(t0)
         hat_rate = self._estimate_rate(t0)
@@ -418,15 +433,33 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
 
     import zenoh
 
-    def publish(key: str, payload: bytes) -> None:
+    def put(key: str, payload: bytes, congestion: Any) -> None:
         publisher = publishers.get(key)
         if publisher is None:
-            # Diagnostics feed the recorder, which must lose nothing: they block on congestion
-            # rather than drop. State and commands keep Zenoh's default (drop): a fresher one
-            # follows within a period, and the control loop must not wait for a slow peer.
-            congestion = zenoh.CongestionControl.BLOCK if "/diag/" in key else zenoh.CongestionControl.DROP
             publisher = publishers[key] = session.declare_publisher(key, congestion_control=congestion)
         publisher.put(payload)
+
+    # Diagnostics and stats feed the recorder, which must lose nothing: they are published with
+    # BLOCK from a thread of their own, so a congested router delays them, never the control
+    # loop (the loop only enqueues; a full queue is counted, not waited for). State and commands
+    # are published from the loop with DROP: a fresher one follows within a period.
+    outbox: queue.Queue[tuple[str, bytes] | None] = queue.Queue(maxsize=OUTBOX_SIZE)
+
+    def drain_outbox() -> None:
+        while (item := outbox.get()) is not None:
+            put(item[0], item[1], zenoh.CongestionControl.BLOCK)
+
+    sender = threading.Thread(target=drain_outbox, name="diagnostics-publisher", daemon=True)
+    sender.start()
+
+    def publish(key: str, payload: bytes) -> None:
+        if "/diag/" in key or "/stats/" in key:
+            try:
+                outbox.put_nowait((key, payload))
+            except queue.Full:
+                agent.counters.diagnostics_dropped += 1
+        else:
+            put(key, payload, zenoh.CongestionControl.DROP)
 
     agent = Agent(cfg, publish)
 
@@ -486,6 +519,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
                 tick += skipped * period
             tick = min(tick, cfg.duration_s)
     finally:
+        outbox.put(None)
+        sender.join(timeout=5.0)
         for sub in subscriptions:
             sub.undeclare()
         watcher.undeclare()

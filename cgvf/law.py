@@ -285,10 +285,12 @@ def cgvf(
     if pairs is None:
         pairs = all_pairs(w, params.sensing_radius)
     eta = repulsion(w, pairs, params.sensing_radius, params.safe_radius)
-    hat = np.broadcast_to(np.asarray(omega_hat, dtype=float), w.shape)
+    hat = np.asarray(omega_hat, dtype=float)
+    if hat.shape != w.shape:
+        hat = np.broadcast_to(hat, w.shape)
     coordination = -c[:, None] * (w - hat) + eta
-    convergence = np.stack(
-        [np.einsum("ij,ij->i", k_phi, point.f1), np.einsum("ij,ij->i", k_phi, point.f2)], axis=1
-    )
+    convergence = np.empty_like(w)
+    convergence[:, 0] = np.einsum("ij,ij->i", k_phi, point.f1)
+    convergence[:, 1] = np.einsum("ij,ij->i", k_phi, point.f2)
     omega_rate = target_rate(n, params.m) + convergence + coordination
     return LawOutput(u, omega_rate, phi, eta, coordination, point)

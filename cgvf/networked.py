@@ -55,6 +55,7 @@ of the others (``Pairs`` whose ``others`` differ per receiver).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -345,6 +346,156 @@ def _relevant(
                          view.speed_bound[keep])
 
 
+def _advance_one(
+    t0_s: float,
+    t1_s: float,
+    x: FloatArray,
+    omega: FloatArray,
+    omega_hat: FloatArray,
+    omega_hat_rate: FloatArray,
+    view: NeighbourView,
+    surface: Surface,
+    params: LawParams,
+    safety: SafetyConfig,
+    x_velocity: FloatArray | None,
+    cap: float,
+) -> StepResult:
+    """``advance`` for one robot, what every agent process runs 50 times a second.
+
+    The same steps as the vectorized path (the tests hold the two to the same result), with
+    the per-neighbour work -- predictions, uncertainty, the safety constraints, the 2x2 own
+    Jacobian -- in plain floats: an agent has a handful of relevant neighbours, for which
+    numpy's per-call overhead costs more than the arithmetic. The law itself is still
+    ``cgvf.law.cgvf``, the one implementation of (desired_law).
+    """
+    drift = target_rate(surface.n, params.m)
+    dx, dy = float(drift[0]), float(drift[1])
+    c = float(np.asarray(params.c, dtype=float).reshape(-1)[0])
+    k_gain = np.array(np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (surface.n,)))
+    # the same gains shaped as one robot's rows, so the law does not re-broadcast them per call
+    params = LawParams(k=k_gain[None], c=np.array([c]), sensing_radius=params.sensing_radius,
+                       safe_radius=params.safe_radius, m=params.m)
+    R, r = params.sensing_radius, params.safe_radius
+    floor = r + BARRIER_FLOOR * (R - r)
+    window = safety.promise_window_s
+    vmax, kappa = safety.max_relative_speed, safety.gap_rate
+    span = max(t1_s - t0_s, 0.0)
+    steps = max(1, int(np.ceil(span / safety.substep_s - 1e-9)))
+    h = span / steps
+    wx, wy = float(omega[0, 0]), float(omega[0, 1])
+    x_row = np.array(x[0], dtype=float)
+    hat0 = omega_hat[0]
+    hat_rate = omega_hat_rate[0]
+    neighbours = list(zip(view.omega_sent[:, 0].tolist(), view.omega_sent[:, 1].tolist(),
+                          view.t_sent.tolist(), view.speed_bound.tolist(), view.ids.tolist()))
+    min_seen = math.inf
+    limited = 0
+    point = None
+
+    def believe(t: float, wx: float, wy: float) -> tuple[Pairs, float, list[tuple[float, ...]], float, float, float]:
+        """Pairs for the law, the nearest lower bound, constraints, and the own Jacobian terms."""
+        law_rows: list[tuple[float, float]] = []
+        law_ids: list[int] = []
+        constraints: list[tuple[float, ...]] = []
+        nearest = math.inf
+        j11 = j12 = j22 = 0.0
+        for ox, oy, t_sent, bound, ident in neighbours:
+            age = t - t_sent if t > t_sent else 0.0
+            px, py = ox + age * dx, oy + age * dy
+            ex, ey = wx - px, wy - py
+            dist = math.hypot(ex, ey)
+            uncertainty = bound * min(age, window) + vmax * max(age - window, 0.0)
+            lower = dist - uncertainty
+            nearest = min(nearest, lower)
+            safe = dist if dist > 1e-12 else 1e-12
+            ux, uy = ex / safe, ey / safe
+            ratio = uncertainty / safe
+            constraints.append((ux, uy, 2.0 * ratio if ratio < 1.0 else 2.0, kappa * max(lower - r, 0.0)))
+            if dist < R and age <= window:
+                if dist < floor:  # the law is undefined at <= r: evaluate it just outside
+                    px, py, ex, ey, dist = wx - ux * floor, wy - uy * floor, ux * floor, uy * floor, floor
+                law_rows.append((px, py))
+                law_ids.append(int(ident))
+                a = (dist - R) ** 2 / (dist - r) ** 2
+                da = 2.0 * (dist - R) * (R - r) / (dist - r) ** 3
+                beta = a / dist
+                dbeta = (da / dist - a / dist**2) / dist
+                j11 += beta + dbeta * ex * ex
+                j12 += dbeta * ex * ey
+                j22 += beta + dbeta * ey * ey
+        count = len(law_rows)
+        pairs = Pairs(np.zeros(count, dtype=np.intp), np.array(law_rows, dtype=float).reshape(count, 2),
+                      np.array(law_ids, dtype=np.intp))
+        return pairs, nearest, constraints, j11 - c, j12, j22 - c
+
+    t = t0_s
+    for _ in range(steps if h > 0 else 0):
+        pairs, nearest, constraints, j11, j12, j22 = believe(t, wx, wy)
+        min_seen = min(min_seen, nearest)
+        hat = hat0 + (t - t0_s) * hat_rate
+        law = cgvf(x_row[None], np.array([[wx, wy]]), hat[None], surface, params, pairs, point)
+        gx = float(law.omega_rate[0, 0]) - dx
+        gy = float(law.omega_rate[0, 1]) - dy
+        # linearly implicit Euler in the drift frame: (I - h J) v = g, solved by hand (2x2)
+        a11, a12, a22 = 1.0 - h * j11, -h * j12, 1.0 - h * j22
+        det = a11 * a22 - a12 * a12
+        vx, vy = (a22 * gx - a12 * gy) / det, (a11 * gy - a12 * gx) / det
+        vx, vy, was_limited = _filter_one(vx, vy, constraints, cap)
+        limited += was_limited
+        nx, ny = wx + h * (dx + vx), wy + h * (dy + vy)
+        if x_velocity is None:
+            point_next = surface.evaluate(np.array([[nx, ny]]))
+            f1 = 0.5 * (law.point.f1[0] + point_next.f1[0])
+            f2 = 0.5 * (law.point.f2[0] + point_next.f2[0])
+            decay = np.exp(-k_gain * h)
+            phi = decay * law.phi[0] - (f1 * (h * vx) + f2 * (h * vy)) * (1 - decay) / (k_gain * h)
+            x_row = point_next.f[0] + phi
+            point = point_next
+        else:
+            x_row = x_row + h * np.asarray(x_velocity, dtype=float)[0]
+            point = None
+        wx, wy = nx, ny
+        t += h
+    pairs, nearest, _, _, _, _ = believe(t1_s, wx, wy)
+    min_seen = min(min_seen, nearest)
+    hat = hat0 + span * hat_rate
+    omega_out = np.array([[wx, wy]])
+    law = cgvf(x_row[None], omega_out, hat[None], surface, params, pairs, point)
+    return StepResult(x_row[None], omega_out, law, np.array([min_seen]), steps,
+                      np.array([limited], dtype=np.intp))
+
+
+def _filter_one(vx: float, vy: float, constraints: list[tuple[float, ...]], cap: float,
+                passes: int = 3) -> tuple[float, float, int]:
+    """``_Constraints.filter`` for one robot, in floats (same passes, same final scaling)."""
+    limited = 0
+    speed = math.hypot(vx, vy)
+    if speed > cap:
+        vx, vy, speed, limited = vx * cap / speed, vy * cap / speed, cap, 1
+    for _ in range(passes):
+        worst, pick = 0.0, None
+        for ux, uy, eps, allowed in constraints:
+            excess = -(vx * ux + vy * uy) + speed * eps - allowed
+            if excess > worst:
+                worst, pick = excess, (ux, uy)
+        if pick is None:
+            return vx, vy, limited
+        vx, vy = vx + worst * pick[0], vy + worst * pick[1]
+        speed = math.hypot(vx, vy)
+        limited = 1
+    scale = 1.0
+    for ux, uy, eps, allowed in constraints:
+        approach = -(vx * ux + vy * uy) + speed * eps
+        if approach > allowed:
+            scale = min(scale, allowed / approach)
+    if speed * scale > cap:
+        scale = min(scale, cap / speed)
+    if scale < 1.0:
+        limited = 1
+    scale = max(scale, 0.0)
+    return vx * scale, vy * scale, limited
+
+
 def advance(
     t0_s: float,
     t1_s: float,
@@ -358,6 +509,7 @@ def advance(
     safety: SafetyConfig,
     x_velocity: FloatArray | None = None,
     speed_cap: FloatArray | None = None,
+    vectorized: bool = False,
 ) -> StepResult:
     """Advance M robots' Omega (and, in ``ideal`` mode, positions) from t0 to t1.
 
@@ -375,6 +527,7 @@ def advance(
     speed_cap : (M,) each robot's speed limit relative to the drift over the interval, the
         smallest of the promises it made within the neighbour timeout (``SpeedPromises.cap``);
         None means ``safety.max_relative_speed``.
+    vectorized : use the array path even for M = 1 (the tests compare the two paths).
 
     Returns
     -------
@@ -383,6 +536,14 @@ def advance(
     x = np.array(x, dtype=float)
     omega = np.array(omega, dtype=float)
     m = len(omega)
+    if m == 1 and not vectorized:
+        cap_one = safety.max_relative_speed if speed_cap is None else min(
+            float(np.asarray(speed_cap, dtype=float).reshape(-1)[0]), safety.max_relative_speed)
+        speed_cap_arr = np.array([cap_one])
+        view = _relevant(view, omega, t0_s, t1_s, target_rate(surface.n, params.m), speed_cap_arr, safety, params)
+        return _advance_one(t0_s, t1_s, x, omega, np.asarray(omega_hat, dtype=float).reshape(1, 2),
+                            np.asarray(omega_hat_rate, dtype=float).reshape(1, 2), view, surface, params,
+                            safety, x_velocity, cap_one)
     drift = target_rate(surface.n, params.m)
     c = np.broadcast_to(np.asarray(params.c, dtype=float), (m,))
     k_gain = np.broadcast_to(np.asarray(params.k, dtype=float), x.shape)
@@ -487,3 +648,22 @@ class SpeedPromises:
         last = self._made[-1] if self._made else None
         self._made = [(t, p) for t, p in self._made if t >= horizon] or ([last] if last else [])
         return min((p for _, p in self._made), default=self.floor)
+
+
+def coast(
+    x: FloatArray, omega: FloatArray, span_s: float, surface: Surface, params: LawParams, move_x: bool = True
+) -> tuple[FloatArray, FloatArray]:
+    """Move robots with the drift for ``span_s`` seconds, relative speed 0 (always within a promise).
+
+    An agent that fell behind its schedule (a starved process) coasts over the time it missed
+    instead of integrating all of it at once, which would make the next tick later still. In
+    ``ideal`` mode x follows exactly what the vehicle does under (desired_law) while Omega moves
+    with the drift: phi decays as exp(-k t) and x = f(Omega) + phi.
+    """
+    drift = target_rate(surface.n, params.m)
+    omega_next = np.asarray(omega, dtype=float) + span_s * drift
+    if not move_x:
+        return np.asarray(x, dtype=float), omega_next
+    phi = np.asarray(x, dtype=float) - surface.evaluate(omega).f
+    k = np.broadcast_to(np.asarray(params.k, dtype=float), phi.shape)
+    return surface.evaluate(omega_next).f + phi * np.exp(-k * span_s), omega_next

@@ -396,8 +396,9 @@ class LinkModel:
     def totals(self) -> LinkStats:
         """The counters summed over every sender."""
         total = LinkStats()
-        for stats in self.stats().values():
-            total.add(stats)
+        with self._lock:  # summed in place: no per-link copies (an agent asks 20 times a second)
+            for link in self._links.values():
+                total.add(link.stats)
         return total
 
 

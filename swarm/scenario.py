@@ -544,7 +544,9 @@ def _read_swarm(raw: Any) -> SwarmConfig:
             f"got {_render(swarm_id)}"
         )
     control = _number(table.get("control_rate_hz", 50.0), "swarm.control_rate_hz", gt=0)
-    publish = _number(table.get("publish_rate_hz", 50.0), "swarm.publish_rate_hz", gt=0)
+    # 25 Hz: every agent hears every other (N^2 deliveries), which costs more CPU than the law;
+    # the speed promises keep stale neighbours safe (docs/NETWORKED.md)
+    publish = _number(table.get("publish_rate_hz", 25.0), "swarm.publish_rate_hz", gt=0)
     timeout = _number(table.get("neighbour_timeout_s", 0.5), "swarm.neighbour_timeout_s", gt=0)
     vehicles = _string(table.get("vehicles", "ideal"), "swarm.vehicles", VEHICLE_KINDS)
     table.finish()

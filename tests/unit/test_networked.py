@@ -148,3 +148,24 @@ def test_speed_promises_keep_the_smallest_within_the_window_and_the_last_always(
 def test_safety_config_rejects_a_step_that_could_jump_a_gap() -> None:
     with pytest.raises(ValueError, match="substep_s \\* gap_rate"):
         SafetyConfig(substep_s=0.05, gap_rate=10.0)
+
+
+def test_the_single_robot_path_equals_the_vectorized_one() -> None:
+    """Agents take a float fast path for their one robot; it must compute what the arrays do."""
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        others = rng.uniform(-0.9, 0.9, (8, 2))
+        others = others[np.linalg.norm(others, axis=1) > 0.41]
+        view = NeighbourView(np.zeros(len(others), dtype=np.intp), others, rng.uniform(-0.3, 0.0, len(others)),
+                             np.arange(len(others)), rng.uniform(0.05, 2.0, len(others)))
+        omega = np.zeros((1, 2))
+        x = SURFACE.evaluate(omega).f + rng.normal(0, 0.3, (1, 3))
+        hat = rng.normal(0, 0.5, (1, 2))
+        args = (0.0, 0.04, x, omega, hat, DRIFT[None], view, SURFACE, PARAMS, SafetyConfig())
+        fast = advance(*args, speed_cap=np.array([3.0]))
+        arrays = advance(*args, speed_cap=np.array([3.0]), vectorized=True)
+        np.testing.assert_allclose(fast.omega, arrays.omega, atol=1e-10)
+        np.testing.assert_allclose(fast.x, arrays.x, atol=1e-10)
+        np.testing.assert_allclose(fast.law.u, arrays.law.u, atol=1e-10)
+        np.testing.assert_allclose(fast.min_distance_bound, arrays.min_distance_bound, atol=1e-12)
+        assert fast.limited[0] == arrays.limited[0]
