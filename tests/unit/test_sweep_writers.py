@@ -122,9 +122,9 @@ def test_heatmaps_written_as_png_and_pdf(tmp_path: Path) -> None:
     ]
     rows[-1] = cell_row(CellResult(0.1, 0.1, "exit 1", {}, 1.0), R_SAFE)
     written = write_heatmaps(rows, tmp_path, R_SAFE)
-    assert sorted(p.name for p in written) == sorted(
-        f"heatmap_{k}.{s}" for k in ("min_pair_distance", "max_abs_phi", "centroid_error") for s in ("png", "pdf")
-    )
+    stems = ("min_pair_distance", "max_abs_phi", "centroid_error")
+    expected = sorted(f"heatmap_{k}.{s}" for k in stems for s in ("png", "pdf"))
+    assert sorted(p.name for p in written) == expected
     for path in written:
         assert path.stat().st_size > 1000
         head = path.read_bytes()[:4]
