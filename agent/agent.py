@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from cgvf.estimator import build_graph
-from cgvf.law import target_rate
-from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance, coast
+from cgvf.law import LawParams, target_rate
+from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance, coast, one_robot_params
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
 from swarm import messages as wire
@@ -59,8 +59,10 @@ class AgentConfig:
         safety rule keeps avoiding it, with a growing uncertainty, until its liveliness token
         disappears or it has been silent for ``forget_after_s``.
     safety : the integrator's sub-step and safety rule.
-    diagnostics_rate_hz : rate of the Diagnostics for the recorder [Hz] (the run directory is
-        sampled at 20 Hz; more would only load the router and the recorder).
+    diagnostics_rate_hz : rate of the Diagnostics for the recorder [Hz]; the recorder
+        interpolates them onto the run's grid. Their ``omega_rate`` is the rate the robot actually
+        moved at over the last tick (Definition 1's dOmega_i/dt), not the law's instantaneous
+        demand, which under stale neighbour information jitters with the barrier's stiffness.
     pose_timeout_s : in mavlink mode, how old the vehicle's pose may be before the agent holds
         its command at zero [s].
     """
@@ -74,7 +76,7 @@ class AgentConfig:
     neighbour_timeout_s: float = 0.5
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     forget_after_s: float = 10.0
-    diagnostics_rate_hz: float = 20.0
+    diagnostics_rate_hz: float = 10.0
     pose_timeout_s: float = 1.0
     phase_seed: int | None = None
 
@@ -136,15 +138,13 @@ class Agent:
         # law parameters of this robot alone (per-robot gains select the row)
         k = np.asarray(self.params.k, dtype=float)
         c = np.asarray(self.params.c, dtype=float)
-        from cgvf.law import LawParams
-
-        self.params = LawParams(
+        self.params = one_robot_params(LawParams(
             k=k[self.index] if k.ndim == 2 else k,
             c=float(c[self.index]) if c.ndim == 1 else float(c),
             sensing_radius=self.params.sensing_radius,
             safe_radius=self.params.safe_radius,
             m=self.params.m,
-        )
+        ), self.n)
         # target: heard directly, or estimated (Remark 2) over the estimator graph
         heard_by = scenario.target.heard_by
         self.hears_target = heard_by == "all" or cfg.robot_id in heard_by
@@ -175,6 +175,7 @@ class Agent:
         self.promises = SpeedPromises(cfg.neighbour_timeout_s, cfg.safety.promise_floor, cfg.safety.max_relative_speed)
         self.wanted_speed = 0.0
         self.actual_speed = 0.0
+        self.actual_rate = np.zeros(2)
         self.t_last: float | None = None
         self.last_publish = -math.inf
         self.last_diagnostics = -math.inf
@@ -339,13 +340,18 @@ class Agent:
             else:
                 x_velocity = np.zeros((1, self.n))
         cap = self.promises.cap(t0)
+        # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
+        # command); otherwise the sub-step's, 20 ms older, serves the promise
+        final = self._diagnostics_due(t) or self.cfg.vehicles == "mavlink"
         result = advance(
             t0, t, x, self.omega, self.omega_hat[None, :], hat_rate[None, :], self._view(),
             self.surface, self.params, self.cfg.safety, x_velocity=x_velocity, speed_cap=np.array([cap]),
+            final_law=final,
         )  # fmt: skip
         span = t - t0
         if span > 0:
-            self.actual_speed = float(np.linalg.norm((result.omega[0] - self.omega[0]) / span - self.drift))
+            self.actual_rate = (result.omega[0] - self.omega[0]) / span
+            self.actual_speed = float(np.linalg.norm(self.actual_rate - self.drift))
         self.omega = result.omega
         self.x = result.x
         self.omega_hat = self.omega_hat + (t - t0) * hat_rate
@@ -358,6 +364,9 @@ class Agent:
         self.t_last = t
         self.counters.ticks += 1
         self._publish(t, time.perf_counter() - started)
+
+    def _diagnostics_due(self, t: float) -> bool:
+        return t - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or t >= self.cfg.duration_s
 
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
@@ -379,19 +388,23 @@ class Agent:
         law = self.law
         assert law is not None
         rid = self.cfg.robot_id
-        if t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6:
+        published_state = t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
+        if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
             self._send(wire.RobotState(rid, self._next_seq("omega"), t, tuple(self.omega[0]),
                                        tuple(law.omega_rate[0]), promise))
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
             self.last_publish = t
-        velocity = np.zeros(3)
-        velocity[: min(self.n, 3)] = law.u[0, :3]
-        if self.cfg.vehicles == "mavlink" and self.pose is None:
-            velocity[:] = 0.0
-        self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
-        if t - self.last_diagnostics < 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 and t < self.cfg.duration_s:
+        # A vehicle flies the command: every tick. An ideal vehicle is integrated here, the
+        # command is for inspection only: at the state's rate.
+        if self.cfg.vehicles == "mavlink" or published_state:
+            velocity = np.zeros(3)
+            velocity[: min(self.n, 3)] = law.u[0, :3]
+            if self.cfg.vehicles == "mavlink" and self.pose is None:
+                velocity[:] = 0.0
+            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
+        if not self._diagnostics_due(t):
             return
         self.last_diagnostics = t
         pairs_ids: list[int] = []
@@ -405,7 +418,7 @@ class Agent:
         totals = self.link.totals()
         self._send(wire.Diagnostics(
             robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=tuple(self.x[0]), omega=tuple(self.omega[0]),
-            omega_hat=tuple(self.omega_hat), omega_rate=tuple(law.omega_rate[0]), phi=tuple(law.phi[0]),
+            omega_hat=tuple(self.omega_hat), omega_rate=tuple(self.actual_rate), phi=tuple(law.phi[0]),
             eta=tuple(law.eta[0]), u=tuple(law.u[0]), min_neighbour_distance=nearest,
             neighbour_ids=tuple(pairs_ids), missed_deadlines=self.counters.missed_deadlines,
             link_dropped=totals.dropped, link_delayed=totals.delayed, rx_rejected=self.rejects.total,

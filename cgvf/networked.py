@@ -359,6 +359,7 @@ def _advance_one(
     safety: SafetyConfig,
     x_velocity: FloatArray | None,
     cap: float,
+    final_law: bool = True,
 ) -> StepResult:
     """``advance`` for one robot, what every agent process runs 50 times a second.
 
@@ -372,9 +373,10 @@ def _advance_one(
     dx, dy = float(drift[0]), float(drift[1])
     c = float(np.asarray(params.c, dtype=float).reshape(-1)[0])
     k_gain = np.array(np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (surface.n,)))
-    # the same gains shaped as one robot's rows, so the law does not re-broadcast them per call
-    params = LawParams(k=k_gain[None], c=np.array([c]), sensing_radius=params.sensing_radius,
-                       safe_radius=params.safe_radius, m=params.m)
+    if np.shape(params.k) != (1, surface.n) or np.shape(params.c) != (1,):
+        # the same gains shaped as one robot's rows, so the law does not re-broadcast them per
+        # call (an agent passes them so shaped already: ``one_robot_params``)
+        params = one_robot_params(params, surface.n)
     R, r = params.sensing_radius, params.safe_radius
     floor = r + BARRIER_FLOOR * (R - r)
     window = safety.promise_window_s
@@ -456,13 +458,22 @@ def _advance_one(
             point = None
         wx, wy = nx, ny
         t += h
-    pairs, nearest, _, _, _, _ = believe(t1_s, wx, wy)
-    min_seen = min(min_seen, nearest)
-    hat = hat0 + span * hat_rate
     omega_out = np.array([[wx, wy]])
-    law = cgvf(x_row[None], omega_out, hat[None], surface, params, pairs, point)
+    if final_law or h == 0:
+        pairs, nearest, _, _, _, _ = believe(t1_s, wx, wy)
+        min_seen = min(min_seen, nearest)
+        hat = hat0 + span * hat_rate
+        law = cgvf(x_row[None], omega_out, hat[None], surface, params, pairs, point)
     return StepResult(x_row[None], omega_out, law, np.array([min_seen]), steps,
                       np.array([limited], dtype=np.intp))
+
+
+def one_robot_params(params: LawParams, n: int) -> LawParams:
+    """``params`` with k shaped (1, n) and c shaped (1,): what the law takes for one robot's row."""
+    k = np.array(np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)))
+    c = float(np.asarray(params.c, dtype=float).reshape(-1)[0])
+    return LawParams(k=k[None], c=np.array([c]), sensing_radius=params.sensing_radius,
+                     safe_radius=params.safe_radius, m=params.m)
 
 
 def _filter_one(vx: float, vy: float, constraints: list[tuple[float, ...]], cap: float,
@@ -510,6 +521,7 @@ def advance(
     x_velocity: FloatArray | None = None,
     speed_cap: FloatArray | None = None,
     vectorized: bool = False,
+    final_law: bool = True,
 ) -> StepResult:
     """Advance M robots' Omega (and, in ``ideal`` mode, positions) from t0 to t1.
 
@@ -528,6 +540,9 @@ def advance(
         smallest of the promises it made within the neighbour timeout (``SpeedPromises.cap``);
         None means ``safety.max_relative_speed``.
     vectorized : use the array path even for M = 1 (the tests compare the two paths).
+    final_law : evaluate the law at t1 for ``StepResult.law``; False returns the evaluation at
+        the start of the last sub-step instead (one law evaluation per tick less; an agent asks
+        for the final one when it publishes diagnostics). Single-robot path only.
 
     Returns
     -------
@@ -543,7 +558,7 @@ def advance(
         view = _relevant(view, omega, t0_s, t1_s, target_rate(surface.n, params.m), speed_cap_arr, safety, params)
         return _advance_one(t0_s, t1_s, x, omega, np.asarray(omega_hat, dtype=float).reshape(1, 2),
                             np.asarray(omega_hat_rate, dtype=float).reshape(1, 2), view, surface, params,
-                            safety, x_velocity, cap_one)
+                            safety, x_velocity, cap_one, final_law)
     drift = target_rate(surface.n, params.m)
     c = np.broadcast_to(np.asarray(params.c, dtype=float), (m,))
     k_gain = np.broadcast_to(np.asarray(params.k, dtype=float), x.shape)
