@@ -97,6 +97,7 @@ class _Neighbour:
     t_sent: float
     speed_bound: float
     last_heard: float
+    speed_bound_before: float = 0.0
 
 
 @dataclass
@@ -164,7 +165,7 @@ class Agent:
         # late starter jumps along the drift, see ``step``), promising the floor speed: so a
         # robot not heard yet is still known, and avoided, from t = 0.
         self.neighbours: dict[int, _Neighbour] = {
-            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.safety.promise_floor, 0.0)
+            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.safety.promise_floor, 0.0, cfg.safety.promise_floor)
             for j, robot in enumerate(ids)
             if robot != cfg.robot_id
         }
@@ -244,8 +245,9 @@ class Agent:
             if isinstance(msg, wire.RobotState):
                 old = self.neighbours.get(msg.robot_id)
                 if old is None or msg.t_send >= old.t_sent:
+                    before = msg.speed_bound_rad_s if old is None else max(old.speed_bound, msg.speed_bound_rad_s)
                     self.neighbours[msg.robot_id] = _Neighbour(
-                        np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, t
+                        np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, t, before
                     )
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
@@ -290,6 +292,7 @@ class Agent:
             t_sent=np.array([v.t_sent for v in values]),
             ids=ids,
             speed_bound=np.array([v.speed_bound for v in values]),
+            speed_bound_before=np.array([v.speed_bound_before for v in values]),
         )
 
     def _target_now(self, t: float) -> FloatArray:

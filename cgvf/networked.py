@@ -113,7 +113,9 @@ class NeighbourView:
     rows : (P,) index of the receiving robot; omega_sent : (P, 2) the neighbour's Omega at
     its send time; t_sent : (P,) that send time [s, swarm time]; ids : (P,) neighbour ids;
     speed_bound : (P,) the speed relative to the drift the neighbour promised not to exceed
-    while this message is younger than the neighbour timeout [rad/s] (``SpeedPromises``).
+    while this message is younger than the neighbour timeout [rad/s] (``SpeedPromises``);
+    speed_bound_before : (P,) the promise of its previous message, which bounds its motion in
+    the moments before this one was sent (default: ``speed_bound``).
     """
 
     rows: IntArray
@@ -121,16 +123,40 @@ class NeighbourView:
     t_sent: FloatArray
     ids: IntArray
     speed_bound: FloatArray
+    speed_bound_before: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        if self.speed_bound_before is None:
+            object.__setattr__(self, "speed_bound_before", self.speed_bound)
 
     @staticmethod
     def empty() -> NeighbourView:
         z = np.zeros(0, dtype=np.intp)
         return NeighbourView(z, np.zeros((0, 2)), np.zeros(0), z, np.zeros(0))
 
+    def subset(self, keep: BoolArray) -> NeighbourView:
+        assert self.speed_bound_before is not None
+        return NeighbourView(self.rows[keep], self.omega_sent[keep], self.t_sent[keep], self.ids[keep],
+                             self.speed_bound[keep], self.speed_bound_before[keep])
+
     def predicted(self, t: float, drift: FloatArray) -> FloatArray:
-        """P_k(t) = Omega_k(t_sent) + (t - t_sent) * drift, shape (P, 2)."""
-        age = np.maximum(t - self.t_sent, 0.0)
-        return self.omega_sent + age[:, None] * drift
+        """P_k(t) = Omega_k(t_sent) + (t - t_sent) * drift, shape (P, 2).
+
+        Also for t < t_sent: an agent integrating from its previous tick to now uses messages
+        sent in between, and must move them *back* along the drift to the sub-step's time.
+        (Clipping the age at 0 instead puts every fresh neighbour 20 ms ahead of where it was,
+        a bias along the drift that pushed a whole formation 0.6 rad ahead of its target.)
+        """
+        return self.omega_sent + (t - self.t_sent)[:, None] * drift
+
+    def uncertainty(self, t: float, window_s: float, max_speed: float) -> FloatArray:
+        """How far each neighbour can be from its prediction at t [rad], (P,).
+
+        After t_sent: its promise for the window, ``max_speed`` beyond. Before t_sent (a message
+        newer than the sub-step): what it had promised before, ``speed_bound_before``."""
+        age = t - self.t_sent
+        ahead = self.speed_bound * np.minimum(age, window_s) + max_speed * np.maximum(age - window_s, 0.0)
+        return np.where(age >= 0.0, ahead, self.speed_bound_before * -age)
 
 
 @dataclass(frozen=True)
@@ -293,11 +319,9 @@ def _believed_pairs(
     s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     # the neighbour is within max_relative_speed * age of its prediction: a lower bound on the
     # true distance, so the safety rule never acts on an optimistic gap
-    age = np.maximum(t - view.t_sent, 0.0)
+    age = np.abs(t - view.t_sent)
     window = safety.promise_window_s
-    uncertainty = view.speed_bound * np.minimum(age, window) + safety.max_relative_speed * np.maximum(
-        age - window, 0.0
-    )
+    uncertainty = view.uncertainty(t, window, safety.max_relative_speed)
     bound = s - uncertainty
     nearest = np.full(m, np.inf)
     np.minimum.at(nearest, view.rows, bound)
@@ -331,19 +355,18 @@ def _relevant(
     if len(view.rows) == 0:
         return view
     span = t1_s - t0_s
-    diff = omega[view.rows] - (view.omega_sent + np.maximum(t0_s - view.t_sent, 0.0)[:, None] * drift)
+    diff = omega[view.rows] - view.predicted(t0_s, drift)
     s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    age1 = np.maximum(t1_s - view.t_sent, 0.0)
     window = safety.promise_window_s
-    unc1 = view.speed_bound * np.minimum(age1, window) + safety.max_relative_speed * np.maximum(age1 - window, 0.0)
+    unc1 = np.maximum(view.uncertainty(t0_s, window, safety.max_relative_speed),
+                      view.uncertainty(t1_s, window, safety.max_relative_speed))
     reach = cap[view.rows] * span
     near = s < params.sensing_radius + reach + unc1
     binding = s - unc1 - reach - params.safe_radius < 3.0 * cap[view.rows] / safety.gap_rate + 2.0 * reach
     keep = near | binding
     if np.all(keep):
         return view
-    return NeighbourView(view.rows[keep], view.omega_sent[keep], view.t_sent[keep], view.ids[keep],
-                         view.speed_bound[keep])
+    return view.subset(keep)
 
 
 def _advance_one(
@@ -388,8 +411,10 @@ def _advance_one(
     x_row = np.array(x[0], dtype=float)
     hat0 = omega_hat[0]
     hat_rate = omega_hat_rate[0]
+    assert view.speed_bound_before is not None
     neighbours = list(zip(view.omega_sent[:, 0].tolist(), view.omega_sent[:, 1].tolist(),
-                          view.t_sent.tolist(), view.speed_bound.tolist(), view.ids.tolist()))
+                          view.t_sent.tolist(), view.speed_bound.tolist(), view.ids.tolist(),
+                          view.speed_bound_before.tolist()))
     min_seen = math.inf
     limited = 0
     point = None
@@ -401,12 +426,16 @@ def _advance_one(
         constraints: list[tuple[float, ...]] = []
         nearest = math.inf
         j11 = j12 = j22 = 0.0
-        for ox, oy, t_sent, bound, ident in neighbours:
-            age = t - t_sent if t > t_sent else 0.0
+        for ox, oy, t_sent, bound, ident, bound_before in neighbours:
+            age = t - t_sent  # negative for a message newer than the sub-step: move it back
             px, py = ox + age * dx, oy + age * dy
             ex, ey = wx - px, wy - py
             dist = math.hypot(ex, ey)
-            uncertainty = bound * min(age, window) + vmax * max(age - window, 0.0)
+            if age >= 0.0:
+                uncertainty = bound * min(age, window) + vmax * max(age - window, 0.0)
+            else:
+                uncertainty = -age * bound_before
+            age = abs(age)
             lower = dist - uncertainty
             nearest = min(nearest, lower)
             safe = dist if dist > 1e-12 else 1e-12
