@@ -51,7 +51,7 @@ from .messages import (
     decode_or_count,
 )
 
-DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "eta", "u")
+DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "eta", "u", "phi")
 """Diagnostics fields resampled into trajectory.npz (phi is recomputed by the report)."""
 
 
@@ -213,7 +213,7 @@ class Recording:
             n = self._n
         if n is None:
             return {}
-        widths = {"x": n, "omega": 2, "omega_hat": 2, "omega_rate": 2, "eta": 2, "u": n}
+        widths = {"x": n, "omega": 2, "omega_hat": 2, "omega_rate": 2, "eta": 2, "u": n, "phi": n}
         width = 2 + sum(widths.values())
         out: dict[int, dict[str, FloatArray]] = {}
         for i, flat in snapshot.items():
@@ -317,7 +317,9 @@ def unrecordable(recording: Recording) -> list[int]:
     return [i for i in recording.expected_ids if i not in columns or len(columns[i]["t"]) < 2]
 
 
-def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0) -> dict[str, FloatArray]:
+def resample(
+    recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0, surface: Any | None = None
+) -> dict[str, FloatArray]:
     """The run directory's arrays from a recording (shapes as in docs/ARCHITECTURE.md).
 
     Parameters
@@ -327,6 +329,10 @@ def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0
         every robot and the target were heard.
     lost_after_s : robots that fell silent this long before the others (see :func:`lost_robots`)
         are left out, so one dead robot does not truncate everyone's trajectory.
+    surface : the scenario's surface. When given, positions between an agent's reports are
+        rebuilt as x = f(Omega) + phi from the interpolated Omega and surface error, rather
+        than interpolated straight: a robot flying a 7 m circle at 8 m/s leaves a straight-line
+        interpolation of x 0.01 m off the curve at 10 Hz reports, which would read as phi.
 
     Returns
     -------
@@ -372,6 +378,9 @@ def resample(recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0
             ],
             axis=1,
         )
+    if surface is not None:
+        flat = arrays["omega"].reshape(-1, 2)
+        arrays["x"] = surface.evaluate(flat).f.reshape(arrays["phi"].shape) + arrays["phi"]
     arrays["omega_target"] = _interp_rows(t_grid, t_target, np.array([m.omega_rad for m in targets]))
     if len(ids) >= 2:
         interpolated = np.array([pdist(w).min() for w in arrays["omega"]])

@@ -116,7 +116,9 @@ def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str,
     """Resample and write the run directory; returns the metrics written (source, recorder, links)."""
     from .rundir import write_run
 
-    arrays = resample(recording, cfg.sample_dt_s)
+    from .scenario import build_surface
+
+    arrays = resample(recording, cfg.sample_dt_s, surface=build_surface(scenario))
     metrics = recorder_metrics(recording)
     write_run(cfg.out_dir, scenario, arrays, metrics)
     return metrics
