@@ -352,7 +352,7 @@ class Agent:
             final_law=final,
         )  # fmt: skip
         span = t - t0
-        if span > 0:
+        if span >= 0.5 / self.cfg.control_rate_hz:  # a sliver of a tick (the last one) would amplify noise
             self.actual_rate = (result.omega[0] - self.omega[0]) / span
             self.actual_speed = float(np.linalg.norm(self.actual_rate - self.drift))
         self.omega = result.omega
