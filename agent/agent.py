@@ -82,7 +82,9 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         if self.robot_id not in self.scenario.robots.ids:
-            raise ValueError(f"--id: robot {self.robot_id} is not in the scenario (ids {self.scenario.robots.ids})")
+            raise ValueError(
+                f"--id: robot {self.robot_id} is not in the scenario (ids {self.scenario.robots.ids})"
+            )
         if self.vehicles not in ("ideal", "mavlink"):
             raise ValueError(f"--vehicles: must be ideal or mavlink, got {self.vehicles!r}")
         for name in ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s"):
@@ -139,13 +141,16 @@ class Agent:
         # law parameters of this robot alone (per-robot gains select the row)
         k = np.asarray(self.params.k, dtype=float)
         c = np.asarray(self.params.c, dtype=float)
-        self.params = one_robot_params(LawParams(
-            k=k[self.index] if k.ndim == 2 else k,
-            c=float(c[self.index]) if c.ndim == 1 else float(c),
-            sensing_radius=self.params.sensing_radius,
-            safe_radius=self.params.safe_radius,
-            m=self.params.m,
-        ), self.n)
+        self.params = one_robot_params(
+            LawParams(
+                k=k[self.index] if k.ndim == 2 else k,
+                c=float(c[self.index]) if c.ndim == 1 else float(c),
+                sensing_radius=self.params.sensing_radius,
+                safe_radius=self.params.safe_radius,
+                m=self.params.m,
+            ),
+            self.n,
+        )
         # target: heard directly, or estimated (Remark 2) over the estimator graph
         heard_by = scenario.target.heard_by
         self.hears_target = heard_by == "all" or cfg.robot_id in heard_by
@@ -165,7 +170,9 @@ class Agent:
         # late starter jumps along the drift, see ``step``), promising the floor speed: so a
         # robot not heard yet is still known, and avoided, from t = 0.
         self.neighbours: dict[int, _Neighbour] = {
-            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.safety.promise_floor, 0.0, cfg.safety.promise_floor)
+            robot: _Neighbour(
+                np.array(omega0[j]), 0.0, cfg.safety.promise_floor, 0.0, cfg.safety.promise_floor
+            )
             for j, robot in enumerate(ids)
             if robot != cfg.robot_id
         }
@@ -173,7 +180,9 @@ class Agent:
         self.gone: set[int] = set()
         self.pose: tuple[FloatArray, FloatArray, float] | None = None
         # own bookkeeping
-        self.promises = SpeedPromises(cfg.neighbour_timeout_s, cfg.safety.promise_floor, cfg.safety.max_relative_speed)
+        self.promises = SpeedPromises(
+            cfg.neighbour_timeout_s, cfg.safety.promise_floor, cfg.safety.max_relative_speed
+        )
         self.wanted_speed = 0.0
         self.actual_speed = 0.0
         self.actual_rate = np.zeros(2)
@@ -225,7 +234,11 @@ class Agent:
         self.counters.messages_rx += 1
         with self._lock:
             if self.pose is None or msg.t_send >= self.pose[2]:
-                self.pose = (np.array(msg.pos_enu_m[: self.n]), np.array(msg.vel_enu_m_s[: self.n]), msg.t_send)
+                self.pose = (
+                    np.array(msg.pos_enu_m[: self.n]),
+                    np.array(msg.vel_enu_m_s[: self.n]),
+                    msg.t_send,
+                )
 
     def on_liveliness(self, robot_id: int, alive: bool) -> None:
         """A robot's token appeared (it (re)started: accept its sequence from 0) or vanished."""
@@ -245,7 +258,9 @@ class Agent:
             if isinstance(msg, wire.RobotState):
                 old = self.neighbours.get(msg.robot_id)
                 if old is None or msg.t_send >= old.t_sent:
-                    before = msg.speed_bound_rad_s if old is None else max(old.speed_bound, msg.speed_bound_rad_s)
+                    before = (
+                        msg.speed_bound_rad_s if old is None else max(old.speed_bound, msg.speed_bound_rad_s)
+                    )
                     self.neighbours[msg.robot_id] = _Neighbour(
                         np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, t, before
                     )
@@ -271,8 +286,13 @@ class Agent:
                 self.in_law.discard(robot_id)
                 self.counters.neighbours_dropped += 1
             elif age > timeout and robot_id in self.in_law:
-                log.warning("robot %d: dropping robot %d from N_i(t): not heard for %.2f s "
-                            "(still avoided by the safety rule)", me, robot_id, age)
+                log.warning(
+                    "robot %d: dropping robot %d from N_i(t): not heard for %.2f s "
+                    "(still avoided by the safety rule)",
+                    me,
+                    robot_id,
+                    age,
+                )
                 self.in_law.discard(robot_id)
             elif age <= timeout and robot_id not in self.in_law:
                 log.info("robot %d: robot %d heard again", me, robot_id)
@@ -323,8 +343,9 @@ class Agent:
         behind = t - t0 - MAX_CATCH_UP_PERIODS / self.cfg.control_rate_hz
         if behind > 0:
             # bounded work per tick: coast over what was missed, integrate the last periods
-            self.x, self.omega = coast(self.x, self.omega, behind, self.surface, self.params,
-                                       move_x=self.cfg.vehicles == "ideal")
+            self.x, self.omega = coast(
+                self.x, self.omega, behind, self.surface, self.params, move_x=self.cfg.vehicles == "ideal"
+            )
             self.omega_hat = self.omega_hat + behind * self._estimate_rate(t0)
             self.counters.coasted_s += behind
             t0 += behind
@@ -369,13 +390,23 @@ class Agent:
         self._publish(t, time.perf_counter() - started)
 
     def _diagnostics_due(self, t: float) -> bool:
-        return t - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or t >= self.cfg.duration_s
+        return (
+            t - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or t >= self.cfg.duration_s
+        )
 
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
         promise = self.promises.promise(t_valid, 0.0, 0.0)
-        self._send(wire.RobotState(self.cfg.robot_id, self._next_seq("omega"), t_valid, tuple(self.omega[0]),
-                                   tuple(self.drift), promise))
+        self._send(
+            wire.RobotState(
+                self.cfg.robot_id,
+                self._next_seq("omega"),
+                t_valid,
+                tuple(self.omega[0]),
+                tuple(self.drift),
+                promise,
+            )
+        )
 
     def _next_seq(self, kind: str) -> int:
         # One counter per message kind: each key's sequence is then consecutive, so a receiver
@@ -394,8 +425,11 @@ class Agent:
         published_state = t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
-            self._send(wire.RobotState(rid, self._next_seq("omega"), t, tuple(self.omega[0]),
-                                       tuple(law.omega_rate[0]), promise))
+            self._send(
+                wire.RobotState(
+                    rid, self._next_seq("omega"), t, tuple(self.omega[0]), tuple(law.omega_rate[0]), promise
+                )
+            )
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
             self.last_publish = t
@@ -490,7 +524,9 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     if agent.hears_target:
         subscriptions.append(subscriber(keys.target(swarm), agent.on_target_state))
     else:  # only the estimator graph's neighbours' estimates
-        subscriptions += [subscriber(keys.estimate(swarm, j), agent.on_estimate) for j in agent.estimator_neighbours]
+        subscriptions += [
+            subscriber(keys.estimate(swarm, j), agent.on_estimate) for j in agent.estimator_neighbours
+        ]
     if cfg.vehicles == "mavlink":
         subscriptions.append(subscriber(keys.pose(swarm, cfg.robot_id), agent.on_pose))
 

@@ -26,24 +26,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     """``cgvf agent``: the same process as ``cgvf-agent``."""
-    parser: argparse.ArgumentParser = subparsers.add_parser("agent", description="One CGVF robot as its own process.")
+    parser: argparse.ArgumentParser = subparsers.add_parser(
+        "agent", description="One CGVF robot as its own process."
+    )
     _add_arguments(parser)
     parser.set_defaults(func=run_args)
     return parser
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    parser.add_argument("--scenario", required=True, help="scenario TOML (the launcher passes the resolved one)")
+    parser.add_argument(
+        "--scenario", required=True, help="scenario TOML (the launcher passes the resolved one)"
+    )
     parser.add_argument("--case", default=None, help="case of the scenario")
     parser.add_argument("--id", type=int, required=True, help="this robot's id")
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
-    parser.add_argument("--epoch", type=float, default=None,
-                        help="time.time() of swarm time 0 (default: now + 2 s)")
+    parser.add_argument(
+        "--epoch", type=float, default=None, help="time.time() of swarm time 0 (default: now + 2 s)"
+    )
     parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
     parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None)
     parser.add_argument("--control-rate", type=float, default=None, help="control loop rate [Hz]")
     parser.add_argument("--publish-rate", type=float, default=None, help="state publication rate [Hz]")
-    parser.add_argument("--neighbour-timeout", type=float, default=None, help="drop silent neighbours after [s]")
+    parser.add_argument(
+        "--neighbour-timeout", type=float, default=None, help="drop silent neighbours after [s]"
+    )
     parser.add_argument("--substep", type=float, default=None, help="inner integration step [s]")
     parser.add_argument("--gap-rate", type=float, default=None, help="safety rule gain [1/s]")
     parser.add_argument("--log-level", default="INFO")
@@ -87,7 +94,9 @@ def run_args(args: argparse.Namespace) -> int:
 
     import zenoh
 
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s agent-%(process)d %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s agent-%(process)d %(levelname)s %(message)s"
+    )
     try:
         cfg = agent_config_from_args(args)
         zconf = zenoh_config_from_args(args)
@@ -101,8 +110,12 @@ def run_args(args: argparse.Namespace) -> int:
     with zenoh.open(zconf) as session:
         counters = run(cfg, session, SwarmClock(epoch), stop)
     logging.getLogger("cgvf.agent").info(
-        "robot %d done: %d ticks, %d missed deadlines, %d neighbours dropped",
-        cfg.robot_id, counters.ticks, counters.missed_deadlines, counters.neighbours_dropped,
+        "robot %d done: %d ticks, %d missed deadlines, %.2f s coasted, %d neighbours dropped",
+        cfg.robot_id,
+        counters.ticks,
+        counters.missed_deadlines,
+        counters.coasted_s,
+        counters.neighbours_dropped,
     )
     return 0
 

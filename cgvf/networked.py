@@ -136,8 +136,14 @@ class NeighbourView:
 
     def subset(self, keep: BoolArray) -> NeighbourView:
         assert self.speed_bound_before is not None
-        return NeighbourView(self.rows[keep], self.omega_sent[keep], self.t_sent[keep], self.ids[keep],
-                             self.speed_bound[keep], self.speed_bound_before[keep])
+        return NeighbourView(
+            self.rows[keep],
+            self.omega_sent[keep],
+            self.t_sent[keep],
+            self.ids[keep],
+            self.speed_bound[keep],
+            self.speed_bound_before[keep],
+        )
 
     def predicted(self, t: float, drift: FloatArray) -> FloatArray:
         """P_k(t) = Omega_k(t_sent) + (t - t_sent) * drift, shape (P, 2).
@@ -197,9 +203,7 @@ def _own_jacobian(
     da = 2.0 * (s - R) * (R - r) / (s - r) ** 3
     beta = a / s
     dbeta = da / s - a / s**2
-    block = beta[:, None, None] * np.eye(2) + (dbeta / s)[:, None, None] * np.einsum(
-        "pi,pj->pij", diff, diff
-    )
+    block = beta[:, None, None] * np.eye(2) + (dbeta / s)[:, None, None] * np.einsum("pi,pj->pij", diff, diff)
     np.add.at(jac, rows, block)
     return jac
 
@@ -274,9 +278,10 @@ class _Constraints:
             # remove the excess along the approach direction -e (moves v away from the neighbour)
             v[rows] += excess[pick, None] * self.direction[pick]
             limited[rows] = True
-        approach = -np.einsum("ij,ij->i", v[self.rows], self.direction) + np.linalg.norm(
-            v[self.rows], axis=1
-        ) * self.direction_error
+        approach = (
+            -np.einsum("ij,ij->i", v[self.rows], self.direction)
+            + np.linalg.norm(v[self.rows], axis=1) * self.direction_error
+        )
         with np.errstate(divide="ignore", invalid="ignore"):
             factor = np.where(approach > self.closing_allowed, self.closing_allowed / approach, 1.0)
         scale = np.ones(count)
@@ -290,7 +295,9 @@ class _Constraints:
 
     def _excess(self, v: FloatArray) -> FloatArray:
         vr = v[self.rows]
-        approach = -np.einsum("ij,ij->i", vr, self.direction) + np.linalg.norm(vr, axis=1) * self.direction_error
+        approach = (
+            -np.einsum("ij,ij->i", vr, self.direction) + np.linalg.norm(vr, axis=1) * self.direction_error
+        )
         return approach - self.closing_allowed
 
 
@@ -358,8 +365,10 @@ def _relevant(
     diff = omega[view.rows] - view.predicted(t0_s, drift)
     s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     window = safety.promise_window_s
-    unc1 = np.maximum(view.uncertainty(t0_s, window, safety.max_relative_speed),
-                      view.uncertainty(t1_s, window, safety.max_relative_speed))
+    unc1 = np.maximum(
+        view.uncertainty(t0_s, window, safety.max_relative_speed),
+        view.uncertainty(t1_s, window, safety.max_relative_speed),
+    )
     reach = cap[view.rows] * span
     near = s < params.sensing_radius + reach + unc1
     binding = s - unc1 - reach - params.safe_radius < 3.0 * cap[view.rows] / safety.gap_rate + 2.0 * reach
@@ -412,14 +421,24 @@ def _advance_one(
     hat0 = omega_hat[0]
     hat_rate = omega_hat_rate[0]
     assert view.speed_bound_before is not None
-    neighbours = list(zip(view.omega_sent[:, 0].tolist(), view.omega_sent[:, 1].tolist(),
-                          view.t_sent.tolist(), view.speed_bound.tolist(), view.ids.tolist(),
-                          view.speed_bound_before.tolist()))
+    neighbours = list(
+        zip(
+            view.omega_sent[:, 0].tolist(),
+            view.omega_sent[:, 1].tolist(),
+            view.t_sent.tolist(),
+            view.speed_bound.tolist(),
+            view.ids.tolist(),
+            view.speed_bound_before.tolist(),
+            strict=True,
+        )
+    )
     min_seen = math.inf
     limited = 0
     point = None
 
-    def believe(t: float, wx: float, wy: float) -> tuple[Pairs, float, list[tuple[float, ...]], float, float, float]:
+    def believe(
+        t: float, wx: float, wy: float
+    ) -> tuple[Pairs, float, list[tuple[float, ...]], float, float, float]:
         """Pairs for the law, the nearest lower bound, constraints, and the own Jacobian terms."""
         law_rows: list[tuple[float, float]] = []
         law_ids: list[int] = []
@@ -455,8 +474,11 @@ def _advance_one(
                 j12 += dbeta * ex * ey
                 j22 += beta + dbeta * ey * ey
         count = len(law_rows)
-        pairs = Pairs(np.zeros(count, dtype=np.intp), np.array(law_rows, dtype=float).reshape(count, 2),
-                      np.array(law_ids, dtype=np.intp))
+        pairs = Pairs(
+            np.zeros(count, dtype=np.intp),
+            np.array(law_rows, dtype=float).reshape(count, 2),
+            np.array(law_ids, dtype=np.intp),
+        )
         return pairs, nearest, constraints, j11 - c, j12, j22 - c
 
     t = t0_s
@@ -493,20 +515,27 @@ def _advance_one(
         min_seen = min(min_seen, nearest)
         hat = hat0 + span * hat_rate
         law = cgvf(x_row[None], omega_out, hat[None], surface, params, pairs, point)
-    return StepResult(x_row[None], omega_out, law, np.array([min_seen]), steps,
-                      np.array([limited], dtype=np.intp))
+    return StepResult(
+        x_row[None], omega_out, law, np.array([min_seen]), steps, np.array([limited], dtype=np.intp)
+    )
 
 
 def one_robot_params(params: LawParams, n: int) -> LawParams:
     """``params`` with k shaped (1, n) and c shaped (1,): what the law takes for one robot's row."""
     k = np.array(np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)))
     c = float(np.asarray(params.c, dtype=float).reshape(-1)[0])
-    return LawParams(k=k[None], c=np.array([c]), sensing_radius=params.sensing_radius,
-                     safe_radius=params.safe_radius, m=params.m)
+    return LawParams(
+        k=k[None],
+        c=np.array([c]),
+        sensing_radius=params.sensing_radius,
+        safe_radius=params.safe_radius,
+        m=params.m,
+    )
 
 
-def _filter_one(vx: float, vy: float, constraints: list[tuple[float, ...]], cap: float,
-                passes: int = 3) -> tuple[float, float, int]:
+def _filter_one(
+    vx: float, vy: float, constraints: list[tuple[float, ...]], cap: float, passes: int = 3
+) -> tuple[float, float, int]:
     """``_Constraints.filter`` for one robot, in floats (same passes, same final scaling)."""
     limited = 0
     speed = math.hypot(vx, vy)
@@ -581,18 +610,38 @@ def advance(
     omega = np.array(omega, dtype=float)
     m = len(omega)
     if m == 1 and not vectorized:
-        cap_one = safety.max_relative_speed if speed_cap is None else min(
-            float(np.asarray(speed_cap, dtype=float).reshape(-1)[0]), safety.max_relative_speed)
+        cap_one = (
+            safety.max_relative_speed
+            if speed_cap is None
+            else min(float(np.asarray(speed_cap, dtype=float).reshape(-1)[0]), safety.max_relative_speed)
+        )
         speed_cap_arr = np.array([cap_one])
-        view = _relevant(view, omega, t0_s, t1_s, target_rate(surface.n, params.m), speed_cap_arr, safety, params)
-        return _advance_one(t0_s, t1_s, x, omega, np.asarray(omega_hat, dtype=float).reshape(1, 2),
-                            np.asarray(omega_hat_rate, dtype=float).reshape(1, 2), view, surface, params,
-                            safety, x_velocity, cap_one, final_law)
+        view = _relevant(
+            view, omega, t0_s, t1_s, target_rate(surface.n, params.m), speed_cap_arr, safety, params
+        )
+        return _advance_one(
+            t0_s,
+            t1_s,
+            x,
+            omega,
+            np.asarray(omega_hat, dtype=float).reshape(1, 2),
+            np.asarray(omega_hat_rate, dtype=float).reshape(1, 2),
+            view,
+            surface,
+            params,
+            safety,
+            x_velocity,
+            cap_one,
+            final_law,
+        )
     drift = target_rate(surface.n, params.m)
     c = np.broadcast_to(np.asarray(params.c, dtype=float), (m,))
     k_gain = np.broadcast_to(np.asarray(params.k, dtype=float), x.shape)
-    cap = np.full(m, safety.max_relative_speed) if speed_cap is None else np.minimum(
-        np.broadcast_to(np.asarray(speed_cap, dtype=float), (m,)), safety.max_relative_speed)
+    cap = (
+        np.full(m, safety.max_relative_speed)
+        if speed_cap is None
+        else np.minimum(np.broadcast_to(np.asarray(speed_cap, dtype=float), (m,)), safety.max_relative_speed)
+    )
     span = max(t1_s - t0_s, 0.0)
     steps = max(1, int(np.ceil(span / safety.substep_s - 1e-9)))
     h = span / steps

@@ -16,10 +16,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-
-from cgvf.estimator import build_graph
 from scipy.spatial import cKDTree
 
+from cgvf.estimator import build_graph
 from cgvf.law import target_rate
 from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance
 from cgvf.types import FloatArray
@@ -83,9 +82,13 @@ def simulate_networked(
     publish_dt = 1.0 / scenario.swarm.publish_rate_hz
     grid = control_dt / substeps_per_tick
     timeout = scenario.swarm.neighbour_timeout_s
-    safety = SafetyConfig(substep_s=min(safety.substep_s, grid), gap_rate=safety.gap_rate,
-                          max_relative_speed=safety.max_relative_speed, promise_window_s=timeout,
-                          promise_floor=safety.promise_floor)
+    safety = SafetyConfig(
+        substep_s=min(safety.substep_s, grid),
+        gap_rate=safety.gap_rate,
+        max_relative_speed=safety.max_relative_speed,
+        promise_window_s=timeout,
+        promise_floor=safety.promise_floor,
+    )
     link_config = _link_config(scenario, delay_s, loss)
     links = [LinkModel(link_config, robot) for robot in ids]
     rng = np.random.default_rng(seed)
@@ -117,8 +120,20 @@ def simulate_networked(
     rows_all, cols_all = np.nonzero(not_self)
 
     sample_dt = scenario.run.sample_dt_s
-    record: dict[str, list[Any]] = {k: [] for k in (
-        "t", "x", "omega", "omega_hat", "omega_target", "omega_rate", "eta", "u", "min_pair_distance")}
+    record: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "t",
+            "x",
+            "omega",
+            "omega_hat",
+            "omega_target",
+            "omega_rate",
+            "eta",
+            "u",
+            "min_pair_distance",
+        )
+    }
     window_min = np.inf
     next_sample = 0.0
     next_target = 0.0
@@ -153,8 +168,13 @@ def simulate_networked(
         view_t[ticking] = known_t[ticking]
         view_bound[ticking] = known_bound[ticking]
         rows, cols = rows_all, cols_all
-        view = NeighbourView(rows.astype(np.intp), view_omega[rows, cols], view_t[rows, cols],
-                             cols.astype(np.intp), view_bound[rows, cols])
+        view = NeighbourView(
+            rows.astype(np.intp),
+            view_omega[rows, cols],
+            view_t[rows, cols],
+            cols.astype(np.intp),
+            view_bound[rows, cols],
+        )
         # the target estimate: heard (exact between broadcasts) or the consensus estimator
         exact_target = target0 + t * drift
         hat_rate = np.tile(drift, (count, 1))
@@ -220,8 +240,16 @@ def _min_pair_distance(omega: FloatArray) -> float:
     return float(distance[:, 1].min())
 
 
-def _sample(record: dict[str, list[Any]], t: float, x: FloatArray, omega: FloatArray, hat: FloatArray,
-            target: FloatArray, law: Any, window_min: float) -> None:
+def _sample(
+    record: dict[str, list[Any]],
+    t: float,
+    x: FloatArray,
+    omega: FloatArray,
+    hat: FloatArray,
+    target: FloatArray,
+    law: Any,
+    window_min: float,
+) -> None:
     record["t"].append(t)
     record["x"].append(x.copy())
     record["omega"].append(omega.copy())

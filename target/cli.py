@@ -20,13 +20,17 @@ from .target import TargetConfig, run
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cgvf-target", description="Broadcast the virtual target Omega*(t).")
+    parser = argparse.ArgumentParser(
+        prog="cgvf-target", description="Broadcast the virtual target Omega*(t)."
+    )
     return _add_arguments(parser)
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     """``cgvf target``: the same process as ``cgvf-target``."""
-    parser: argparse.ArgumentParser = subparsers.add_parser("target", description="Broadcast the virtual target.")
+    parser: argparse.ArgumentParser = subparsers.add_parser(
+        "target", description="Broadcast the virtual target."
+    )
     _add_arguments(parser)
     parser.set_defaults(func=run_args)
     return parser
@@ -36,9 +40,13 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--scenario", required=True)
     parser.add_argument("--case", default=None)
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
-    parser.add_argument("--epoch", type=float, default=None, help="time.time() of swarm time 0 (default: now + 2 s)")
+    parser.add_argument(
+        "--epoch", type=float, default=None, help="time.time() of swarm time 0 (default: now + 2 s)"
+    )
     parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
-    parser.add_argument("--rate", type=float, default=None, help="broadcast rate [Hz] (default: target.rate_hz)")
+    parser.add_argument(
+        "--rate", type=float, default=None, help="broadcast rate [Hz] (default: target.rate_hz)"
+    )
     add_zenoh_arguments(parser)
     return parser
 

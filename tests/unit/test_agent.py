@@ -77,8 +77,11 @@ class InProcessSwarm:
         for agent in self.agents:
             agent.publish_initial(0.0)
         phases = np.random.default_rng(0).uniform(0, 1 / rate_hz, len(self.agents))
-        events = sorted((phases[i] + k / rate_hz, i) for i in range(len(self.agents))
-                        for k in range(int(duration_s * rate_hz)))
+        events = sorted(
+            (phases[i] + k / rate_hz, i)
+            for i in range(len(self.agents))
+            for k in range(int(duration_s * rate_hz))
+        )
         distances = []
         next_target = 0.0
         for t, i in events:

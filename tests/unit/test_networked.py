@@ -21,8 +21,15 @@ SURFACE = Torus()
 DRIFT = target_rate(3)
 
 
-def _pair_run(delay_s: float, safety: SafetyConfig, duration_s: float = 3.0, publish_dt: float = 0.02,
-              loss: float = 0.0, seed: int = 0, believe_exact: bool = False) -> float:
+def _pair_run(
+    delay_s: float,
+    safety: SafetyConfig,
+    duration_s: float = 3.0,
+    publish_dt: float = 0.02,
+    loss: float = 0.0,
+    seed: int = 0,
+    believe_exact: bool = False,
+) -> float:
     """Two robots pulled together hard (each one's target estimate sits on the other's side) that
     know each other only through messages ``delay_s`` old; returns the smallest true distance.
     ``believe_exact``: receivers ignore the senders' promises and take predictions as exact."""
@@ -49,10 +56,23 @@ def _pair_run(delay_s: float, safety: SafetyConfig, duration_s: float = 3.0, pub
             arrived = [m for m in sent[k] if m[0] <= t - delay_s] or sent[k][:1]
             t_sent, value, bound = arrived[-1]
             bound = 0.0 if believe_exact else bound
-            view = NeighbourView(np.array([0]), value[None], np.array([t_sent]), np.array([k]), np.array([bound]))
+            view = NeighbourView(
+                np.array([0]), value[None], np.array([t_sent]), np.array([k]), np.array([bound])
+            )
             hat = (hat_offset[i] + t * DRIFT)[None]
-            res = advance(t, t + h, x[i:i + 1], omega[i:i + 1], hat, DRIFT[None], view, SURFACE, PARAMS, safety,
-                          speed_cap=np.array([promises[i].cap(t)]))
+            res = advance(
+                t,
+                t + h,
+                x[i : i + 1],
+                omega[i : i + 1],
+                hat,
+                DRIFT[None],
+                view,
+                SURFACE,
+                PARAMS,
+                safety,
+                speed_cap=np.array([promises[i].cap(t)]),
+            )
             new_omega[i], new_x[i] = res.omega[0], res.x[0]
             wanted[i] = np.linalg.norm(res.law.omega_rate[0] - DRIFT)
             actual[i] = np.linalg.norm((res.omega[0] - omega[i]) / h - DRIFT)
@@ -99,7 +119,9 @@ def test_fresh_information_reproduces_the_exact_law() -> None:
 def test_constraints_allow_sliding_and_retreat_but_not_approach() -> None:
     # one neighbour exactly along -e1 at a small gap
     constraints = _Constraints(
-        rows=np.array([0]), direction=np.array([[1.0, 0.0]]), direction_error=np.array([0.0]),
+        rows=np.array([0]),
+        direction=np.array([[1.0, 0.0]]),
+        direction_error=np.array([0.0]),
         closing_allowed=np.array([0.0]),
     )
     cap = np.array([10.0])
@@ -125,8 +147,9 @@ def test_filtered_velocity_satisfies_every_constraint() -> None:
         count = 5
         direction = rng.normal(size=(count, 2))
         direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        constraints = _Constraints(np.zeros(count, dtype=np.intp), direction, rng.uniform(0, 0.5, count),
-                                   rng.uniform(0, 1.0, count))
+        constraints = _Constraints(
+            np.zeros(count, dtype=np.intp), direction, rng.uniform(0, 0.5, count), rng.uniform(0, 1.0, count)
+        )
         v, _ = constraints.filter(rng.normal(scale=3.0, size=(1, 2)), np.array([2.0]))
         approach = -direction @ v[0] + np.linalg.norm(v[0]) * constraints.direction_error
         assert np.all(approach <= constraints.closing_allowed + 1e-9)
@@ -156,8 +179,13 @@ def test_the_single_robot_path_equals_the_vectorized_one() -> None:
     for _ in range(20):
         others = rng.uniform(-0.9, 0.9, (8, 2))
         others = others[np.linalg.norm(others, axis=1) > 0.41]
-        view = NeighbourView(np.zeros(len(others), dtype=np.intp), others, rng.uniform(-0.3, 0.0, len(others)),
-                             np.arange(len(others)), rng.uniform(0.05, 2.0, len(others)))
+        view = NeighbourView(
+            np.zeros(len(others), dtype=np.intp),
+            others,
+            rng.uniform(-0.3, 0.0, len(others)),
+            np.arange(len(others)),
+            rng.uniform(0.05, 2.0, len(others)),
+        )
         omega = np.zeros((1, 2))
         x = SURFACE.evaluate(omega).f + rng.normal(0, 0.3, (1, 3))
         hat = rng.normal(0, 0.5, (1, 2))
