@@ -189,6 +189,7 @@ class Agent:
         self.t_last: float | None = None
         self.last_publish = -math.inf
         self.last_diagnostics = -math.inf
+        self.final_tick = False  # set by the loop for the run's last tick: diagnostics go out
         self.uses_estimator = heard_by != "all"
         self.seq: dict[str, int] = {}
         self.counters = AgentCounters()
@@ -390,9 +391,7 @@ class Agent:
         self._publish(t, time.perf_counter() - started)
 
     def _diagnostics_due(self, t: float) -> bool:
-        return (
-            t - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or t >= self.cfg.duration_s
-        )
+        return t - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or self.final_tick
 
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
@@ -554,14 +553,17 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         while not stop.is_set():
             if not clock.sleep_until(tick, stop):
                 break
-            now = clock.now()
-            t = min(now, cfg.duration_s)
+            t = min(clock.now(), cfg.duration_s)
+            # the last tick is the one after which less than half a period would be left: a
+            # final sliver of a tick would only add noise to the last diagnostics
+            last = t + 1.5 * period > cfg.duration_s
+            agent.final_tick = last
             agent.step(t)
             if t >= next_stats:
                 stats = agent.stats(t)
                 publish(stats.key(swarm, "agent"), stats.to_bytes())
                 next_stats += 1.0
-            if t >= cfg.duration_s:
+            if last:
                 break
             tick += period
             late = clock.now() - tick
