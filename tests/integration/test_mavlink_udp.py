@@ -190,8 +190,11 @@ def test_garbage_leaves_the_other_vehicles_served() -> None:
                     mavlink.MAVLink_command_long_message(1, 1, 511, 0, 32, 1e5, 0, 0, 0, 0, 0).pack(gcs),
                     ("127.0.0.1", host.ports[0]),
                 )
+                # read for 0.2 s, then resend: telemetry keeps the socket busy, so waiting for a
+                # receive timeout would never resend a command the flood's leftovers swallowed
+                resend_at = time.monotonic() + 0.2
                 try:
-                    while not acks:
+                    while not acks and time.monotonic() < resend_at:
                         data, _ = sock.recvfrom(65535)
                         acks += [
                             m
@@ -224,13 +227,18 @@ def test_vehicle_silence_reconnects_and_resumes(profile: str) -> None:
             assert wait_for(lambda: streaming(b))
             link = b.links[0]
             # Silence the vehicle: forget the bridge as a peer for 2 s (as a radio drop would).
+            silent_from = time.monotonic() - t0
             host.peers[0].clear()
             real_peers, host.peers[0] = host.peers[0], _Deaf()
             assert wait_for(lambda: link.stats.reconnects >= 1, 10.0)
+
+            def restarted() -> bool:  # back to waiting for a heartbeat after the silence began
+                return any(e.t >= silent_from and e.phase == "wait_heartbeat" for e in link.sequence.events)
+
+            # the reconnect and the sequence's restart are logged a moment apart: wait, don't race
+            assert wait_for(restarted, 10.0), link.sequence.events[-5:]
             host.peers[0] = real_peers
             assert wait_for(lambda: streaming(b))
-            later = [e.text for e in link.sequence.events if "restarting" in e.text]
-            assert later, link.sequence.events[-5:]
         finally:
             stop.set()
             thread.join(10)
