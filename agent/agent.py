@@ -98,8 +98,7 @@ class _Neighbour:
     omega: FloatArray
     t_sent: float
     speed_bound: float
-    last_heard: float
-    speed_bound_before: float = 0.0
+    speed_bound_before: float
 
 
 @dataclass
@@ -171,7 +170,7 @@ class Agent:
         # robot not heard yet is still known, and avoided, from t = 0.
         self.neighbours: dict[int, _Neighbour] = {
             robot: _Neighbour(
-                np.array(omega0[j]), 0.0, cfg.safety.promise_floor, 0.0, cfg.safety.promise_floor
+                np.array(omega0[j]), 0.0, cfg.safety.promise_floor, cfg.safety.promise_floor
             )
             for j, robot in enumerate(ids)
             if robot != cfg.robot_id
@@ -194,7 +193,6 @@ class Agent:
         self.seq: dict[str, int] = {}
         self.counters = AgentCounters()
         self.law = None
-        self.min_distance_bound = math.inf
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ receiving (Zenoh threads)
@@ -263,7 +261,7 @@ class Agent:
                         msg.speed_bound_rad_s if old is None else max(old.speed_bound, msg.speed_bound_rad_s)
                     )
                     self.neighbours[msg.robot_id] = _Neighbour(
-                        np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, t, before
+                        np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, before
                     )
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
@@ -383,7 +381,6 @@ class Agent:
         if self.hears_target:
             self.omega_hat = self._target_now(t)
         self.law = result.law
-        self.min_distance_bound = float(result.min_distance_bound[0])
         self.counters.limited_substeps += int(result.limited[0])
         self.wanted_speed = float(np.linalg.norm(result.law.omega_rate[0] - self.drift))
         self.t_last = t
