@@ -85,6 +85,9 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from swarm.procs import enable_stack_dumps
+
+    enable_stack_dumps()
     return run_args(build_parser().parse_args(argv))
 
 

@@ -278,6 +278,9 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``cgvf-simhost``."""
+    from swarm.procs import enable_stack_dumps
+
+    enable_stack_dumps()
     return run_from_args(build_parser().parse_args(argv))
 
 

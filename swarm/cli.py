@@ -261,6 +261,9 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse, dispatch, and turn domain errors into one-line messages with exit status 2."""
+    from .procs import enable_stack_dumps
+
+    enable_stack_dumps()
     args_list = list(sys.argv[1:] if argv is None else argv)
     selected = next((a for a in args_list if not a.startswith("-")), None)
     try:

@@ -31,6 +31,7 @@ swarm id, pids) so tools and tests can join the running swarm.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import json
 import secrets
@@ -40,7 +41,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -295,8 +296,42 @@ def _tail(path: Path, lines: int = 5) -> str:
     return "\n".join("    " + line for line in text[-lines:])
 
 
-class _Interrupted(Exception):
-    """SIGINT or SIGTERM to the launcher."""
+class _Interrupted(BaseException):
+    """SIGINT or SIGTERM to the launcher.
+
+    A BaseException, like KeyboardInterrupt, so that no ``except Exception`` on the way
+    (ours, or a library's around a callback) can swallow a Ctrl-C.
+    """
+
+
+class _InterruptGate:
+    """The launcher's SIGINT/SIGTERM handler: raise :class:`_Interrupted`, except inside
+    :meth:`deferred` blocks, where the signal is remembered and raised at the block's end.
+
+    Zenoh calls (open, declare, close) run inside ``deferred``: an exception raised in the
+    middle of one could leave a session half made and unclosed, and a zenoh-python session
+    left open with callback subscribers hangs the interpreter's exit (zenoh 1.10).
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._depth = 0
+
+    def handler(self, signum: int, frame: Any) -> None:
+        if self._depth:
+            self.pending = True
+            return
+        raise _Interrupted()
+
+    @contextlib.contextmanager
+    def deferred(self) -> Iterator[None]:
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+        if not self._depth and self.pending:
+            raise _Interrupted()
 
 
 def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
@@ -328,11 +363,9 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     group = ProcessGroup(out_dir / "logs", run_tag=str(out_dir))
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
-    def interrupt(signum: int, frame: Any) -> None:
-        raise _Interrupted()
-
+    gate = _InterruptGate()
     for sig in previous:
-        signal.signal(sig, interrupt)
+        signal.signal(sig, gate.handler)
     session = None
     try:
         port = free_tcp_port()
@@ -368,7 +401,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             f"router {endpoint}, "
             f"epoch in {start_delay:.1f} s, {duration_s:g} s run; logs in {out_dir / 'logs'}"
         )
-        session, progress = _open_progress_session(endpoint, scenario.swarm.id)
+        with gate.deferred():
+            session, progress = _open_progress_session(endpoint, scenario.swarm.id)
         code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
         if code != EXIT_OK:
             return code
@@ -429,9 +463,14 @@ def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
 
     progress = _Progress()
     session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
-    session.declare_subscriber(keys.diag_all(swarm), progress.on_diag)
-    session.declare_subscriber(keys.stats_all(swarm), progress.on_stats)
-    session.liveliness().declare_subscriber(keys.alive_all(swarm, "agent"), progress.on_alive, history=True)
+    try:
+        session.declare_subscriber(keys.diag_all(swarm), progress.on_diag)
+        session.declare_subscriber(keys.stats_all(swarm), progress.on_stats)
+        alive = keys.alive_all(swarm, "agent")
+        session.liveliness().declare_subscriber(alive, progress.on_alive, history=True)
+    except BaseException:
+        session.close()  # never leave a session with callbacks open (see _InterruptGate)
+        raise
     return session, progress
 
 

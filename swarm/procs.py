@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import faulthandler
 import os
 import signal
 import subprocess
@@ -39,6 +40,17 @@ _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True
 # Resolved here, in the parent: the preexec hook runs between fork and exec, where loading
 # a library is not safe.
 _prctl = _libc.prctl
+
+
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+"""``kill -USR1 <pid>`` makes any cgvf process print every thread's Python stack to its
+stderr (its log under ``cgvf up``) and go on: the first thing to look at when one hangs."""
+
+
+def enable_stack_dumps() -> None:
+    """Install the :data:`STACK_DUMP_SIGNAL` handler (faulthandler's: it works in C, without
+    the GIL, so it reports even a process deadlocked in native code)."""
+    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True, chain=False)
 
 
 class ProcessError(RuntimeError):
@@ -128,9 +140,7 @@ class ProcessGroup:
         outlive it even if they ignore or are slow to handle SIGTERM.
     """
 
-    def __init__(
-        self, log_dir: Path, run_tag: str, death_signal: int = signal.SIGKILL
-    ) -> None:
+    def __init__(self, log_dir: Path, run_tag: str, death_signal: int = signal.SIGKILL) -> None:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.run_tag = run_tag

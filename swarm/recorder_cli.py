@@ -115,7 +115,6 @@ def run(
 def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str, Any]:
     """Resample and write the run directory; returns the metrics written (source, recorder, links)."""
     from .rundir import write_run
-
     from .scenario import build_surface
 
     arrays = resample(recording, cfg.sample_dt_s, surface=build_surface(scenario))
@@ -125,6 +124,9 @@ def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from .procs import enable_stack_dumps
+
+    enable_stack_dumps()
     return run_from_args(build_parser().parse_args(argv))
 
 

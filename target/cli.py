@@ -52,6 +52,9 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from swarm.procs import enable_stack_dumps
+
+    enable_stack_dumps()
     return run_args(build_parser().parse_args(argv))
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.procs import pids_with_tag
+from swarm.procs import STACK_DUMP_SIGNAL, pids_with_tag
 
 BIN = Path(sys.executable).parent
 ROBOTS = 6
@@ -55,6 +55,8 @@ def finish(proc: subprocess.Popen[str], timeout_s: float) -> str:
     try:
         output, _ = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
+        os.kill(proc.pid, STACK_DUMP_SIGNAL)  # every thread's stack into the output, for the failure
+        time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGKILL)
         output, _ = proc.communicate()
         pytest.fail(f"cgvf up did not finish in {timeout_s} s:\n{output}")
