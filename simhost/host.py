@@ -36,7 +36,11 @@ from .vehicle import Fleet
 log = logging.getLogger("simhost")
 
 PEER_TIMEOUT_S = 10.0
-MAX_CATCH_UP_STEP_S = 0.05  # <= velocity_lag_s / 2 (default 0.1 s): the explicit step stays accurate
+MAX_CATCH_UP_S = 1.0
+"""A host that fell behind (its process not scheduled: a loaded machine, a paused VM) replays the
+missed physics steps, up to this much time, so the vehicles stay on the wall clock the bridge
+and the agents see. One long step instead would be inaccurate (the lag's explicit step) or, capped,
+would lose time: at 8 m/s, 0.1 s lost is 0.8 m of position error for every vehicle at once."""
 EARTH_RADIUS_M = 6_378_137.0
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 STREAMED = {
@@ -460,10 +464,13 @@ def step_endpoints(fleet: Fleet, endpoints: Sequence[MavlinkEndpoint], t: float,
 
 @dataclass
 class HostStats:
-    """Loop health: physics ticks done, ticks skipped because the loop fell behind."""
+    """Loop health: ticks on time (physics + telemetry), ticks the loop was late for (replayed as
+    physics steps), physics steps done in all, and time skipped beyond the replay limit [s]."""
 
     ticks: int = 0
     overruns: int = 0
+    steps: int = 0
+    time_lost_s: float = 0.0
     datagrams_in: int = 0
     datagrams_out: int = 0
     send_errors: int = 0
@@ -562,23 +569,35 @@ class SimHost:
             timeout = max(0.0, min(next_tick - self.clock(), 0.05))
             for key, _ in self.selector.select(timeout):
                 self._read(key.data, self.clock() - self.t0)
-            now = self.clock()
-            if now < next_tick:
-                continue
-            behind = int((now - next_tick) / self.dt_s)
-            dt_s = self.dt_s
-            if behind > 0:
-                # Fell behind (CPU starved): one longer step keeps vehicle time with the wall clock
-                # (what the bridge and agents see); capped so the velocity lag stays stable.
-                self.stats.overruns += behind
-                dt_s = min((behind + 1) * self.dt_s, MAX_CATCH_UP_STEP_S)
-                next_tick += behind * self.dt_s
-            self.tick(next_tick - self.t0, dt_s)
-            next_tick += self.dt_s
+            next_tick = self.advance(self.clock(), next_tick)
+
+    def advance(self, now: float, next_tick: float) -> float:
+        """Do the physics due at ``now`` (the host's clock) for a tick scheduled at ``next_tick``;
+        returns when the next tick is due.
+
+        Fell behind: replay the missed steps (without telemetry, which would all be stale), and
+        beyond ``MAX_CATCH_UP_S`` jump, counting the time lost (``HostStats.time_lost_s``).
+        """
+        if now < next_tick:
+            return next_tick
+        behind = int((now - next_tick) / self.dt_s)
+        if behind > 0:
+            self.stats.overruns += behind
+            replay = min(behind, int(MAX_CATCH_UP_S / self.dt_s))
+            for _ in range(replay):
+                step_endpoints(self.fleet, self.endpoints, next_tick - self.t0, self.dt_s)
+                self.stats.steps += 1
+                next_tick += self.dt_s
+            if behind > replay:
+                self.stats.time_lost_s += (behind - replay) * self.dt_s
+                next_tick += (behind - replay) * self.dt_s
+        self.tick(next_tick - self.t0, self.dt_s)
+        return next_tick + self.dt_s
 
     def tick(self, t: float, dt_s: float) -> None:
         """One physics step at ``t`` [s since boot] and the telemetry that is due, sent to the peers."""
         step_endpoints(self.fleet, self.endpoints, t, dt_s)
         self.stats.ticks += 1
+        self.stats.steps += 1
         for index in range(len(self.endpoints)):
             self._flush(index, t)

@@ -72,3 +72,45 @@ def test_params_validated() -> None:
         VehicleParams.uniform(1, 0.0, 5.0, 5.0)
     with pytest.raises(ValueError, match="pos_ned_m"):
         Fleet(np.zeros((2, 2)), VehicleParams.uniform(2, 0.1, 5.0, 5.0))
+
+
+def _host(rate_hz: float = 100.0):
+    from simhost.cli import SimhostConfig, build_host
+
+    cfg = SimhostConfig(
+        ids=(0,), profiles=("ardupilot",), start_ned_m=((0.0, 0.0, 0.0),), base_port=0,
+        physics_rate_hz=rate_hz,
+    )  # fmt: skip
+    return build_host(cfg)
+
+
+def test_a_host_that_fell_behind_replays_the_missed_steps() -> None:
+    # vehicles must stay on the wall clock the bridge and agents see: a 0.3 s stall at 100 Hz
+    # is 30 physics steps done late, not one long step nor 0.25 s lost
+    host = _host()
+    try:
+        t = host.t0
+        nxt = host.advance(t, t)
+        assert host.stats.steps == 1
+        nxt = host.advance(t + 0.3 + 1e-9, nxt)
+        assert host.stats.steps == 31
+        assert host.stats.overruns == 29
+        assert host.stats.time_lost_s == 0.0
+        assert nxt == pytest.approx(t + 0.31)
+    finally:
+        host.close()
+
+
+def test_a_stall_beyond_the_replay_limit_is_counted_as_time_lost() -> None:
+    from simhost.host import MAX_CATCH_UP_S
+
+    host = _host()
+    try:
+        t = host.t0
+        nxt = host.advance(t, t)
+        nxt = host.advance(t + MAX_CATCH_UP_S + 2.0, nxt)
+        assert host.stats.steps == 1 + int(MAX_CATCH_UP_S / 0.01) + 1
+        assert host.stats.time_lost_s == pytest.approx(2.0 - 0.01, abs=0.011)
+        assert nxt == pytest.approx(t + MAX_CATCH_UP_S + 2.0, abs=0.011)
+    finally:
+        host.close()
