@@ -10,6 +10,7 @@ whose local origins differ share one swarm frame. Every conversion goes through
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,9 +60,15 @@ def enu_ned_swap(vec: FloatArray) -> FloatArray:
         The same vectors in the other frame.
     """
     arr = np.asarray(vec, dtype=np.float64)
-    if arr.shape[-1] != 3:
+    if arr.shape[-1:] != (3,):
         raise ValueError(f"vec: last axis must have length 3, got shape {arr.shape}")
-    return np.stack([arr[..., 1], arr[..., 0], -arr[..., 2]], axis=-1)
+    # one gather and one product (np.stack of three views cost 5x more; the bridge calls this
+    # for every pose and every setpoint of every vehicle)
+    return arr[..., _SWAP] * _FLIP
+
+
+_SWAP = np.array([1, 0, 2])
+_FLIP = np.array([1.0, 1.0, -1.0])
 
 
 @dataclass(frozen=True)
@@ -122,10 +129,19 @@ def saturate_velocity(
         coerced: a NaN command must be refused upstream, not flown.
     """
     vel = np.asarray(vel_m_s, dtype=np.float64)
-    if not np.all(np.isfinite(vel)):
-        raise ValueError(f"vel_m_s: must be finite, got {vel!r}")
     if not max_speed_m_s > 0:
         raise ValueError(f"max_speed_m_s: must be > 0, got {max_speed_m_s!r}")
+    if vel.shape == (3,):  # one vehicle's command: floats, no array temporaries
+        vx, vy, vz = (float(c) for c in vel)
+        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
+            raise ValueError(f"vel_m_s: must be finite, got {vel!r}")
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        factor = min(1.0, max_speed_m_s / max(speed, 1e-300))
+        if max_climb_m_s is not None:
+            factor = min(factor, max_climb_m_s / max(abs(vz), 1e-300))
+        return vel * factor
+    if not np.all(np.isfinite(vel)):
+        raise ValueError(f"vel_m_s: must be finite, got {vel!r}")
     speed = np.linalg.norm(vel, axis=-1, keepdims=True)
     scale = np.minimum(1.0, max_speed_m_s / np.maximum(speed, 1e-300))
     if max_climb_m_s is not None:
