@@ -3,10 +3,12 @@
 Per vehicle a :class:`VehicleLink` owns a pymavlink connection (any pymavlink connection string:
 ``udpout:127.0.0.1:14560``, ``udpin:0.0.0.0:14550``, ``tcp:127.0.0.1:5760``), the start-up
 sequence (:mod:`bridge.startup`), the frame transform (:mod:`bridge.frames`) and a ``.tlog``.
-It streams SET_POSITION_TARGET_LOCAL_NED velocity-only (type_mask 0x0DC7, MAV_FRAME_LOCAL_NED) at
-a steady rate repeating the latest command; an agent silent for longer than ``agent_timeout_s``
-gets zero velocity streamed instead (and a log line); a vehicle silent for longer than
-``vehicle_timeout_s`` is reconnected and the sequence resumes.
+It streams SET_POSITION_TARGET_LOCAL_NED velocity-only (type_mask 0x0DC7, MAV_FRAME_LOCAL_NED):
+each new command as soon as it arrives (at most ``MAX_RATE_FACTOR`` x the stream rate), and the
+latest one repeated whenever ``1 / setpoint_rate_hz`` passes without a new one, so the stream
+never falls below its rate and adds no hold of its own to the agent's; an agent silent for
+longer than ``agent_timeout_s`` gets zero velocity streamed instead (and a log line); a vehicle
+silent for longer than ``vehicle_timeout_s`` is reconnected and the sequence resumes.
 
 :class:`Bridge` runs every link in one thread (a selector over their sockets) and connects them
 to Zenoh: VelocityCommand on ``cgvf/<swarm>/cmd/<id>`` in, VehiclePose on ``cgvf/<swarm>/pose/<id>``
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import selectors
 import threading
 import time
@@ -41,6 +44,10 @@ from .tlog import TlogWriter
 log = logging.getLogger("bridge")
 
 HEARTBEAT_INTERVAL_S = 1.0
+MAX_EXTRAPOLATION_S = 0.2
+"""Latency compensation extrapolates a command over at most this long [s]."""
+MAX_RATE_FACTOR = 4.0
+"""New commands are forwarded at once, but never faster than this times the setpoint rate."""
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 
 
@@ -63,6 +70,12 @@ class LinkConfig:
     agent_timeout_s, vehicle_timeout_s : float
         Silence after which the agent's command is replaced by zero / the vehicle is reconnected [s]
         (5 s for the vehicle: ArduPilot's default GCS-failsafe timeout).
+    latency_compensation : bool
+        Send the agent's command extrapolated over its age (now minus the agent's send time,
+        at most ``MAX_EXTRAPOLATION_S``) with the rate of its last two commands. The swarm's
+        velocity command turns with the surface (~1.3 rad/s at 8 m/s on the paper's torus): 20 ms
+        of transport left uncompensated is 0.2 m/s of velocity error, 0.1-0.2 m of |phi| at
+        k = 0.6. Needs the agent's and the bridge's clocks to agree (one machine; chrony/PTP).
     tlog_path : path or None
     signing_key : bytes or None
         32-byte MAVLink 2 key: outgoing signed, unsigned input rejected.
@@ -79,6 +92,7 @@ class LinkConfig:
     max_climb_m_s: float = 5.0
     agent_timeout_s: float = 0.5
     vehicle_timeout_s: float = 5.0
+    latency_compensation: bool = True
     tlog_path: Path | None = None
     signing_key: bytes | None = None
     source_system: int = 255
@@ -111,6 +125,14 @@ class LinkStats:
     reconnects: int = 0
     agent_silences: int = 0
     dropped: Counter[str] = field(default_factory=Counter)
+    # over the setpoints made from an agent's command: the command's age when sent [s]
+    command_ages: int = 0
+    command_age_sum_s: float = 0.0
+    command_age_max_s: float = 0.0
+
+    @property
+    def command_age_mean_s(self) -> float:
+        return self.command_age_sum_s / self.command_ages if self.command_ages else math.nan
 
 
 class VehicleLink:
@@ -141,7 +163,10 @@ class VehicleLink:
         self.stats = LinkStats()
         self.sequence = StartupSequence(config.startup, name=f"vehicle {config.robot_id}")
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path is not None else None
-        self._command: tuple[FloatArray, float] | None = None
+        # (velocity ENU, received at, sent at by the agent, rate from the previous command)
+        self._command: tuple[FloatArray, float, float | None, FloatArray | None] | None = None
+        self.fresh = False  # a command arrived that has not been sent yet
+        self._last_setpoint_t = -math.inf
         self._agent_silent = True
         self._next_setpoint_t = -math.inf
         self._next_heartbeat_t = -math.inf
@@ -236,13 +261,24 @@ class VehicleLink:
             self.tlog.write(buf, self.unix_clock())
 
     # -- agent side --------------------------------------------------------------------------
-    def on_command(self, vel_enu_m_s: Sequence[float], t_received: float) -> None:
-        """Store the agent's latest velocity [m/s, swarm ENU]; called from Zenoh's thread."""
+    def on_command(
+        self, vel_enu_m_s: Sequence[float], t_received: float, t_sent: float | None = None
+    ) -> None:
+        """Store the agent's latest velocity [m/s, swarm ENU] and when the agent sent it
+        (``t_sent``, swarm time; None: unknown, no latency compensation); called from Zenoh's thread."""
         vel = np.asarray(vel_enu_m_s, dtype=np.float64)
-        if vel.shape != (3,) or not np.all(np.isfinite(vel)):
+        if vel.shape != (3,) or not math.isfinite(float(vel.sum())):
             self.stats.dropped["command_invalid"] += 1
             return
-        self._command = (vel, t_received)  # one reference assignment: atomic for the loop thread
+        rate = None
+        last = self._command
+        if t_sent is not None and last is not None and last[2] is not None:
+            span = t_sent - last[2]
+            if 0.0 < span <= MAX_EXTRAPOLATION_S:
+                rate = (vel - last[0]) / span
+        # one reference assignment: atomic for the loop thread
+        self._command = (vel, t_received, t_sent, rate)
+        self.fresh = True
         self.stats.commands_received += 1
 
     def commanded_ned_m_s(self, t: float) -> FloatArray:
@@ -263,7 +299,15 @@ class VehicleLink:
         self._agent_silent = silent
         if silent or command is None:
             return np.zeros(3)
-        vel_ned = VehicleTransform.vel_enu_to_ned(command[0])
+        vel_enu, _, t_sent, rate = command
+        if t_sent is not None:
+            age = t - t_sent
+            self.stats.command_ages += 1
+            self.stats.command_age_sum_s += age
+            self.stats.command_age_max_s = max(self.stats.command_age_max_s, age)
+            if self.config.latency_compensation and rate is not None:
+                vel_enu = vel_enu + min(max(age, 0.0), MAX_EXTRAPOLATION_S) * rate
+        vel_ned = VehicleTransform.vel_enu_to_ned(vel_enu)
         return saturate_velocity(vel_ned, self.config.max_speed_m_s, self.config.max_climb_m_s)
 
     # -- vehicle side ------------------------------------------------------------------------
@@ -293,7 +337,7 @@ class VehicleLink:
             if msg.get_type() == "LOCAL_POSITION_NED" and self.publish_pose is not None:
                 pos_enu = self.config.transform.pos_local_ned_to_swarm_enu(np.array([msg.x, msg.y, msg.z]))
                 vel_enu = VehicleTransform.vel_ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
-                if np.all(np.isfinite(pos_enu)) and np.all(np.isfinite(vel_enu)):
+                if math.isfinite(float(pos_enu.sum() + vel_enu.sum())):  # any NaN or inf makes it so
                     self.publish_pose(self.config.robot_id, t, pos_enu, vel_enu)
                     self.stats.poses_published += 1
                 else:
@@ -330,7 +374,9 @@ class VehicleLink:
         for msg in seq.poll(t):
             self.send(msg)
         period = 1.0 / self.config.setpoint_rate_hz
-        if seq.streaming and t >= self._next_setpoint_t:
+        forward = self.fresh and t - self._last_setpoint_t >= period / MAX_RATE_FACTOR
+        if seq.streaming and (t >= self._next_setpoint_t or forward):
+            self.fresh = False
             vel_ned = self.commanded_ned_m_s(t)
             self.last_setpoint_ned_m_s = vel_ned
             v = seq.vehicle
@@ -348,12 +394,14 @@ class VehicleLink:
                 )
             )  # fmt: skip
             self.stats.setpoints_sent += 1
-            # One absolute grid for every link (one wake-up serves them all); after a stall the
-            # next slot is simply the next grid point, never a burst.
-            self._next_setpoint_t = (math.floor(t / period) + 1) * period
+            # the repeat is due a period after the last send; after a stall, one send, no burst
+            self._last_setpoint_t = t
+            self._next_setpoint_t = t + period
         next_due = min(self._next_heartbeat_t, t + 0.05)
         if seq.streaming:
             next_due = min(next_due, self._next_setpoint_t)
+            if self.fresh:
+                next_due = min(next_due, self._last_setpoint_t + period / MAX_RATE_FACTOR)
         return next_due
 
 
@@ -388,6 +436,10 @@ class Bridge:
         self._subscribers: list[Any] = []
         self._tokens: list[Any] = []
         self.links = {cfg.robot_id: VehicleLink(cfg, clock, unix_clock, self._publish_pose) for cfg in links}
+        # Zenoh's callback wakes the loop through this pipe, so a new command goes out at once.
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         if session is not None:
             for robot_id in self.links:
                 self._publishers[robot_id] = session.declare_publisher(keys.pose(swarm_id, robot_id))
@@ -406,7 +458,11 @@ class Bridge:
             return
         link = self.links.get(cmd.robot_id)
         if link is not None:
-            link.on_command(cmd.vel_enu_m_s, self.clock())
+            link.on_command(cmd.vel_enu_m_s, self.clock(), cmd.t_send)
+            try:
+                os.write(self._wake_w, b"\0")
+            except BlockingIOError:
+                pass  # the pipe is full of wake-ups already: the loop is awake
 
     def _publish_pose(self, robot_id: int, t: float, pos_enu_m: FloatArray, vel_enu_m_s: FloatArray) -> None:
         publisher = self._publishers.get(robot_id)
@@ -417,9 +473,17 @@ class Bridge:
         pose = VehiclePose(robot_id, seq, t, tuple(pos_enu_m.tolist()), tuple(vel_enu_m_s.tolist()))
         publisher.put(pose.to_bytes())
 
+    def _drain_wake_ups(self) -> None:
+        try:
+            while os.read(self._wake_r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+
     def run(self, stop: threading.Event) -> None:
         """Serve every link until ``stop`` is set, then close them."""
         selector = selectors.DefaultSelector()
+        selector.register(self._wake_r, selectors.EVENT_READ, None)
         registered: dict[int, tuple[int, int | None]] = {}
         due: dict[int, float] = {}
         try:
@@ -445,9 +509,17 @@ class Bridge:
                         due[robot_id] = link.tick(t)
                 timeout = min(max(0.0, min(due.values()) - self.clock()), 0.05)
                 for key, _ in selector.select(timeout):
-                    self.links[key.data].pump()
+                    if key.data is None:
+                        self._drain_wake_ups()
+                        for robot_id, link in self.links.items():
+                            if link.fresh:
+                                due[robot_id] = -math.inf
+                    else:
+                        self.links[key.data].pump()
         finally:
             selector.close()
+            os.close(self._wake_r)
+            os.close(self._wake_w)
             for link in self.links.values():
                 link.close()
             for sub in self._subscribers:

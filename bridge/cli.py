@@ -78,6 +78,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--takeoff-alt-m", type=float, help="take-off height (default: origin z + initial z)")
     p.add_argument("--agent-timeout-s", type=float, default=0.5)
     p.add_argument("--vehicle-timeout-s", type=float, default=5.0)
+    p.add_argument(
+        "--no-latency-compensation", action="store_true",
+        help="stream the agent's command as received (default: extrapolated over its age)",
+    )  # fmt: skip
     p.add_argument("--tlog-dir", help="write vehicle_<id>.tlog here")
     p.add_argument("--signing-key-hex", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")
@@ -147,6 +151,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
                 max_climb_m_s=args.max_climb_m_s,
                 agent_timeout_s=args.agent_timeout_s,
                 vehicle_timeout_s=args.vehicle_timeout_s,
+                latency_compensation=not args.no_latency_compensation,
                 tlog_path=Path(args.tlog_dir) / f"vehicle_{robot_id}.tlog" if args.tlog_dir else None,
                 signing_key=key,
             )
@@ -199,7 +204,11 @@ def run_from_args(args: argparse.Namespace) -> int:
         with zenoh.open(zenoh_config_from_args(args)) as session:
             bridge = run(cfg, session, stop)
     for robot_id, link in bridge.links.items():
-        log.info("vehicle %d: %s phase=%s", robot_id, link.stats, link.sequence.phase.value)
+        log.info(
+            "vehicle %d: %s phase=%s command age mean %.1f ms max %.1f ms",
+            robot_id, link.stats, link.sequence.phase.value,
+            1e3 * link.stats.command_age_mean_s, 1e3 * link.stats.command_age_max_s,
+        )  # fmt: skip
     return 0
 
 

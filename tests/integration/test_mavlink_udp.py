@@ -249,3 +249,40 @@ class _Deaf(dict):
 
     def __setitem__(self, key: object, value: object) -> None:
         return None
+
+
+class _Sample:
+    """What Bridge._on_sample reads of a Zenoh sample."""
+
+    def __init__(self, payload: bytes, key: str) -> None:
+        self.payload = self
+        self._bytes = payload
+        self.key_expr = key
+
+    def to_bytes(self) -> bytes:
+        return self._bytes
+
+
+def test_new_commands_go_out_at_once_and_the_stream_never_falls_below_its_rate() -> None:
+    from swarm.messages import VelocityCommand
+
+    with simhost(("ardupilot",)) as host, bridge(host, (0,)) as b:
+        assert wait_for(lambda: streaming(b))
+        link = b.links[0]
+        # no agent: the latest (zero) command is repeated at the stream's 20 Hz
+        n0, t0 = link.stats.setpoints_sent, time.monotonic()
+        time.sleep(1.0)
+        repeats_hz = (link.stats.setpoints_sent - n0) / (time.monotonic() - t0)
+        assert 17.0 <= repeats_hz <= 23.0, repeats_hz
+        # an agent at 40 Hz: every command is forwarded when it arrives (up to 4x the rate)
+        n1, t1 = link.stats.setpoints_sent, time.monotonic()
+        for seq in range(1, 41):
+            cmd = VelocityCommand(0, seq, b.clock(), (0.0, 1.0, 0.0))
+            b._on_sample(_Sample(cmd.to_bytes(), cmd.key("itest")))
+            time.sleep(0.025)
+        sent, span = link.stats.setpoints_sent - n1, time.monotonic() - t1
+        # each command went out (repeating at 20 Hz alone would have sent ~20 per second)
+        assert sent >= 40 - 2, (sent, span)
+        assert span < 1.9, span  # else 20 Hz repeats alone could reach 38: the test would prove nothing
+        assert link.stats.command_ages >= 38
+        assert link.stats.command_age_mean_s < 0.015, link.stats.command_age_mean_s  # sent at once

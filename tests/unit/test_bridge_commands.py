@@ -1,0 +1,90 @@
+"""The bridge's treatment of an agent's command: latency compensation and the command-age counters
+(bytes-free: VehicleLink with a clock we drive; no vehicle needs to answer)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bridge.bridge import MAX_EXTRAPOLATION_S, LinkConfig, VehicleLink
+from bridge.startup import Phase
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _link(compensate: bool = True) -> tuple[VehicleLink, Clock]:
+    clock = Clock()
+    # udpout opens a socket without anyone listening; the vehicle side is not exercised here
+    cfg = LinkConfig(
+        robot_id=0, url="udpout:127.0.0.1:9", latency_compensation=compensate, agent_timeout_s=1.0
+    )
+    link = VehicleLink(cfg, clock)
+    link.sequence.phase = Phase.STREAM  # as after a start-up sequence: the agent's command is flown
+    return link, clock
+
+
+def _enu(ned: np.ndarray) -> np.ndarray:
+    return np.array([ned[1], ned[0], -ned[2]])
+
+
+def test_a_command_is_extrapolated_over_its_age_with_the_rate_of_the_last_two() -> None:
+    link, clock = _link()
+    try:
+        link.on_command([1.0, 0.0, 0.5], t_received=1.000, t_sent=0.990)
+        link.on_command([1.0, 1.0, 0.5], t_received=1.050, t_sent=1.040)  # +20 m/s^2 in y
+        clock.t = 1.070  # 30 ms after the agent sent it
+        sent = _enu(link.commanded_ned_m_s(clock.t))
+        np.testing.assert_allclose(sent, [1.0, 1.0 + 0.030 * 20.0, 0.5], atol=1e-9)
+        assert link.stats.command_ages == 1
+        assert link.stats.command_age_mean_s == pytest.approx(0.030)
+        assert link.stats.command_age_max_s == pytest.approx(0.030)
+    finally:
+        link.close()
+
+
+def test_without_compensation_the_command_goes_out_as_received() -> None:
+    link, clock = _link(compensate=False)
+    try:
+        link.on_command([1.0, 0.0, 0.5], 1.000, 0.990)
+        link.on_command([1.0, 1.0, 0.5], 1.050, 1.040)
+        clock.t = 1.070
+        np.testing.assert_allclose(_enu(link.commanded_ned_m_s(clock.t)), [1.0, 1.0, 0.5], atol=1e-12)
+        assert link.stats.command_ages == 1  # the age is measured either way
+    finally:
+        link.close()
+
+
+def test_extrapolation_is_bounded_and_needs_two_recent_commands() -> None:
+    link, clock = _link()
+    try:
+        link.on_command([0.0, 0.0, 0.0], 1.000, 0.990)
+        clock.t = 1.05
+        np.testing.assert_allclose(link.commanded_ned_m_s(clock.t), 0.0)  # one command: no rate
+        link.on_command([0.0, 1.0, 0.0], 1.100, 1.090)  # 0.1 s later: 10 m/s^2
+        clock.t = 1.090 + 0.9  # the agent went quiet for 0.9 s (still inside its timeout)
+        sent = _enu(link.commanded_ned_m_s(clock.t))
+        np.testing.assert_allclose(sent, [0.0, 1.0 + MAX_EXTRAPOLATION_S * 10.0, 0.0], atol=1e-9)
+        # commands further apart than the bound give no rate
+        link.on_command([0.0, 5.0, 0.0], 2.500, 2.490)
+        clock.t = 2.52
+        np.testing.assert_allclose(_enu(link.commanded_ned_m_s(clock.t)), [0.0, 5.0, 0.0], atol=1e-12)
+    finally:
+        link.close()
+
+
+def test_a_command_without_a_send_time_is_not_compensated() -> None:
+    link, clock = _link()
+    try:
+        link.on_command([1.0, 0.0, 0.0], 1.0)
+        link.on_command([2.0, 0.0, 0.0], 1.05)
+        clock.t = 1.1
+        np.testing.assert_allclose(_enu(link.commanded_ned_m_s(clock.t)), [2.0, 0.0, 0.0])
+        assert link.stats.command_ages == 0
+    finally:
+        link.close()
