@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from cgvf.law import LawParams
+from cgvf.networked import SafetyConfig
 from cgvf.surfaces import SURFACE_KINDS, Surface
 from cgvf.types import FloatArray
 
@@ -141,6 +142,8 @@ class SwarmConfig:
     publish_rate_hz: float
     neighbour_timeout_s: float
     vehicles: str
+    substep_s: float = 0.02
+    """The agents' integration sub-step of their own Omega (cgvf.networked.SafetyConfig) [s]."""
 
 
 @dataclass(frozen=True)
@@ -167,6 +170,14 @@ class MavlinkConfig:
     home: tuple[float, float, float]
     signing: bool
     vehicle: tuple[MavlinkVehicle, ...] = ()
+    command_lag_s: float | None = None
+    """The velocity lag the agents' command compensates (agent.agent.AgentConfig.vehicle_lag_s)
+    [s]; None: ``velocity_lag_s``, the simulated vehicles' own. Set it for real vehicles."""
+
+    @property
+    def lag_compensated_s(self) -> float:
+        """The lag the agents compensate [s]."""
+        return self.velocity_lag_s if self.command_lag_s is None else self.command_lag_s
 
     def profile_of(self, robot_id: int) -> str:
         """The profile of one vehicle: its ``[[mavlink.vehicle]]`` entry or the default."""
@@ -549,8 +560,15 @@ def _read_swarm(raw: Any) -> SwarmConfig:
     publish = _number(table.get("publish_rate_hz", 25.0), "swarm.publish_rate_hz", gt=0)
     timeout = _number(table.get("neighbour_timeout_s", 0.5), "swarm.neighbour_timeout_s", gt=0)
     vehicles = _string(table.get("vehicles", "ideal"), "swarm.vehicles", VEHICLE_KINDS)
+    substep = _number(table.get("substep_s", 0.02), "swarm.substep_s", gt=0)
+    gap_rate = SafetyConfig().gap_rate
+    if not 2.0 * substep * gap_rate < 1.0:
+        # the safety rule's discrete guarantee (docs/NETWORKED.md, section 3)
+        raise ScenarioError(
+            f"swarm.substep_s: must be < {0.5 / gap_rate:g} s (2 h gap_rate < 1), got {_render(substep)}"
+        )
     table.finish()
-    return SwarmConfig(swarm_id, control, publish, timeout, vehicles)
+    return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep)
 
 
 _LINK_DEFAULTS: dict[str, Any] = {
@@ -644,6 +662,8 @@ def _read_mavlink(raw: Any, ids: Sequence[int]) -> MavlinkConfig:
             f"mavlink.home[1]: longitude must be in [-180, 180] degrees, got {_render(home[1])}"
         )
     signing = _boolean(table.get("signing", True), "mavlink.signing")
+    lag_raw = table.get("command_lag_s", None)
+    command_lag = None if lag_raw is None else _number(lag_raw, "mavlink.command_lag_s", ge=0, le=1.0)
     vehicles_raw = table.get("vehicle", [])
     if not isinstance(vehicles_raw, list):
         raise ScenarioError(
@@ -676,6 +696,7 @@ def _read_mavlink(raw: Any, ids: Sequence[int]) -> MavlinkConfig:
         (home[0], home[1], home[2]),
         signing,
         tuple(vehicles),
+        command_lag,
     )
 
 
@@ -969,6 +990,7 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "publish_rate_hz": sw.publish_rate_hz,
         "neighbour_timeout_s": sw.neighbour_timeout_s,
         "vehicles": sw.vehicles,
+        "substep_s": sw.substep_s,
     }
     out["link"] = _thaw(scenario.link)
     mv = scenario.mavlink
@@ -985,6 +1007,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "home": list(mv.home),
         "signing": mv.signing,
     }
+    if mv.command_lag_s is not None:
+        out["mavlink"]["command_lag_s"] = mv.command_lag_s
     if mv.vehicle:
         out["mavlink"]["vehicle"] = [{"id": v.id, "profile": v.profile} for v in mv.vehicle]
     return out

@@ -110,6 +110,9 @@ def test_defaults_are_the_papers_case() -> None:
         ('[swarm]\nid = "a/b"\n', "swarm.id: must be letters, digits"),
         ('[swarm]\nvehicles = "drones"\n', "swarm.vehicles: must be one of ideal | mavlink"),
         ("[swarm]\ncontrol_rate_hz = -50\n", "swarm.control_rate_hz: must be a number > 0"),
+        ("[swarm]\nsubstep_s = 0.05\n", "swarm.substep_s: must be < 0.05 s (2 h gap_rate < 1), got 0.05"),
+        ("[swarm]\nsubstep_s = 0\n", "swarm.substep_s: must be a number > 0"),
+        ("[mavlink]\ncommand_lag_s = 2\n", "mavlink.command_lag_s: must be a number >= 0 and <= 1"),
         ("[link]\nloss = 1.5\n", "link.loss: must be a number >= 0 and <= 1, got 1.5"),
         ("[link]\nreorder = 1\n", "link.reorder: must be true or false, got 1"),
         ("[link.burst]\np_good_to_bad = 0.1\n", "link.burst.p_bad_to_good: required key is missing"),
@@ -320,3 +323,13 @@ def test_generated_initial_state_satisfies_assumption_2() -> None:
 def test_shipped_scenarios_load_and_round_trip(path: Path) -> None:
     scenario = load_scenario(path)
     assert loads_scenario(scenario_to_toml(scenario)) == scenario
+
+
+def test_the_compensated_lag_defaults_to_the_vehicles_own() -> None:
+    plain = loads_scenario(BASE)
+    assert plain.mavlink.command_lag_s is None
+    assert plain.mavlink.lag_compensated_s == plain.mavlink.velocity_lag_s == 0.1
+    real = loads_scenario(_patched(BASE, "[mavlink]\nvelocity_lag_s = 0.1\ncommand_lag_s = 0.25\n"))
+    assert real.mavlink.lag_compensated_s == 0.25
+    again = loads_scenario(scenario_to_toml(real))  # the resolved file a run writes keeps it
+    assert again.mavlink.command_lag_s == 0.25 and again.swarm.substep_s == real.swarm.substep_s == 0.02
