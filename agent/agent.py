@@ -41,6 +41,10 @@ log = logging.getLogger("cgvf.agent")
 
 MAX_CATCH_UP_PERIODS = 3
 OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
+STATE_RING_SIZE = 4096
+"""Neighbours' RobotStates wait in a Zenoh ring buffer between ticks (21 neighbours at 25 Hz fill
+it in 8 s; a tick that late has coasted anyway). The loop drains it: no Python thread wakes per
+message, which on 2 cores shared by 22 agents cost about a quarter of an agent's CPU."""
 """A tick integrates at most this many control periods; time missed beyond is coasted."""
 
 
@@ -65,6 +69,14 @@ class AgentConfig:
         demand, which under stale neighbour information jitters with the barrier's stiffness.
     pose_timeout_s : in mavlink mode, how old the vehicle's pose may be before the agent holds
         its command at zero [s].
+    vehicle_lag_s : in mavlink mode, the vehicles' velocity time constant tau the command
+        compensates [s] (0: none). The command is what the law asks for half a control period
+        ahead (the vehicle holds it for a period), plus tau times its rate of change, both taken
+        along the surface at the target's rate: u + [v(T/2) - v(0)] + tau v'(T/2),
+        v(s) = F(Omega + s dOmega*/dt) dOmega*/dt. That inverts a first-order lag exactly for the
+        surface-following part of u, without differentiating noisy measurements. Without it the
+        paper's torus at ~8 m/s leaves ~0.8 m of |phi| for tau = 0.1 s (docs/NETWORKED.md,
+        "Vehicles that lag"). The bridge compensates the transport (bridge.bridge.LinkConfig).
     """
 
     robot_id: int
@@ -79,6 +91,7 @@ class AgentConfig:
     diagnostics_rate_hz: float = 10.0
     pose_timeout_s: float = 1.0
     phase_seed: int | None = None
+    vehicle_lag_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.robot_id not in self.scenario.robots.ids:
@@ -87,6 +100,8 @@ class AgentConfig:
             )
         if self.vehicles not in ("ideal", "mavlink"):
             raise ValueError(f"--vehicles: must be ideal or mavlink, got {self.vehicles!r}")
+        if not (math.isfinite(self.vehicle_lag_s) and 0 <= self.vehicle_lag_s <= 1.0):
+            raise ValueError(f"vehicle_lag_s: must be in [0, 1] s, got {self.vehicle_lag_s!r}")
         for name in ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -169,9 +184,7 @@ class Agent:
         # late starter jumps along the drift, see ``step``), promising the floor speed: so a
         # robot not heard yet is still known, and avoided, from t = 0.
         self.neighbours: dict[int, _Neighbour] = {
-            robot: _Neighbour(
-                np.array(omega0[j]), 0.0, cfg.safety.promise_floor, cfg.safety.promise_floor
-            )
+            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.safety.promise_floor, cfg.safety.promise_floor)
             for j, robot in enumerate(ids)
             if robot != cfg.robot_id
         }
@@ -197,11 +210,18 @@ class Agent:
 
     # ------------------------------------------------------------------ receiving (Zenoh threads)
 
-    def on_robot_state(self, payload: bytes, key: str, t_receive: float) -> None:
+    def on_robot_state(
+        self, payload: bytes, key: str, t_receive: float, arrived_after: float | None = None
+    ) -> None:
+        """A neighbour's RobotState, received by ``t_receive``; drained from a queue, it arrived
+        after ``arrived_after`` (the previous drain), and its send time is then the best estimate
+        of its arrival (loopback transport is ~ms), which the link model's delay starts from."""
         msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard)
         if msg is None or msg.robot_id == self.cfg.robot_id:
             return
         self.counters.messages_rx += 1
+        if arrived_after is not None:
+            t_receive = min(max(msg.t_send, arrived_after), t_receive)
         deliver_at = self.link.decide(msg.robot_id, t_receive, msg.t_send)
         if deliver_at is not None:
             self.inbox.push(deliver_at, msg)
@@ -433,7 +453,7 @@ class Agent:
         # command is for inspection only: at the state's rate.
         if self.cfg.vehicles == "mavlink" or published_state:
             velocity = np.zeros(3)
-            velocity[: min(self.n, 3)] = law.u[0, :3]
+            velocity[: min(self.n, 3)] = self._command(law)
             if self.cfg.vehicles == "mavlink" and self.pose is None:
                 velocity[:] = 0.0
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
@@ -457,6 +477,24 @@ class Agent:
             link_dropped=totals.dropped, link_delayed=totals.delayed, rx_rejected=self.rejects.total,
             t_compute_s=compute_s,
         ))  # fmt: skip
+
+    def _command(self, law: Any) -> FloatArray:
+        """The velocity to send (3,): in mavlink mode the law's u made for a lagging vehicle
+        that holds it for a control period (see AgentConfig.vehicle_lag_s); else u."""
+        u = law.u[0, :3]
+        if self.cfg.vehicles != "mavlink":
+            return u
+        hold = 0.5 / self.cfg.control_rate_hz
+        # along the target's drift, which a converged formation moves with: the law's own rate
+        # jitters with the barrier's stiffness, and a lead built on it amplifies that
+        r1, r2 = float(self.drift[0]), float(self.drift[1])
+        ahead = self.omega + hold * self.drift
+        now, later = self.surface.evaluate(self.omega), self.surface.evaluate(ahead)
+        bend = self.surface.second_derivatives(ahead)
+        v_now = now.f1[0] * r1 + now.f2[0] * r2
+        v_later = later.f1[0] * r1 + later.f2[0] * r2
+        dv = bend.f11[0] * (r1 * r1) + 2.0 * bend.f12[0] * (r1 * r2) + bend.f22[0] * (r2 * r2)
+        return u + (v_later - v_now)[:3] + self.cfg.vehicle_lag_s * dv[:3]
 
     def stats(self, t: float) -> wire.ProcessStats:
         usage = resource.getrusage(resource.RUSAGE_SELF)
@@ -516,7 +554,21 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         # a session never needs its own samples back
         return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
 
-    subscriptions = [subscriber(keys.omega_all(swarm), agent.on_robot_state)]
+    states = session.declare_subscriber(
+        keys.omega_all(swarm),
+        zenoh.handlers.RingChannel(STATE_RING_SIZE),
+        allowed_origin=zenoh.Locality.REMOTE,
+    )
+    last_drain = -math.inf
+
+    def drain_states() -> None:
+        nonlocal last_drain
+        now = clock.now()
+        while (sample := states.try_recv()) is not None:
+            agent.on_robot_state(sample.payload.to_bytes(), str(sample.key_expr), now, last_drain)
+        last_drain = now
+
+    subscriptions = [states]
     if agent.hears_target:
         subscriptions.append(subscriber(keys.target(swarm), agent.on_target_state))
     else:  # only the estimator graph's neighbours' estimates
@@ -543,6 +595,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     try:
         # before the epoch: announce the initial state so neighbours know it at t = 0
         while not stop.is_set() and clock.now() < 0.0:
+            drain_states()
             agent.publish_initial(0.0)
             clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
         tick = max(phase, clock.now())
@@ -555,6 +608,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             # final sliver of a tick would only add noise to the last diagnostics
             last = t + 1.5 * period > cfg.duration_s
             agent.final_tick = last
+            drain_states()
             agent.step(t)
             if t >= next_stats:
                 stats = agent.stats(t)

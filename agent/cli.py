@@ -68,19 +68,21 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
     defaults = SafetyConfig()
     timeout = args.neighbour_timeout or swarm.neighbour_timeout_s
     safety = SafetyConfig(
-        substep_s=args.substep if args.substep is not None else defaults.substep_s,
+        substep_s=args.substep if args.substep is not None else swarm.substep_s,
         gap_rate=args.gap_rate if args.gap_rate is not None else defaults.gap_rate,
         promise_window_s=timeout,
     )
+    vehicles = args.vehicles or swarm.vehicles
     return AgentConfig(
         robot_id=args.id,
         scenario=scenario,
         duration_s=args.duration if args.duration is not None else scenario.run.duration_s,
-        vehicles=args.vehicles or swarm.vehicles,
+        vehicles=vehicles,
         control_rate_hz=args.control_rate or swarm.control_rate_hz,
         publish_rate_hz=args.publish_rate or swarm.publish_rate_hz,
         neighbour_timeout_s=timeout,
         safety=safety,
+        vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
     )
 
 
