@@ -78,6 +78,7 @@ class ChildSpec:
     name: str
     argv: list[str]
     finishes: bool
+    nice: int = 0
 
 
 def script(name: str) -> str:
@@ -90,6 +91,13 @@ def default_start_delay_s(process_count: int) -> float:
     share them, so about 0.3 s per process (measured: 22 agents are all alive after ~5 s)
     plus a fixed 3 s."""
     return 3.0 + 0.3 * process_count
+
+
+AGENT_NICE_WITH_VEHICLES = 10
+"""Niceness of the agents in ``mavlink`` mode. The simhost stands for physics and the bridge for
+the vehicles' companion computers: on one machine they must not queue behind 22 controllers.
+At nice 5 an agent's CPU weight is a third of theirs (Linux CFS), so a saturated machine slows
+the controllers -- which miss deadlines, counted, and coast -- not the simulated world."""
 
 
 def plan(
@@ -164,6 +172,7 @@ def plan(
                     vehicles,
                 ],
                 finishes=True,
+                nice=AGENT_NICE_WITH_VEHICLES if vehicles == "mavlink" else 0,
             )
         )
     return specs
@@ -383,7 +392,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         epoch_s = time.time() + start_delay
         specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port)
         for spec in specs:
-            group.start(spec.name, spec.argv, expected_exit=spec.finishes)
+            group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
         (out_dir / "launch.json").write_text(
             json.dumps(
                 {

@@ -57,9 +57,11 @@ class ProcessError(RuntimeError):
     """A managed process could not be started or died unexpectedly."""
 
 
-def _death_signal_hook(parent_pid: int, death_signal: int) -> Callable[[], None]:
+def _death_signal_hook(parent_pid: int, death_signal: int, nice: int = 0) -> Callable[[], None]:
     def hook() -> None:
         _prctl(PR_SET_PDEATHSIG, death_signal, 0, 0, 0)
+        if nice:
+            os.nice(nice)
         # The parent may have died between fork and prctl; the death signal would then
         # never come, so check once more and leave.
         if os.getppid() != parent_pid:
@@ -153,12 +155,16 @@ class ProcessGroup:
         argv: Sequence[str],
         env: Mapping[str, str] | None = None,
         expected_exit: bool = False,
+        nice: int = 0,
     ) -> ManagedProcess:
         """Start ``argv`` as child ``name``; its output goes to ``log_dir/<name>.log``.
 
         ``expected_exit`` marks a child that is meant to finish on its own (a process with
-        ``--duration``); :meth:`unexpected_deaths` ignores its clean exits.
+        ``--duration``); :meth:`unexpected_deaths` ignores its clean exits. ``nice`` is added to
+        the child's niceness (>= 0: lowering it would need privileges).
         """
+        if nice < 0:
+            raise ProcessError(f"{name}: nice must be >= 0, got {nice}")
         if name in self.processes:
             raise ProcessError(f"process name {name!r} used twice")
         log_path = self.log_dir / f"{name}.log"
@@ -175,7 +181,7 @@ class ProcessGroup:
                     stderr=subprocess.STDOUT,
                     env=child_env,
                     start_new_session=True,
-                    preexec_fn=_death_signal_hook(os.getpid(), self.death_signal),
+                    preexec_fn=_death_signal_hook(os.getpid(), self.death_signal, nice),
                 )
             except OSError as exc:
                 raise ProcessError(f"{name}: cannot start {argv[0]!r}: {exc}") from exc

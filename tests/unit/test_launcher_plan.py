@@ -1,0 +1,51 @@
+"""Who the launcher starts, and at which priority (swarm.launcher.plan, swarm.procs)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from swarm.launcher import AGENT_NICE_WITH_VEHICLES, plan
+from swarm.procs import ProcessError, ProcessGroup
+from swarm.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _plan(path: str):  # type: ignore[no-untyped-def]
+    scenario = load_scenario(ROOT / path)
+    return plan(scenario, ROOT / path, Path("/tmp/out"), "tcp/127.0.0.1:1", 0.0, 10.0, "00" * 32, 20000)
+
+
+def test_in_mavlink_mode_the_vehicles_outrank_the_controllers() -> None:
+    specs = {s.name: s for s in _plan("scenarios/paper-torus-mavlink.toml")}
+    assert {"simhost", "bridge", "recorder", "target"} <= set(specs)
+    assert [s.nice for n, s in specs.items() if n.startswith("agent-")] == [AGENT_NICE_WITH_VEHICLES] * 22
+    assert AGENT_NICE_WITH_VEHICLES > 0
+    assert specs["simhost"].nice == specs["bridge"].nice == 0
+
+
+def test_ideal_vehicles_run_every_process_at_the_same_priority() -> None:
+    specs = _plan("scenarios/paper-torus.toml")
+    assert all(s.nice == 0 for s in specs)
+    assert not any(s.name in ("simhost", "bridge") for s in specs)
+
+
+def _niceness(pid: int) -> int:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[16])  # field 19 of proc(5), counted after the command name
+
+
+def test_a_child_starts_at_the_niceness_asked_for(tmp_path: Path) -> None:
+    group = ProcessGroup(tmp_path / "logs", run_tag=str(tmp_path))
+    try:
+        child = group.start("sleeper", ["sleep", "30"], nice=7)
+        assert _niceness(child.pid) == min(os.nice(0) + 7, 19)
+        plain = group.start("plain", ["sleep", "30"])
+        assert _niceness(plain.pid) == os.nice(0)
+        with pytest.raises(ProcessError, match="nice must be >= 0"):
+            group.start("greedy", ["sleep", "30"], nice=-5)
+    finally:
+        group.stop(sigint_timeout_s=1.0)
