@@ -119,6 +119,8 @@ def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str,
 
     arrays = resample(recording, cfg.sample_dt_s, surface=build_surface(scenario))
     metrics = recorder_metrics(recording)
+    if scenario.swarm.vehicles == "mavlink":
+        metrics["source"] = "swarm-mavlink"  # judged on lagging vehicles (swarm.report.MAVLINK_THRESHOLDS)
     write_run(cfg.out_dir, scenario, arrays, metrics)
     return metrics
 

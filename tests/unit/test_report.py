@@ -147,3 +147,13 @@ def test_progress_line_in_place_on_tty_and_throttled_in_logs() -> None:
         line.update(f"step {k}")
     line.finish()
     assert log.getvalue().splitlines() == ["step 0", "step 50", "step 99"]
+
+
+def test_each_kind_of_run_is_judged_at_its_own_tolerance() -> None:
+    from swarm.report import MAVLINK_THRESHOLDS, NETWORKED_THRESHOLDS, SIM_THRESHOLDS, thresholds_for
+
+    assert thresholds_for("sim") == SIM_THRESHOLDS
+    assert thresholds_for("swarm") == thresholds_for("netsim") == NETWORKED_THRESHOLDS
+    assert thresholds_for("swarm-mavlink") == MAVLINK_THRESHOLDS
+    # looser only where the vehicles lag; never looser than the networked swarm for ideal vehicles
+    assert all(MAVLINK_THRESHOLDS[k] >= NETWORKED_THRESHOLDS[k] >= SIM_THRESHOLDS[k] for k in SIM_THRESHOLDS)

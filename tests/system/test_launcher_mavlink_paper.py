@@ -1,0 +1,75 @@
+"""The paper's case flown by 22 simulated ArduPilot copters through the whole chain: agent ->
+Zenoh -> bridge -> MAVLink 2 (signed) over UDP -> simhost -> MAVLink -> bridge -> Zenoh -> agent
+(``cgvf up scenarios/paper-torus-mavlink.toml``, 60 s).
+
+1. The three objectives hold at the tolerances for lagging vehicles
+   (``swarm.report.MAVLINK_THRESHOLDS``: why they are looser than the ideal mode's is said
+   there, with the numbers); the Omega-space barrier exactly as for ideal vehicles: every final
+   neighbour distance in (r, R), no pair <= r at any recorded instant.
+2. ``cgvf inspect`` on the run's tlogs shows every vehicle streaming velocity-only
+   SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED at the configured 20 Hz or more, with no gap
+   that would trip PX4's COM_OF_LOSS_T (1 s) and the start-up sequence's acks, nothing rejected.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarm.procs import pids_with_tag
+from swarm.report import MAVLINK_THRESHOLDS
+
+BIN = Path(sys.executable).parent
+SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus-mavlink.toml"
+R_SAFE, R_SENSE = 0.4, 0.6
+SETPOINT_RATE_HZ = 20.0
+
+
+def _run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, start_new_session=True)
+
+
+@pytest.mark.slow
+def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Path) -> None:
+    out = tmp_path / "mavlink"
+    up = _run(
+        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress", "--require-objectives"],
+        500.0,
+    )
+    print(up.stdout[-3000:])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["source"] == "swarm-mavlink"
+    assert {k: metrics["thresholds"][k] for k in MAVLINK_THRESHOLDS} == MAVLINK_THRESHOLDS
+    recorder = metrics["recorder"]
+    assert recorder["robots_heard"] == list(range(22)) and recorder["robots_lost"] == []
+    assert recorder["rejected"] == {}
+    assert metrics["surface_convergence"]["max_abs_phi"] < MAVLINK_THRESHOLDS["max_abs_phi"]
+    assert metrics["surface_maneuvering"]["max_rate_error"] < MAVLINK_THRESHOLDS["max_rate_error"]
+    flex = metrics["ordering_flexible"]
+    assert flex["centroid_error"] < MAVLINK_THRESHOLDS["centroid_error"]
+    assert R_SAFE < flex["neighbour_distance_min"] and flex["neighbour_distance_max"] < R_SENSE
+    assert flex["min_pair_distance_all_time"] > R_SAFE
+    assert up.returncode == 0, up.stdout[-3000:] + up.stderr  # --require-objectives: 3 if one failed
+    assert pids_with_tag(str(out)) == []
+
+    inspect = _run(
+        [str(BIN / "cgvf"), "inspect", str(out), "--csv", "--rate-hz", str(SETPOINT_RATE_HZ)], 120.0
+    )
+    assert inspect.returncode == 0, inspect.stderr
+    rows = list(csv.DictReader(io.StringIO(inspect.stdout)))
+    print(inspect.stdout)
+    assert sorted(int(r["vehicle"]) for r in rows) == list(range(22))
+    for row in rows:
+        assert float(row["rate_hz"]) >= 0.95 * SETPOINT_RATE_HZ, row
+        assert float(row["max_gap_ms"]) < 1000.0, row  # PX4 would leave OFFBOARD after 1 s
+        assert row["frame"] == "MAV_FRAME_LOCAL_NED", row
+        assert row["type_mask"].startswith("0x0DC7 velocity-only"), row
+        for ack in ("DO_SET_MODE:ACCEPTED", "COMPONENT_ARM_DISARM:ACCEPTED", "NAV_TAKEOFF:ACCEPTED"):
+            assert ack in row["acks"], row
+        assert row["rejected"] == "-", row
