@@ -21,6 +21,7 @@ import faulthandler
 import os
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -50,7 +51,12 @@ stderr (its log under ``cgvf up``) and go on: the first thing to look at when on
 def enable_stack_dumps() -> None:
     """Install the :data:`STACK_DUMP_SIGNAL` handler (faulthandler's: it works in C, without
     the GIL, so it reports even a process deadlocked in native code)."""
-    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True, chain=False)
+    # the process's own stderr (its log under cgvf up), not a replacement such as a test's capture
+    stream = sys.__stderr__
+    try:
+        faulthandler.register(STACK_DUMP_SIGNAL, file=stream, all_threads=True, chain=False)
+    except (AttributeError, ValueError, OSError):
+        pass  # no real stderr (closed, or not a file): nowhere to dump to, and nothing to break
 
 
 class ProcessError(RuntimeError):
