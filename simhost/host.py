@@ -408,9 +408,14 @@ class MavlinkEndpoint:
             base, custom, status = prof.heartbeat_fields()
             return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, prof.autopilot, base, custom, status)
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            # As ArduPilot: a subsystem that is absent (geofence) reports healthy, not failed.
+            # As ArduPilot: a subsystem that is absent (geofence) reports healthy, not failed. As
+            # both autopilots: the pre-arm bit is healthy once arming would pass (always when
+            # armed); ground stations (MAVSDK's is_armable, QGC's "Ready To Fly") read it.
+            present = SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
             health = SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
-            return mav.sys_status_encode(SENSORS, SENSORS, health, 100, 12600, 500, 100, 0, 0, 0, 0, 0, 0)
+            if prof.armed or t >= prof.prearm_delay_s:
+                health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            return mav.sys_status_encode(present, present, health, 100, 12600, 500, 100, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, prof.landed_state)
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:

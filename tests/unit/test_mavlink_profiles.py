@@ -282,3 +282,17 @@ def test_garbage_never_crashes_and_vehicle_keeps_answering() -> None:
         v.endpoint.receive(blob, v.t)
     assert sum(v.endpoint.stats.dropped.values()) > 0
     assert v.command(ARM, 1) is not None
+
+
+@pytest.mark.parametrize("profile", ["ardupilot", "px4"])
+def test_sys_status_says_ready_to_arm_when_arming_would_pass(profile: str) -> None:
+    # MAVSDK's health().is_armable and QGC's "Ready To Fly" read the pre-arm bit of SYS_STATUS
+    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    v = SimVehicle(profile, prearm_delay_s=2.0)
+    v.run(1.5)
+    early = v.last("SYS_STATUS")
+    assert early.onboard_control_sensors_present & prearm and early.onboard_control_sensors_enabled & prearm
+    assert not early.onboard_control_sensors_health & prearm
+    assert v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != mavlink.MAV_RESULT_ACCEPTED
+    v.run(1.5)
+    assert v.last("SYS_STATUS").onboard_control_sensors_health & prearm
