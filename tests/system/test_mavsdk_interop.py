@@ -1,0 +1,90 @@
+"""Interop with MAVSDK (the Dronecode SDK; its C++ core ships in the ``mavsdk`` wheel): a ground
+station nobody here wrote discovers a simhost vehicle as an autopilot of the right kind, reads its
+position, flight mode and readiness, arms it and takes it off -- for both profiles."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import mavsdk  # a test dependency: missing, this fails rather than skips
+import pytest
+from mavsdk.plugins.action.action import Action
+from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry
+
+from simhost.cli import SimhostConfig, build_host
+from simhost.host import SimHost
+
+HOME_LAT, HOME_LON = 47.397742, 8.545594
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return predicate()
+
+
+@contextmanager
+def vehicle(profile: str) -> Iterator[SimHost]:
+    cfg = SimhostConfig(
+        ids=(0,), profiles=(profile,), start_ned_m=((0.0, 0.0, 0.0),), base_port=0, prearm_delay_s=1.0
+    )
+    host = build_host(cfg)
+    stop = threading.Event()
+    thread = threading.Thread(target=host.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        yield host
+    finally:
+        stop.set()
+        thread.join(10)
+        host.close()
+
+
+@pytest.mark.parametrize(
+    ("profile", "autopilot", "first_mode"),
+    [
+        ("ardupilot", mavsdk.Autopilot.ARDUPILOT, FlightMode.STABILIZED),
+        ("px4", mavsdk.Autopilot.PX4, FlightMode.HOLD),
+    ],
+)
+def test_mavsdk_discovers_reads_arms_and_takes_off_a_simhost_vehicle(
+    profile: str, autopilot, first_mode
+) -> None:  # noqa: ANN001
+    mavsdk.log_subscribe(lambda level, message, file, line: True)  # keep the test's output quiet
+    with vehicle(profile) as host:
+        gcs = mavsdk.Mavsdk(
+            mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+        )
+        try:
+            assert (
+                gcs.add_any_connection(f"udpout://127.0.0.1:{host.ports[0]}")
+                == mavsdk.ConnectionResult.SUCCESS
+            )
+            system = gcs.first_autopilot(10.0)
+            assert system is not None, "MAVSDK found no autopilot"
+            assert system.get_system_id() == 1 and system.is_connected()
+            assert system.autopilot_type() == autopilot
+            assert system.vehicle_type() == mavsdk.Vehicle.MULTICOPTER
+            telemetry, action = Telemetry(system), Action(system)
+            modes: list[FlightMode] = []
+            telemetry.subscribe_flight_mode(lambda mode, *_: modes.append(mode))
+            assert wait_for(lambda: first_mode in modes, 5.0), modes
+            position = telemetry.position()
+            assert position.latitude_deg == pytest.approx(HOME_LAT, abs=1e-4)
+            assert position.longitude_deg == pytest.approx(HOME_LON, abs=1e-4)
+            assert wait_for(lambda: telemetry.health().is_armable, 5.0), telemetry.health()
+            action.arm()  # raises ActionError if the vehicle refuses
+            assert wait_for(lambda: telemetry.armed(), 3.0)
+            action.takeoff()
+            assert wait_for(lambda: telemetry.position().relative_altitude_m > 1.5, 10.0), (
+                telemetry.position()
+            )
+            assert -host.fleet.pos_ned_m[0, 2] > 1.5  # the vehicle itself climbed, not only its report
+        finally:
+            gcs.destroy()
