@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import support
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -24,12 +25,7 @@ DEADLINE_S = 40.0  # generous: the test machine's 2 cores are shared
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
+    return support.wait_for(predicate, timeout_s, step_s)
 
 
 @contextmanager
@@ -42,17 +38,8 @@ def simhost(profiles: tuple[str, ...], key: bytes | None = None) -> Iterator[Sim
         signing_key=key,
         prearm_delay_s=0.5,
     )
-    host = build_host(cfg)
-    stop = threading.Event()
-    thread = threading.Thread(target=host.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
+    with support.serving(build_host(cfg)) as host:
         yield host
-    finally:
-        stop.set()
-        thread.join(10)
-        host.close()
-        assert not thread.is_alive()
 
 
 @contextmanager

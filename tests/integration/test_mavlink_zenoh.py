@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+import support
 import zenoh
 
 from bridge.bridge import Bridge, LinkConfig
@@ -23,12 +24,7 @@ DEADLINE_S = 40.0
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
+    return support.wait_for(predicate, timeout_s, 0.02)
 
 
 def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptureFixture) -> None:

@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+import support
 import zenoh
 
 from swarm.messages import RobotState, keys
@@ -20,12 +21,7 @@ DEADLINE_S = 15.0
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
+    return support.wait_for(predicate, timeout_s, 0.01)
 
 
 def start_router(endpoint: str) -> subprocess.Popen[str]:

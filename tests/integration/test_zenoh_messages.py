@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable, Iterator
 
 import pytest
+import support
 import zenoh
 
 from swarm.messages import RejectCounter, RobotState, SequenceGuard, decode_or_count, keys
@@ -18,12 +18,7 @@ DEADLINE_S = 10.0
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
+    return support.wait_for(predicate, timeout_s, 0.01)
 
 
 @pytest.fixture

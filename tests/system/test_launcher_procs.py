@@ -7,24 +7,19 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 import uuid
 from pathlib import Path
 
 import pytest
+from support import wait_for
 
 from swarm.procs import ProcessGroup, pids_with_tag
 
 PY = sys.executable
 
 
-def _poll(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
+def _poll(predicate, timeout_s: float) -> bool:  # noqa: ANN001
+    return wait_for(predicate, timeout_s, 0.05)
 
 
 def _child(ignore: list[str], ready: Path) -> list[str]:

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import wait_for
 
 from swarm.procs import STACK_DUMP_SIGNAL, pids_with_tag
 
@@ -24,13 +25,8 @@ ROBOTS = 6
 PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
 
 
-def _poll(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.1)
-    return predicate()
+def _poll(predicate, timeout_s: float) -> bool:  # noqa: ANN001
+    return wait_for(predicate, timeout_s, 0.1)
 
 
 def small_scenario(tmp_path: Path, robots: int = ROBOTS, duration_s: float = 10.0, extra: str = "") -> Path:

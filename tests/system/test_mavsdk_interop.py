@@ -4,15 +4,14 @@ position, flight mode and readiness, arms it and takes it off -- for both profil
 
 from __future__ import annotations
 
-import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 import mavsdk  # a test dependency: missing, this fails rather than skips
 import pytest
 from mavsdk.plugins.action.action import Action
 from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry
+from support import serving, wait_for
 
 from simhost.cli import SimhostConfig, build_host
 from simhost.host import SimHost
@@ -20,30 +19,13 @@ from simhost.host import SimHost
 HOME_LAT, HOME_LON = 47.397742, 8.545594
 
 
-def wait_for(predicate: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
-
-
 @contextmanager
 def vehicle(profile: str) -> Iterator[SimHost]:
     cfg = SimhostConfig(
         ids=(0,), profiles=(profile,), start_ned_m=((0.0, 0.0, 0.0),), base_port=0, prearm_delay_s=1.0
     )
-    host = build_host(cfg)
-    stop = threading.Event()
-    thread = threading.Thread(target=host.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
+    with serving(build_host(cfg)) as host:
         yield host
-    finally:
-        stop.set()
-        thread.join(10)
-        host.close()
 
 
 @pytest.mark.parametrize(

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from support import wait_for
 
 from swarm.messages import Diagnostics, RobotState, TargetState, keys
 from swarm.procs import pids_with_tag
@@ -28,13 +29,8 @@ DURATION_S = 4.0
 RATE_HZ = 50.0
 
 
-def _poll(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
+def _poll(predicate, timeout_s: float) -> bool:  # noqa: ANN001
+    return wait_for(predicate, timeout_s, 0.05)
 
 
 def _start(argv: list[str], log: Path, tag: str) -> subprocess.Popen[bytes]:
