@@ -82,6 +82,7 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
         publish_rate_hz=args.publish_rate or swarm.publish_rate_hz,
         neighbour_timeout_s=timeout,
         safety=safety,
+        diagnostics_rate_hz=swarm.diagnostics_rate_hz,
         vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
     )
 

@@ -144,6 +144,10 @@ class SwarmConfig:
     vehicles: str
     substep_s: float = 0.02
     """The agents' integration sub-step of their own Omega (cgvf.networked.SafetyConfig) [s]."""
+    diagnostics_rate_hz: float = 10.0
+    """How often each agent reports to the recorder [Hz]; the recorder interpolates linearly
+    between reports, which cuts the corners of fast curved motion (pair distances read up to
+    ~0.02 rad low at 10 Hz on the reference trajectory; a quarter of that at twice the rate)."""
 
 
 @dataclass(frozen=True)
@@ -567,8 +571,9 @@ def _read_swarm(raw: Any) -> SwarmConfig:
         raise ScenarioError(
             f"swarm.substep_s: must be < {0.5 / gap_rate:g} s (2 h gap_rate < 1), got {_render(substep)}"
         )
+    diagnostics = _number(table.get("diagnostics_rate_hz", 10.0), "swarm.diagnostics_rate_hz", gt=0)
     table.finish()
-    return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep)
+    return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics)
 
 
 _LINK_DEFAULTS: dict[str, Any] = {
@@ -991,6 +996,7 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "neighbour_timeout_s": sw.neighbour_timeout_s,
         "vehicles": sw.vehicles,
         "substep_s": sw.substep_s,
+        "diagnostics_rate_hz": sw.diagnostics_rate_hz,
     }
     out["link"] = _thaw(scenario.link)
     mv = scenario.mavlink
