@@ -40,12 +40,13 @@ from swarm.scenario import Scenario, build_law_params, build_link_config, build_
 log = logging.getLogger("cgvf.agent")
 
 MAX_CATCH_UP_PERIODS = 3
+"""A tick integrates at most this many control periods; time missed beyond is coasted."""
 OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
 STATE_RING_SIZE = 4096
 """Neighbours' RobotStates wait in a Zenoh ring buffer between ticks (21 neighbours at 25 Hz fill
 it in 8 s; a tick that late has coasted anyway). The loop drains it: no Python thread wakes per
-message, which on 2 cores shared by 22 agents cost about a quarter of an agent's CPU."""
-"""A tick integrates at most this many control periods; time missed beyond is coasted."""
+message (that thread took ~1.8 % of a core per agent at 25 Hz; draining instead cut the agents from
+6.4 to 6.0 % of a core each in the 22-vehicle MAVLink run)."""
 
 
 @dataclass(frozen=True)
@@ -489,7 +490,7 @@ class Agent:
         # jitters with the barrier's stiffness, and a lead built on it amplifies that
         r1, r2 = float(self.drift[0]), float(self.drift[1])
         ahead = self.omega + hold * self.drift
-        now, later = self.surface.evaluate(self.omega), self.surface.evaluate(ahead)
+        now, later = law.point, self.surface.evaluate(ahead)  # the law was evaluated at self.omega
         bend = self.surface.second_derivatives(ahead)
         v_now = now.f1[0] * r1 + now.f2[0] * r2
         v_later = later.f1[0] * r1 + later.f2[0] * r2

@@ -13,7 +13,7 @@ silent for longer than ``vehicle_timeout_s`` is reconnected and the sequence res
 :class:`Bridge` runs every link in one thread (a selector over their sockets) and connects them
 to Zenoh: VelocityCommand on ``cgvf/<swarm>/cmd/<id>`` in, VehiclePose on ``cgvf/<swarm>/pose/<id>``
 out, and a liveliness token ``cgvf/<swarm>/alive/bridge/<id>`` per vehicle. Zenoh callbacks only
-store the latest command with its receive time.
+store the latest command with its receive and send times and wake the loop through a pipe.
 """
 
 from __future__ import annotations
@@ -168,7 +168,6 @@ class VehicleLink:
         self.fresh = False  # a command arrived that has not been sent yet
         self._last_setpoint_t = -math.inf
         self._agent_silent = True
-        self._next_setpoint_t = -math.inf
         self._next_heartbeat_t = -math.inf
         self._connected_t = 0.0
         self.last_setpoint_ned_m_s = np.zeros(3)
@@ -375,7 +374,7 @@ class VehicleLink:
             self.send(msg)
         period = 1.0 / self.config.setpoint_rate_hz
         forward = self.fresh and t - self._last_setpoint_t >= period / MAX_RATE_FACTOR
-        if seq.streaming and (t >= self._next_setpoint_t or forward):
+        if seq.streaming and (t >= self._last_setpoint_t + period or forward):
             self.fresh = False
             vel_ned = self.commanded_ned_m_s(t)
             self.last_setpoint_ned_m_s = vel_ned
@@ -396,10 +395,9 @@ class VehicleLink:
             self.stats.setpoints_sent += 1
             # the repeat is due a period after the last send; after a stall, one send, no burst
             self._last_setpoint_t = t
-            self._next_setpoint_t = t + period
         next_due = min(self._next_heartbeat_t, t + 0.05)
         if seq.streaming:
-            next_due = min(next_due, self._next_setpoint_t)
+            next_due = min(next_due, self._last_setpoint_t + period)
             if self.fresh:
                 next_due = min(next_due, self._last_setpoint_t + period / MAX_RATE_FACTOR)
         return next_due

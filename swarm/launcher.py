@@ -96,7 +96,7 @@ def default_start_delay_s(process_count: int) -> float:
 AGENT_NICE_WITH_VEHICLES = 10
 """Niceness of the agents in ``mavlink`` mode. The simhost stands for physics and the bridge for
 the vehicles' companion computers: on one machine they must not queue behind 22 controllers.
-At nice 5 an agent's CPU weight is a third of theirs (Linux CFS), so a saturated machine slows
+At nice 10 an agent's CPU weight is a ninth of theirs (Linux CFS), so a saturated machine slows
 the controllers -- which miss deadlines, counted, and coast -- not the simulated world."""
 
 

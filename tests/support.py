@@ -20,15 +20,24 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.
 
 
 @contextmanager
-def serving(host: Any) -> Iterator[Any]:
-    """Run a built ``simhost.host.SimHost`` in a thread for the block; stop and close it after."""
+def running(server: Any) -> Iterator[Any]:
+    """Run ``server.run(stop)`` (a SimHost, a Bridge) in a thread for the block; stop it after."""
     stop = threading.Event()
-    thread = threading.Thread(target=host.run, args=(stop,), daemon=True)
+    thread = threading.Thread(target=server.run, args=(stop,), daemon=True)
     thread.start()
     try:
-        yield host
+        yield server
     finally:
         stop.set()
         thread.join(10)
+        assert not thread.is_alive(), f"{type(server).__name__} did not stop"
+
+
+@contextmanager
+def serving(host: Any) -> Iterator[Any]:
+    """Run a built ``simhost.host.SimHost`` for the block, then close its sockets."""
+    try:
+        with running(host):
+            yield host
+    finally:
         host.close()
-        assert not thread.is_alive(), "the simhost did not stop"

@@ -62,16 +62,8 @@ def bridge(
         )
         for i in ids
     ]
-    b = Bridge(links, "itest", lambda: time.monotonic() - t0)
-    stop = threading.Event()
-    thread = threading.Thread(target=b.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
+    with support.running(Bridge(links, "itest", lambda: time.monotonic() - t0)) as b:
         yield b
-    finally:
-        stop.set()
-        thread.join(10)
-        assert not thread.is_alive()
 
 
 def streaming(b: Bridge) -> bool:

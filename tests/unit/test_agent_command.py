@@ -58,7 +58,9 @@ def _fly(
         t = k * dt
         if k % steps_per_tick == 0:
             agent.omega = omega0 + t * drift
-            law = SimpleNamespace(u=wanted(t)[None, :], omega_rate=drift[None, :])
+            law = SimpleNamespace(
+                u=wanted(t)[None, :], omega_rate=drift[None, :], point=surface.evaluate(agent.omega)
+            )
             command = agent._command(law)
         if t > duration_s - 2.0:
             errors.append(np.linalg.norm(v - wanted(t)))
