@@ -3,7 +3,7 @@
 Variants (every participant is a separate OS process, multiprocessing "spawn"):
 
 - ``udp``: a raw UDP ping-pong between two processes on 127.0.0.1; one-way = RTT / 2.
-- ``router xK``: K sender processes -> one receiver, all clients of a ``python -m swarm.router``
+- ``router xK``: K sender processes -> one receiver, all clients of a ``python -m lab.router``
   process (the swarm's topology).
 - ``peer xK``: the same with no router: the receiver is a peer listening on loopback, each sender
   a peer connected to it.
@@ -177,7 +177,7 @@ def bench_zenoh(topology: str, roles: list[_Role], count: int, rate_hz: float,
     endpoint = tcp_endpoint(free_tcp_port())
     router = None
     if topology == "router":
-        router = subprocess.Popen([sys.executable, "-m", "swarm.router", "--listen", endpoint],
+        router = subprocess.Popen([sys.executable, "-m", "lab.router", "--listen", endpoint],
                                   stdout=subprocess.PIPE, text=True)
         assert router.stdout is not None
         router.stdout.readline()

@@ -49,7 +49,7 @@ Design, and why
    compare against.
 
 The integrator is vectorized over robots: an agent process calls it with one row; the
-networked simulator (``swarm.netsim``) with all N rows, each row with its own stale view
+networked simulator (``lab.netsim``) with all N rows, each row with its own stale view
 of the others (``Pairs`` whose ``others`` differ per receiver).
 """
 

@@ -1,5 +1,5 @@
-"""What every process of the swarm shares: scenario files, run directories, the report, the
-``cgvf`` command, wire messages, the link model, Zenoh sessions, the launcher and the recorder.
+"""What the swarm's processes share: wire messages and key expressions, the link model, the
+scenario file, run directories, the swarm clock, Zenoh session settings, process helpers and ids.
 
-Nothing is imported here, so ``import swarm.scenario`` does not pull in zenoh or matplotlib.
+Nothing is imported here, so ``import swarm.scenario`` does not pull in zenoh.
 """

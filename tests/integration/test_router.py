@@ -1,4 +1,4 @@
-"""The meeting point as a real OS process (``python -m swarm.router``), clients over loopback TCP."""
+"""The meeting point as a real OS process (``python -m lab.router``), clients over loopback TCP."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bo
 
 def start_router(endpoint: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "swarm.router", "--listen", endpoint],
+        [sys.executable, "-m", "lab.router", "--listen", endpoint],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )
 
@@ -105,7 +105,7 @@ def test_client_waits_for_a_router_that_starts_later() -> None:
 
 
 def test_router_rejects_a_bad_endpoint() -> None:
-    process = subprocess.run([sys.executable, "-m", "swarm.router", "--listen", "localhost:7447"],
+    process = subprocess.run([sys.executable, "-m", "lab.router", "--listen", "localhost:7447"],
                              capture_output=True, text=True, timeout=DEADLINE_S)
     assert process.returncode == 2
     assert "zenoh listen" in process.stderr

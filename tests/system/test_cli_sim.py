@@ -105,7 +105,7 @@ def test_bad_scenario_value_exit_2_naming_field(tmp_path: Path) -> None:
 def test_missing_subcommand_module_does_not_break_cgvf(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from swarm import cli
+    from lab import cli
 
     monkeypatch.setitem(cli.SUBCOMMANDS, "ghost", ("swarm.no_such_module:register", "a module nobody wrote"))
     assert cli.main(["ghost", "--help"]) == 2

@@ -3,7 +3,7 @@ Zenoh -> bridge -> MAVLink 2 (signed) over UDP -> simhost -> MAVLink -> bridge -
 (``cgvf up scenarios/paper-torus-mavlink.toml``, 60 s).
 
 1. The three objectives hold at the tolerances for lagging vehicles
-   (``swarm.report.MAVLINK_THRESHOLDS``: why they are looser than the ideal mode's is said
+   (``lab.report.MAVLINK_THRESHOLDS``: why they are looser than the ideal mode's is said
    there, with the numbers); the Omega-space barrier exactly as for ideal vehicles: every final
    neighbour distance in (r, R), no pair <= r at any recorded instant.
 2. ``cgvf inspect`` on the run's tlogs shows every vehicle streaming velocity-only
@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from swarm.procs import pids_with_tag
-from swarm.report import MAVLINK_THRESHOLDS
+from lab.report import MAVLINK_THRESHOLDS
 
 BIN = Path(sys.executable).parent
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus-mavlink.toml"

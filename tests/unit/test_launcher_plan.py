@@ -1,4 +1,4 @@
-"""Who the launcher starts, and at which priority (swarm.launcher.plan, swarm.procs)."""
+"""Who the launcher starts, and at which priority (lab.launcher.plan, swarm.procs)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.launcher import AGENT_NICE_WITH_VEHICLES, plan
+from lab.launcher import AGENT_NICE_WITH_VEHICLES, plan
 from swarm.procs import ProcessError, ProcessGroup
 from swarm.scenario import load_scenario
 

@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from swarm.launcher import _Interrupted, _InterruptGate
+from lab.launcher import _Interrupted, _InterruptGate
 from swarm.procs import STACK_DUMP_SIGNAL
 
 

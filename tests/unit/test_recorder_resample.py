@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from swarm.messages import Diagnostics, RobotState, TargetState, keys
-from swarm.recorder import Recording, RecordingError, recorder_metrics, resample
+from recorder.recorder import Recording, RecordingError, recorder_metrics, resample
 
 SWARM = "test"
 

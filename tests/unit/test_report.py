@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.cli import run_sim
-from swarm.report import FIGURES, format_objectives, make_report
+from lab.cli import run_sim
+from lab.report import FIGURES, format_objectives, make_report
 from swarm.rundir import read_run, write_metrics, write_run
 from swarm.scenario import loads_scenario
 
@@ -127,7 +127,7 @@ class _Clock:
 
 
 def test_progress_line_in_place_on_tty_and_throttled_in_logs() -> None:
-    from swarm.progress import ProgressLine
+    from lab.progress import ProgressLine
 
     clock = _Clock()
     tty = io.StringIO()
@@ -150,7 +150,7 @@ def test_progress_line_in_place_on_tty_and_throttled_in_logs() -> None:
 
 
 def test_each_kind_of_run_is_judged_at_its_own_tolerance() -> None:
-    from swarm.report import MAVLINK_THRESHOLDS, NETWORKED_THRESHOLDS, SIM_THRESHOLDS, thresholds_for
+    from lab.report import MAVLINK_THRESHOLDS, NETWORKED_THRESHOLDS, SIM_THRESHOLDS, thresholds_for
 
     assert thresholds_for("sim") == SIM_THRESHOLDS
     assert thresholds_for("swarm") == thresholds_for("netsim") == NETWORKED_THRESHOLDS

@@ -7,8 +7,8 @@ import csv
 import io
 from pathlib import Path
 
-from swarm.progress import ProgressLine
-from swarm.sweep import CellResult, SweepConfig, run_sweep
+from lab.progress import ProgressLine
+from lab.sweep import CellResult, SweepConfig, run_sweep
 
 
 def test_run_sweep_runs_the_grid_and_writes_every_output(tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.sweep import (
+from lab.sweep import (
     CSV_COLUMNS,
     CellResult,
     SweepError,

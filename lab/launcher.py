@@ -46,12 +46,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .procs import ProcessGroup
+from swarm.procs import ProcessGroup
 
 OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_OBJECTIVES, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 RECORDER_INCOMPLETE = 4
-"""cgvf-recorder's exit status for a run directory written without some robot (swarm.recorder_cli)."""
+"""cgvf-recorder's exit status for a run directory written without some robot (recorder.cli)."""
 
 
 @dataclass(frozen=True)
@@ -247,7 +247,7 @@ class _Progress:
 
     def snapshot(self) -> dict[str, Any]:
         """Aggregate figures of the latest Diagnostics of every robot heard."""
-        from .messages import Diagnostics, MessageError, ProcessStats
+        from swarm.messages import Diagnostics, MessageError, ProcessStats
 
         with self.lock:
             payloads = dict(self.latest_diag)
@@ -345,8 +345,8 @@ class _InterruptGate:
 
 def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     """Run the swarm of ``cfg``; returns the exit code (see the module docstring)."""
-    from .scenario import ScenarioError, load_scenario, scenario_to_toml
-    from .zenoh_session import free_tcp_port
+    from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
+    from swarm.zenoh_session import free_tcp_port
 
     overrides = dict(cfg.overrides)
     if cfg.duration_s is not None:
@@ -467,8 +467,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
 def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
     import zenoh
 
-    from .messages import keys
-    from .zenoh_session import zenoh_config
+    from swarm.messages import keys
+    from swarm.zenoh_session import zenoh_config
 
     progress = _Progress()
     session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
@@ -599,7 +599,7 @@ def _run_from_args(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    """Add ``cgvf up`` to the ``cgvf`` command line (swarm/cli.py's SUBCOMMANDS table)."""
+    """Add ``cgvf up`` to the ``cgvf`` command line (lab/cli.py's SUBCOMMANDS table)."""
     parser = subparsers.add_parser(
         "up", help="run the whole swarm on this machine", description=__doc__.split("\n\n")[0]
     )

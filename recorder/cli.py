@@ -3,7 +3,7 @@
 Subscribes to ``cgvf/<swarm>/diag/*``, ``.../target``, ``.../omega/*`` and
 ``.../stats/agent/*``; declares the liveliness token ``cgvf/<swarm>/alive/recorder/0`` once
 subscribed (the launcher waits for it before the epoch); records until swarm time reaches
-``--duration`` plus ``--linger`` or until SIGINT/SIGTERM, then resamples (``swarm.recorder``)
+``--duration`` plus ``--linger`` or until SIGINT/SIGTERM, then resamples (``recorder.recorder``)
 and writes DIR through ``swarm.rundir.write_run``. Exit 0 when the run directory was
 written, 1 when the recording cannot make one (the message says why), 4 when it was written
 but some expected robot was heard fewer than twice and is missing from it.
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .messages import keys
+from swarm.messages import keys
 from .recorder import Recording, RecordingError, recorder_metrics, resample
 
 EXIT_INCOMPLETE = 4
@@ -43,7 +43,7 @@ class RecorderConfig:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cgvf-recorder`` (and of ``cgvf recorder``)."""
-    from .zenoh_session import add_zenoh_arguments
+    from swarm.zenoh_session import add_zenoh_arguments
 
     parser.add_argument("--scenario", type=Path, required=True, help="resolved scenario TOML")
     parser.add_argument("--case", default=None, help="case of the scenario (default: its own choice)")
@@ -114,19 +114,19 @@ def run(
 
 def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str, Any]:
     """Resample and write the run directory; returns the metrics written (source, recorder, links)."""
-    from .rundir import write_run
-    from .scenario import build_surface
+    from swarm.rundir import write_run
+    from swarm.scenario import build_surface
 
     arrays = resample(recording, cfg.sample_dt_s, surface=build_surface(scenario))
     metrics = recorder_metrics(recording)
     if scenario.swarm.vehicles == "mavlink":
-        metrics["source"] = "swarm-mavlink"  # judged on lagging vehicles (swarm.report.MAVLINK_THRESHOLDS)
+        metrics["source"] = "swarm-mavlink"  # judged on lagging vehicles (lab.report.MAVLINK_THRESHOLDS)
     write_run(cfg.out_dir, scenario, arrays, metrics)
     return metrics
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .procs import enable_stack_dumps
+    from swarm.procs import enable_stack_dumps
 
     enable_stack_dumps()
     return run_from_args(build_parser().parse_args(argv))
@@ -136,8 +136,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     """Record with parsed arguments; returns the exit status."""
     import zenoh
 
-    from .scenario import ScenarioError, load_scenario
-    from .zenoh_session import config_from_args
+    from swarm.scenario import ScenarioError, load_scenario
+    from swarm.zenoh_session import config_from_args
 
     try:
         scenario = load_scenario(args.scenario, case=args.case)
@@ -163,7 +163,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     try:
         metrics = write(recording, scenario, cfg)
     except RecordingError as exc:
-        from .rundir import write_metrics
+        from swarm.rundir import write_metrics
 
         # No trajectory, but the counters say why (missed deadlines, gaps, who was heard).
         cfg.out_dir.mkdir(parents=True, exist_ok=True)

@@ -41,8 +41,8 @@ from cgvf.law import all_pairs, repulsion, target_rate  # noqa: E402
 from cgvf.surfaces import Surface  # noqa: E402
 from cgvf.types import FloatArray  # noqa: E402
 
-from .rundir import Run, read_metrics, read_run, write_metrics  # noqa: E402
-from .scenario import Scenario, build_law_params, build_surface  # noqa: E402
+from swarm.rundir import Run, read_metrics, read_run, write_metrics  # noqa: E402
+from swarm.scenario import Scenario, build_law_params, build_surface  # noqa: E402
 
 FIGURES = ("trajectories_3d", "top_view", "phi", "coordination", "formation", "min_distance")
 KEPT_KEYS = ("source", "links", "recorder", "simulator")

@@ -41,7 +41,7 @@ from scipy.spatial.distance import pdist
 
 from cgvf.types import FloatArray
 
-from .messages import (
+from swarm.messages import (
     Diagnostics,
     ProcessStats,
     RejectCounter,

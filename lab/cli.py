@@ -25,15 +25,15 @@ from typing import Any
 import numpy as np
 
 from .progress import ProgressLine
-from .rundir import RunDirError, write_run
-from .scenario import Scenario, ScenarioError, build_law_params, build_surface, initial_state, load_scenario
+from swarm.rundir import RunDirError, write_run
+from swarm.scenario import Scenario, ScenarioError, build_law_params, build_surface, initial_state, load_scenario
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "up": ("swarm.launcher:register", "run the multi-process swarm on this machine"),
-    "sweep": ("swarm.sweep:register", "sweep link delay and loss, one run per cell"),
-    "router": ("swarm.router:register", "the Zenoh router every process meets at"),
-    "recorder": ("swarm.recorder_cli:register", "record a swarm's messages into a run directory"),
-    "inspect": ("swarm.inspect:register", "show live swarm traffic"),
+    "up": ("lab.launcher:register", "run the multi-process swarm on this machine"),
+    "sweep": ("lab.sweep:register", "sweep link delay and loss, one run per cell"),
+    "router": ("lab.router:register", "the Zenoh router every process meets at"),
+    "recorder": ("recorder.cli:register", "record a swarm's messages into a run directory"),
+    "inspect": ("bridge.inspect:register", "show live swarm traffic"),
     "agent": ("agent.cli:register", "one robot's controller"),
     "target": ("target.cli:register", "the virtual target"),
     "bridge": ("bridge.cli:register", "Zenoh <-> MAVLink bridge for vehicles"),
@@ -261,7 +261,7 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse, dispatch, and turn domain errors into one-line messages with exit status 2."""
-    from .procs import enable_stack_dumps
+    from swarm.procs import enable_stack_dumps
 
     enable_stack_dumps()
     args_list = list(sys.argv[1:] if argv is None else argv)

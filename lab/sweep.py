@@ -3,7 +3,7 @@
 Each cell of the grid is one run with the same link delay and loss on every directed
 link: by default a whole multi-process swarm (one ``cgvf up`` per cell, sequentially,
 so cells do not compete for the two cores), or, with ``--engine sim``, the networked
-simulator ``swarm.netsim.simulate_networked`` (same sampling, delay and loss in one
+simulator ``lab.netsim.simulate_networked`` (same sampling, delay and loss in one
 process, for fast exploration).
 
 Outputs: ``DIR/sweep.csv`` (one row per cell), ``DIR/sweep.md`` (the same as a table
@@ -341,7 +341,7 @@ def run_swarm_cell(
 ) -> CellResult:
     """One cell with the multi-process swarm: ``cgvf up`` as a child (its own process group,
     killed with the sweep), its output in ``log_dir/<cell>.log``."""
-    from .procs import ProcessGroup
+    from swarm.procs import ProcessGroup
 
     argv = [
         str(Path(sys.executable).with_name("cgvf")), "up", str(scenario_path), "--out", str(cell_dir),
@@ -371,12 +371,12 @@ def run_swarm_cell(
 def run_sim_cell(
     scenario: Any, cell_dir: Path, delay_s: float, loss: float, *, duration_s: float | None
 ) -> CellResult:
-    """One cell with the networked simulator (``swarm.netsim.simulate_networked``): the same
+    """One cell with the networked simulator (``lab.netsim.simulate_networked``): the same
     integrator, sampling, delay and loss as the agents, in this process; written and reported
     like any run directory."""
     from .netsim import simulate_networked
     from .report import make_report
-    from .rundir import write_run
+    from swarm.rundir import write_run
 
     started = time.monotonic()
     try:
@@ -420,7 +420,7 @@ def run_sweep(
     their own. Returns the CSV rows.
     """
     from .progress import ProgressLine
-    from .scenario import load_scenario
+    from swarm.scenario import load_scenario
 
     overrides = {} if cfg.duration_s is None else {"run.duration_s": cfg.duration_s}
     if cfg.duration_s is not None:

@@ -23,14 +23,14 @@ from cgvf.law import target_rate
 from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance
 from cgvf.types import FloatArray
 
-from .link import TARGET, LinkModel, parse_link_config
-from .scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
+from swarm.link import TARGET, LinkModel, parse_link_config
+from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
 
 def _link_config(scenario: Scenario, delay_s: float | None, loss: float | None) -> Any:
     if delay_s is None and loss is None:
         return build_link_config(scenario)
-    from .scenario import _thaw  # the validated [link] table as plain data
+    from swarm.scenario import _thaw  # the validated [link] table as plain data
 
     table = dict(_thaw(scenario.link))
     if delay_s is not None:

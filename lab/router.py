@@ -17,7 +17,7 @@ from typing import Any
 
 import zenoh
 
-from .zenoh_session import DEFAULT_ROUTER_ENDPOINT, zenoh_config
+from swarm.zenoh_session import DEFAULT_ROUTER_ENDPOINT, zenoh_config
 
 
 def run_router(
@@ -89,7 +89,7 @@ def main_from_args(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m swarm.router`` (for when the top-level CLI is not at hand)."""
+    """``python -m lab.router`` (for when the top-level CLI is not at hand)."""
     parser = argparse.ArgumentParser(prog="cgvf")
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["router", *(sys.argv[1:] if argv is None else argv)])

@@ -1,0 +1,1 @@
+"""The recorder process: hears every robot's diagnostics and writes the run directory."""
