@@ -21,6 +21,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from swarm.ids import parse_ids
+from swarm.mavlink_config import DEFAULTS as MAVLINK_DEFAULTS
+
 from .bridge import Bridge, LinkConfig
 from .frames import VehicleTransform
 from .startup import StartupConfig
@@ -39,11 +42,18 @@ class BridgeConfig:
     links: tuple[LinkConfig, ...]
 
 
-def parse_ids(text: str) -> tuple[int, ...]:
-    """ "0-3,7" -> (0, 1, 2, 3, 7) (same grammar as the simhost's)."""
-    from simhost.cli import parse_ids as _parse
-
-    return _parse(text)
+def parse_signing_key(text: str | None) -> bytes | None:
+    """Hex string of 32 bytes -> key; None stays None (the simhost parses its own: it shares
+    no signing code with the bridge it is a test partner of)."""
+    if text is None:
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ValueError("--signing-key-hex: not a hex string") from None
+    if len(key) != 32:
+        raise ValueError(f"--signing-key-hex: must be 32 bytes (64 hex digits), got {len(key)} bytes")
+    return key
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,7 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mavlink-url", default="udpout:127.0.0.1:{port}", help="pymavlink connection string template"
     )
-    p.add_argument("--base-port", type=int, help="{port} = base_port + id (default 14560)")
+    p.add_argument(
+        "--base-port", type=int, help=f"{{port}} = base_port + id (default {MAVLINK_DEFAULTS.base_port})"
+    )
     p.add_argument("--setpoint-rate-hz", type=float)
     p.add_argument("--telemetry-rate-hz", type=float)
     p.add_argument("--max-speed-m-s", type=float)
@@ -91,13 +103,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     """Merge scenario and flags into a :class:`BridgeConfig`; bad input raises ValueError naming the flag."""
-    from simhost.cli import parse_signing_key
-
     swarm_id = "demo"
     ids: tuple[int, ...] = (0,)
-    base_port = 14560
-    setpoint_rate_hz, telemetry_rate_hz, max_speed_m_s = 20.0, 20.0, 15.0
-    origin = (0.0, 0.0, 10.0)
+    base_port = MAVLINK_DEFAULTS.base_port
+    setpoint_rate_hz = MAVLINK_DEFAULTS.setpoint_rate_hz
+    telemetry_rate_hz = MAVLINK_DEFAULTS.telemetry_rate_hz
+    max_speed_m_s = MAVLINK_DEFAULTS.max_speed_m_s
+    origin = MAVLINK_DEFAULTS.origin_enu_m
     initial_up: dict[int, float] = {}
     if args.scenario:
         from swarm.scenario import initial_state, load_scenario

@@ -24,9 +24,17 @@ from typing import Any
 
 import numpy as np
 
-from .progress import ProgressLine
 from swarm.rundir import RunDirError, write_run
-from swarm.scenario import Scenario, ScenarioError, build_law_params, build_surface, initial_state, load_scenario
+from swarm.scenario import (
+    Scenario,
+    ScenarioError,
+    build_law_params,
+    build_surface,
+    initial_state,
+    load_scenario,
+)
+
+from .progress import ProgressLine
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "up": ("lab.launcher:register", "run the multi-process swarm on this machine"),

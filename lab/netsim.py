@@ -13,6 +13,7 @@ uses it for fast exploration; the multi-process swarm is the reference for the r
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -22,22 +23,13 @@ from cgvf.estimator import build_graph
 from cgvf.law import target_rate
 from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance
 from cgvf.types import FloatArray
-
-from swarm.link import TARGET, LinkModel, parse_link_config
+from swarm.link import TARGET, LinkConfig, LinkModel
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
 
-def _link_config(scenario: Scenario, delay_s: float | None, loss: float | None) -> Any:
-    if delay_s is None and loss is None:
-        return build_link_config(scenario)
-    from swarm.scenario import _thaw  # the validated [link] table as plain data
-
-    table = dict(_thaw(scenario.link))
-    if delay_s is not None:
-        table["delay_s"] = float(delay_s)
-    if loss is not None:
-        table["loss"] = float(loss)
-    return parse_link_config(table, where="link")
+def _link_config(scenario: Scenario, delay_s: float | None, loss: float | None) -> LinkConfig:
+    changes = {"delay_s": delay_s, "loss": loss}
+    return replace(build_link_config(scenario), **{k: float(v) for k, v in changes.items() if v is not None})
 
 
 def simulate_networked(

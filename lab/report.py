@@ -40,7 +40,6 @@ from cgvf.diagnostics import coordination_terms, degeneracy, physical_min_distan
 from cgvf.law import all_pairs, repulsion, target_rate  # noqa: E402
 from cgvf.surfaces import Surface  # noqa: E402
 from cgvf.types import FloatArray  # noqa: E402
-
 from swarm.rundir import Run, read_metrics, read_run, write_metrics  # noqa: E402
 from swarm.scenario import Scenario, build_law_params, build_surface  # noqa: E402
 

@@ -374,9 +374,10 @@ def run_sim_cell(
     """One cell with the networked simulator (``lab.netsim.simulate_networked``): the same
     integrator, sampling, delay and loss as the agents, in this process; written and reported
     like any run directory."""
+    from swarm.rundir import write_run
+
     from .netsim import simulate_networked
     from .report import make_report
-    from swarm.rundir import write_run
 
     started = time.monotonic()
     try:
@@ -419,8 +420,9 @@ def run_sweep(
     ``run_cell(delay_s, loss, cell_dir)`` defaults to the configured engine; tests may pass
     their own. Returns the CSV rows.
     """
-    from .progress import ProgressLine
     from swarm.scenario import load_scenario
+
+    from .progress import ProgressLine
 
     overrides = {} if cfg.duration_s is None else {"run.duration_s": cfg.duration_s}
     if cfg.duration_s is not None:

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm.messages import keys
+
 from .recorder import Recording, RecordingError, recorder_metrics, resample
 
 EXIT_INCOMPLETE = 4

@@ -40,7 +40,6 @@ import numpy as np
 from scipy.spatial.distance import pdist
 
 from cgvf.types import FloatArray
-
 from swarm.messages import (
     Diagnostics,
     ProcessStats,

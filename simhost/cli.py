@@ -22,6 +22,9 @@ from typing import Any
 
 import numpy as np
 
+from swarm.ids import parse_ids
+from swarm.mavlink_config import DEFAULTS as MAVLINK_DEFAULTS
+
 from .host import EndpointConfig, MavlinkEndpoint, SimHost
 from .profiles import PROFILES, make_profile
 from .vehicle import Fleet, VehicleParams
@@ -47,14 +50,14 @@ class SimhostConfig:
     profiles: tuple[str, ...]
     start_ned_m: tuple[tuple[float, float, float], ...]
     sysid_base: int = 1
-    base_port: int = 14560
+    base_port: int = MAVLINK_DEFAULTS.base_port
     bind_host: str = "127.0.0.1"
-    physics_rate_hz: float = 200.0
-    telemetry_rate_hz: float = 20.0
-    velocity_lag_s: float = 0.1
-    max_speed_m_s: float = 15.0
-    max_accel_m_s2: float = 20.0
-    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    physics_rate_hz: float = MAVLINK_DEFAULTS.physics_rate_hz
+    telemetry_rate_hz: float = MAVLINK_DEFAULTS.telemetry_rate_hz
+    velocity_lag_s: float = MAVLINK_DEFAULTS.velocity_lag_s
+    max_speed_m_s: float = MAVLINK_DEFAULTS.max_speed_m_s
+    max_accel_m_s2: float = MAVLINK_DEFAULTS.max_accel_m_s2
+    home: tuple[float, float, float] = MAVLINK_DEFAULTS.home
     signing_key: bytes | None = None
     prearm_delay_s: float = 1.0
 
@@ -76,26 +79,6 @@ class SimhostConfig:
     def port_of(self, robot_id: int) -> int:
         """UDP port of one vehicle (0 = ephemeral)."""
         return 0 if self.base_port == 0 else self.base_port + robot_id
-
-
-def parse_ids(text: str) -> tuple[int, ...]:
-    """ "0-3,7" -> (0, 1, 2, 3, 7); raises ValueError naming ``--ids`` on bad input."""
-    ids: list[int] = []
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            if "-" in part:
-                low, high = (int(v) for v in part.split("-", 1))
-                if high < low:
-                    raise ValueError
-                ids.extend(range(low, high + 1))
-            elif part:
-                ids.append(int(part))
-    except ValueError:
-        raise ValueError(f"--ids: expected e.g. '0-21' or '0,3,5', got {text!r}") from None
-    if not ids or min(ids) < 0:
-        raise ValueError(f"--ids: expected non-negative ids, got {text!r}")
-    return tuple(ids)
 
 
 def parse_signing_key(text: str | None) -> bytes | None:
@@ -176,7 +159,7 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
     if args.profile:
         chosen = args.profile
         profile_of = lambda _i: chosen  # noqa: E731
-    px4_ids = set(parse_ids(args.px4_ids)) if args.px4_ids else set()
+    px4_ids = set(parse_ids(args.px4_ids, '--px4-ids')) if args.px4_ids else set()
     profiles = tuple("px4" if i in px4_ids else profile_of(i) for i in ids)
     flag_map = {
         "base_port": args.base_port,

@@ -30,11 +30,13 @@ import itertools
 import math
 import threading
 import zlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Generic, TypeVar
 
 import numpy as np
+
+from swarm.fields import ScenarioError, Table, array_of_tables, boolean, id_range, number, string
 
 Endpoint = int | str
 """A robot id, or a name such as ``"target"``."""
@@ -154,106 +156,79 @@ class LinkConfig:
 # --------------------------------------------------------------------------- parsing
 
 
-def _number(mapping: Mapping[str, Any], name: str, where: str, default: float,
-            low: float, high: float = math.inf, low_open: bool = False) -> float:
-    value = mapping.get(name, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{where}.{name}: must be a finite number, got {value!r}")
-    if value < low or value > high or (low_open and value == low):
-        left = "(" if low_open else "["
-        right = "]" if math.isfinite(high) else ")"
-        raise ValueError(f"{where}.{name}: must be in {left}{low:g}, {high:g}{right}, got {value!r}")
-    return float(value)
+_SETTINGS = ("loss", "delay_s", "jitter_s", "reorder", "burst")
+_BURST_KEYS = ("p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad")
 
 
-def _check_keys(mapping: Mapping[str, Any], allowed: set[str], where: str) -> None:
-    if not isinstance(mapping, Mapping):
-        raise ValueError(f"{where}: must be a table, got {mapping!r}")
-    unknown = sorted(set(mapping) - allowed)
-    if unknown:
-        raise ValueError(f"{where}.{unknown[0]}: unknown field (allowed: {', '.join(sorted(allowed))})")
-
-
-def _bool(mapping: Mapping[str, Any], name: str, where: str, default: bool) -> bool:
-    value = mapping.get(name, default)
-    if not isinstance(value, bool):
-        raise ValueError(f"{where}.{name}: must be true or false, got {value!r}")
-    return value
-
-
-def _burst(mapping: Any, where: str) -> BurstConfig:
-    _check_keys(mapping, {"p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad"}, where)
-    for required in ("p_good_to_bad", "p_bad_to_good"):
-        if required not in mapping:
-            raise ValueError(f"{where}.{required}: required")
-    return BurstConfig(
-        p_good_to_bad=_number(mapping, "p_good_to_bad", where, 0.0, 0.0, 1.0),
-        p_bad_to_good=_number(mapping, "p_bad_to_good", where, 1.0, 0.0, 1.0, low_open=True),
-        loss_good=_number(mapping, "loss_good", where, 0.0, 0.0, 1.0),
-        loss_bad=_number(mapping, "loss_bad", where, 1.0, 0.0, 1.0),
+def _burst(raw: Any, where: str) -> BurstConfig:
+    table = Table(raw, where)
+    burst = BurstConfig(
+        p_good_to_bad=number(table.get("p_good_to_bad"), table.name("p_good_to_bad"), ge=0, le=1),
+        p_bad_to_good=number(table.get("p_bad_to_good"), table.name("p_bad_to_good"), gt=0, le=1),
+        loss_good=number(table.get("loss_good", 0.0), table.name("loss_good"), ge=0, le=1),
+        loss_bad=number(table.get("loss_bad", 1.0), table.name("loss_bad"), ge=0, le=1),
     )
+    table.finish()
+    return burst
 
 
-def _endpoint(mapping: Mapping[str, Any], name: str, where: str) -> Endpoint:
-    value = mapping.get(name, WILDCARD)
-    if isinstance(value, str) and value in (WILDCARD, TARGET):
-        return value
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"{where}.{name}: must be a robot id >= 0, \"target\" or \"*\", got {value!r}")
-    return value
+def _settings(table: Table, defaults: bool) -> dict[str, Any]:
+    """The per-link keys of ``[link]`` (every one, defaults filled) or of an override (those given)."""
+    out: dict[str, Any] = {}
+    for key, low, high in (("loss", 0.0, 1.0), ("delay_s", 0.0, None), ("jitter_s", 0.0, None)):
+        if defaults or table.has(key):
+            out[key] = number(table.get(key, 0.0), table.name(key), ge=low, le=high)
+    if defaults or table.has("reorder"):
+        out["reorder"] = boolean(table.get("reorder", False), table.name("reorder"))
+    if table.has("burst"):
+        out["burst"] = _burst(table.get("burst"), table.name("burst"))
+    return out
 
 
-_SETTINGS = {"loss", "delay_s", "jitter_s", "reorder", "burst"}
+def _endpoint(value: Any, name: str, robot_ids: Sequence[int] | None) -> Endpoint:
+    if isinstance(value, str):
+        return string(value, name, (WILDCARD, TARGET))
+    robot = number(value, name, ge=0, integer=True)
+    if robot_ids is not None and robot not in robot_ids:
+        raise ScenarioError(f"{name}: no robot with id {robot} (robots have ids {id_range(robot_ids)})")
+    return int(robot)
 
 
-def parse_link_config(mapping: Mapping[str, Any] | None, where: str = "link") -> LinkConfig:
-    """Build a :class:`LinkConfig` from the scenario's ``[link]`` table.
+def parse_link_config(
+    mapping: Mapping[str, Any] | None, where: str = "link", robot_ids: Sequence[int] | None = None
+) -> LinkConfig:
+    """Build a :class:`LinkConfig` from the scenario's ``[link]`` table (its only reader).
 
     Parameters
     ----------
     mapping : mapping or None
         ``loss``, ``delay_s`` [s], ``jitter_s`` [s], ``reorder``, ``seed``, optional ``burst`` table
-        and ``override`` list (each with ``from``, ``to`` and any of the settings). None or empty:
-        ideal links.
+        and ``override`` array of tables (each with ``from``, ``to`` and any of the settings).
+        None or empty: ideal links.
     where : str
         The name of the table in error messages.
+    robot_ids : sequence of int, optional
+        The run's robots; an override naming another robot is an error.
 
     Raises
     ------
-    ValueError
-        Naming the field, e.g. ``link.loss: must be in [0, 1], got 1.5``.
+    swarm.fields.ScenarioError
+        A ValueError naming the field, e.g. ``link.loss: must be a number >= 0 and <= 1, got 1.5``.
     """
     if mapping is None:
         return LinkConfig()
-    _check_keys(mapping, _SETTINGS | {"seed", "override"}, where)
-    seed = mapping.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"{where}.seed: must be an integer >= 0, got {seed!r}")
-    overrides = mapping.get("override", [])
-    if not isinstance(overrides, list | tuple):
-        raise ValueError(f"{where}.override: must be a list of tables, got {overrides!r}")
-    parsed: list[LinkOverride] = []
-    for index, row in enumerate(overrides):
-        at = f"{where}.override[{index}]"
-        _check_keys(row, _SETTINGS | {"from", "to"}, at)
-        parsed.append(LinkOverride(
-            sender=_endpoint(row, "from", at),
-            receiver=_endpoint(row, "to", at),
-            loss=_number(row, "loss", at, 0.0, 0.0, 1.0) if "loss" in row else None,
-            delay_s=_number(row, "delay_s", at, 0.0, 0.0) if "delay_s" in row else None,
-            jitter_s=_number(row, "jitter_s", at, 0.0, 0.0) if "jitter_s" in row else None,
-            reorder=_bool(row, "reorder", at, False) if "reorder" in row else None,
-            burst=_burst(row["burst"], f"{at}.burst") if "burst" in row else None,
-        ))
-    return LinkConfig(
-        loss=_number(mapping, "loss", where, 0.0, 0.0, 1.0),
-        delay_s=_number(mapping, "delay_s", where, 0.0, 0.0),
-        jitter_s=_number(mapping, "jitter_s", where, 0.0, 0.0),
-        reorder=_bool(mapping, "reorder", where, False),
-        seed=seed,
-        burst=_burst(mapping["burst"], f"{where}.burst") if "burst" in mapping else None,
-        overrides=tuple(parsed),
-    )
+    table = Table(mapping, where)
+    settings = _settings(table, defaults=True)
+    seed = number(table.get("seed", 0), table.name("seed"), ge=0, integer=True)
+    overrides: list[LinkOverride] = []
+    for index, item in enumerate(array_of_tables(table.get("override", []), table.name("override"))):
+        entry = Table(item, f"{where}.override[{index}]")
+        sender = _endpoint(entry.get("from", WILDCARD), entry.name("from"), robot_ids)
+        receiver = _endpoint(entry.get("to", WILDCARD), entry.name("to"), robot_ids)
+        overrides.append(LinkOverride(sender, receiver, **_settings(entry, defaults=False)))
+        entry.finish(_SETTINGS)
+    table.finish(_SETTINGS)
+    return LinkConfig(seed=seed, overrides=tuple(overrides), **settings)
 
 
 # --------------------------------------------------------------------------- the model

@@ -9,8 +9,8 @@ import pytest
 import support
 import zenoh
 
-from swarm.messages import RejectCounter, RobotState, SequenceGuard, decode_or_count, keys
 from lab.router import run_router
+from swarm.messages import RejectCounter, RobotState, SequenceGuard, decode_or_count, keys
 from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
 
 SWARM = "itest"

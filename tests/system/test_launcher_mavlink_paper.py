@@ -22,8 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.procs import pids_with_tag
 from lab.report import MAVLINK_THRESHOLDS
+from swarm.procs import pids_with_tag
 
 BIN = Path(sys.executable).parent
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus-mavlink.toml"

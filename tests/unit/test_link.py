@@ -158,18 +158,19 @@ def test_overrides_per_link() -> None:
 @pytest.mark.parametrize(
     ("mapping", "message"),
     [
-        ({"loss": 1.5}, r"link.loss: must be in \[0, 1\], got 1.5"),
-        ({"loss": "x"}, r"link.loss: must be a finite number"),
-        ({"delay_s": -0.1}, r"link.delay_s: must be in \[0, inf\)"),
-        ({"jitter_s": math.nan}, r"link.jitter_s: must be a finite number"),
+        ({"loss": 1.5}, r"link.loss: must be a number >= 0 and <= 1, got 1.5"),
+        ({"loss": "x"}, r'link.loss: must be a number >= 0 and <= 1, got "x"'),
+        ({"delay_s": -0.1}, r"link.delay_s: must be a number >= 0, got -0.1"),
+        ({"jitter_s": math.nan}, r"link.jitter_s: must be a number >= 0, got nan"),
         ({"reorder": 1}, r"link.reorder: must be true or false"),
         ({"seed": -1}, r"link.seed: must be an integer >= 0"),
-        ({"lost": 0.1}, r"link.lost: unknown field"),
-        ({"burst": {"p_good_to_bad": 0.1}}, r"link.burst.p_bad_to_good: required"),
+        ({"lost": 0.1}, r"link.lost: unknown key \(did you mean loss\?\)"),
+        ({"burst": {"p_good_to_bad": 0.1}}, r"link.burst.p_bad_to_good: required key is missing"),
         ({"burst": {"p_good_to_bad": 0.1, "p_bad_to_good": 0.0}},
-         r"link.burst.p_bad_to_good: must be in \(0, 1\]"),
-        ({"override": [{"from": -2, "loss": 0.1}]}, r"link.override\[0\].from: must be a robot id"),
-        ({"override": [{"from": 1, "to": 2, "loss": 2}]}, r"link.override\[0\].loss: must be in \[0, 1\]"),
+         r"link.burst.p_bad_to_good: must be a number > 0 and <= 1"),
+        ({"override": [{"from": -2, "loss": 0.1}]}, r"link.override\[0\].from: must be an integer >= 0"),
+        ({"override": [{"from": 1, "to": 2, "loss": 2}]},
+         r"link.override\[0\].loss: must be a number >= 0 and <= 1"),
     ],
 )
 def test_bad_config_names_the_field(mapping: dict[str, object], message: str) -> None:

@@ -10,8 +10,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from bridge.tlog import TlogWriter
 from bridge.inspect import analyse, find_tlogs, main, read_tlog
+from bridge.tlog import TlogWriter
 
 
 def write_tlog(path: Path, gap_at: int | None = 50, count: int = 100) -> None:

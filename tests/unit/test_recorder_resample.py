@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.messages import Diagnostics, RobotState, TargetState, keys
 from recorder.recorder import Recording, RecordingError, recorder_metrics, resample
+from swarm.messages import Diagnostics, RobotState, TargetState, keys
 
 SWARM = "test"
 

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
 
 from swarm.scenario import (
     Scenario,
     ScenarioError,
     build_law_params,
     build_surface,
-    dumps_toml,
     initial_state,
     load_scenario,
     loads_scenario,
@@ -152,7 +152,7 @@ def _patched(base: str, patch: str) -> str:
             data[key].update(value)
         else:
             data[key] = value
-    return dumps_toml(data)
+    return tomli_w.dumps(data)
 
 
 def test_patch_helper_really_merges() -> None:
@@ -266,7 +266,7 @@ def test_round_trip_scenario_toml_scenario() -> None:
     assert isinstance(again, Scenario)
     assert again.robots.ids == (3, 5)
     assert again.mavlink.profile_of(3) == "px4" and again.mavlink.profile_of(5) == "ardupilot"
-    assert again.link["burst"]["loss_bad"] == 1.0
+    assert again.link.burst is not None and again.link.burst.loss_bad == 1.0
     # the resolved file is complete: every section is written out
     data = tomllib.loads(text)
     assert {"surface", "law", "target", "estimator", "robots", "run", "swarm", "link", "mavlink"} <= set(data)
