@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from cgvf.estimator import build_graph
-from cgvf.law import LawParams, target_rate
+from cgvf.estimator import build_graph, delayed_estimator_rate
+from cgvf.law import LawParams, lag_compensated_velocity, target_rate
 from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance, coast, one_robot_params
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
@@ -44,9 +44,8 @@ MAX_CATCH_UP_PERIODS = 3
 OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
 STATE_RING_SIZE = 4096
 """Neighbours' RobotStates wait in a Zenoh ring buffer between ticks (21 neighbours at 25 Hz fill
-it in 8 s; a tick that late has coasted anyway). The loop drains it: no Python thread wakes per
-message (that thread took ~1.8 % of a core per agent at 25 Hz; draining instead cut the agents from
-6.4 to 6.0 % of a core each in the 22-vehicle MAVLink run)."""
+it in 8 s; a tick that late has coasted anyway). The loop drains it, so no Python thread wakes
+per message (what that costs: bench/README.md, "Scale")."""
 
 
 @dataclass(frozen=True)
@@ -340,13 +339,14 @@ class Agent:
         return omega + (t - t_sent) * rate
 
     def _estimate_rate(self, t: float) -> FloatArray:
-        """d(hat_i)/dt of the consensus estimator (cgvf.estimator), neighbours predicted with the drift."""
-        if self.hears_target:
-            return self.drift
-        correction = np.zeros(2)
-        for hat_j, t_sent in self.estimates.values():
-            correction += self.omega_hat - (hat_j + (t - t_sent) * self.drift)
-        return self.drift - self.estimator_gain * correction
+        """d(hat_i)/dt of the consensus estimator (cgvf.estimator.delayed_estimator_rate)."""
+        if self.hears_target or not self.estimates:
+            return self.drift  # no neighbour's estimate heard: no correction
+        heard = list(self.estimates.values())
+        heard_hat = np.array([hat_j for hat_j, _ in heard]).reshape(1, -1, 2)
+        heard_t = np.array([[t_sent for _, t_sent in heard]])
+        rate = delayed_estimator_rate(self.omega_hat, heard_hat, heard_t, t, self.drift, self.estimator_gain)
+        return rate[0]
 
     def step(self, t: float) -> None:
         """One control tick at swarm time ``t``."""
@@ -486,16 +486,10 @@ class Agent:
         if self.cfg.vehicles != "mavlink":
             return u
         hold = 0.5 / self.cfg.control_rate_hz
-        # along the target's drift, which a converged formation moves with: the law's own rate
-        # jitters with the barrier's stiffness, and a lead built on it amplifies that
-        r1, r2 = float(self.drift[0]), float(self.drift[1])
-        ahead = self.omega + hold * self.drift
-        now, later = law.point, self.surface.evaluate(ahead)  # the law was evaluated at self.omega
-        bend = self.surface.second_derivatives(ahead)
-        v_now = now.f1[0] * r1 + now.f2[0] * r2
-        v_later = later.f1[0] * r1 + later.f2[0] * r2
-        dv = bend.f11[0] * (r1 * r1) + 2.0 * bend.f12[0] * (r1 * r2) + bend.f22[0] * (r2 * r2)
-        return u + (v_later - v_now)[:3] + self.cfg.vehicle_lag_s * dv[:3]
+        command = lag_compensated_velocity(
+            law.u[:1], self.omega, self.drift, law.point, self.surface, hold, self.cfg.vehicle_lag_s
+        )  # the law was evaluated at self.omega: its surface point is reused
+        return command[0, :3]
 
     def stats(self, t: float) -> wire.ProcessStats:
         usage = resource.getrusage(resource.RUSAGE_SELF)

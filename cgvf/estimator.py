@@ -170,6 +170,42 @@ def estimator_rate(
     return np.asarray(rate, dtype=float) - gain * (laplacian_hat + b * (hat - np.asarray(omega_target)))
 
 
+def delayed_estimator_rate(
+    omega_hat: FloatArray,
+    heard_hat: FloatArray,
+    heard_t: FloatArray,
+    t: float,
+    rate: FloatArray,
+    gain: float,
+    weights: FloatArray | None = None,
+) -> FloatArray:
+    """d(hat_i)/dt of the estimator for robots that do not hear Omega* and know their neighbours'
+    estimates only through messages, shape (N, 2) [rad/s].
+
+    :func:`estimator_rate` with b_i = 0 and each neighbour's hat_j, last heard at t_j, predicted
+    to ``t`` along the drift: hat_j(t) ~ hat_j(t_j) + (t - t_j) dOmega*/dt, since every estimate
+    moves with Omega* once the estimator has converged (holding hat_j instead would pull hat_i
+    back by the drift times the message's age).
+
+    Parameters
+    ----------
+    omega_hat : (N, 2) own estimates [rad].
+    heard_hat : (N, M, 2) each robot's M neighbours' last heard estimates [rad].
+    heard_t : (N, M) their send times [s].
+    t : now [s].
+    rate : (2,) dOmega*/dt [rad/s].
+    gain : gamma > 0.
+    weights : (N, M) a_ij >= 0; None: every heard neighbour counts once.
+    """
+    hat = np.asarray(omega_hat, dtype=float).reshape(-1, 2)
+    drift = np.asarray(rate, dtype=float)
+    predicted = np.asarray(heard_hat, dtype=float) + (t - np.asarray(heard_t, dtype=float))[..., None] * drift
+    difference = hat[:, None, :] - predicted
+    if weights is not None:
+        difference = np.asarray(weights, dtype=float)[..., None] * difference
+    return drift - gain * difference.sum(axis=1)
+
+
 def convergence_rate(adjacency: FloatArray, pinned: BoolArray, gain: float) -> float:
     """Exponential rate [1/s] of the estimation error: gamma * min Re lambda(L + B).
 

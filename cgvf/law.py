@@ -224,6 +224,46 @@ def repulsion(
     return eta
 
 
+def lag_compensated_velocity(
+    u: FloatArray,
+    omega: FloatArray,
+    drift: FloatArray,
+    point: SurfacePoint,
+    surface: Surface,
+    hold_s: float,
+    lag_s: float,
+) -> FloatArray:
+    """The velocity command (N, n) [m/s] for vehicles that lag the law's ``u`` and hold each
+    command for a control period.
+
+    A vehicle whose velocity follows its command with a first-order lag ``lag_s`` and that
+    holds the command for 2 ``hold_s`` flies, on a formation moving along the surface at the
+    drift r = dOmega*/dt, about the surface velocity v = f1 r1 + f2 r2 taken ``hold_s`` late
+    and ``lag_s`` behind its own acceleration. The command therefore leads u by the change of v
+    over the hold and by ``lag_s`` times dv/dt = f11 r1^2 + 2 f12 r1 r2 + f22 r2^2, both at
+    Omega + hold_s r. The lead is taken along the drift, not along the law's own rate: that
+    rate jitters with the barrier's stiffness, and a lead built on it amplifies the jitter.
+
+    Parameters
+    ----------
+    u : (N, n) the law's command [m/s].
+    omega : (N, 2) where the law was evaluated [rad].
+    drift : (2,) dOmega*/dt [rad/s].
+    point : the surface at ``omega`` (the law's ``LawOutput.point``).
+    surface : the surface f.
+    hold_s : half the control period [s].
+    lag_s : the vehicle's velocity time constant [s].
+    """
+    r1, r2 = float(drift[0]), float(drift[1])
+    ahead = np.asarray(omega, dtype=float) + hold_s * np.asarray(drift, dtype=float)
+    later = surface.evaluate(ahead)
+    bend = surface.second_derivatives(ahead)
+    v_now = point.f1 * r1 + point.f2 * r2
+    v_later = later.f1 * r1 + later.f2 * r2
+    dv = bend.f11 * (r1 * r1) + 2.0 * bend.f12 * (r1 * r2) + bend.f22 * (r2 * r2)
+    return np.asarray(u, dtype=float) + (v_later - v_now) + lag_s * dv
+
+
 def surface_error(x: FloatArray, f: FloatArray) -> FloatArray:
     """phi_ij = x_ij - f_ij(Omega_i), eq. (err_phi), shape (N, n) [m]."""
     return np.asarray(x, dtype=float) - f

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cgvf.estimator import build_graph
+from cgvf.estimator import build_graph, delayed_estimator_rate
 from cgvf.law import target_rate
 from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance
 from cgvf.types import FloatArray
@@ -172,9 +172,11 @@ def simulate_networked(
         hat_rate = np.tile(drift, (count, 1))
         hat[hears] = heard_target[hears, :2] + (t - heard_target[hears, 2:3]) * drift
         if not np.all(hears):
-            predicted = known_hat + (t - known_hat_t)[:, :, None] * drift
-            correction = (adjacency[:, :, None] * (hat[:, None, :] - predicted)).sum(axis=1)
-            hat_rate[~hears] = drift - scenario.estimator.gain * correction[~hears]
+            deaf = ~hears
+            hat_rate[deaf] = delayed_estimator_rate(
+                hat[deaf], known_hat[deaf], known_hat_t[deaf], t, drift, scenario.estimator.gain,
+                weights=adjacency[deaf],
+            )  # fmt: skip
         if step == steps:
             break
         caps = np.array([p.cap(t) for p in promises])

@@ -125,12 +125,10 @@ leaves a residual that exact integration does not."""
 MAVLINK_THRESHOLDS = {"max_abs_phi": 0.5, "max_rate_error": 0.1, "centroid_error": 0.1}
 """The swarm flying MAVLink vehicles (``cgvf up`` with ``vehicles = "mavlink"``) is judged on the
 vehicles' measured positions, which lag: a 0.1 s first-order velocity lag, 20 Hz setpoints and
-telemetry, ~20 ms of command transport, and, on one 2-core machine, processes stalled for up to
-~0.2 s by 26 others. At ~8 m/s on the paper's torus each 0.1 s stall is up to ~0.8 m of position
-error before the law's k = 0.6 pulls it back. With the agents' lag compensation and the bridge's
-latency compensation the 22-vehicle paper case measured max |phi| 0.17-0.38 m (median 0.05 m),
-rate error 0.05 rad/s and centroid error 0.03-0.05 rad over the final 5 s (bench/README.md,
-"MAVLink"); the Omega-space barrier is judged exactly as for ideal vehicles."""
+telemetry, command transport, and, on one machine, processes that other processes delay. At
+~8 m/s on the paper's torus each 0.1 s of stall is up to ~0.8 m of position error before the
+law's k = 0.6 pulls it back. The measured margins behind these values are in bench/README.md,
+"MAVLink"; the Omega-space barrier is judged exactly as for ideal vehicles."""
 
 
 def thresholds_for(source: str) -> dict[str, float]:

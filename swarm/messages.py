@@ -371,7 +371,10 @@ class RobotState(_Message):
     omega_rad : tuple of 2 floats
         Omega_i [rad].
     omega_rate_rad_s : tuple of 2 floats
-        dOmega_i/dt (desired_law) [rad/s], for extrapolating a late neighbour.
+        dOmega_i/dt (desired_law) [rad/s] when ``omega_rad`` was valid: what the robot reported,
+        for tools that watch the swarm. Receivers never extrapolate a neighbour with it (the
+        barrier's stiffness makes it jitter); they predict along the target's drift and bound
+        the error by ``speed_bound_rad_s`` (docs/NETWORKED.md).
     speed_bound_rad_s : float
         The sender's promise: its speed relative to the target's drift stays below this while the
         message is younger than the neighbour timeout [rad/s] (``cgvf.networked.SpeedPromises``);

@@ -152,8 +152,8 @@ class SwarmConfig:
     """The agents' integration sub-step of their own Omega (cgvf.networked.SafetyConfig) [s]."""
     diagnostics_rate_hz: float = 10.0
     """How often each agent reports to the recorder [Hz]; the recorder interpolates linearly
-    between reports, which cuts the corners of fast curved motion (pair distances read up to
-    ~0.02 rad low at 10 Hz on the reference trajectory; a quarter of that at twice the rate)."""
+    between reports, which cuts the corners of fast curved motion, so pair distances read low
+    between reports by an error that falls with the square of the rate."""
 
 
 @dataclass(frozen=True)

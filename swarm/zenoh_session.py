@@ -1,7 +1,7 @@
 """The one place every process's Zenoh configuration is built (from explicit arguments or the CLI).
 
 Defaults are chosen for a swarm on one machine, where the launcher provides a router as the
-meeting point (measured in issue 3 and in ``bench/bench_latency.py``: router + clients scales,
+meeting point (``bench/bench_latency.py``, numbers in bench/README.md: router + clients scales,
 a full peer mesh does not):
 
 - ``client`` (agents, target, recorder, bridges): connect to ``tcp/127.0.0.1:7447``, listen on
