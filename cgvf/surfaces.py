@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import ast
 import importlib
+import math
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -330,6 +332,15 @@ class _Table(Mapping[str, Any]):
 
 _FUNCTIONS: Mapping[str, Any] = _Table(_FUNCTION_NAMES)
 _NAMED_CONSTANTS: Mapping[str, Any] = _Table(_CONSTANT_NAMES)
+MAX_EXPRESSION_CHARS = 4096
+MAX_EXPRESSION_NODES = 1000
+MAX_EXPONENT = 64
+MAX_CONSTANT = 1e300
+"""An expression is bounded in size (characters, syntax nodes), in the exponent a number may be
+raised to, and in the magnitude of any number it computes on the way, so that no scenario can
+make the loader compute a huge exact integer such as (9**9)**(9**9), or differentiate an
+expression too large to finish."""
+
 _BINARY: dict[type, Any] = {
     ast.Add: lambda a, b: a + b,
     ast.Sub: lambda a, b: a - b,
@@ -368,7 +379,18 @@ def _to_sympy(node: ast.AST, symbols: dict[str, Any], field: str) -> Any:
             raise SurfaceError(f"{field}: operator {type(node.op).__name__} is not allowed")
         left = _to_sympy(node.left, symbols, field)
         right = _to_sympy(node.right, symbols, field)
-        return _BINARY[type(node.op)](left, right)
+        if isinstance(node.op, ast.Pow) and right.is_Number and abs(float(right)) > MAX_EXPONENT:
+            raise SurfaceError(
+                f"{field}: exponent {right} in '{ast.unparse(node)}' is too large (at most {MAX_EXPONENT})"
+            )
+        if isinstance(node.op, ast.Pow) and left.is_Number and right.is_Number and left != 0:
+            # the magnitude before sympy computes it exactly: |a|**b = 10**(b log10 |a|)
+            if float(right) * math.log10(abs(float(left))) > math.log10(MAX_CONSTANT):
+                raise SurfaceError(f"{field}: '{ast.unparse(node)}' is too large a number")
+        result = _BINARY[type(node.op)](left, right)
+        if result.is_Number and result.is_finite and abs(float(result)) > MAX_CONSTANT:
+            raise SurfaceError(f"{field}: '{ast.unparse(node)}' is too large a number")
+        return result
     if isinstance(node, ast.Call):
         name = node.func.id if isinstance(node.func, ast.Name) else None
         if name not in _FUNCTIONS:
@@ -390,10 +412,20 @@ def parse_expression(text: object, symbols: dict[str, Any], field: str) -> Any:
     """Parse one expression string into sympy, safely (no eval); errors name ``field``."""
     if not isinstance(text, str) or not text.strip():
         raise SurfaceError(f"{field}: must be a non-empty expression string, got {text!r}")
+    if len(text) > MAX_EXPRESSION_CHARS:
+        raise SurfaceError(
+            f"{field}: expression too long ({len(text)} characters, at most {MAX_EXPRESSION_CHARS})"
+        )
     try:
         tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError as exc:
-        raise SurfaceError(f"{field}: syntax error in {text!r}: {exc.msg}") from None
+    except (SyntaxError, RecursionError, MemoryError) as exc:
+        reason = exc.msg if isinstance(exc, SyntaxError) else "nested too deeply"
+        raise SurfaceError(f"{field}: syntax error in {text!r}: {reason}") from None
+    nodes = sum(1 for _ in ast.walk(tree))
+    if nodes > MAX_EXPRESSION_NODES:
+        raise SurfaceError(
+            f"{field}: expression too large ({nodes} syntax nodes, at most {MAX_EXPRESSION_NODES})"
+        )
     expr = _to_sympy(tree, symbols, field)
     if expr.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
         raise SurfaceError(f"{field}: {text!r} is not finite (it simplifies to {expr})")
@@ -535,6 +567,29 @@ def _check_surface(obj: object, field: str) -> Surface:
     return obj
 
 
+def check_hook_path(hook: object) -> tuple[str, str]:
+    """``module:callable`` of a surface hook, checked before anything is imported.
+
+    The module path must be dotted identifiers outside the standard library (a surface is
+    never there, and ``os:system`` or ``subprocess:getoutput`` must not run), the callable a
+    public identifier.
+
+    Raises
+    ------
+    SurfaceError
+        Naming ``surface.hook``.
+    """
+    if not isinstance(hook, str) or hook.count(":") != 1:
+        raise SurfaceError(f"surface.hook: must look like 'module:callable', got {hook!r}")
+    module_name, attr = hook.split(":")
+    parts = module_name.split(".")
+    if not all(part.isidentifier() for part in parts) or not attr.isidentifier() or attr.startswith("_"):
+        raise SurfaceError(f"surface.hook: must look like 'package.module:callable', got {hook!r}")
+    if parts[0] in sys.stdlib_module_names or parts[0] == "builtins":
+        raise SurfaceError(f"surface.hook: '{module_name}' is a standard-library module, not a surface")
+    return module_name, attr
+
+
 def surface_from_hook(hook: str, **params: object) -> Surface:
     """Build a surface by calling ``module:callable`` with ``params``; the result must satisfy ``Surface``.
 
@@ -543,9 +598,7 @@ def surface_from_hook(hook: str, **params: object) -> Surface:
     SurfaceError
         When the hook string is malformed, cannot be imported, fails, or returns a non-surface.
     """
-    if not isinstance(hook, str) or hook.count(":") != 1:
-        raise SurfaceError(f"surface.hook: must look like 'module:callable', got {hook!r}")
-    module_name, attr = hook.split(":")
+    module_name, attr = check_hook_path(hook)
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:

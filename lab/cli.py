@@ -163,6 +163,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         overrides["robots.seed"] = args.seed
     if args.method is not None:
         overrides["run.method"] = args.method
+    if args.allow_hooks:
+        overrides["surface.allow_hook"] = True
     scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
     metrics = run_sim(scenario, Path(args.out), report=not args.no_report, progress=ProgressLine())
     return 0 if _all_ok(metrics) else 1
@@ -213,6 +215,9 @@ def _add_sim(subparsers: Any) -> None:
     p.add_argument("--case", help="[cases.NAME] variant (default: the file's case key, else its first case)")
     p.add_argument("--duration", type=_positive_float, help="override run.duration_s [s]")
     p.add_argument("--seed", type=_seed, help="override robots.seed")
+    p.add_argument(
+        "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
+    )
     p.add_argument("--method", choices=("BDF", "RK45", "Radau", "LSODA", "fixed"), help="override run.method")
     p.add_argument("--no-report", action="store_true", help="write metrics.json but no figures")
     p.set_defaults(func=_cmd_sim)

@@ -550,6 +550,8 @@ def _parse_overrides(args: argparse.Namespace) -> dict[str, Any]:
             overrides[key] = value
     if args.link_reorder:
         overrides["link.reorder"] = True
+    if args.allow_hooks:
+        overrides["surface.allow_hook"] = True
     return overrides
 
 
@@ -576,6 +578,9 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-delay", type=float, default=None, help="seconds from launch to the epoch")
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
+    parser.add_argument(
+        "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> UpConfig:

@@ -19,6 +19,7 @@ first case in the file. CLI flags become ``overrides`` (dotted keys), applied la
 
 from __future__ import annotations
 
+import logging
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -36,6 +37,7 @@ from cgvf.types import FloatArray
 from swarm.fields import (
     ScenarioError,
     Table,
+    boolean,
     freeze,
     id_range,
     is_number,
@@ -52,6 +54,15 @@ ESTIMATOR_GRAPHS = ("ring", "complete", "path")
 VEHICLE_KINDS = ("ideal", "mavlink")
 SIM_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA", "fixed")
 _SWARM_ID = re.compile(r"^[A-Za-z0-9_-]+$")
+MAX_ROBOTS = 10_000
+"""Robots in one scenario: beyond this the all-pairs diagnostics of a run no longer fit memory."""
+MAX_MAVLINK_ROBOTS = 254
+"""MAVLink system ids are 1..255 (255 by convention the ground station's) and vehicle i is id i + 1."""
+MAX_RATE_HZ = 1000.0
+"""Control, publish, diagnostics, target and MAVLink stream rates: no process here keeps up beyond."""
+MAX_PHYSICS_RATE_HZ = 10_000.0
+
+log = logging.getLogger("cgvf.scenario")
 
 
 # ---------------------------------------------------------------------------------------
@@ -189,7 +200,7 @@ class Scenario:
 def _make_surface(kind: str, params: Mapping[str, Any]) -> Surface:
     from cgvf.surfaces import make_surface
 
-    return make_surface(kind, **thaw(params))
+    return make_surface(kind, **{k: v for k, v in thaw(params).items() if k != "allow_hook"})
 
 
 def _surface_error(exc: Exception) -> ScenarioError:
@@ -204,6 +215,20 @@ def _read_surface(raw: Any) -> tuple[SurfaceConfig, int]:
     table = Table(raw, "surface")
     kind = string(table.get("kind"), "surface.kind", SURFACE_KINDS)
     params = {k: v for k, v in table.data.items() if k != "kind"}
+    allowed = boolean(params.get("allow_hook", False), "surface.allow_hook")
+    if kind == "hook":
+        from cgvf.surfaces import SurfaceError, check_hook_path
+
+        try:
+            check_hook_path(params.get("hook"))
+        except SurfaceError as exc:
+            raise ScenarioError(str(exc)) from None
+        if not allowed:
+            raise ScenarioError(
+                f"surface.hook: {params['hook']} is Python code; run it only if you trust it: "
+                "set surface.allow_hook = true or pass --allow-hooks"
+            )
+        log.warning("surface.hook: running Python code %s (surface.allow_hook is true)", params["hook"])
     config = SurfaceConfig(kind, freeze(params))
     try:
         surface = _make_surface(kind, config.params)
@@ -277,7 +302,7 @@ def _read_ids(value: Any, name: str, ids: Sequence[int]) -> tuple[int, ...]:
 def _read_target(raw: Any, ids: Sequence[int]) -> TargetConfig:
     table = Table(raw, "target")
     omega0 = vector(table.get("omega0", [0.0, 0.0]), "target.omega0", 2)
-    rate = number(table.get("rate_hz", 20.0), "target.rate_hz", gt=0)
+    rate = number(table.get("rate_hz", 20.0), "target.rate_hz", gt=0, le=MAX_RATE_HZ)
     heard = table.get("heard_by", "all")
     heard_by: str | tuple[int, ...]
     if isinstance(heard, str):
@@ -356,6 +381,26 @@ def _read_robots(raw: Any, n: int) -> RobotsConfig:
     return RobotsConfig(count, seed, spread_x, spread_w, tuple(initial))
 
 
+def _check_robot_count(raw: Any, vehicles: str) -> None:
+    """The limits on the number of robots, first, so that nothing is built for a swarm too large."""
+    if not isinstance(raw, Mapping):
+        return  # _read_robots reports it
+    initial = raw.get("initial", [])
+    count = raw.get("count", len(initial) if isinstance(initial, list) and initial else 22)
+    if vehicles == "mavlink":
+        number(count, "robots.count", ge=1, le=MAX_MAVLINK_ROBOTS, integer=True)
+        if isinstance(initial, list):
+            for i, item in enumerate(initial):
+                robot = item.get("id") if isinstance(item, Mapping) else None
+                if isinstance(robot, int) and robot >= MAX_MAVLINK_ROBOTS:
+                    raise ScenarioError(
+                        f"robots.initial[{i}].id: at most {MAX_MAVLINK_ROBOTS - 1} in MAVLink mode "
+                        f"(system id = robot id + 1 <= {MAX_MAVLINK_ROBOTS}), got {robot}"
+                    )
+    else:
+        number(count, "robots.count", ge=1, le=MAX_ROBOTS, integer=True)
+
+
 def _check_assumption_2(robots: RobotsConfig, safe_radius: float) -> None:
     """Explicit initial Omega must satisfy Assumption 2: all pairwise distances > r."""
     if len(robots.initial) < 2:
@@ -396,10 +441,10 @@ def _read_swarm(raw: Any) -> SwarmConfig:
             "swarm.id: must be letters, digits, '_' or '-' (it is part of Zenoh keys), "
             f"got {render(swarm_id)}"
         )
-    control = number(table.get("control_rate_hz", 50.0), "swarm.control_rate_hz", gt=0)
+    control = number(table.get("control_rate_hz", 50.0), "swarm.control_rate_hz", gt=0, le=MAX_RATE_HZ)
     # 25 Hz: every agent hears every other (N^2 deliveries), which costs more CPU than the law;
     # the speed promises keep stale neighbours safe (docs/NETWORKED.md)
-    publish = number(table.get("publish_rate_hz", 25.0), "swarm.publish_rate_hz", gt=0)
+    publish = number(table.get("publish_rate_hz", 25.0), "swarm.publish_rate_hz", gt=0, le=MAX_RATE_HZ)
     timeout = number(table.get("neighbour_timeout_s", 0.5), "swarm.neighbour_timeout_s", gt=0)
     vehicles = string(table.get("vehicles", "ideal"), "swarm.vehicles", VEHICLE_KINDS)
     substep = number(table.get("substep_s", 0.02), "swarm.substep_s", gt=0)
@@ -409,7 +454,9 @@ def _read_swarm(raw: Any) -> SwarmConfig:
         raise ScenarioError(
             f"swarm.substep_s: must be < {0.5 / gap_rate:g} s (2 h gap_rate < 1), got {render(substep)}"
         )
-    diagnostics = number(table.get("diagnostics_rate_hz", 10.0), "swarm.diagnostics_rate_hz", gt=0)
+    diagnostics = number(
+        table.get("diagnostics_rate_hz", 10.0), "swarm.diagnostics_rate_hz", gt=0, le=MAX_RATE_HZ
+    )
     table.finish()
     return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics)
 
@@ -534,6 +581,8 @@ def parse_scenario(
     top.finish(_TOP_KEYS)  # a misspelt section must be reported as such, not as missing defaults
     name = string(top.get("name", "scenario"), "name")
     description = string(top.get("description", ""), "description")
+    swarm = _read_swarm(top.get("swarm", {}))
+    _check_robot_count(top.get("robots", {}), swarm.vehicles)
     surface, n = _read_surface(top.get("surface", {"kind": "torus"}))
     robots = _read_robots(top.get("robots", {}), n)
     ids = robots.ids
@@ -543,7 +592,6 @@ def parse_scenario(
     estimator = _read_estimator(top.get("estimator", {}), ids)
     _check_estimator_graph(estimator, target, ids)
     run = _read_run(top.get("run", {}))
-    swarm = _read_swarm(top.get("swarm", {}))
     link = parse_link_config(top.get("link", {}), where="link", robot_ids=ids)
     mavlink = parse_mavlink_config(top.get("mavlink", {}), ids)
     return Scenario(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import tomllib
 from pathlib import Path
 
@@ -64,10 +65,10 @@ def test_defaults_are_the_papers_case() -> None:
         ("[law]\nc = [1.0, 2.0]\n", "law.c: must be a list of 4 numbers, got 2"),
         ("[law]\nm = [0.0, 1.0]\n", "law.m[0]: must be non-zero"),
         ("[law]\nsensing_raduis = 0.6\n", "law.sensing_raduis: unknown key (did you mean sensing_radius?)"),
-        ('[robots]\ncount = "x"\n', 'robots.count: must be an integer >= 1, got "x"'),
-        ("[robots]\ncount = 0\n", "robots.count: must be an integer >= 1, got 0"),
-        ("[robots]\ncount = 2.5\n", "robots.count: must be an integer >= 1, got 2.5"),
-        ("[robots]\ncount = true\n", "robots.count: must be an integer >= 1, got true"),
+        ('[robots]\ncount = "x"\n', 'robots.count: must be an integer >= 1 and <= 10000, got "x"'),
+        ("[robots]\ncount = 0\n", "robots.count: must be an integer >= 1 and <= 10000, got 0"),
+        ("[robots]\ncount = 2.5\n", "robots.count: must be an integer >= 1 and <= 10000, got 2.5"),
+        ("[robots]\ncount = true\n", "robots.count: must be an integer >= 1 and <= 10000, got true"),
         ("[robots]\nseed = -3\n", "robots.seed: must be an integer >= 0"),
         ("[robots]\nomega_spread_rad = 0\n", "robots.omega_spread_rad: must be a number > 0"),
         ("[robots]\ncolour = 1\n", "robots.colour: unknown key"),
@@ -95,7 +96,7 @@ def test_defaults_are_the_papers_case() -> None:
         ),
         ('[surface]\nkind = "donut"\n', "surface.kind: must be one of torus | sphere"),
         ("[target]\nomega0 = [0.0]\n", "target.omega0: must be a list of 2 numbers, got 1"),
-        ("[target]\nrate_hz = 0\n", "target.rate_hz: must be a number > 0, got 0"),
+        ("[target]\nrate_hz = 0\n", "target.rate_hz: must be a number > 0 and <= 1000, got 0"),
         ('[target]\nheard_by = "some"\n', 'target.heard_by: must be "all" or a list of robot ids'),
         ("[target]\nheard_by = [0, 9]\n", "target.heard_by[1]: no robot with id 9 (robots have ids 0..3)"),
         ("[target]\nheard_by = [1, 1]\n", "target.heard_by[1]: robot id 1 listed twice"),
@@ -334,3 +335,51 @@ def test_the_compensated_lag_defaults_to_the_vehicles_own() -> None:
     assert real.mavlink.lag_compensated_s == 0.25
     again = loads_scenario(scenario_to_toml(real))  # the resolved file a run writes keeps it
     assert again.mavlink.command_lag_s == 0.25 and again.swarm.substep_s == real.swarm.substep_s == 0.02
+
+
+@pytest.mark.parametrize(
+    ("patch", "field"),
+    [
+        ("[robots]\ncount = 100000\n", "robots.count: must be an integer >= 1 and <= 10000, got 100000"),
+        (
+            '[swarm]\nvehicles = "mavlink"\n[robots]\ncount = 300\n',
+            "robots.count: must be an integer >= 1 and <= 254, got 300",
+        ),
+        ("[swarm]\ncontrol_rate_hz = 1e9\n", "swarm.control_rate_hz: must be a number > 0 and <= 1000"),
+        ("[target]\nrate_hz = 1e9\n", "target.rate_hz: must be a number > 0 and <= 1000"),
+        (
+            "[mavlink]\ntelemetry_rate_hz = 1e6\n",
+            "mavlink.telemetry_rate_hz: must be a number > 0 and <= 1000",
+        ),
+    ],
+)
+def test_limits_are_checked_first_with_the_real_reason(patch: str, field: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario(_patched(BASE, patch))
+    assert field in str(info.value)
+
+
+def test_a_hook_runs_only_when_allowed_and_never_from_the_standard_library(tmp_path: Path) -> None:
+    marker = tmp_path / "ran"
+    module = tmp_path / "hook_surface_mod.py"
+    module.write_text(
+        "from pathlib import Path\n"
+        "from cgvf.surfaces import Torus\n"
+        f"def make(**_params):\n    Path({str(marker)!r}).write_text('x')\n    return Torus(6.0, 2.0)\n"
+    )
+    sys.path.insert(0, str(tmp_path))
+    try:
+        hook = '[surface]\nkind = "hook"\nhook = "hook_surface_mod:make"\n'
+        with pytest.raises(ScenarioError, match="surface.hook: hook_surface_mod:make is Python code"):
+            loads_scenario(_patched(BASE, hook))
+        assert not marker.exists()
+        for stdlib in ("os:system", "subprocess:getoutput"):
+            text = _patched(BASE, f'[surface]\nkind = "hook"\nhook = "{stdlib}"\nallow_hook = true\n')
+            with pytest.raises(ScenarioError, match="standard-library module"):
+                loads_scenario(text)
+        allowed = loads_scenario(_patched(BASE, hook + "allow_hook = true\n"))
+        assert marker.exists()
+        again = loads_scenario(scenario_to_toml(allowed))  # the children of cgvf up load this
+        assert again.surface.params["allow_hook"] is True
+    finally:
+        sys.path.remove(str(tmp_path))

@@ -151,7 +151,10 @@ def test_bad_expression_names_field_and_component(f: object, needle: str) -> Non
         ("hook", {}, "surface.hook: required"),
         ("hook", {"hook": "no_such_module_xyz:make"}, "surface.hook: cannot import"),
         ("hook", {"hook": "cgvf.surfaces:nothing"}, "surface.hook: 'cgvf.surfaces' has no callable"),
-        ("hook", {"hook": "builtins:dict"}, "surface.hook: returned dict"),
+        ("hook", {"hook": "builtins:dict"}, "surface.hook: 'builtins' is a standard-library module"),
+        ("hook", {"hook": "os:system"}, "surface.hook: 'os' is a standard-library module"),
+        ("hook", {"hook": "subprocess:getoutput"}, "surface.hook: 'subprocess' is a standard-library"),
+        ("hook", {"hook": "json:_private"}, "surface.hook: must look like"),
         ("hook", {"hook": "cgvf.surfaces:Sphere", "radius": 0}, "surface.radius"),
         ("expression", {"f": ["w1", "w2"], "constants": {"w1": 1.0}}, "shadows a variable"),
     ],
@@ -176,3 +179,22 @@ def test_make_surface_builds_every_kind() -> None:
     assert built["plane"].n == 4
     assert all(isinstance(s, Surface) for s in built.values())
     np.testing.assert_allclose(built["graph"].evaluate([0.0, 1.0]).f, [[0.0, 1.0, 2.0]])
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("(9**9)**(9**9)", "exponent 387420489"),
+        ("w1**(10**3)", "exponent 1000"),
+        ("(10**60)**6", "too large a number"),
+        (" * ".join(["2**64"] * 16), "too large a number"),
+        ("+".join(["w1"] * 600), "too large"),
+        ("w1" + "+w2" * 2100, "too long"),
+        ("(" * 400 + "w1" + ")" * 400, "syntax error"),
+    ],
+)
+def test_expressions_are_bounded_in_size_and_magnitude(text: str, needle: str) -> None:
+    """A scenario cannot make the loader compute a huge number or a huge expression."""
+    with pytest.raises(SurfaceError) as info:
+        make_surface("expression", f=[text, "w2", "0"])
+    assert "surface.f[0]" in str(info.value) and needle in str(info.value)
