@@ -10,7 +10,8 @@ bad CRCs, bad signatures, unknown messages and absurd values are dropped and cou
 :class:`SimHost` serves N endpoints over UDP, one socket each (vehicle i on base_port + i, or an
 ephemeral port with base_port = 0), stepping the shared :class:`~simhost.vehicle.Fleet` at the
 physics rate. A vehicle talks to whoever talked to it within the last ``PEER_TIMEOUT_S`` (as a
-UDP "udpin" endpoint does), so a bridge and a ground station can both listen.
+UDP "udpin" endpoint does), so a bridge and a ground station can both listen; with signing on,
+only a sender of a correctly signed message becomes such a peer, and at most ``MAX_PEERS`` at once.
 """
 
 from __future__ import annotations
@@ -31,11 +32,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from cgvf.types import FloatArray
 
 from .profiles import ACCEPTED, DENIED, UNSUPPORTED, Profile
+from .signing import VerifyFirstMAVLink
 from .vehicle import Fleet
 
 log = logging.getLogger("simhost")
 
 PEER_TIMEOUT_S = 10.0
+MAX_PEERS = 4
+"""Addresses one vehicle sends to at once (bridge, ground station, inspector, one spare). A new
+sender beyond it is refused (counted in ``HostStats.peers_refused``), not swapped for an old one,
+so a flood of senders cannot push the bridge out; a silent peer frees its place after
+``PEER_TIMEOUT_S``."""
 MAX_CATCH_UP_S = 1.0
 """A host that fell behind (its process not scheduled: a loaded machine, a paused VM) replays the
 missed physics steps, up to this much time, so the vehicles stay on the wall clock the bridge
@@ -161,7 +168,7 @@ class MavlinkEndpoint:
         self.config = config
         self.profile = profile
         self.stats = EndpointStats()
-        self.mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=1)
+        self.mav = VerifyFirstMAVLink(None, srcSystem=config.system_id, srcComponent=1)
         self.mav.robust_parsing = True
         self._unix_clock = unix_clock
         if config.signing_key is not None:
@@ -203,6 +210,11 @@ class MavlinkEndpoint:
                 reason = str(getattr(msg, "reason", "bad data"))
                 log.debug("vehicle %d: dropped %s", self.config.system_id, reason)
                 self.stats.dropped["bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
+                continue
+            if self.mav.signing.secret_key is not None and not msg.get_signed():
+                # Let through unsigned by the signing callback (RADIO_STATUS, as radios inject
+                # it) but never acted on, answered, or made a reason to talk to its sender.
+                self.stats.dropped[f"unsigned:{msg.get_type()}"] += 1
                 continue
             self.stats.received += 1
             try:
@@ -479,6 +491,7 @@ class HostStats:
     datagrams_in: int = 0
     datagrams_out: int = 0
     send_errors: int = 0
+    peers_refused: int = 0
 
 
 class SimHost:
@@ -549,7 +562,11 @@ class SimHost:
             before = self.endpoints[index].stats.received
             self.endpoints[index].receive(data, t)
             if self.endpoints[index].stats.received > before:
-                self.peers[index][addr] = t
+                peers = self.peers[index]
+                if addr in peers or len(peers) < MAX_PEERS:
+                    peers[addr] = t
+                else:
+                    self.stats.peers_refused += 1
 
     def _flush(self, index: int, t: float) -> None:
         out = self.endpoints[index].poll(t)
