@@ -38,8 +38,10 @@ from cgvf.types import FloatArray
 from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
 
 from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, saturate_velocity
+from .signing import SignatureFirstParser
 from .startup import Phase, StartupConfig, StartupSequence
 from .tlog import TlogWriter
+from .udp import VehicleUdp
 
 log = logging.getLogger("bridge")
 
@@ -78,7 +80,11 @@ class LinkConfig:
         k = 0.6. Needs the agent's and the bridge's clocks to agree (one machine; chrony/PTP).
     tlog_path : path or None
     signing_key : bytes or None
-        32-byte MAVLink 2 key: outgoing signed, unsigned input rejected.
+        32-byte MAVLink 2 key: outgoing signed, unsigned input rejected (RADIO_STATUS, which
+        radios inject unsigned, is parsed but dropped as ``unsigned:RADIO_STATUS``).
+    bind_host : str or None
+        ``udpout`` URLs: local address to bind to; None: the one that routes to the vehicle
+        (loopback for a vehicle on 127.0.0.1). Only the vehicle's address and port are heard.
     source_system, source_component : int
         Our MAVLink ids (default: a companion computer, 255/191).
     """
@@ -95,6 +101,7 @@ class LinkConfig:
     latency_compensation: bool = True
     tlog_path: Path | None = None
     signing_key: bytes | None = None
+    bind_host: str | None = None
     source_system: int = 255
     source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -192,13 +199,22 @@ class VehicleLink:
         self._next_heartbeat_t = -math.inf
         self.generation += 1
         try:
-            conn = mavutil.mavlink_connection(
-                self.config.url,
-                source_system=self.config.source_system,
-                source_component=self.config.source_component,
-                autoreconnect=True,
-                retries=0,
-            )
+            if self.config.url.startswith("udpout:"):
+                conn = VehicleUdp(
+                    self.config.url[len("udpout:") :],
+                    self.config.bind_host,
+                    self.stats.dropped,
+                    source_system=self.config.source_system,
+                    source_component=self.config.source_component,
+                )
+            else:
+                conn = mavutil.mavlink_connection(
+                    self.config.url,
+                    source_system=self.config.source_system,
+                    source_component=self.config.source_component,
+                    autoreconnect=True,
+                    retries=0,
+                )
         except (OSError, ConnectionError, ValueError) as exc:
             self.stats.dropped[f"connect:{type(exc).__name__}"] += 1
             log.warning(
@@ -207,8 +223,9 @@ class VehicleLink:
             return
         # mavutil starts on MAVLink 1 unless $MAVLINK20 is set and, on the first v2 byte, replaces
         # conn.mav by a fresh object (dropping signing) after writing os.environ. Give it our own
-        # MAVLink 2 parser up front and switch the auto-detection off.
-        conn.mav = mavlink.MAVLink(
+        # MAVLink 2 parser up front and switch the auto-detection off. Ours checks a signature
+        # before it records the stream's timestamp (bridge/signing.py).
+        conn.mav = SignatureFirstParser(
             conn, srcSystem=self.config.source_system, srcComponent=self.config.source_component
         )
         conn.mav.robust_parsing = True
@@ -326,6 +343,10 @@ class VehicleLink:
             if msg.get_type() == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))
                 self.stats.dropped["bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
+                continue
+            if self.config.signing_key is not None and not msg.get_signed():
+                # Allowed through by the signing callback but never acted on: anyone can send it.
+                self.stats.dropped[f"unsigned:{msg.get_type()}"] += 1
                 continue
             t = self.clock()
             if self.tlog is not None:

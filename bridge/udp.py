@@ -1,0 +1,77 @@
+"""The bridge's UDP link to one vehicle: bound to one interface, hearing only that vehicle.
+
+pymavlink's ``udpout`` socket is never bound (the kernel binds it to 0.0.0.0 on the first send)
+and takes a datagram from any source as the vehicle's. :class:`VehicleUdp` binds to the address
+it is configured for -- by default the local address the kernel would send to the vehicle from,
+so ``udpout:127.0.0.1:14560`` listens on loopback only -- and drops, counting
+``foreign_source``, every datagram whose source is not the vehicle's address and port.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections import Counter
+
+from pymavlink import mavutil
+
+
+def route_source_address(host: str, port: int) -> str:
+    """The local IPv4 address the kernel would send from to reach ``(host, port)`` (no packet is sent)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect((host, port))
+        return str(probe.getsockname()[0])
+    finally:
+        probe.close()
+
+
+class VehicleUdp(mavutil.mavudp):  # type: ignore[misc]
+    """A pymavlink ``udpout`` connection bound to ``bind_host`` that hears only the vehicle.
+
+    Parameters
+    ----------
+    device : str
+        ``host:port`` of the vehicle (the part after ``udpout:``).
+    bind_host : str or None
+        Local address to bind (port ephemeral); None: the one that routes to the vehicle.
+    dropped : Counter
+        Where rejected datagrams are counted, by reason (the link's ``stats.dropped``).
+    """
+
+    def __init__(
+        self,
+        device: str,
+        bind_host: str | None,
+        dropped: Counter[str],
+        source_system: int = 255,
+        source_component: int = 0,
+    ) -> None:
+        host, sep, port_text = device.rpartition(":")
+        if not sep or not port_text.isdigit():
+            raise ValueError(f"url: expected udpout:HOST:PORT, got udpout:{device}")
+        address = socket.gethostbyname(host)
+        self.vehicle_addr = (address, int(port_text))
+        self.dropped = dropped
+        super().__init__(device, input=False, source_system=source_system, source_component=source_component)
+        # Resolved once: pymavlink's write() resolves again only when the host name changes.
+        self.destination_addr = self.vehicle_addr
+        self.resolved_destination_addr = address
+        local = bind_host if bind_host is not None else route_source_address(*self.vehicle_addr)
+        try:
+            self.port.bind((local, 0))
+        except OSError:
+            self.port.close()
+            raise
+        self.bound_addr: tuple[str, int] = self.port.getsockname()
+
+    def recv(self, n: int | None = None) -> bytes:
+        for _ in range(256):  # bounded: a flood from elsewhere must not hold the loop
+            try:
+                data, source = self.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return b""  # nothing waiting, or the ICMP of a vehicle not up yet
+            if source != self.vehicle_addr:
+                self.dropped["foreign_source"] += 1
+                continue
+            return bytes(data)
+        return b""
