@@ -83,7 +83,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="stream the agent's command as received (default: extrapolated over its age)",
     )  # fmt: skip
     p.add_argument("--tlog-dir", help="write vehicle_<id>.tlog here")
-    p.add_argument("--signing-key-hex", help="MAVLink 2 signing key (64 hex digits)")
+    p.add_argument(
+        "--signing-key-file", help="file (mode 0600) holding the MAVLink 2 signing key as 64 hex digits"
+    )
+    p.add_argument(
+        "--mavlink-bind",
+        help="local address for udpout links (default: the one that routes to each vehicle, never 0.0.0.0)",
+    )
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_arguments(p)
@@ -91,7 +97,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     """Merge scenario and flags into a :class:`BridgeConfig`; bad input raises ValueError naming the flag."""
-    from simhost.cli import parse_signing_key
+    from swarm.keyfile import read_signing_key_file
 
     swarm_id = "demo"
     ids: tuple[int, ...] = (0,)
@@ -129,7 +135,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         if len(origin) != 3:
             raise ValueError(f"--origin-enu-m: expected 3 numbers, got {args.origin_enu_m!r}")
     transform = VehicleTransform(origin)
-    key = parse_signing_key(args.signing_key_hex)
+    key = read_signing_key_file(args.signing_key_file) if args.signing_key_file else None
     links = []
     for robot_id in ids:
         takeoff = args.takeoff_alt_m
@@ -154,6 +160,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
                 latency_compensation=not args.no_latency_compensation,
                 tlog_path=Path(args.tlog_dir) / f"vehicle_{robot_id}.tlog" if args.tlog_dir else None,
                 signing_key=key,
+                bind_host=args.mavlink_bind,
             )
         )
     epoch = args.epoch if args.epoch is not None else time.time()

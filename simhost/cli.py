@@ -98,19 +98,6 @@ def parse_ids(text: str) -> tuple[int, ...]:
     return tuple(ids)
 
 
-def parse_signing_key(text: str | None) -> bytes | None:
-    """Hex string of 32 bytes -> key; None stays None."""
-    if text is None:
-        return None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise ValueError("--signing-key-hex: not a hex string") from None
-    if len(key) != 32:
-        raise ValueError(f"--signing-key-hex: must be 32 bytes (64 hex digits), got {len(key)} bytes")
-    return key
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every numeric flag defaults to None so the scenario's value shows through."""
     p = argparse.ArgumentParser(prog="cgvf-simhost", description=__doc__.split("\n")[0])
@@ -138,13 +125,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--prearm-delay-s", type=float, default=1.0, help="arming refused until this long after boot"
     )
     p.add_argument(
-        "--signing-key-hex", help="MAVLink 2 signing key (64 hex digits); unsigned input is rejected"
+        "--signing-key-file",
+        help="file (mode 0600) with the MAVLink 2 signing key, 64 hex digits; unsigned input is rejected",
     )
     p.add_argument("--log-level", default="INFO")
 
 
 def config_from_args(args: argparse.Namespace) -> SimhostConfig:
     """Merge the scenario (if any) and the flags into a :class:`SimhostConfig`."""
+    from swarm.keyfile import read_signing_key_file
+
     values: dict[str, object] = {}
     ids: tuple[int, ...] = (0,)
     profile_of: Callable[[int], str] = lambda _i: "ardupilot"  # noqa: E731
@@ -200,7 +190,7 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
         start_ned_m=tuple(start.get(i, (0.0, 5.0 * i, 0.0)) for i in ids),
         sysid_base=args.sysid_base,
         bind_host=args.bind,
-        signing_key=parse_signing_key(args.signing_key_hex),
+        signing_key=read_signing_key_file(args.signing_key_file) if args.signing_key_file else None,
         prearm_delay_s=args.prearm_delay_s,
         **values,  # type: ignore[arg-type]
     )

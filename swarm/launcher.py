@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .keyfile import write_signing_key_file
 from .procs import ProcessGroup
 
 OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
@@ -107,13 +108,14 @@ def plan(
     connect: str,
     epoch_s: float,
     duration_s: float,
-    signing_key_hex: str | None = None,
+    signing_key_file: Path | None = None,
     mavlink_base_port: int | None = None,
 ) -> list[ChildSpec]:
     """The children of a run, in start order (pure: no process is started here).
 
     In ``mavlink`` mode vehicle i of the simhost listens on UDP ``mavlink_base_port + i`` and
-    the bridge talks to it there; both get the run's signing key when there is one.
+    the bridge talks to it there; both get the path of the run's signing key file when there is
+    one (never the key: a command line is readable by every local user).
     """
     swarm = scenario.swarm.id
     common = [
@@ -138,7 +140,7 @@ def plan(
     ids = list(scenario.robots.ids)
     if vehicles == "mavlink":
         id_list = ",".join(str(i) for i in ids)
-        keyarg = ["--signing-key-hex", signing_key_hex] if signing_key_hex else []
+        keyarg = ["--signing-key-file", str(signing_key_file)] if signing_key_file is not None else []
         port = ["--base-port", str(mavlink_base_port)] if mavlink_base_port is not None else []
         specs.append(
             ChildSpec(
@@ -385,12 +387,17 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             return EXIT_FAILED
         mavlink = scenario.swarm.vehicles == "mavlink"
         # A fresh key per run: a vehicle of an earlier run cannot be commanded by this one.
-        signing_key = secrets.token_hex(32) if mavlink and scenario.mavlink.signing else None
+        signing_key_file = None
+        if mavlink and scenario.mavlink.signing:
+            # Mode 0600 in the run directory; a key file left by an earlier run is replaced.
+            signing_key_file = out_dir / "mavlink-signing.key"
+            signing_key_file.unlink(missing_ok=True)
+            write_signing_key_file(signing_key_file, secrets.token_bytes(32))
         base_port = free_udp_block(max(scenario.robots.ids) + 1) if mavlink else None
         count = len(scenario.robots.ids) + 2 + (2 if mavlink else 0)
         start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
         epoch_s = time.time() + start_delay
-        specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port)
+        specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port)
         for spec in specs:
             group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
         (out_dir / "launch.json").write_text(

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import pytest
 
+from swarm.keyfile import write_signing_key_file
+
 BIN = Path(sys.executable).parent
 DEADLINE_S = 60.0
 
@@ -230,9 +232,11 @@ def test_paper_swarm_processes_as_the_launcher_starts_them(tmp_path: Path) -> No
     """22 vehicles of the paper's scenario, signed, one simhost and one bridge process; inspect the tlogs."""
     scenario = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
     ids = ",".join(str(i) for i in range(22))
-    key = os.urandom(32).hex()
+    key_file = write_signing_key_file(tmp_path / "signing.key", os.urandom(32))
     base = free_udp_base(22)
-    common = ["--scenario", str(scenario), "--ids", ids, "--signing-key-hex", key, "--base-port", str(base)]
+    common = [
+        "--scenario", str(scenario), "--ids", ids, "--signing-key-file", str(key_file), "--base-port", str(base),
+    ]  # fmt: skip
     with process([script("cgvf-simhost"), *common]) as sim:
         sim.read_until(r"simhost ready: 22 vehicles")
         with process(

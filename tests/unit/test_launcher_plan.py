@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _plan(path: str):  # type: ignore[no-untyped-def]
     scenario = load_scenario(ROOT / path)
-    return plan(scenario, ROOT / path, Path("/tmp/out"), "tcp/127.0.0.1:1", 0.0, 10.0, "00" * 32, 20000)
+    key_file = Path("/tmp/out/mavlink-signing.key")
+    return plan(scenario, ROOT / path, Path("/tmp/out"), "tcp/127.0.0.1:1", 0.0, 10.0, key_file, 20000)
 
 
 def test_in_mavlink_mode_the_vehicles_outrank_the_controllers() -> None:
@@ -25,6 +26,14 @@ def test_in_mavlink_mode_the_vehicles_outrank_the_controllers() -> None:
     assert [s.nice for n, s in specs.items() if n.startswith("agent-")] == [AGENT_NICE_WITH_VEHICLES] * 22
     assert AGENT_NICE_WITH_VEHICLES > 0
     assert specs["simhost"].nice == specs["bridge"].nice == 0
+
+
+def test_the_signing_key_goes_by_file_never_on_a_command_line() -> None:
+    specs = {s.name: s for s in _plan("scenarios/paper-torus-mavlink.toml")}
+    for name in ("simhost", "bridge"):
+        argv = specs[name].argv
+        assert argv[argv.index("--signing-key-file") + 1] == "/tmp/out/mavlink-signing.key"
+        assert not any("key-hex" in arg for arg in argv)
 
 
 def test_ideal_vehicles_run_every_process_at_the_same_priority() -> None:
