@@ -387,7 +387,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             return EXIT_FAILED
         mavlink = scenario.swarm.vehicles == "mavlink"
         # A fresh key per run: a vehicle of an earlier run cannot be commanded by this one.
-        signing_key_file = None
+        signing_key_file: Path | None = None
         if mavlink and scenario.mavlink.signing:
             # Mode 0600 in the run directory; a key file left by an earlier run is replaced.
             signing_key_file = out_dir / "mavlink-signing.key"
@@ -397,7 +397,9 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         count = len(scenario.robots.ids) + 2 + (2 if mavlink else 0)
         start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
         epoch_s = time.time() + start_delay
-        specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port)
+        specs = plan(
+            scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port
+        )
         for spec in specs:
             group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
         (out_dir / "launch.json").write_text(
