@@ -143,4 +143,11 @@ def test_up_in_mavlink_mode_runs_the_full_chain(tmp_path: Path) -> None:
         assert (out / "logs" / f"{name}.log").stat().st_size > 0
     argv = " ".join(json.loads((out / "launch.json").read_text())["pids"])
     assert "simhost" in argv and "bridge" in argv
+    # The key went by a 0600 file: not in any argument, launch record or log.
+    key_file = out / "mavlink-signing.key"
+    assert key_file.stat().st_mode & 0o777 == 0o600
+    key_hex = key_file.read_text().strip()
+    assert len(key_hex) == 64
+    for path in [out / "launch.json", *(out / "logs").glob("*.log")]:
+        assert key_hex not in path.read_text(errors="replace"), path
     assert _poll(lambda: pids_with_tag(str(out)) == [], 10.0)
