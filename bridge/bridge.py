@@ -41,7 +41,7 @@ from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, saturate_velocity
 from .signing import SignatureFirstParser
 from .startup import Phase, StartupConfig, StartupSequence
 from .tlog import TlogWriter
-from .udp import VehicleUdp
+from .udp import VehicleUdp, VehicleUdpIn
 
 log = logging.getLogger("bridge")
 
@@ -84,7 +84,8 @@ class LinkConfig:
         radios inject unsigned, is parsed but dropped as ``unsigned:RADIO_STATUS``).
     bind_host : str or None
         ``udpout`` URLs: local address to bind to; None: the one that routes to the vehicle
-        (loopback for a vehicle on 127.0.0.1). Only the vehicle's address and port are heard.
+        (loopback for a vehicle on 127.0.0.1). Only the vehicle's address and port are heard;
+        a ``udpin`` link hears and answers only the first source of an accepted (signed) message.
     source_system, source_component : int
         Our MAVLink ids (default: a companion computer, 255/191).
     """
@@ -203,6 +204,13 @@ class VehicleLink:
                 conn = VehicleUdp(
                     self.config.url[len("udpout:") :],
                     self.config.bind_host,
+                    self.stats.dropped,
+                    source_system=self.config.source_system,
+                    source_component=self.config.source_component,
+                )
+            elif self.config.url.startswith("udpin:"):
+                conn = VehicleUdpIn(
+                    self.config.url[len("udpin:") :],
                     self.stats.dropped,
                     source_system=self.config.source_system,
                     source_component=self.config.source_component,
@@ -348,6 +356,8 @@ class VehicleLink:
                 # Allowed through by the signing callback but never acted on: anyone can send it.
                 self.stats.dropped[f"unsigned:{msg.get_type()}"] += 1
                 continue
+            if isinstance(self.conn, VehicleUdpIn):
+                self.conn.accept_last_source()
             t = self.clock()
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf(), self.unix_clock())

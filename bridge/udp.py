@@ -5,6 +5,12 @@ and takes a datagram from any source as the vehicle's. :class:`VehicleUdp` binds
 it is configured for -- by default the local address the kernel would send to the vehicle from,
 so ``udpout:127.0.0.1:14560`` listens on loopback only -- and drops, counting
 ``foreign_source``, every datagram whose source is not the vehicle's address and port.
+
+pymavlink's ``udpin`` socket sends to every address that ever sent it a datagram, signed or not.
+:class:`VehicleUdpIn` (the vehicle sends first, to the URL's address) sends to nobody until the
+link accepts a message -- with signing on, only a correctly signed one -- and then takes that
+message's source as the vehicle's, dropping every other source as ``foreign_source``. A
+reconnect (the vehicle silent for ``vehicle_timeout_s``) opens a fresh socket that learns again.
 """
 
 from __future__ import annotations
@@ -75,3 +81,49 @@ class VehicleUdp(mavutil.mavudp):  # type: ignore[misc]
                 continue
             return bytes(data)
         return b""
+
+
+class VehicleUdpIn(mavutil.mavudp):  # type: ignore[misc]
+    """A pymavlink ``udpin`` connection that talks only to the source it was told to accept.
+
+    Parameters
+    ----------
+    device : str
+        ``host:port`` to bind (the part after ``udpin:``).
+    dropped : Counter
+        Where rejected datagrams are counted, by reason (the link's ``stats.dropped``).
+    """
+
+    def __init__(
+        self, device: str, dropped: Counter[str], source_system: int = 255, source_component: int = 0
+    ) -> None:
+        self.dropped = dropped
+        self.vehicle_addr: tuple[str, int] | None = None
+        self._last_source: tuple[str, int] | None = None
+        super().__init__(device, input=True, source_system=source_system, source_component=source_component)
+
+    def accept_last_source(self) -> None:
+        """Take the source of the datagram just read as the vehicle's (once; later calls keep it)."""
+        if self.vehicle_addr is None and self._last_source is not None:
+            self.vehicle_addr = self._last_source
+
+    def recv(self, n: int | None = None) -> bytes:
+        for _ in range(256):  # bounded: a flood from elsewhere must not hold the loop
+            try:
+                data, source = self.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return b""
+            if self.vehicle_addr is not None and source != self.vehicle_addr:
+                self.dropped["foreign_source"] += 1
+                continue
+            self._last_source = source
+            return bytes(data)
+        return b""
+
+    def write(self, buf: bytes) -> None:
+        if self.vehicle_addr is None:
+            return  # nobody accepted yet: an unauthenticated sender is told nothing
+        try:
+            self.port.sendto(buf, self.vehicle_addr)
+        except OSError:
+            pass  # as pymavlink's: a vehicle gone away is noticed by its silence

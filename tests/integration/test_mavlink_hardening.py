@@ -232,3 +232,29 @@ def test_bridge_binds_to_loopback_and_drops_datagrams_from_a_foreign_address() -
         assert link.stats.received == 0
         vehicle.sendto(pack(autopilot, autopilot_heartbeat()), address)
         assert pumped_until(link, lambda: link.stats.received == 1), link.stats.dropped
+
+
+def test_bridge_udpin_answers_only_the_first_signed_source() -> None:
+    key = os.urandom(32)
+    t0 = time.monotonic()
+    link = VehicleLink(
+        LinkConfig(robot_id=0, url="udpin:127.0.0.1:0", signing_key=key), lambda: time.monotonic() - t0
+    )
+    address = link.conn.port.getsockname()
+    try:
+        with udp("127.0.0.2") as stranger, udp() as vehicle:
+            # Unsigned, and signed with another key: neither makes the stranger the vehicle.
+            stranger.sendto(pack(signer(None, 1, 1), autopilot_heartbeat()), address)
+            stranger.sendto(pack(signer(os.urandom(32), 1, 1), autopilot_heartbeat()), address)
+            assert pumped_until(link, lambda: sum(link.stats.dropped.values()) == 2), link.stats.dropped
+            link.tick(link.clock())
+            assert received(stranger, QUIET_S) == []
+            vehicle.sendto(pack(signer(key, 1, 1), autopilot_heartbeat()), address)
+            assert pumped_until(link, lambda: link.stats.received == 1), link.stats.dropped
+            stranger.sendto(pack(signer(key, 1, 1), autopilot_heartbeat()), address)  # even signed, now
+            assert pumped_until(link, lambda: link.stats.dropped["foreign_source"] == 1), link.stats.dropped
+            link.tick(link.clock() + 2.0)  # a heartbeat is due
+            assert any(m.get_type() == "HEARTBEAT" for m in received(vehicle, QUIET_S))
+            assert received(stranger, QUIET_S) == []
+    finally:
+        link.close()
