@@ -68,7 +68,6 @@ class VehicleUdp(mavutil.mavudp):  # type: ignore[misc]
         except OSError:
             self.port.close()
             raise
-        self.bound_addr: tuple[str, int] = self.port.getsockname()
 
     def recv(self, n: int | None = None) -> bytes:
         for _ in range(256):  # bounded: a flood from elsewhere must not hold the loop
