@@ -42,20 +42,6 @@ class BridgeConfig:
     links: tuple[LinkConfig, ...]
 
 
-def parse_signing_key(text: str | None) -> bytes | None:
-    """Hex string of 32 bytes -> key; None stays None (the simhost parses its own: it shares
-    no signing code with the bridge it is a test partner of)."""
-    if text is None:
-        return None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise ValueError("--signing-key-hex: not a hex string") from None
-    if len(key) != 32:
-        raise ValueError(f"--signing-key-hex: must be 32 bytes (64 hex digits), got {len(key)} bytes")
-    return key
-
-
 def build_parser() -> argparse.ArgumentParser:
     """Command line; numeric flags default to None so the scenario's values show through."""
     p = argparse.ArgumentParser(prog="cgvf-bridge", description=__doc__.split("\n")[0])
@@ -95,7 +81,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="stream the agent's command as received (default: extrapolated over its age)",
     )  # fmt: skip
     p.add_argument("--tlog-dir", help="write vehicle_<id>.tlog here")
-    p.add_argument("--signing-key-hex", help="MAVLink 2 signing key (64 hex digits)")
+    p.add_argument(
+        "--signing-key-file", help="file (mode 0600) holding the MAVLink 2 signing key as 64 hex digits"
+    )
+    p.add_argument(
+        "--mavlink-bind",
+        help="local address for udpout links (default: the one that routes to each vehicle, never 0.0.0.0)",
+    )
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_arguments(p)
@@ -103,6 +95,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     """Merge scenario and flags into a :class:`BridgeConfig`; bad input raises ValueError naming the flag."""
+    from swarm.keyfile import read_signing_key_file
+
     swarm_id = "demo"
     ids: tuple[int, ...] = (0,)
     base_port = MAVLINK_DEFAULTS.base_port
@@ -141,7 +135,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         if len(origin) != 3:
             raise ValueError(f"--origin-enu-m: expected 3 numbers, got {args.origin_enu_m!r}")
     transform = VehicleTransform(origin)
-    key = parse_signing_key(args.signing_key_hex)
+    key = read_signing_key_file(args.signing_key_file) if args.signing_key_file else None
     links = []
     for robot_id in ids:
         takeoff = args.takeoff_alt_m
@@ -166,6 +160,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
                 latency_compensation=not args.no_latency_compensation,
                 tlog_path=Path(args.tlog_dir) / f"vehicle_{robot_id}.tlog" if args.tlog_dir else None,
                 signing_key=key,
+                bind_host=args.mavlink_bind,
             )
         )
     epoch = args.epoch if args.epoch is not None else time.time()
