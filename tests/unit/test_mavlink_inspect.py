@@ -64,8 +64,11 @@ def test_tlog_is_what_pymavlink_reads(tmp_path: Path) -> None:
     ours = [(round(t, 3), m.get_type()) for t, m in read_tlog(path)]
     log = mavutil.mavlink_connection(str(path))
     theirs = []
-    while (m := log.recv_match()) is not None:
-        theirs.append((round(m._timestamp, 3), m.get_type()))
+    try:
+        while (m := log.recv_match()) is not None:
+            theirs.append((round(m._timestamp, 3), m.get_type()))
+    finally:
+        log.close()
     assert ours == theirs and len(ours) == 15
 
 
