@@ -179,7 +179,9 @@ class Agent:
         self.link = LinkModel(build_link_config(scenario), cfg.robot_id)
         self.inbox: DelayLine[Any] = DelayLine()
         self.rejects = wire.RejectCounter()
-        self.guard = wire.SequenceGuard()
+        self.guard = wire.SequenceGuard()  # RobotState by robot id, TargetState as "target"
+        self.estimate_guard = wire.SequenceGuard()
+        self.pose_guard = wire.SequenceGuard()
         # Everyone starts where the scenario says, moving with the drift until it acts (a
         # late starter jumps along the drift, see ``step``), promising the floor speed: so a
         # robot not heard yet is still known, and avoided, from t = 0.
@@ -216,7 +218,7 @@ class Agent:
         """A neighbour's RobotState, received by ``t_receive``; drained from a queue, it arrived
         after ``arrived_after`` (the previous drain), and its send time is then the best estimate
         of its arrival (loopback transport is ~ms), which the link model's delay starts from."""
-        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard)
+        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
         if msg is None or msg.robot_id == self.cfg.robot_id:
             return
         self.counters.messages_rx += 1
@@ -229,7 +231,7 @@ class Agent:
     def on_target_state(self, payload: bytes, key: str, t_receive: float) -> None:
         if not self.hears_target:
             return
-        msg = wire.decode_or_count(wire.TargetState, payload, key, self.rejects, self.guard)
+        msg = wire.decode_or_count(wire.TargetState, payload, key, self.rejects, self.guard, t_receive)
         if msg is None:
             return
         self.counters.messages_rx += 1
@@ -238,7 +240,9 @@ class Agent:
             self.inbox.push(deliver_at, msg)
 
     def on_estimate(self, payload: bytes, key: str, t_receive: float) -> None:
-        msg = wire.decode_or_count(wire.EstimateState, payload, key, self.rejects, None)
+        msg = wire.decode_or_count(
+            wire.EstimateState, payload, key, self.rejects, self.estimate_guard, t_receive
+        )
         if msg is None or msg.robot_id not in self.estimator_neighbours:
             return
         self.counters.messages_rx += 1
@@ -247,7 +251,7 @@ class Agent:
             self.inbox.push(deliver_at, msg)
 
     def on_pose(self, payload: bytes, key: str, t_receive: float) -> None:
-        msg = wire.decode_or_count(wire.VehiclePose, payload, key, self.rejects, None)
+        msg = wire.decode_or_count(wire.VehiclePose, payload, key, self.rejects, self.pose_guard, t_receive)
         if msg is None or msg.robot_id != self.cfg.robot_id:
             return
         self.counters.messages_rx += 1
@@ -267,6 +271,7 @@ class Agent:
             if alive:
                 self.gone.discard(robot_id)
                 self.guard.reset(robot_id)
+                self.estimate_guard.reset(robot_id)
             else:
                 self.gone.add(robot_id)
 

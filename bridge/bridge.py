@@ -480,9 +480,8 @@ class Bridge:
             ]
 
     def _on_sample(self, sample: Any) -> None:
-        cmd = decode_or_count(
-            VelocityCommand, sample.payload.to_bytes(), sample.key_expr, self.rejects, self.guard
-        )
+        payload = sample.payload.to_bytes()
+        cmd = decode_or_count(VelocityCommand, payload, sample.key_expr, self.rejects, self.guard, self.clock())
         if cmd is None:
             return
         link = self.links.get(cmd.robot_id)

@@ -44,6 +44,8 @@ REASONS = (
     "non_finite",
     "id_mismatch",
     "seq_backwards",
+    "seq_jump",
+    "from_future",
     "range",
 )
 """Stable reject reason codes; receivers report counts under exactly these names."""
@@ -735,32 +737,85 @@ class RejectCounter:
             return dict(self._counts)
 
 
-class SequenceGuard:
-    """Rejects sequence numbers that go backwards or repeat, per sender.
+SEQ_WINDOW = 4096
+"""How far ahead of the last accepted number a sequence number may jump and still be taken at
+once (lost messages): 80 s of a 50 Hz stream."""
+REORDER_WINDOW = 64
+"""How far behind the last accepted number a sequence number is a duplicate or a reordered
+message (rejected); further behind, it is a sender that restarted."""
+RESYNC_RUN = 3
+"""Consecutive numbers, outside the windows, that resynchronise a sender (it restarted)."""
+FUTURE_TOLERANCE_S = 1.0
+"""How far ahead of the receiver's swarm clock a message's send time may be: the clock
+tolerance between processes. Beyond it the message is rejected as ``from_future``."""
 
-    A sender that restarts (seq back to 0) is rejected until :meth:`reset` is called for it,
-    e.g. when its liveliness token reappears; restarts are never guessed from the numbers.
+_SEQ_MOD = 2**32
+
+
+class SequenceGuard:
+    """Judges each sender's sequence numbers against a window, never a high-water mark.
+
+    A number 1..``window`` ahead of the last accepted one (modulo 2^32: a uint32 wraps) is
+    accepted; one at or up to ``reorder_window`` behind it is a duplicate or reordered message
+    and rejected (``seq_backwards``). A number outside both is not believed at once, since a
+    single forged message with seq 2^32-1 would otherwise lock the real sender out for good:
+    it starts a candidate run, and ``resync_run`` consecutive numbers from it resynchronise the
+    sender (a restarted process), counted in :attr:`resyncs`. The real sender's next in-window
+    message drops a forged candidate. :meth:`reset` forgets a sender at once (its liveliness
+    token came back).
     """
 
-    def __init__(self) -> None:
+    def __init__(
+        self, window: int = SEQ_WINDOW, reorder_window: int = REORDER_WINDOW, resync_run: int = RESYNC_RUN
+    ) -> None:
+        self.window = int(window)
+        self.reorder_window = int(reorder_window)
+        self.resync_run = int(resync_run)
         self._last: dict[Hashable, int] = {}
+        self._candidate: dict[Hashable, tuple[int, int]] = {}
         self._lock = threading.Lock()
         self.rejected = 0
+        self.resyncs = 0
+
+    def _judge(self, sender: Hashable, seq: int) -> str | None:
+        last = self._last.get(sender)
+        if last is None:
+            self._last[sender] = seq
+            return None
+        ahead = (seq - last) % _SEQ_MOD
+        if 0 < ahead <= self.window:
+            self._last[sender] = seq
+            self._candidate.pop(sender, None)
+            return None
+        if ahead == 0 or _SEQ_MOD - ahead <= self.reorder_window:
+            return "seq_backwards"
+        start, run = self._candidate.get(sender, (seq - 1, 0))
+        run = run + 1 if (seq - start) % _SEQ_MOD == 1 else 1
+        if run >= self.resync_run:
+            self._last[sender] = seq
+            self._candidate.pop(sender, None)
+            self.resyncs += 1
+            return None
+        self._candidate[sender] = (seq, run)
+        return "seq_jump"
 
     def accept(self, sender: Hashable, seq: int) -> bool:
-        """True (and remember ``seq``) if ``seq`` is newer than the last accepted from ``sender``."""
+        """True (and remember ``seq``) if ``seq`` is a new message from ``sender``."""
+        return self.check(sender, seq) is None
+
+    def check(self, sender: Hashable, seq: int) -> str | None:
+        """None if accepted, else the reason (``seq_backwards`` or ``seq_jump``)."""
         with self._lock:
-            last = self._last.get(sender)
-            if last is not None and seq <= last:
+            reason = self._judge(sender, seq)
+            if reason is not None:
                 self.rejected += 1
-                return False
-            self._last[sender] = seq
-            return True
+            return reason
 
     def require(self, sender: Hashable, seq: int) -> None:
-        """As :meth:`accept`, raising ``MessageError("seq_backwards")`` on rejection."""
-        if not self.accept(sender, seq):
-            raise MessageError("seq_backwards", f"sender {sender!r}: seq {seq} <= last {self.last(sender)}")
+        """As :meth:`accept`, raising ``MessageError(reason)`` on rejection."""
+        reason = self.check(sender, seq)
+        if reason is not None:
+            raise MessageError(reason, f"sender {sender!r}: seq {seq} against last {self.last(sender)}")
 
     def last(self, sender: Hashable) -> int | None:
         """The last accepted seq of ``sender`` or None."""
@@ -772,8 +827,10 @@ class SequenceGuard:
         with self._lock:
             if sender is None:
                 self._last.clear()
+                self._candidate.clear()
             else:
                 self._last.pop(sender, None)
+                self._candidate.pop(sender, None)
 
 
 def decode_or_count(
@@ -782,14 +839,23 @@ def decode_or_count(
     key: object | None,
     rejects: RejectCounter,
     guard: SequenceGuard | None = None,
+    now: float | None = None,
 ) -> Any:
     """Decode ``buf`` as ``cls`` and check its sequence; on any rejection count it and return None.
 
-    The sequence guard is keyed by ``robot_id`` (or ``"target"`` for TargetState). This is the
-    call a Zenoh callback makes: it never raises on bad input.
+    The sequence guard is keyed by ``robot_id`` (or ``"target"`` for TargetState). With ``now``
+    (the receiver's swarm time [s]) a message sent more than :data:`FUTURE_TOLERANCE_S` later
+    than ``now`` is rejected as ``from_future`` before its sequence number is looked at, so it
+    cannot move the guard. This is the call a Zenoh callback makes: it never raises on bad input.
     """
     try:
         msg = cls.from_bytes(buf, key)
+        if now is not None:
+            sent = getattr(msg, "t_send", None)
+            if sent is None:
+                sent = getattr(msg, "t_s", None)
+            if sent is not None and sent > now + FUTURE_TOLERANCE_S:
+                raise MessageError("from_future", f"sent at {sent:.3f} s, now {now:.3f} s")
         if guard is not None:
             guard.require(getattr(msg, "robot_id", "target"), msg.seq)
     except MessageError as error:

@@ -185,6 +185,46 @@ def test_seq_backwards_and_duplicates_are_rejected_until_reset() -> None:
     assert info.value.reason == "seq_backwards"
 
 
+def test_one_forged_number_cannot_lock_a_sender_out() -> None:
+    """seq 2^32-1 once used to make every later real message seq_backwards for the rest of the run."""
+    guard = SequenceGuard()
+    for seq in range(10):
+        assert guard.accept(0, seq)
+    assert guard.check(0, 2**32 - 1) == "seq_backwards"  # 10 behind, modulo 2^32
+    assert guard.check(0, 2**31) == "seq_jump"  # far ahead: not believed from one message
+    assert guard.check(0, 2**31 + 1) == "seq_jump"
+    assert guard.accept(0, 10) and guard.accept(0, 11)
+    assert guard.last(0) == 11 and guard.resyncs == 0
+
+
+def test_a_restarted_sender_is_resynchronised_and_counted() -> None:
+    guard = SequenceGuard()
+    for seq in range(1000, 1010):
+        assert guard.accept(7, seq)
+    assert guard.check(7, 0) == "seq_jump" and guard.check(7, 1) == "seq_jump"
+    assert guard.accept(7, 2)  # the third consecutive number: it restarted
+    assert guard.resyncs == 1 and guard.last(7) == 2
+    assert guard.accept(7, 3)
+
+
+def test_sequence_numbers_wrap_around_uint32() -> None:
+    guard = SequenceGuard()
+    assert guard.accept(1, 2**32 - 2) and guard.accept(1, 2**32 - 1)
+    assert guard.accept(1, 0) and guard.accept(1, 1)
+    assert guard.check(1, 2**32 - 1) == "seq_backwards"
+
+
+def test_a_message_from_the_future_is_rejected_before_it_touches_the_guard() -> None:
+    rejects = RejectCounter()
+    guard = SequenceGuard()
+    key = keys.omega("demo", 3)
+    forged = RobotState(3, 2**32 - 1, 1e9, (0.0, 0.0), (0.0, 0.0))
+    assert decode_or_count(RobotState, forged.to_bytes(), key, rejects, guard, now=10.0) is None
+    assert rejects.as_dict().get("from_future") == 1 and guard.last(3) is None
+    fine = RobotState(3, 5, 10.5, (0.0, 0.0), (0.0, 0.0))  # within the clock tolerance
+    assert decode_or_count(RobotState, fine.to_bytes(), key, rejects, guard, now=10.0) == fine
+
+
 def test_decode_or_count_counts_each_reason_and_never_raises() -> None:
     rejects = RejectCounter()
     guard = SequenceGuard()
