@@ -481,7 +481,8 @@ class Bridge:
 
     def _on_sample(self, sample: Any) -> None:
         payload = sample.payload.to_bytes()
-        cmd = decode_or_count(VelocityCommand, payload, sample.key_expr, self.rejects, self.guard, self.clock())
+        now = self.clock()
+        cmd = decode_or_count(VelocityCommand, payload, sample.key_expr, self.rejects, self.guard, now)
         if cmd is None:
             return
         link = self.links.get(cmd.robot_id)
