@@ -487,7 +487,7 @@ class Bridge:
             return
         link = self.links.get(cmd.robot_id)
         if link is not None:
-            link.on_command(cmd.vel_enu_m_s, self.clock(), cmd.t_send)
+            link.on_command(cmd.vel_enu_m_s, now, cmd.t_send)
             try:
                 os.write(self._wake_w, b"\0")
             except BlockingIOError:
