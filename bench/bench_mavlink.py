@@ -46,9 +46,11 @@ def _simhost_child(count: int, ports_out: Any, results: Any, stop: Any) -> None:
     def hook(index: int, profile: Profile) -> None:
         original = profile.accept_setpoint
 
-        def accept(kind: str, value: Any, t: float) -> bool:
-            ok = original(kind, value, t)
-            code = int(round(float(value[0]) / CODE_STEP))
+        def accept(target: Any, t: float) -> bool:
+            ok = original(target, t)
+            if target.vel_ned_m_s is None:
+                return ok
+            code = int(round(float(target.vel_ned_m_s[0]) / CODE_STEP))
             if ok and code > 0:
                 applied.setdefault((index, code), time.perf_counter())
             return ok

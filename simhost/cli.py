@@ -2,7 +2,9 @@
 
 Vehicle with robot id i is MAVLink system ``sysid_base + i`` (default i + 1), component 1, and
 listens on UDP ``base_port + i`` (default 14560 + i, i.e. 14560..14581 for the paper's 22; with
-``--base-port 0`` every vehicle takes an ephemeral port, printed in the ready line). Settings come
+``--base-port 0`` every vehicle takes an ephemeral port, printed in the ready line); with
+``--udpout HOST:PORT`` it also sends to a ground station at PORT + i (``--udpout-shared``: PORT for
+all), as PX4 / ArduPilot SITL do, so MAVProxy or QGroundControl can wait for it there. Settings come
 from the scenario's ``[mavlink]`` section when ``--scenario`` is given; flags override them.
 It starts each vehicle on the ground below its scenario initial position (in its local frame,
 shifted by ``origin_enu_m``) and prints ``simhost ready: ...`` once the sockets are bound.
@@ -57,6 +59,8 @@ class SimhostConfig:
     home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
     signing_key: bytes | None = None
     prearm_delay_s: float = 1.0
+    udpout: tuple[str, int] | None = None
+    udpout_shared: bool = False
 
     def __post_init__(self) -> None:
         if not self.ids:
@@ -72,10 +76,33 @@ class SimhostConfig:
             raise ValueError(f"base_port: {self.base_port} + ids must stay within 0..65535")
         if any(not 1 <= self.sysid_base + i <= 254 for i in self.ids):
             raise ValueError(f"sysid_base: {self.sysid_base} + ids must stay within 1..254")
+        if self.udpout is not None and not self.udpout_shared and self.udpout[1] + max(self.ids) > 65535:
+            raise ValueError(f"udpout: port {self.udpout[1]} + ids must stay within 1..65535")
 
     def port_of(self, robot_id: int) -> int:
         """UDP port of one vehicle (0 = ephemeral)."""
         return 0 if self.base_port == 0 else self.base_port + robot_id
+
+    def udpout_of(self, robot_id: int) -> tuple[str, int] | None:
+        """The ground-station address one vehicle sends to (port + robot id unless shared), or None."""
+        if self.udpout is None:
+            return None
+        host, port = self.udpout
+        return (host, port if self.udpout_shared else port + robot_id)
+
+
+def parse_udpout(text: str | None) -> tuple[str, int] | None:
+    """ "HOST:PORT" -> (host, port); None stays None; raises ValueError naming ``--udpout``."""
+    if text is None:
+        return None
+    host, sep, port_text = text.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        port = -1
+    if not sep or not host or not 1 <= port <= 65535:
+        raise ValueError(f"--udpout: expected HOST:PORT with PORT in 1..65535, got {text!r}")
+    return host, port
 
 
 def parse_ids(text: str) -> tuple[int, ...]:
@@ -140,6 +167,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--signing-key-hex", help="MAVLink 2 signing key (64 hex digits); unsigned input is rejected"
     )
+    p.add_argument(
+        "--udpout",
+        metavar="HOST:PORT",
+        help="also send every vehicle's MAVLink to a ground station from boot on, as SITL's udpout:"
+        " vehicle i sends to PORT + i (e.g. MAVProxy --master=udpin:0.0.0.0:14550 for vehicle 0)",
+    )
+    p.add_argument(
+        "--udpout-shared",
+        action="store_true",
+        help="with --udpout, every vehicle sends to PORT itself (one ground station sees them all)",
+    )
     p.add_argument("--log-level", default="INFO")
 
 
@@ -202,6 +240,8 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
         bind_host=args.bind,
         signing_key=parse_signing_key(args.signing_key_hex),
         prearm_delay_s=args.prearm_delay_s,
+        udpout=parse_udpout(args.udpout),
+        udpout_shared=args.udpout_shared,
         **values,  # type: ignore[arg-type]
     )
 
@@ -218,12 +258,13 @@ def build_host(cfg: SimhostConfig) -> SimHost:
                 telemetry_rate_hz=cfg.telemetry_rate_hz,
                 signing_key=cfg.signing_key,
             ),
-            make_profile(profile, cfg.prearm_delay_s, cfg.max_speed_m_s),
+            make_profile(profile, cfg.prearm_delay_s, cfg.max_speed_m_s, cfg.velocity_lag_s),
         )
         for robot_id, profile in zip(cfg.ids, cfg.profiles, strict=True)
     ]
     ports = [cfg.port_of(i) for i in cfg.ids]
-    return SimHost(fleet, endpoints, ports, cfg.physics_rate_hz, cfg.bind_host)
+    udpout = [cfg.udpout_of(i) for i in cfg.ids]
+    return SimHost(fleet, endpoints, ports, cfg.physics_rate_hz, cfg.bind_host, udpout=udpout)
 
 
 def run(
@@ -267,6 +308,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     def ready(host: SimHost) -> None:
         listing = " ".join(
             f"{i}:sys{cfg.sysid_base + i}:{prof}:udp/{cfg.bind_host}:{port}"
+            + ("" if cfg.udpout is None else "->{}:{}".format(*cfg.udpout_of(i)))  # type: ignore[str-format]
             for i, prof, port in zip(cfg.ids, cfg.profiles, host.ports, strict=True)
         )
         print(f"simhost ready: {len(cfg.ids)} vehicles {listing}", flush=True)

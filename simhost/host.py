@@ -2,15 +2,17 @@
 
 :class:`MavlinkEndpoint` is one vehicle as MAVLink sees it (system id, component 1): it parses
 bytes with pymavlink's generated ``MAVLink`` class (no socket), answers every COMMAND_LONG /
-COMMAND_INT with COMMAND_ACK, honours SET_POSITION_TARGET_LOCAL_NED per frame and type_mask,
-streams telemetry at per-message intervals (MAV_CMD_SET_MESSAGE_INTERVAL) and optionally
+COMMAND_INT with COMMAND_ACK, honours SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT per frame and
+type_mask as its autopilot does (:mod:`simhost.setpoints`), answers the parameter protocol from
+its profile's table (:mod:`simhost.params`) and MAVLink FTP with a NAK, streams telemetry at per-message intervals (MAV_CMD_SET_MESSAGE_INTERVAL) and optionally
 signs and requires signatures (MAVLink 2 signing). It never raises on input: malformed bytes,
 bad CRCs, bad signatures, unknown messages and absurd values are dropped and counted.
 
 :class:`SimHost` serves N endpoints over UDP, one socket each (vehicle i on base_port + i, or an
 ephemeral port with base_port = 0), stepping the shared :class:`~simhost.vehicle.Fleet` at the
 physics rate. A vehicle talks to whoever talked to it within the last ``PEER_TIMEOUT_S`` (as a
-UDP "udpin" endpoint does), so a bridge and a ground station can both listen.
+UDP "udpin" endpoint does), so a bridge and a ground station can both listen; it can also send to
+a fixed ground-station address from boot on (``udpout``, as PX4 and ArduPilot SITL do).
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cgvf.types import FloatArray
 
+from . import setpoints
+from .params import check_value, decode_value, encode_value
 from .profiles import ACCEPTED, DENIED, UNSUPPORTED, Profile
 from .vehicle import Fleet
 
@@ -57,10 +61,23 @@ STREAMED = {
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
 )
+"""Without MAV_PROTOCOL_CAPABILITY_FTP: the simhost has no file system, and answers every MAVLink
+FTP request with a NAK so a ground station (MAVProxy's parameter download) falls back at once."""
+PARAM_ENCODING = {
+    "px4": mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+    "ardupilot": mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+}
+FTP_NAK = 129
+FTP_ERR_FAIL = 1
+FTP_ERR_UNKNOWN_COMMAND = 7
+FTP_ERR_FILE_NOT_FOUND = 10
+FTP_OPEN_FILE_RO = 4
+FTP_READ_OPCODES = (3, 4, 5, 14)  # ListDirectory, OpenFileRO, ReadFile, CalcFileCRC32: nothing to find
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -71,10 +88,6 @@ SENSORS = (
 )
 
 
-# The vehicle decodes type_mask itself, as an autopilot does, rather than sharing the bridge's
-# encoder: a shared mistake would then be invisible to the tests.
-FORCE_SET_BIT = 1 << 9
-SETPOINT_KINDS = {0x0DC7: "velocity", 0x0DF8: "position"}
 
 
 def signing_timestamp_now(unix_s: float) -> int:
@@ -179,6 +192,10 @@ class MavlinkEndpoint:
         self._vel_ned_m_s = np.zeros(3)
         self._accel_ned_m_s2 = np.zeros(3)
         self._t = 0.0
+        self._param_bytewise = profile.name == "px4"
+        for sysid_param in ("SYSID_THISMAV", "MAV_SYS_ID"):
+            if sysid_param in profile.params:  # the table tells the id the vehicle really has
+                profile.params[sysid_param] = float(config.system_id)
 
     # -- input -------------------------------------------------------------------------------
     def receive(self, data: bytes, t: float) -> int:
@@ -229,6 +246,8 @@ class MavlinkEndpoint:
     def _handle(self, msg: mavlink.MAVLink_message, t: float) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self.profile.gcs_heartbeat(t)
             return
         if not self._for_me(msg):
             return
@@ -247,8 +266,10 @@ class MavlinkEndpoint:
             self._ack(
                 self.profile.set_mode_ack_command(), result, msg.get_srcSystem(), msg.get_srcComponent()
             )
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+        elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
             self._setpoint(msg, t)
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            self._ftp_nak(msg)
         elif kind == "PARAM_REQUEST_LIST":
             for index, name in enumerate(self.profile.params):
                 self._param_value(name, index)
@@ -318,23 +339,67 @@ class MavlinkEndpoint:
         self._send(self.mav.command_ack_encode(command, result, 0, 0, src_sys, src_comp))
 
     def _setpoint(self, msg: mavlink.MAVLink_message, t: float) -> None:
-        if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
-            self.profile.reject("frame", f"Setpoint rejected: frame {msg.coordinate_frame}")
+        """SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT, decoded by this autopilot's rules
+        (:mod:`simhost.setpoints`); neither autopilot acks them."""
+        if msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+            pos = (msg.lat_int * 1e-7, msg.lon_int * 1e-7, float(msg.alt))
+            home: tuple[float, float, float] | None = self.config.home_lat_lon_alt
+        else:
+            pos, home = (msg.x, msg.y, msg.z), None
+        decoded = setpoints.decode(
+            self.profile.name,
+            msg.type_mask,
+            msg.coordinate_frame,
+            pos,
+            (msg.vx, msg.vy, msg.vz),
+            (msg.afx, msg.afy, msg.afz),
+            msg.yaw,
+            msg.yaw_rate,
+            self._pos_ned_m,
+            self.profile.yaw_rad,
+            home,
+        )
+        if decoded.target is None:
+            self.profile.reject(decoded.reason, decoded.text)
+            if decoded.action == "stop":
+                self.profile.stop(self._pos_ned_m, t)
             return
-        kind = SETPOINT_KINDS.get(msg.type_mask & ~FORCE_SET_BIT, "unsupported")
-        if kind == "unsupported":
-            self.profile.reject("type_mask", f"Setpoint rejected: type_mask 0x{msg.type_mask:04X}")
-            return
-        value = (msg.vx, msg.vy, msg.vz) if kind == "velocity" else (msg.x, msg.y, msg.z)
-        if self.profile.accept_setpoint(kind, np.array(value, dtype=np.float64), t):
+        if self.profile.accept_setpoint(decoded.target, t):
             self.stats.setpoints_applied += 1
 
+    def _ftp_nak(self, msg: mavlink.MAVLink_message) -> None:
+        """Answer MAVLink FTP with a NAK (no file system here): FileNotFound for reads, else UnknownCommand.
+
+        The reply echoes the request's session, carries seq + 1 and the request's opcode, as the
+        FTP protocol defines; a ground station then falls back (MAVProxy: to PARAM_REQUEST_LIST).
+        """
+        if msg.target_network != 0:
+            return
+        payload = bytes(msg.payload)
+        if len(payload) < 12:
+            self.stats.dropped["ftp_short"] += 1
+            return
+        seq = int.from_bytes(payload[0:2], "little")
+        session, opcode = payload[2], payload[3]
+        error = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_READ_OPCODES else FTP_ERR_UNKNOWN_COMMAND
+        if opcode in (1, 2):  # TerminateSession, ResetSessions: nothing open, nothing to fail
+            error = FTP_ERR_FAIL
+        reply = bytearray(251)
+        reply[0:2] = ((seq + 1) % 65536).to_bytes(2, "little")
+        reply[2], reply[3], reply[4], reply[5] = session, FTP_NAK, 1, opcode
+        reply[12] = error
+        self._send(
+            self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), reply)
+        )
+
     def _param_value(self, name: str, index: int) -> None:
+        spec = self.profile.param_spec(name)
+        param_type = spec.param_type if spec is not None else mavlink.MAV_PARAM_TYPE_REAL32
         self._send(
             self.mav.param_value_encode(
                 name.encode(),
-                self.profile.params[name],
-                mavlink.MAV_PARAM_TYPE_REAL32,
+                encode_value(self.profile.params[name], param_type, self._param_bytewise),
+                param_type,
                 len(self.profile.params),
                 index,
             )
@@ -352,12 +417,20 @@ class MavlinkEndpoint:
             self.stats.dropped["unknown_param"] += 1
 
     def _param_set(self, msg: mavlink.MAVLink_message) -> None:
+        """PARAM_SET: store a valid value and echo PARAM_VALUE; an invalid one is refused, told in a
+        STATUSTEXT, and answered with the unchanged value so the ground station shows the truth."""
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
         name = name.rstrip("\x00")
-        if name not in self.profile.params or not (math.isfinite(msg.param_value) and msg.param_value >= 0):
-            self.profile.reject("param_set", f"PARAM_SET refused: {name}"[:50])
+        spec = self.profile.param_spec(name)
+        if spec is None or name not in self.profile.params:
+            self.profile.reject("param_set", f"PARAM_SET refused: {name} unknown"[:50])
             return
-        self.profile.params[name] = float(msg.param_value)
+        value = decode_value(msg.param_value, spec.param_type, self._param_bytewise)
+        problem = check_value(spec, value)
+        if problem is not None:
+            self.profile.reject("param_set", f"{name}: {problem}"[:50])
+        else:
+            self.profile.params[name] = value
         self._param_value(name, list(self.profile.params).index(name))
 
     # -- output ------------------------------------------------------------------------------
@@ -421,10 +494,14 @@ class MavlinkEndpoint:
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mav.local_position_ned_encode(boot_ms, *pos.tolist(), *vel.tolist())
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            # A multicopter tilts into its acceleration: small-angle roll/pitch from a_ne / g.
-            pitch = -math.atan2(float(acc[0]), 9.81)
-            roll = math.atan2(float(acc[1]), 9.81)
-            return mav.attitude_encode(boot_ms, roll, pitch, 0.0, 0.0, 0.0, 0.0)
+            # A multicopter tilts into its acceleration: small-angle roll/pitch from the forward
+            # and right components of a / g at its heading.
+            cos_yaw, sin_yaw = math.cos(prof.yaw_rad), math.sin(prof.yaw_rad)
+            accel_forward = cos_yaw * float(acc[0]) + sin_yaw * float(acc[1])
+            accel_right = -sin_yaw * float(acc[0]) + cos_yaw * float(acc[1])
+            pitch = -math.atan2(accel_forward, 9.81)
+            roll = math.atan2(accel_right, 9.81)
+            return mav.attitude_encode(boot_ms, roll, pitch, prof.yaw_rad, 0.0, 0.0, prof.yaw_rate_rad_s)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self.lat_lon_alt(pos)
             return mav.global_position_int_encode(
@@ -434,7 +511,7 @@ class MavlinkEndpoint:
                 int(alt * 1000),
                 int(-pos[2] * 1000),
                 *(int(np.clip(v * 100, -32767, 32767)) for v in vel),
-                0,
+                int(round(math.degrees(prof.yaw_rad) * 100)) % 36000,
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat0, lon0, alt0 = self.config.home_lat_lon_alt
@@ -445,7 +522,7 @@ class MavlinkEndpoint:
             return mav.system_time_encode(int(time.time() * 1e6), boot_ms)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return mav.autopilot_version_encode(
-                CAPABILITIES, 0x04050000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.config.system_id
+                CAPABILITIES | PARAM_ENCODING.get(prof.name, 0), 0x04050000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.config.system_id
             )
         raise ValueError(f"msg_id: {msg_id} is not produced by the simhost")
 
@@ -464,6 +541,7 @@ def step_endpoints(fleet: Fleet, endpoints: Sequence[MavlinkEndpoint], t: float,
     fleet.step(t, u, dt_s)
     pos, vel, acc = fleet.pos_ned_m, fleet.vel_ned_m_s, fleet.accel_ned_m_s2
     for i, ep in enumerate(endpoints):
+        ep.profile.advance_yaw(dt_s)
         ep.update_state(pos[i], vel[i], acc[i])
 
 
@@ -495,6 +573,9 @@ class SimHost:
     bind_host : str
     clock : callable
         Monotonic time [s]; the host's boot is its first reading.
+    udpout : sequence of (host, port) or None, optional
+        Per vehicle, a ground station's address it also sends to from boot on, whether or not it
+        was heard from (as SITL's ``udpout`` / ``-u``); None or absent: listen only.
     """
 
     def __init__(
@@ -505,9 +586,13 @@ class SimHost:
         physics_rate_hz: float = 200.0,
         bind_host: str = "127.0.0.1",
         clock: Callable[[], float] = time.monotonic,
+        udpout: Sequence[tuple[str, int] | None] | None = None,
     ) -> None:
         if not (len(endpoints) == len(ports) == fleet.count):
             raise ValueError("endpoints, ports and fleet must have one entry per vehicle")
+        if udpout is not None and len(udpout) != fleet.count:
+            raise ValueError("udpout: must have one entry (or None) per vehicle")
+        self.udpout: list[tuple[str, int] | None] = list(udpout) if udpout is not None else [None] * fleet.count
         if not (math.isfinite(physics_rate_hz) and physics_rate_hz > 0):
             raise ValueError(f"physics_rate_hz: must be > 0, got {physics_rate_hz}")
         self.fleet = fleet
@@ -556,10 +641,14 @@ class SimHost:
         peers = self.peers[index]
         for addr in [a for a, seen in peers.items() if t - seen > PEER_TIMEOUT_S]:
             del peers[addr]
-        if not out or not peers:
+        targets = list(peers)
+        fixed = self.udpout[index]
+        if fixed is not None and fixed not in peers:  # a ground station that answered is a peer too
+            targets.append(fixed)
+        if not out or not targets:
             return
         sock = self.sockets[index]
-        for addr in peers:
+        for addr in targets:
             for buf in out:
                 try:
                     sock.sendto(buf, addr)

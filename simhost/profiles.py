@@ -30,6 +30,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cgvf.types import FloatArray
 
+from .params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamSpec, defaults
+from .setpoints import Target
 from .vehicle import position_hold_velocity
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -44,7 +46,7 @@ TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
 LANDING = mavlink.MAV_LANDED_STATE_LANDING
 
 FORCE_DISARM_MAGIC = 21196  # param2 of ARM_DISARM that forces a disarm in flight (both autopilots)
-CLIMB_RATE_M_S = 2.5  # ArduPilot WPNAV_SPEED_UP / PX4 MPC_Z_VEL_MAX_UP defaults
+CLIMB_RATE_M_S = 2.5  # take-off climb of both profiles (ArduPilot WPNAV_SPEED_UP default; PX4 alike)
 LAND_RATE_M_S = 1.0
 POSITION_GAIN_1_S = 1.0
 ABSURD_SPEED_M_S = 1000.0  # a setpoint above this is corrupt, not fast
@@ -71,13 +73,63 @@ PX4_MODES = {
 }
 
 
+YAW_GAIN_1_S = 2.0
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Angle wrapped into [-pi, pi)."""
+    return (angle_rad + math.pi) % (2 * math.pi) - math.pi
+
+
 @dataclass
 class Setpoint:
-    """The latest accepted SET_POSITION_TARGET_LOCAL_NED: kind "velocity" or "position", NED value."""
+    """The latest accepted setpoint (SET_POSITION_TARGET_LOCAL_NED or _GLOBAL_INT, decoded) and
+    when it arrived [s since boot]."""
 
-    kind: str
-    value_ned: FloatArray
+    target: Target
     t_received: float
+
+    @property
+    def kind(self) -> str:
+        """What the target sets: "velocity", "position", "position+velocity", "acceleration", ..."""
+        return self.target.kind
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What a position setpoint is flown with: horizontal and vertical speeds [m/s], horizontal
+    acceleration [m/s^2], yaw rate [rad/s]."""
+
+    speed_xy_m_s: float
+    speed_up_m_s: float
+    speed_down_m_s: float
+    accel_xy_m_s2: float
+    yaw_rate_rad_s: float
+
+
+def position_velocity(
+    target_ned_m: FloatArray, pos_ned_m: FloatArray, feed_forward_ned_m_s: FloatArray, limits: Limits
+) -> FloatArray:
+    """Velocity of a position controller flying to ``target_ned_m`` with the autopilot's limits.
+
+    Horizontally v = min(k d, sqrt(2 a d), v_max) towards the target (k = POSITION_GAIN_1_S; the
+    square root brakes in time at acceleration a), plus the velocity feed-forward; vertically
+    k (z_target - z) plus feed-forward; the result is capped at the horizontal and up / down speeds.
+    """
+    error = np.asarray(target_ned_m, dtype=np.float64) - np.asarray(pos_ned_m, dtype=np.float64)
+    distance_xy = float(np.hypot(error[0], error[1]))
+    vel = np.array(feed_forward_ned_m_s, dtype=np.float64)
+    if distance_xy > 0:
+        speed = min(
+            POSITION_GAIN_1_S * distance_xy, math.sqrt(2 * limits.accel_xy_m_s2 * distance_xy), limits.speed_xy_m_s
+        )
+        vel[:2] += error[:2] / distance_xy * speed
+    vel[2] += POSITION_GAIN_1_S * error[2]
+    speed_xy = float(np.hypot(vel[0], vel[1]))
+    if speed_xy > limits.speed_xy_m_s:
+        vel[:2] *= limits.speed_xy_m_s / speed_xy
+    vel[2] = min(max(vel[2], -limits.speed_up_m_s), limits.speed_down_m_s)
+    return vel
 
 
 @dataclass
@@ -89,11 +141,15 @@ class Profile:
     prearm_delay_s : float
         Virtual time after boot during which arming is refused (EKF / preflight checks settling).
     max_speed_m_s : float
-        Cap used when flying to a position target [m/s].
+        The vehicle's own speed cap [m/s] (the physics clips at it too).
+    velocity_lag_s : float
+        Time constant of the vehicle's velocity loop [s]; an acceleration setpoint is flown as the
+        velocity command v + tau a, which gives dv/dt = a through that lag.
     """
 
     prearm_delay_s: float = 1.0
     max_speed_m_s: float = 15.0
+    velocity_lag_s: float = 0.1
     armed: bool = False
     custom_mode: int = 0
     landed_state: int = ON_GROUND
@@ -104,6 +160,10 @@ class Profile:
     events: list[tuple[int, str]] = field(default_factory=list)
     rejected: Counter[str] = field(default_factory=Counter)
     params: dict[str, float] = field(default_factory=dict)
+    param_table: tuple[ParamSpec, ...] = ()
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    last_gcs_heartbeat_s: float = -math.inf
 
     autopilot: int = mavlink.MAV_AUTOPILOT_GENERIC
     name: str = "generic"
@@ -178,22 +238,77 @@ class Profile:
         self.say(mavlink.MAV_SEVERITY_INFO, "Disarming motors")
         return ACCEPTED
 
-    def accept_setpoint(self, kind: str, value_ned: FloatArray, t: float) -> bool:
-        """Take a SET_POSITION_TARGET_LOCAL_NED already validated for frame and type_mask.
+    def accept_setpoint(self, target: Target, t: float) -> bool:
+        """Take a decoded setpoint (frame and type_mask already accepted for this autopilot).
 
-        Absurd values (non-finite, > 1000 m/s, > 1000 km) are rejected and counted, never flown.
+        Absurd values (non-finite, > 1000 m/s or m/s^2, > 1000 km) are rejected and counted, never flown.
         """
-        value = np.asarray(value_ned, dtype=np.float64)
-        limit = ABSURD_SPEED_M_S if kind == "velocity" else ABSURD_DISTANCE_M
-        if not np.all(np.isfinite(value)) or float(np.max(np.abs(value))) > limit:
-            self.reject("absurd_value", f"Setpoint rejected: absurd {kind}")
-            return False
-        return self._store_setpoint(kind, value, t)
+        for kind, value, limit in (
+            ("position", target.pos_ned_m, ABSURD_DISTANCE_M),
+            ("velocity", target.vel_ned_m_s, ABSURD_SPEED_M_S),
+            ("acceleration", target.accel_ned_m_s2, ABSURD_SPEED_M_S),
+            ("yaw", target.yaw_rad, 100.0),
+            ("yaw rate", target.yaw_rate_rad_s, 100.0),
+        ):
+            if value is None:
+                continue
+            array = np.asarray(value, dtype=np.float64)
+            if not np.all(np.isfinite(array)) or float(np.max(np.abs(array))) > limit:
+                self.reject("absurd_value", f"Setpoint rejected: absurd {kind}")
+                return False
+        return self._store_setpoint(target, t)
 
-    def _store_setpoint(self, kind: str, value: FloatArray, t: float) -> bool:
-        self.setpoint = Setpoint(kind, value, t)
+    def _store_setpoint(self, target: Target, t: float) -> bool:
+        self.setpoint = Setpoint(target, t)
         self.last_setpoint_s = t
         return True
+
+    def stop(self, pos_ned_m: FloatArray, t: float) -> None:
+        """What an unusable setpoint does; only ArduPilot reacts (it holds where it is)."""
+
+    def gcs_heartbeat(self, t: float) -> None:
+        """A ground station's HEARTBEAT arrived (the GCS failsafe watches these)."""
+        self.last_gcs_heartbeat_s = t
+
+    def limits(self) -> Limits:
+        """The position controller's limits, from the parameter table."""
+        raise NotImplementedError
+
+    def param_spec(self, name: str) -> ParamSpec | None:
+        """The table entry of ``name`` (None if the profile has no such parameter)."""
+        for spec in self.param_table:
+            if spec.name == name:
+                return spec
+        return None
+
+    def _track(
+        self, sp: Setpoint, t: float, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray, fresh: bool
+    ) -> FloatArray:
+        """Velocity command for a setpoint; ``fresh`` False drops its velocity, acceleration and yaw
+        rate parts (ArduPilot after GUID_TIMEOUT: a position still holds, the rest stops)."""
+        target, limits = sp.target, self.limits()
+        zero = np.zeros(3)
+        vel_ff = target.vel_ned_m_s if (fresh and target.vel_ned_m_s is not None) else zero
+        accel = target.accel_ned_m_s2 if (fresh and target.accel_ned_m_s2 is not None) else zero
+        if target.yaw_rad is not None:
+            error = wrap_pi(target.yaw_rad - self.yaw_rad)
+            rate = YAW_GAIN_1_S * error
+        elif target.yaw_rate_rad_s is not None and fresh:
+            rate = target.yaw_rate_rad_s
+        else:
+            rate = 0.0
+        self.yaw_rate_rad_s = min(max(rate, -limits.yaw_rate_rad_s), limits.yaw_rate_rad_s)
+        if target.pos_ned_m is not None:
+            return position_velocity(target.pos_ned_m, pos_ned_m, vel_ff + self.velocity_lag_s * accel, limits)
+        if target.vel_ned_m_s is not None:
+            return vel_ff + self.velocity_lag_s * accel
+        if not fresh:
+            return zero
+        return np.asarray(vel_ned_m_s, dtype=np.float64) + self.velocity_lag_s * accel
+
+    def advance_yaw(self, dt_s: float) -> None:
+        """Integrate the heading over one physics step at the commanded yaw rate."""
+        self.yaw_rad = wrap_pi(self.yaw_rad + self.yaw_rate_rad_s * dt_s)
 
     # -- motion ------------------------------------------------------------------------------
     def control(self, t: float, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray) -> FloatArray:
@@ -201,7 +316,7 @@ class Profile:
         raise NotImplementedError
 
     def _auto_disarm(self, t: float, delay_s: float) -> None:
-        if self.armed and self.landed_state == ON_GROUND and t - self.arm_time_s > delay_s:
+        if delay_s > 0 and self.armed and self.landed_state == ON_GROUND and t - self.arm_time_s > delay_s:
             self.armed = False
             self.say(mavlink.MAV_SEVERITY_INFO, "Auto disarm: not taken off")
 
@@ -235,7 +350,18 @@ class ArduPilotProfile(Profile):
 
     def __post_init__(self) -> None:
         self.custom_mode = ARDUPILOT_MODES["STABILIZE"]
-        self.params = {"GUID_TIMEOUT": 3.0, "DISARM_DELAY": 10.0, "WPNAV_SPEED_UP": CLIMB_RATE_M_S * 100}
+        self.param_table = ARDUPILOT_PARAMS
+        self.params = defaults(ARDUPILOT_PARAMS)
+
+    def limits(self) -> Limits:
+        p = self.params
+        return Limits(
+            speed_xy_m_s=min(p["WPNAV_SPEED"] / 100, self.max_speed_m_s),
+            speed_up_m_s=p["WPNAV_SPEED_UP"] / 100,
+            speed_down_m_s=p["WPNAV_SPEED_DN"] / 100,
+            accel_xy_m_s2=p["WPNAV_ACCEL"] / 100,
+            yaw_rate_rad_s=math.radians(p["ATC_SLEW_YAW"] / 100),
+        )
 
     def mode_name(self) -> str:
         names = {v: k for k, v in ARDUPILOT_MODES.items()}
@@ -286,18 +412,36 @@ class ArduPilotProfile(Profile):
         self.custom_mode = ARDUPILOT_MODES["LAND"]
         self.landed_state = LANDING
 
-    def _store_setpoint(self, kind: str, value: FloatArray, t: float) -> bool:
+    def _store_setpoint(self, target: Target, t: float) -> bool:
         if self.custom_mode != ARDUPILOT_MODES["GUIDED"]:
             self.reject("not_guided", "Setpoint ignored: not in GUIDED")
             return False
         if self.landed_state != IN_AIR:
             self.reject("not_flying", "Setpoint ignored: take off first")
             return False
-        return super()._store_setpoint(kind, value, t)
+        return super()._store_setpoint(target, t)
+
+    def stop(self, pos_ned_m: FloatArray, t: float) -> None:
+        # ArduPilot's mode_guided.init(true): an unusable target in GUIDED holds the current position.
+        if self.custom_mode == ARDUPILOT_MODES["GUIDED"] and self.landed_state == IN_AIR:
+            self.setpoint = Setpoint(Target(pos_ned_m=np.array(pos_ned_m, dtype=np.float64)), t)
+
+    def _gcs_failsafe(self, t: float) -> None:
+        # FS_GCS_ENABLE: armed and flying, no ground-station HEARTBEAT for FS_GCS_TIMEOUT after one
+        # was seen. Actions 1 (RTL) and 2..5 land here: the model has no return path, only LAND.
+        if not (self.params["FS_GCS_ENABLE"] and self.armed and self.landed_state == IN_AIR):
+            return
+        silent_s = t - self.last_gcs_heartbeat_s
+        if math.isfinite(silent_s) and silent_s > self.params["FS_GCS_TIMEOUT"]:
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "GCS Failsafe: landing")
+            self.rejected["gcs_failsafe"] += 1
+            self._enter_land()
 
     def control(self, t: float, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray) -> FloatArray:
         zero = np.zeros(3)
+        self.yaw_rate_rad_s = 0.0
         self._auto_disarm(t, self.params["DISARM_DELAY"])
+        self._gcs_failsafe(t)
         if not self.armed:
             return zero
         vertical = self._climb_or_land(pos_ned_m, zero)
@@ -308,10 +452,10 @@ class ArduPilotProfile(Profile):
         sp = self.setpoint
         if sp is None:
             return zero
-        if sp.kind == "velocity":
-            # GUID_TIMEOUT: a velocity target not refreshed within 3 s is dropped and the copter stops.
-            return sp.value_ned if t - sp.t_received <= self.params["GUID_TIMEOUT"] else zero
-        return position_hold_velocity(sp.value_ned, pos_ned_m, POSITION_GAIN_1_S, self.max_speed_m_s)
+        # GUID_TIMEOUT: velocity, acceleration and yaw-rate targets not refreshed in time are
+        # dropped and the copter stops; a position target holds (ArduPilot's mode_guided).
+        fresh = t - sp.t_received <= self.params["GUID_TIMEOUT"]
+        return self._track(sp, t, pos_ned_m, vel_ned_m_s, fresh)
 
 
 @dataclass
@@ -324,7 +468,18 @@ class PX4Profile(Profile):
 
     def __post_init__(self) -> None:
         self.custom_mode = PX4_MODES["AUTO.LOITER"]
-        self.params = {"COM_OF_LOSS_T": 1.0, "COM_DISARM_PRFLT": 10.0, "MIS_TAKEOFF_ALT": 2.5}
+        self.param_table = PX4_PARAMS
+        self.params = defaults(PX4_PARAMS)
+
+    def limits(self) -> Limits:
+        p = self.params
+        return Limits(
+            speed_xy_m_s=min(p["MPC_XY_VEL_MAX"], self.max_speed_m_s),
+            speed_up_m_s=p["MPC_Z_VEL_MAX_UP"],
+            speed_down_m_s=p["MPC_Z_VEL_MAX_DN"],
+            accel_xy_m_s2=p["MPC_ACC_HOR"],
+            yaw_rate_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
+        )
 
     def mode_name(self) -> str:
         names = {v: k for k, v in PX4_MODES.items()}
@@ -390,11 +545,19 @@ class PX4Profile(Profile):
     def control(self, t: float, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray) -> FloatArray:
         zero = np.zeros(3)
         self._auto_disarm(t, self.params["COM_DISARM_PRFLT"])
+        self.yaw_rate_rad_s = 0.0
         if self.custom_mode == PX4_MODES["OFFBOARD"] and not self._offboard_signal(t):
-            self.custom_mode = PX4_MODES["AUTO.LOITER"]
             self._hold_target_ned_m = None
             self.rejected["offboard_loss"] += 1
-            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard signal lost, Hold")
+            # COM_OBL_RC_ACT: 4 = Land; 5 = Hold; 0..2 (Position, Altitude, Manual) need RC,
+            # which the simhost has none of, so they fall back to Hold as PX4 does without RC;
+            # 3 (Return) and 6, 7 (Terminate, Disarm-like) are not modelled and also Hold.
+            if int(self.params["COM_OBL_RC_ACT"]) == 4 and self.landed_state != ON_GROUND:
+                self._enter_land()
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard signal lost, Land")
+            else:
+                self.custom_mode = PX4_MODES["AUTO.LOITER"]
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard signal lost, Hold")
         if not self.armed:
             return zero
         if self.custom_mode == PX4_MODES["AUTO.TAKEOFF"] and self.landed_state == ON_GROUND:
@@ -403,13 +566,8 @@ class PX4Profile(Profile):
         if vertical is not None:
             return vertical
         if self.custom_mode == PX4_MODES["OFFBOARD"] and self.setpoint is not None:
-            sp = self.setpoint
-            if sp.kind == "velocity":
-                velocity = sp.value_ned
-            else:
-                velocity = position_hold_velocity(
-                    sp.value_ned, pos_ned_m, POSITION_GAIN_1_S, self.max_speed_m_s
-                )
+            # PX4 flies the last setpoint until COM_OF_LOSS_T (handled above), never a timeout of its own.
+            velocity = self._track(self.setpoint, t, pos_ned_m, vel_ned_m_s, fresh=True)
             self._update_landed(pos_ned_m, velocity)
             return velocity
         if self.landed_state == IN_AIR:
@@ -430,8 +588,12 @@ class PX4Profile(Profile):
 PROFILES: dict[str, type[Profile]] = {"ardupilot": ArduPilotProfile, "px4": PX4Profile}
 
 
-def make_profile(name: str, prearm_delay_s: float = 1.0, max_speed_m_s: float = 15.0) -> Profile:
+def make_profile(
+    name: str, prearm_delay_s: float = 1.0, max_speed_m_s: float = 15.0, velocity_lag_s: float = 0.1
+) -> Profile:
     """Build a profile by name ("ardupilot" | "px4"); unknown names raise ValueError naming the field."""
     if name not in PROFILES:
         raise ValueError(f"profile: must be one of {sorted(PROFILES)}, got {name!r}")
-    return PROFILES[name](prearm_delay_s=prearm_delay_s, max_speed_m_s=max_speed_m_s)
+    return PROFILES[name](
+        prearm_delay_s=prearm_delay_s, max_speed_m_s=max_speed_m_s, velocity_lag_s=velocity_lag_s
+    )

@@ -104,10 +104,11 @@ def test_ardupilot_auto_disarm_when_not_taken_off() -> None:
 @pytest.mark.parametrize(
     ("frame", "type_mask", "reason"),
     [
-        (mavlink.MAV_FRAME_BODY_NED, 0x0DC7, "frame"),
-        (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DC7, "frame"),
-        (mavlink.MAV_FRAME_LOCAL_NED, 0x0000, "type_mask"),
-        (mavlink.MAV_FRAME_LOCAL_NED, 0x0DC0, "type_mask"),  # velocity + position
+        (mavlink.MAV_FRAME_LOCAL_ENU, 0x0DC7, "frame"),
+        (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DC7, "frame"),  # a global frame in the local message
+        (mavlink.MAV_FRAME_LOCAL_NED, 0x0FFF, "type_mask"),  # nothing used
+        (mavlink.MAV_FRAME_LOCAL_NED, 0x0C38, "type_mask"),  # position + acceleration: ArduPilot stops
+        (mavlink.MAV_FRAME_LOCAL_NED, 0x0E3F, "force"),  # a force setpoint
     ],
 )
 def test_unsupported_setpoints_rejected_counted_and_told(frame: int, type_mask: int, reason: str) -> None:
