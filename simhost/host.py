@@ -4,7 +4,8 @@
 bytes with pymavlink's generated ``MAVLink`` class (no socket), answers every COMMAND_LONG /
 COMMAND_INT with COMMAND_ACK, honours SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT per frame and
 type_mask as its autopilot does (:mod:`simhost.setpoints`), answers the parameter protocol from
-its profile's table (:mod:`simhost.params`) and MAVLink FTP with a NAK, streams telemetry at per-message intervals (MAV_CMD_SET_MESSAGE_INTERVAL) and optionally
+its profile's table (:mod:`simhost.params`) and MAVLink FTP with a NAK, streams telemetry at
+per-message intervals (MAV_CMD_SET_MESSAGE_INTERVAL) and optionally
 signs and requires signatures (MAVLink 2 signing). It never raises on input: malformed bytes,
 bad CRCs, bad signatures, unknown messages and absurd values are dropped and counted.
 
@@ -522,8 +523,9 @@ class MavlinkEndpoint:
             return mav.system_time_encode(int(time.time() * 1e6), boot_ms)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return mav.autopilot_version_encode(
-                CAPABILITIES | PARAM_ENCODING.get(prof.name, 0), 0x04050000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.config.system_id
-            )
+                CAPABILITIES | PARAM_ENCODING.get(prof.name, 0),
+                0x04050000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.config.system_id,
+            )  # fmt: skip
         raise ValueError(f"msg_id: {msg_id} is not produced by the simhost")
 
     def lat_lon_alt(self, pos_ned_m: FloatArray) -> tuple[float, float, float]:
@@ -592,7 +594,9 @@ class SimHost:
             raise ValueError("endpoints, ports and fleet must have one entry per vehicle")
         if udpout is not None and len(udpout) != fleet.count:
             raise ValueError("udpout: must have one entry (or None) per vehicle")
-        self.udpout: list[tuple[str, int] | None] = list(udpout) if udpout is not None else [None] * fleet.count
+        self.udpout: list[tuple[str, int] | None] = (
+            list(udpout) if udpout is not None else [None] * fleet.count
+        )
         if not (math.isfinite(physics_rate_hz) and physics_rate_hz > 0):
             raise ValueError(f"physics_rate_hz: must be > 0, got {physics_rate_hz}")
         self.fleet = fleet

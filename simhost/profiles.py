@@ -121,7 +121,9 @@ def position_velocity(
     vel = np.array(feed_forward_ned_m_s, dtype=np.float64)
     if distance_xy > 0:
         speed = min(
-            POSITION_GAIN_1_S * distance_xy, math.sqrt(2 * limits.accel_xy_m_s2 * distance_xy), limits.speed_xy_m_s
+            POSITION_GAIN_1_S * distance_xy,
+            math.sqrt(2 * limits.accel_xy_m_s2 * distance_xy),
+            limits.speed_xy_m_s,
         )
         vel[:2] += error[:2] / distance_xy * speed
     vel[2] += POSITION_GAIN_1_S * error[2]
@@ -299,7 +301,8 @@ class Profile:
             rate = 0.0
         self.yaw_rate_rad_s = min(max(rate, -limits.yaw_rate_rad_s), limits.yaw_rate_rad_s)
         if target.pos_ned_m is not None:
-            return position_velocity(target.pos_ned_m, pos_ned_m, vel_ff + self.velocity_lag_s * accel, limits)
+            feed_forward = vel_ff + self.velocity_lag_s * accel
+            return position_velocity(target.pos_ned_m, pos_ned_m, feed_forward, limits)
         if target.vel_ned_m_s is not None:
             return vel_ff + self.velocity_lag_s * accel
         if not fresh:
