@@ -27,8 +27,12 @@ DEADLINE_S = 60.0
 
 
 def script(name: str) -> str:
+    """Path of a console script of the venv; missing, the test skips -- except under CI (the
+    environment variable CI set), where a missing tool is a broken environment and fails."""
     path = BIN / name
     if not path.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"{name} not installed, and CI is set: CI must not skip the MAVProxy tests")
         pytest.skip(f"{name} not installed (make venv installs it)")
     return str(path)
 
@@ -154,6 +158,49 @@ def test_mavproxy_sees_heartbeat_mode_and_position(tmp_path: Path) -> None:
         mp.read_until(r"LOCAL_POSITION_NED \{time_boot_ms")
         mp.send("status GLOBAL_POSITION_INT\n")
         mp.read_until(r"GLOBAL_POSITION_INT \{time_boot_ms : \d+, lat : 4739774\d\d")  # around home
+
+
+@pytest.mark.slow
+def test_mavproxy_downloads_and_sets_parameters(tmp_path: Path) -> None:
+    """MAVProxy's parameter download (MAVLink FTP first, NAKed, then PARAM_REQUEST_LIST) gets the
+    whole table; a ``param set`` of DISARM_DELAY is echoed and changes when the vehicle disarms."""
+    from simhost.params import ARDUPILOT_PARAMS
+
+    with (
+        simhost() as port,
+        process(
+            [
+                script("mavproxy.py"),
+                f"--master=udpout:127.0.0.1:{port}",
+                f"--logfile={tmp_path / 'mav.tlog'}",
+                "--default-modules=mode,arm,param,ftp",
+            ],
+            stdin=subprocess.PIPE,
+            cwd=tmp_path,
+        ) as mp,
+    ):
+        mp.read_until(r"online system 1")
+        mp.read_until(rf"Received {len(ARDUPILOT_PARAMS)} parameters")
+        mp.send("param show GUID_TIMEOUT\n")
+        mp.read_until(r"GUID_TIMEOUT\s+3(\.0+)?\b")
+        mp.send("param set DISARM_DELAY 2\n")
+        # MAVProxy sends the PARAM_SET from its idle loop: read back from the vehicle until it took.
+        for _ in range(10):
+            mp.send("param fetch DISARM_DELAY\n")
+            try:
+                mp.read_until(r"DISARM_DELAY = 2(\.0+)?\b", timeout_s=1.0)
+                break
+            except AssertionError:
+                continue
+        else:
+            raise AssertionError("DISARM_DELAY never read back as 2:\n" + "".join(mp.lines[-20:]))
+        mp.send("mode GUIDED\n")
+        mp.read_until(r"Mode GUIDED")
+        mp.send("arm throttle\n")
+        mp.read_until(r"COMPONENT_ARM_DISARM: ACCEPTED")
+        armed_at = time.monotonic()
+        mp.read_until(r"Auto disarm: not taken off", timeout_s=8.0)  # the default 10 s would not be
+        assert time.monotonic() - armed_at < 8.0
 
 
 @pytest.mark.slow

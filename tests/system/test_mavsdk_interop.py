@@ -70,3 +70,46 @@ def test_mavsdk_discovers_reads_arms_and_takes_off_a_simhost_vehicle(
             assert -host.fleet.pos_ned_m[0, 2] > 1.5  # the vehicle itself climbed, not only its report
         finally:
             gcs.destroy()
+
+
+def test_mavsdk_offboard_flies_velocity_ned_yaw_on_a_px4_vehicle() -> None:
+    """MAVSDK's own offboard path: VelocityNedYaw (type_mask 0x09C7), offboard.start(), and the
+    vehicle's reported velocity and heading follow the setpoint."""
+    from mavsdk.plugins.offboard.offboard import Offboard, VelocityNedYaw
+
+    mavsdk.log_subscribe(lambda level, message, file, line: True)
+    with vehicle("px4") as host:
+        gcs = mavsdk.Mavsdk(
+            mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+        )
+        try:
+            assert (
+                gcs.add_any_connection(f"udpout://127.0.0.1:{host.ports[0]}")
+                == mavsdk.ConnectionResult.SUCCESS
+            )
+            system = gcs.first_autopilot(10.0)
+            assert system is not None, "MAVSDK found no autopilot"
+            telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+            assert wait_for(lambda: telemetry.health().is_armable, 5.0), telemetry.health()
+            action.arm()
+            offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -1.0, 0.0))  # PX4 wants a stream first
+            offboard.start()  # raises OffboardError if the simhost denies OFFBOARD
+            assert wait_for(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
+            assert wait_for(lambda: telemetry.position().relative_altitude_m > 2.0, 10.0)
+            offboard.set_velocity_ned(VelocityNedYaw(2.0, -1.0, 0.0, 90.0))
+
+            def following() -> bool:
+                vel = telemetry.velocity_ned()
+                return (
+                    abs(vel.north_m_s - 2.0) < 0.1
+                    and abs(vel.east_m_s + 1.0) < 0.1
+                    and abs(vel.down_m_s) < 0.1
+                    and abs(telemetry.heading().heading_deg - 90.0) < 3.0
+                )
+
+            assert wait_for(following, 10.0), (telemetry.velocity_ned(), telemetry.heading())
+            assert host.fleet.vel_ned_m_s[0, 0] == pytest.approx(2.0, abs=0.1)  # the vehicle, not its report
+            assert host.endpoints[0].profile.rejected["type_mask"] == 0
+            offboard.stop()
+        finally:
+            gcs.destroy()
