@@ -305,10 +305,13 @@ def run_from_args(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
+    def sends_to(robot_id: int) -> str:
+        address = cfg.udpout_of(robot_id)
+        return "" if address is None else f"->{address[0]}:{address[1]}"
+
     def ready(host: SimHost) -> None:
         listing = " ".join(
-            f"{i}:sys{cfg.sysid_base + i}:{prof}:udp/{cfg.bind_host}:{port}"
-            + ("" if cfg.udpout is None else "->{}:{}".format(*cfg.udpout_of(i)))  # type: ignore[str-format]
+            f"{i}:sys{cfg.sysid_base + i}:{prof}:udp/{cfg.bind_host}:{port}{sends_to(i)}"
             for i, prof, port in zip(cfg.ids, cfg.profiles, host.ports, strict=True)
         )
         print(f"simhost ready: {len(cfg.ids)} vehicles {listing}", flush=True)

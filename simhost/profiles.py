@@ -16,7 +16,19 @@ Modelled from the autopilots' documentation and sources:
 - PX4: custom_mode = main_mode << 16 | sub_mode << 24; OFFBOARD (main 6) is TEMPORARILY_REJECTED
   ("Switching to Offboard is currently not available") unless setpoints arrived within
   COM_OF_LOSS_T; in OFFBOARD, setpoint loss > COM_OF_LOSS_T = 1 s -> Hold (AUTO.LOITER); arming is
-  TEMPORARILY_REJECTED while preflight checks fail; COM_DISARM_PRFLT = 10 s auto-disarm.
+  TEMPORARILY_REJECTED while preflight checks fail; COM_DISARM_PRFLT = 10 s auto-disarm;
+  COM_OBL_RC_ACT = 4 makes the offboard loss land instead.
+
+Setpoints arrive decoded (:mod:`simhost.setpoints`) and are flown by :meth:`Profile._track`:
+position by a position controller at the profile's speed and acceleration limits (ArduPilot
+WPNAV_SPEED / _UP / _DN / WPNAV_ACCEL, PX4 MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP / _DN / MPC_ACC_HOR),
+velocity and acceleration as feed-forward, yaw and yaw rate on a heading state. Every limit and
+failsafe time is read from the profile's parameter table (:mod:`simhost.params`) when used, so a
+ground station's PARAM_SET takes effect at once. ArduPilot's GCS failsafe (FS_GCS_ENABLE,
+FS_GCS_TIMEOUT) watches the HEARTBEATs of ground stations and lands (the model has no RTL).
+Divergences kept on purpose: a velocity setpoint is not clipped to the position controller's
+speeds (only the vehicle's own max speed), and with neither yaw nor yaw rate the heading holds
+(ArduPilot would apply WP_YAW_BEHAVIOR).
 """
 
 from __future__ import annotations

@@ -37,6 +37,15 @@ def script(name: str) -> str:
     return str(path)
 
 
+def test_a_missing_tool_skips_but_fails_under_ci(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception):
+        script("no-such-tool.py")
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="CI must not skip"):
+        script("no-such-tool.py")
+
+
 class Child:
     """A child process whose merged output a thread collects line by line (no select on a buffered pipe)."""
 
@@ -100,7 +109,7 @@ def process(args: list[str], **kwargs: object) -> Iterator[Child]:
 
 
 @contextmanager
-def simhost(profile: str = "ardupilot") -> Iterator[int]:
+def simhost(profile: str = "ardupilot", extra: tuple[str, ...] = ()) -> Iterator[int]:
     """A one-vehicle simhost on an ephemeral UDP port; yields the port."""
     with process(
         [
@@ -113,6 +122,7 @@ def simhost(profile: str = "ardupilot") -> Iterator[int]:
             profile,
             "--prearm-delay-s",
             "0.5",
+            *extra,
         ]
     ) as sim:
         ready = sim.read_until(r"simhost ready")
@@ -201,6 +211,30 @@ def test_mavproxy_downloads_and_sets_parameters(tmp_path: Path) -> None:
         armed_at = time.monotonic()
         mp.read_until(r"Auto disarm: not taken off", timeout_s=8.0)  # the default 10 s would not be
         assert time.monotonic() - armed_at < 8.0
+
+
+@pytest.mark.slow
+def test_mavproxy_waits_on_udpin_and_the_vehicle_comes_to_it(tmp_path: Path) -> None:
+    """``--udpout``: MAVProxy listens (``udpin``) as it does for SITL, and meets the vehicle there."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        gcs_port = probe.getsockname()[1]
+    with (
+        process(
+            [
+                script("mavproxy.py"),
+                f"--master=udpin:127.0.0.1:{gcs_port}",
+                f"--logfile={tmp_path / 'mav.tlog'}",
+                "--default-modules=mode,arm",
+            ],
+            stdin=subprocess.PIPE,
+            cwd=tmp_path,
+        ) as mp,
+        simhost(extra=("--udpout", f"127.0.0.1:{gcs_port}")),
+    ):
+        mp.read_until(r"online system 1")
+        mp.send("mode GUIDED\n")  # and the link works both ways
+        mp.read_until(r"Mode GUIDED")
 
 
 @pytest.mark.slow
