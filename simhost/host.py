@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from cgvf.types import FloatArray
 
 from . import setpoints
+from .setpoints import EARTH_RADIUS_M
 from .params import check_value, decode_value, encode_value
 from .profiles import ACCEPTED, DENIED, UNSUPPORTED, Profile
 from .vehicle import Fleet
@@ -46,7 +47,6 @@ MAX_CATCH_UP_S = 1.0
 missed physics steps, up to this much time, so the vehicles stay on the wall clock the bridge
 and the agents see. One long step instead would be inaccurate (the lag's explicit step) or, capped,
 would lose time: at 8 m/s, 0.1 s lost is 0.8 m of position error for every vehicle at once."""
-EARTH_RADIUS_M = 6_378_137.0
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 STREAMED = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,

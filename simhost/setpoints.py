@@ -155,8 +155,8 @@ def decode(
     if type_mask & FORCE_BIT and use_acc:
         return Decoded(reason="force", text="Setpoint rejected: force not supported")
     if autopilot == "ardupilot":
-        flown = (use_pos and use_vel) or (use_vel and not use_pos) or (use_acc and not use_pos)
-        flown = flown or (use_pos and not use_vel and not use_acc)
+        # ArduPilot's branches: pos+vel(+acc), vel(+acc), acc alone, pos alone; else stop.
+        flown = use_vel or (use_acc and not use_pos) or (use_pos and not use_acc)
     else:
         flown = use_pos or use_vel or use_acc
     if not flown:

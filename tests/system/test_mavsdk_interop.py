@@ -73,9 +73,10 @@ def test_mavsdk_discovers_reads_arms_and_takes_off_a_simhost_vehicle(
 
 
 def test_mavsdk_offboard_flies_velocity_ned_yaw_on_a_px4_vehicle() -> None:
-    """MAVSDK's own offboard path: VelocityNedYaw (type_mask 0x09C7), offboard.start(), and the
-    vehicle's reported velocity and heading follow the setpoint."""
+    """MAVSDK's own parameter and offboard paths: PX4 parameters read and set, VelocityNedYaw
+    (type_mask 0x09C7), offboard.start(), and the vehicle's reported velocity and heading follow."""
     from mavsdk.plugins.offboard.offboard import Offboard, VelocityNedYaw
+    from mavsdk.plugins.param.param import Param
 
     mavsdk.log_subscribe(lambda level, message, file, line: True)
     with vehicle("px4") as host:
@@ -90,6 +91,13 @@ def test_mavsdk_offboard_flies_velocity_ned_yaw_on_a_px4_vehicle() -> None:
             system = gcs.first_autopilot(10.0)
             assert system is not None, "MAVSDK found no autopilot"
             telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+            # PX4's parameters as MAVSDK reads them (INT32 bytewise in the float field).
+            param, profile = Param(system), host.endpoints[0].profile
+            assert param.get_param_int("COM_OBL_RC_ACT") == 0
+            assert param.get_param_float("MPC_XY_VEL_MAX") == pytest.approx(12.0)
+            param.set_param_int("COM_OBL_RC_ACT", 5)
+            param.set_param_float("COM_OF_LOSS_T", 2.0)
+            assert profile.params["COM_OBL_RC_ACT"] == 5.0 and profile.params["COM_OF_LOSS_T"] == 2.0
             assert wait_for(lambda: telemetry.health().is_armable, 5.0), telemetry.health()
             action.arm()
             offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -1.0, 0.0))  # PX4 wants a stream first
