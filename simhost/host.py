@@ -128,7 +128,8 @@ class EndpointConfig:
     system_id : int
         MAVLink system id (1..254); component id is always 1 (MAV_COMP_ID_AUTOPILOT1).
     home_lat_lon_alt : (deg, deg, m AMSL)
-        Where local NED (0, 0, 0) is on Earth, for GLOBAL_POSITION_INT and HOME_POSITION.
+        Where local NED (0, 0, 0) is on Earth, for GLOBAL_POSITION_INT, HOME_POSITION and the
+        GLOBAL_INT setpoints (each vehicle's own home is where it starts in that frame).
     telemetry_rate_hz : float
         Default rate of LOCAL_POSITION_NED, ATTITUDE and GLOBAL_POSITION_INT.
     signing_key : bytes or None
@@ -193,6 +194,7 @@ class MavlinkEndpoint:
         self._vel_ned_m_s = np.zeros(3)
         self._accel_ned_m_s2 = np.zeros(3)
         self._t = 0.0
+        self._home_ned_m: FloatArray | None = None
         self._param_bytewise = profile.name == "px4"
         for sysid_param in ("SYSID_THISMAV", "MAV_SYS_ID"):
             if sysid_param in profile.params:  # the table tells the id the vehicle really has
@@ -448,7 +450,10 @@ class MavlinkEndpoint:
         """Give the endpoint the vehicle's latest physics snapshot.
 
         Views are kept, not copies: telemetry is encoded right after the step that produced them.
+        The first snapshot's position is the vehicle's home (HOME_POSITION), where it booted.
         """
+        if self._home_ned_m is None:
+            self._home_ned_m = np.array(pos_ned_m, dtype=np.float64)
         self._pos_ned_m = pos_ned_m
         self._vel_ned_m_s = vel_ned_m_s
         self._accel_ned_m_s2 = accel_ned_m_s2
@@ -515,9 +520,12 @@ class MavlinkEndpoint:
                 int(round(math.degrees(prof.yaw_rad) * 100)) % 36000,
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            lat0, lon0, alt0 = self.config.home_lat_lon_alt
+            # Each vehicle's home is where it started, in the shared local frame whose origin is
+            # ``home_lat_lon_alt``: the GLOBAL_POSITION_INT and GLOBAL_INT setpoints use that frame.
+            home = self._home_ned_m if self._home_ned_m is not None else np.zeros(3)
+            lat, lon, alt = self.lat_lon_alt(home)
             return mav.home_position_encode(
-                int(lat0 * 1e7), int(lon0 * 1e7), int(alt0 * 1000), 0, 0, 0, (1, 0, 0, 0), 0, 0, 0
+                int(lat * 1e7), int(lon * 1e7), int(alt * 1000), *home.tolist(), (1, 0, 0, 0), 0, 0, 0
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
             return mav.system_time_encode(int(time.time() * 1e6), boot_ms)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
 import pytest
 from mavlink_harness import SimVehicle
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -143,3 +144,23 @@ def test_parse_udpout_names_the_flag() -> None:
     argv = ["--ids", "0-2", "--udpout", "h:9", "--udpout-shared"]
     shared = config_from_args(build_parser().parse_args(argv))
     assert {shared.udpout_of(i) for i in shared.ids} == {("h", 9)}
+
+
+def test_home_position_is_where_the_vehicle_started() -> None:
+    from simhost.host import EndpointConfig, MavlinkEndpoint
+    from simhost.profiles import make_profile
+
+    endpoint = MavlinkEndpoint(EndpointConfig(system_id=3), make_profile("ardupilot"))
+    endpoint.update_state(np.array([10.0, 5.0, 0.0]), np.zeros(3), np.zeros(3))
+    endpoint.update_state(np.array([12.0, 5.0, -3.0]), np.zeros(3), np.zeros(3))  # it has moved since
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    request = mavlink.MAVLink_command_long_message(
+        3, 1, R.MAV_CMD_REQUEST_MESSAGE, 0, R.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0
+    )
+    endpoint.receive(request.pack(gcs), 1.0)
+    replies = [m for buf in endpoint.poll(1.0) for m in gcs.parse_buffer(buf) or []]
+    (home,) = [m for m in replies if m.get_type() == "HOME_POSITION"]
+    lat0, lon0, alt0 = endpoint.config.home_lat_lon_alt
+    assert (home.x, home.y, home.z) == (10.0, 5.0, 0.0)
+    assert home.latitude == pytest.approx((lat0 + np.degrees(10.0 / 6_378_137.0)) * 1e7, abs=1)
+    assert home.altitude == pytest.approx(alt0 * 1000, abs=1)
