@@ -376,7 +376,8 @@ class MavlinkEndpoint:
         The reply echoes the request's session, carries seq + 1 and the request's opcode, as the
         FTP protocol defines; a ground station then falls back (MAVProxy: to PARAM_REQUEST_LIST).
         """
-        if msg.target_network != 0:
+        if msg.target_network != 0:  # for a network behind this system: there is none
+            self.stats.dropped["ftp_network"] += 1
             return
         payload = bytes(msg.payload)
         if len(payload) < 12:
