@@ -33,7 +33,8 @@ from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance, 
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
 from swarm import messages as wire
-from swarm.clock import Clock
+from swarm.barrier import EpochFollower
+from swarm.clock import Clock, PendingEpochClock
 from swarm.link import TARGET, DelayLine, LinkModel
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
@@ -589,6 +590,10 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
     watcher = liveliness.declare_subscriber(keys.alive_all(swarm, "agent"), on_token)
+    # The start barrier: subscribed, so ready; the epoch comes from the target's announcement
+    # unless it was given (then the clock is an ordinary SwarmClock and this is skipped).
+    follower = EpochFollower(session, swarm, clock) if isinstance(clock, PendingEpochClock) else None
+    ready = liveliness.declare_token(keys.ready(swarm, "agent", cfg.robot_id))
 
     period = 1.0 / cfg.control_rate_hz
     rng = random.Random(cfg.phase_seed if cfg.phase_seed is not None else (os.getpid() << 8) ^ cfg.robot_id)
@@ -596,6 +601,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     try:
         # before the epoch: announce the initial state so neighbours know it at t = 0
         while not stop.is_set() and clock.now() < 0.0:
+            if follower is not None:
+                follower.clock.check_start()
             drain_states()
             agent.publish_initial(0.0)
             clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
@@ -629,6 +636,9 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         sender.join(timeout=5.0)
         for sub in subscriptions:
             sub.undeclare()
+        if follower is not None:
+            follower.close()
+        ready.undeclare()
         watcher.undeclare()
         token.undeclare()
         for publisher in publishers.values():

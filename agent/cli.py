@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from cgvf.networked import SafetyConfig
-from swarm.clock import SwarmClock
+from swarm.clock import PendingEpochClock, StartTimeout, SwarmClock
 from swarm.scenario import ScenarioError, load_scenario
 from swarm.zenoh_session import add_zenoh_arguments
 from swarm.zenoh_session import config_from_args as zenoh_config_from_args
@@ -42,7 +42,13 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--id", type=int, required=True, help="this robot's id")
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
     parser.add_argument(
-        "--epoch", type=float, default=None, help="time.time() of swarm time 0 (default: now + 2 s)"
+        "--epoch",
+        type=float,
+        default=None,
+        help="time.time() of swarm time 0; skips the start barrier (default: the target announces it)",
+    )
+    parser.add_argument(
+        "--start-timeout", type=float, default=300.0, help="give up when no epoch is announced in [s]"
     )
     parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
     parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None)
@@ -96,8 +102,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run_args(args: argparse.Namespace) -> int:
     """Run the agent for parsed arguments; returns the exit status."""
-    import time
-
     import zenoh
 
     logging.basicConfig(
@@ -112,9 +116,18 @@ def run_args(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    epoch = args.epoch if args.epoch is not None else time.time() + 2.0
+    clock: SwarmClock | PendingEpochClock
+    try:
+        clock = SwarmClock(args.epoch) if args.epoch is not None else PendingEpochClock(args.start_timeout)
+    except ValueError as error:
+        print(f"cgvf-agent: --epoch/--start-timeout: {error}", file=sys.stderr)
+        return 2
     with zenoh.open(zconf) as session:
-        counters = run(cfg, session, SwarmClock(epoch), stop)
+        try:
+            counters = run(cfg, session, clock, stop)
+        except StartTimeout as error:
+            print(f"cgvf-agent {cfg.robot_id}: {error}", file=sys.stderr)
+            return 1
     logging.getLogger("cgvf.agent").info(
         "robot %d done: %d ticks, %d missed deadlines, %.2f s coasted, %d neighbours dropped",
         cfg.robot_id,

@@ -147,8 +147,43 @@ class _Keys:
             return f"{self.prefix(swarm)}/alive/**"
         return f"{self.prefix(swarm)}/alive/{_check_segment(role, 'role')}/*"
 
+    def ready(self, swarm: str, role: str, process_id: int) -> str:
+        """Start-barrier token ``cgvf/<swarm>/ready/<role>/<id>``: declared once the process (or, for
+        role ``vehicle``, the vehicle: armed, in GUIDED/OFFBOARD, holding) can start at the epoch."""
+        return f"{self.prefix(swarm)}/ready/{_check_segment(role, 'role')}/{_check_id(process_id, 'id')}"
+
+    def ready_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/ready/**"
+
+    def startup(self, swarm: str, vehicle_id: int, phase: str) -> str:
+        """Liveliness token ``cgvf/<swarm>/startup/vehicle/<id>/<phase>`` of a vehicle's start-up phase
+        (the bridge holds exactly one per vehicle), so a waiting launcher can say what it waits for."""
+        vehicle = _check_id(vehicle_id, "id")
+        return f"{self.prefix(swarm)}/startup/vehicle/{vehicle}/{_check_segment(phase, 'phase')}"
+
+    def startup_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/startup/vehicle/*/*"
+
+    def epoch(self, swarm: str) -> str:
+        """The run's :class:`EpochAnnouncement` (published and answered to queries by the target)."""
+        return f"{self.prefix(swarm)}/epoch"
+
 
 keys = _Keys()
+
+
+def parse_role_id(key: object) -> tuple[str, int]:
+    """(role, id) of a ``.../ready/<role>/<id>`` or ``.../alive/<role>/<id>`` key.
+
+    Raises
+    ------
+    ValueError
+        If the key does not end in ``<role>/<id>``.
+    """
+    parts = str(key).split("/")
+    if len(parts) < 5:
+        raise ValueError(f"key {str(key)!r}: expected cgvf/<swarm>/<kind>/<role>/<id>")
+    return parts[3], parse_robot_id(key)
 
 
 def parse_robot_id(key: object) -> int:
@@ -674,13 +709,36 @@ class ProcessStats(_Message):
         return keys.stats(swarm, role, self.robot_id)
 
 
+@dataclass(frozen=True, slots=True)
+class EpochAnnouncement(_Message):
+    """The run's epoch, fixed by the start barrier, on ``cgvf/<swarm>/epoch``.
+
+    ``epoch_s`` is the ``time.time()`` of swarm time 0; ``announced_s`` the ``time.time()`` at
+    which the announcer fixed it (every awaited process was ready then). The announcer also
+    answers queries on the same key, so a process that subscribes late still learns it.
+    """
+
+    TYPE: ClassVar[int] = 8
+    KIND: ClassVar[str] = "epoch"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("seq", "I", 0),
+        ("epoch_s", "d", 0),
+        ("announced_s", "d", 0),
+    )
+
+    seq: int
+    epoch_s: float
+    announced_s: float
+
+
 Message = (
     RobotState | TargetState | EstimateState | VelocityCommand | VehiclePose | Diagnostics | ProcessStats
+    | EpochAnnouncement
 )
 MESSAGE_TYPES: dict[int, type[Any]] = {
     cls.TYPE: cls
     for cls in (RobotState, TargetState, EstimateState, VelocityCommand, VehiclePose, Diagnostics,
-                ProcessStats)
+                ProcessStats, EpochAnnouncement)
 }
 
 

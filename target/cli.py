@@ -11,6 +11,14 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from swarm.barrier import (
+    EPOCH_LEAD_S,
+    EpochAnnouncer,
+    ReadyWatcher,
+    describe_missing,
+    expected_ready,
+    wait_ready,
+)
 from swarm.clock import SwarmClock
 from swarm.scenario import ScenarioError, load_scenario
 from swarm.zenoh_session import add_zenoh_arguments
@@ -41,7 +49,22 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--case", default=None)
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
     parser.add_argument(
-        "--epoch", type=float, default=None, help="time.time() of swarm time 0 (default: now + 2 s)"
+        "--epoch",
+        type=float,
+        default=None,
+        help="time.time() of swarm time 0; skips the start barrier (default: fix it at the barrier)",
+    )
+    parser.add_argument(
+        "--start-timeout",
+        type=float,
+        default=300.0,
+        help="give up when the barrier is not met after this long [s]",
+    )
+    parser.add_argument(
+        "--barrier-roles",
+        default=None,
+        help="comma-separated roles the barrier waits for (default: agent,recorder and in mavlink "
+        "mode vehicle)",
     )
     parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
     parser.add_argument(
@@ -78,11 +101,64 @@ def run_args(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    epoch = args.epoch if args.epoch is not None else time.time() + 2.0
+    log = logging.getLogger("cgvf.target")
+    try:
+        roles = None if args.barrier_roles is None else [r for r in args.barrier_roles.split(",") if r]
+        expected = expected_ready(scenario, roles)
+        if not args.start_timeout > 0:
+            raise ValueError(f"--start-timeout: must be > 0, got {args.start_timeout}")
+    except ValueError as error:
+        print(f"cgvf-target: {error}", file=sys.stderr)
+        return 2
     with zenoh.open(zconf) as session:
-        sent = run(cfg, session, SwarmClock(epoch), stop)
-    logging.getLogger("cgvf.target").info("target done: %d broadcasts", sent)
+        announcer = None
+        if args.epoch is not None:
+            epoch = args.epoch
+        else:
+            epoch_or_none = _barrier(session, scenario.swarm.id, expected, args.start_timeout, stop, log)
+            if epoch_or_none is None:
+                return 0 if stop.is_set() else 1
+            epoch = epoch_or_none
+            announcer = EpochAnnouncer(session, scenario.swarm.id, epoch)
+        try:
+            repeat = None if announcer is None else announcer.publish
+            sent = run(cfg, session, SwarmClock(epoch), stop, on_pre_epoch=repeat)
+        finally:
+            if announcer is not None:
+                announcer.close()
+    log.info("target done: %d broadcasts", sent)
     return 0
+
+
+def _barrier(
+    session: Any,
+    swarm: str,
+    expected: set[tuple[str, int]],
+    timeout_s: float,
+    stop: threading.Event,
+    log: logging.Logger,
+) -> float | None:
+    """Wait for every expected ready token; the epoch to announce, or None (timeout / stop)."""
+    watcher = ReadyWatcher(session, swarm)
+    try:
+        log.info("start barrier: waiting for %s", describe_missing(expected))
+        met = wait_ready(
+            watcher, expected, timeout_s, stop,
+            on_wait=lambda text: log.info("start barrier: waiting for %s", text),
+        )  # fmt: skip
+        if not met:
+            if not stop.is_set():
+                print(
+                    f"cgvf-target: start barrier not met after {timeout_s:g} s: "
+                    f"waiting for {watcher.describe(expected)}",
+                    file=sys.stderr,
+                )
+            return None
+    finally:
+        watcher.close()
+    epoch = time.time() + EPOCH_LEAD_S
+    log.info("start barrier met (%d processes/vehicles ready): epoch in %.1f s", len(expected), EPOCH_LEAD_S)
+    return epoch
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ through each receiver's link model like any other message.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,8 +41,18 @@ def target_state(cfg: TargetConfig, seq: int, t: float) -> wire.TargetState:
     return wire.TargetState(seq, t, tuple(omega), tuple(rate))
 
 
-def run(cfg: TargetConfig, session: Any, clock: Clock, stop: threading.Event | None = None) -> int:
-    """Broadcast until ``cfg.duration_s``; returns the number of messages sent."""
+def run(
+    cfg: TargetConfig,
+    session: Any,
+    clock: Clock,
+    stop: threading.Event | None = None,
+    on_pre_epoch: Callable[[], None] | None = None,
+) -> int:
+    """Broadcast until ``cfg.duration_s``; returns the number of messages sent.
+
+    ``on_pre_epoch`` runs with every broadcast before the epoch (the start barrier's announcer
+    repeats the epoch there, for followers whose subscription was not yet matched).
+    """
     stop = stop or threading.Event()
     swarm = cfg.scenario.swarm.id
     publisher = session.declare_publisher(wire.keys.target(swarm))
@@ -54,6 +65,8 @@ def run(cfg: TargetConfig, session: Any, clock: Clock, stop: threading.Event | N
         while not stop.is_set() and clock.now() < 0.0:
             seq += 1
             publisher.put(target_state(cfg, seq, 0.0).to_bytes())
+            if on_pre_epoch is not None:
+                on_pre_epoch()
             clock.sleep_until(min(0.0, clock.now() + 0.1), stop)
         while not stop.is_set():
             if not clock.sleep_until(tick, stop):

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from swarm import messages as m
 from swarm.messages import (
     Diagnostics,
+    EpochAnnouncement,
     EstimateState,
     MessageError,
     ProcessStats,
@@ -44,6 +45,7 @@ estimates = st.builds(EstimateState, ids, seqs, finite, vec(2))
 commands = st.builds(VelocityCommand, ids, seqs, finite, vec(3))
 poses = st.builds(VehiclePose, ids, seqs, finite, vec(3), vec(3))
 stats = st.builds(ProcessStats, ids, seqs, finite, u32, u32, u32, u32, u32, u32, finite, finite)
+epochs = st.builds(EpochAnnouncement, seqs, finite, finite)
 
 
 @st.composite
@@ -59,7 +61,9 @@ def diagnostics(draw: st.DrawFn) -> Diagnostics:
     )
 
 
-all_messages = st.one_of(robot_states, target_states, estimates, commands, poses, stats, diagnostics())
+all_messages = st.one_of(
+    robot_states, target_states, estimates, commands, poses, stats, epochs, diagnostics()
+)
 
 
 @given(all_messages)
@@ -237,3 +241,16 @@ def test_process_stats_key_carries_the_role() -> None:
     assert key == "cgvf/demo/stats/agent/4"
     assert ProcessStats.from_bytes(stats.to_bytes(), key) == stats
     assert _reason(ProcessStats, stats.to_bytes(), "cgvf/demo/stats/agent/5") == "id_mismatch"
+
+
+def test_epoch_announcement_and_barrier_keys() -> None:
+    msg = EpochAnnouncement(seq=1, epoch_s=1.8e9, announced_s=1.8e9 - 2.0)
+    assert msg.key("demo") == keys.epoch("demo") == "cgvf/demo/epoch"
+    assert EpochAnnouncement.from_bytes(msg.to_bytes(), keys.epoch("demo")) == msg
+    bad = msg.to_bytes()[:-8] + struct.pack("<d", math.nan)
+    assert _reason(EpochAnnouncement, bad) == "non_finite"
+    assert keys.ready("demo", "vehicle", 2) == "cgvf/demo/ready/vehicle/2"
+    assert m.parse_role_id(keys.ready("demo", "agent", 17)) == ("agent", 17)
+    assert keys.startup("demo", 2, "takeoff") == "cgvf/demo/startup/vehicle/2/takeoff"
+    with pytest.raises(ValueError, match="phase"):
+        keys.startup("demo", 2, "take/off")

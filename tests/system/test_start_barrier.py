@@ -1,0 +1,133 @@
+"""The start barrier with processes started by hand (no launcher, no ``--epoch``): router,
+recorder, target and agents meet at the barrier; the epoch is fixed only once the last agent is
+ready, and the run is recorded from t = 0. A barrier never met ends the target with one line
+naming what it waited for."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from support import wait_for
+from test_launcher_up import small_scenario
+
+from swarm.messages import EpochAnnouncement, keys
+from swarm.procs import pids_with_tag
+from swarm.rundir import read_run
+from swarm.scenario import load_scenario
+from swarm.zenoh_session import free_tcp_port, zenoh_config
+
+BIN = Path(sys.executable).parent
+ROBOTS = 4
+LATE = 3
+LATE_BY_S = 6.0
+
+
+def _start(argv: list[str], log: Path, tag: str) -> subprocess.Popen[bytes]:
+    env = {"PATH": str(BIN), "CGVF_RUN_TAG": tag}
+    with log.open("wb") as out:
+        return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, env=env)
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10.0)
+
+
+def _epoch(session: zenoh.Session, swarm: str) -> EpochAnnouncement | None:
+    for reply in session.get(keys.epoch(swarm), timeout=1.0):
+        if reply.ok is not None:
+            return EpochAnnouncement.from_bytes(reply.ok.payload.to_bytes(), keys.epoch(swarm))
+    return None
+
+
+@pytest.mark.slow
+def test_processes_started_by_hand_meet_at_the_barrier(tmp_path: Path) -> None:
+    scenario_file = small_scenario(tmp_path, robots=ROBOTS, duration_s=6.0)
+    scenario = load_scenario(scenario_file)
+    swarm = scenario.swarm.id
+    tag = f"cgvf-test-{uuid.uuid4().hex}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "run"
+    common = ["--scenario", str(scenario_file), "--connect", endpoint]
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    logs = {name: tmp_path / f"{name}.log" for name in ["router", "recorder", "target"]}
+
+    def log_text(name: str) -> str:
+        return (tmp_path / f"{name}.log").read_text(errors="replace")
+
+    procs["router"] = _start([str(BIN / "cgvf"), "router", "--listen", endpoint], logs["router"], tag)
+    try:
+        with zenoh.open(zenoh_config(mode="client", connect=[endpoint], connect_timeout_s=20.0)) as session:
+            procs["target"] = _start([str(BIN / "cgvf-target"), *common], logs["target"], tag)
+            procs["recorder"] = _start(
+                [str(BIN / "cgvf-recorder"), *common, "--out", str(out)], logs["recorder"], tag
+            )
+            for i in range(ROBOTS):
+                if i != LATE:
+                    procs[f"agent-{i}"] = _start(
+                        [str(BIN / "cgvf-agent"), *common, "--id", str(i)], tmp_path / f"agent-{i}.log", tag
+                    )
+            ready = keys.ready(swarm, "agent", 0)
+            assert wait_for(lambda: len(list(session.liveliness().get(ready))) > 0, 30.0), log_text("agent-0")
+            time.sleep(LATE_BY_S)
+            # every process but one is ready: no epoch yet, and the target says whom it waits for
+            assert _epoch(session, swarm) is None, log_text("target")
+            assert f"waiting for agent {LATE}" in log_text("target")
+            t_late = time.time()
+            procs[f"agent-{LATE}"] = _start(
+                [str(BIN / "cgvf-agent"), *common, "--id", str(LATE)], tmp_path / f"agent-{LATE}.log", tag
+            )
+            assert wait_for(lambda: _epoch(session, swarm) is not None, 30.0), log_text("target")
+            announcement = _epoch(session, swarm)
+            assert announcement is not None
+            # fixed after the late agent started, and in the future when it was fixed
+            assert announcement.announced_s > t_late
+            assert announcement.epoch_s > announcement.announced_s
+        for name in ["target", "recorder", *(f"agent-{i}" for i in range(ROBOTS))]:
+            assert procs[name].wait(90.0) == 0, log_text(name)
+        run = read_run(out)
+        assert run.arrays["t"][0] == pytest.approx(0.0)  # recorded from the epoch
+        assert np.all(run.arrays["heard"][-1] == 1)
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["recorder"]["robots_missing"] == []
+        assert set(metrics["recorder"]["initial_source"].values()) == {"announced"}
+        r = scenario.law.safe_radius
+        assert float(np.min(run.arrays["min_pair_distance"])) > r
+    finally:
+        for proc in procs.values():
+            _stop(proc)
+    assert wait_for(lambda: pids_with_tag(tag) == [], 10.0)
+
+
+@pytest.mark.slow
+def test_a_barrier_never_met_ends_the_target_with_one_line(tmp_path: Path) -> None:
+    scenario_file = small_scenario(tmp_path, robots=3, duration_s=4.0)
+    tag = f"cgvf-test-{uuid.uuid4().hex}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = _start([str(BIN / "cgvf"), "router", "--listen", endpoint], tmp_path / "router.log", tag)
+    try:
+        target = subprocess.run(
+            [str(BIN / "cgvf-target"), "--scenario", str(scenario_file), "--connect", endpoint,
+             "--start-timeout", "3"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    finally:
+        _stop(router)
+    assert target.returncode == 1, target.stderr
+    lines = [line for line in target.stderr.splitlines() if line.startswith("cgvf-target:")]
+    assert lines == ["cgvf-target: start barrier not met after 3 s: waiting for agents 0, 1, 2; recorder"]
