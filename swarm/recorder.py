@@ -8,6 +8,14 @@ Resampling: each robot's samples are interpolated linearly (between that robot's
 samples) onto a common grid ``t_k = k * sample_dt_s`` covering the span every robot was
 heard; the target's Omega* likewise from its TargetState samples.
 
+The run is recorded from t = 0 (the epoch), whenever each robot was first heard: given the
+robots' initial states (:class:`InitialStates`, from the scenario), a robot is held before its
+first Diagnostics where the late-start convention of the agents puts it -- its Omega at t = 0
+moving with the target's drift, its position x0 (a vehicle that has not started does not move).
+Its Omega at t = 0 is the one it announced before the epoch (a RobotState stamped t = 0) when
+heard, else the scenario's; ``heard`` (T, N) in the arrays is 0 while a robot is held, and
+metrics.json's ``recorder.initial_source`` says which initial state each robot was held at.
+
 Two minimum pair distances are kept, because neither alone is the truth:
 
 - ``min_pair_distance_interpolated[k]``: the smallest ||Omega_i - Omega_j|| over all pairs at
@@ -55,6 +63,21 @@ DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "eta", "u", "phi")
 """Diagnostics fields resampled into trajectory.npz (phi is recomputed by the report)."""
 
 
+@dataclass(frozen=True)
+class InitialStates:
+    """What the recorder knows before it hears a robot: the scenario's initial states.
+
+    ``x0`` (N, n) [m] and ``omega0`` (N, 2) [rad] in the order of ``robot_ids``; ``drift_rad_s``
+    (2,) is dOmega*/dt, with which a robot that has not started moves by convention.
+    """
+
+    robot_ids: tuple[int, ...]
+    x0: FloatArray
+    omega0: FloatArray
+    drift_rad_s: FloatArray
+    target_omega0: FloatArray
+
+
 class RecordingError(RuntimeError):
     """The recording cannot become a run directory (e.g. a robot was never heard)."""
 
@@ -98,6 +121,8 @@ class Recording:
         self.targets: list[TargetState] = []
         self.latencies_s = array("d")
         self.stats: dict[int, ProcessStats] = {}
+        self.announced_omega0: dict[int, tuple[float, float]] = {}
+        """Each robot's Omega at t = 0 as it announced it before the epoch."""
         # Callbacks only append (payload, key, receive time); decoding and validating a
         # Diagnostics costs ~0.1 ms in Python, which at 100 robots x 50 Hz would take half a
         # core from the agents during the run. It happens in drain(), after the run or when
@@ -183,6 +208,8 @@ class Recording:
             self._streams["omega"].note(msg.robot_id, msg.seq)
             if msg.t_send > 0.0:  # announcements before the epoch are stamped t = 0 in advance
                 self.latencies_s.append(t_receive_s - msg.t_send)
+            elif msg.t_send == 0.0:
+                self.announced_omega0[msg.robot_id] = msg.omega_rad
 
     def _ingest_stats(self, payload: bytes, key: object) -> None:
         if "/stats/agent/" not in str(key):
@@ -317,8 +344,41 @@ def unrecordable(recording: Recording) -> list[int]:
     return [i for i in recording.expected_ids if i not in columns or len(columns[i]["t"]) < 2]
 
 
+def _held_rows(
+    recording: Recording,
+    cols: dict[str, FloatArray],
+    index: int,
+    initial: InitialStates,
+    sample_dt_s: float,
+    surface: Any | None,
+) -> dict[str, FloatArray] | None:
+    """Rows at the grid instants in [0, first sample) holding robot ``robot_ids[index]`` where the
+    late-start convention puts it; None when it was heard from t = 0."""
+    robot_id = initial.robot_ids[index]
+    t_first = float(cols["t"][0])
+    count = int(np.ceil(t_first / sample_dt_s - 1e-9))
+    if count <= 0:
+        return None
+    t = np.arange(count) * sample_dt_s
+    omega0 = np.asarray(recording.announced_omega0.get(robot_id, initial.omega0[index]), dtype=float)
+    drift = np.asarray(initial.drift_rad_s, dtype=float)
+    omega = omega0 + t[:, None] * drift
+    x = np.repeat(np.asarray(initial.x0[index], dtype=float)[None, :], count, axis=0)
+    phi = x - surface.evaluate(omega).f if surface is not None else np.zeros_like(x)
+    rows: dict[str, FloatArray] = {
+        "t": t, "x": x, "omega": omega, "omega_hat": initial.target_omega0 + t[:, None] * drift,
+        "omega_rate": np.repeat(drift[None, :], count, axis=0), "eta": np.zeros((count, 2)),
+        "u": np.zeros_like(x), "phi": phi, "min_neighbour_distance": np.full(count, np.inf),
+    }  # fmt: skip
+    return rows
+
+
 def resample(
-    recording: Recording, sample_dt_s: float, lost_after_s: float = 2.0, surface: Any | None = None
+    recording: Recording,
+    sample_dt_s: float,
+    lost_after_s: float = 2.0,
+    surface: Any | None = None,
+    initial: InitialStates | None = None,
 ) -> dict[str, FloatArray]:
     """The run directory's arrays from a recording (shapes as in docs/ARCHITECTURE.md).
 
@@ -333,6 +393,8 @@ def resample(
         rebuilt as x = f(Omega) + phi from the interpolated Omega and surface error, rather
         than interpolated straight: a robot flying a 7 m circle at 8 m/s leaves a straight-line
         interpolation of x 0.01 m off the curve at 10 Hz reports, which would read as phi.
+    initial : the robots' initial states; when given, every robot is held from t = 0 until it
+        was first heard (module docstring) and the grid starts at 0 if the target was heard then.
 
     Returns
     -------
@@ -361,6 +423,15 @@ def resample(
         raise RecordingError("no robot was heard twice; cannot build a trajectory")
     if len(targets) < 2:
         raise RecordingError("the target was heard fewer than twice; cannot build omega_target")
+    first_heard = {i: float(columns[i]["t"][0]) for i in ids}
+    if initial is not None:
+        index = {robot_id: k for k, robot_id in enumerate(initial.robot_ids)}
+        for i in ids:
+            if i not in index:
+                continue
+            held = _held_rows(recording, columns[i], index[i], initial, sample_dt_s, surface)
+            if held is not None:
+                columns[i] = {name: np.concatenate([held[name], columns[i][name]]) for name in columns[i]}
     times = {i: columns[i]["t"] for i in ids}
     t_target = np.array([m.t_send for m in targets])
     start = max(max(t[0] for t in times.values()), t_target[0])
@@ -394,6 +465,7 @@ def resample(
         slot = np.clip(np.searchsorted(t_grid, times[i], side="left"), 0, len(t_grid) - 1)
         inside = times[i] <= t_grid[-1]
         np.minimum.at(reported, slot[inside], distances[inside])
+    arrays["heard"] = np.stack([t_grid >= first_heard[i] - 1e-9 for i in ids], axis=1).astype(np.uint8)
     arrays["min_pair_distance_interpolated"] = interpolated
     arrays["min_reported_neighbour_distance"] = reported
     arrays["min_pair_distance"] = np.minimum(interpolated, reported)
@@ -403,6 +475,11 @@ def resample(
 def recorder_metrics(recording: Recording) -> dict[str, Any]:
     """What the recorder contributes to metrics.json: source, "recorder" and "links"."""
     summary = recording.summary()
+    with recording._lock:
+        announced = set(recording.announced_omega0)
+    summary["initial_source"] = {
+        str(i): "announced" if i in announced else "scenario" for i in recording.expected_ids
+    }
     summary["robots_lost"] = lost_robots(recording)
     summary["robots_unrecorded"] = unrecordable(recording)
     return {"source": "swarm", "recorder": summary, "links": recording.link_summary()}

@@ -1,8 +1,10 @@
 """``cgvf-recorder``: record a running swarm and write its run directory.
 
 Subscribes to ``cgvf/<swarm>/diag/*``, ``.../target``, ``.../omega/*`` and
-``.../stats/agent/*``; declares the liveliness token ``cgvf/<swarm>/alive/recorder/0`` once
-subscribed (the launcher waits for it before the epoch); records until swarm time reaches
+``.../stats/agent/*``; declares the liveliness tokens ``cgvf/<swarm>/alive/recorder/0`` and
+``cgvf/<swarm>/ready/recorder/0`` once subscribed (the start barrier waits for the latter; the
+epoch is then learnt from the target's announcement unless ``--epoch`` is given, ``swarm.barrier``),
+so everything from the robots' initial announcements on is heard; records until swarm time reaches
 ``--duration`` plus ``--linger`` or until SIGINT/SIGTERM, then resamples (``swarm.recorder``)
 and writes DIR through ``swarm.rundir.write_run``. Exit 0 when the run directory was
 written, 1 when the recording cannot make one (the message says why), 4 when it was written
@@ -22,7 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from .messages import keys
-from .recorder import Recording, RecordingError, recorder_metrics, resample
+from .recorder import InitialStates, Recording, RecordingError, recorder_metrics, resample
+from .verdicts import run_health
 
 EXIT_INCOMPLETE = 4
 
@@ -34,11 +37,13 @@ class RecorderConfig:
     scenario_path: Path
     case: str | None
     swarm_id: str
-    epoch_s: float
+    epoch_s: float | None
+    """None: learn it at the start barrier."""
     out_dir: Path
     end_s: float
     sample_dt_s: float
     robot_ids: tuple[int, ...]
+    start_timeout_s: float = 300.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,7 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", type=Path, required=True, help="resolved scenario TOML")
     parser.add_argument("--case", default=None, help="case of the scenario (default: its own choice)")
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's swarm.id)")
-    parser.add_argument("--epoch", type=float, required=True, help="Unix time of swarm time 0 [s]")
+    parser.add_argument(
+        "--epoch", type=float, default=None, help="Unix time of swarm time 0 [s]; skips the start barrier"
+    )
+    parser.add_argument(
+        "--start-timeout", type=float, default=300.0, help="give up when no epoch is announced in [s]"
+    )
     parser.add_argument("--out", type=Path, required=True, help="run directory to write")
     parser.add_argument("--duration", type=float, default=None, help="swarm time to stop at [s]")
     parser.add_argument(
@@ -79,10 +89,28 @@ def run(
 ) -> Recording:
     """Record until ``stop`` is set or swarm time reaches ``cfg.end_s``; return the recording.
 
-    ``clock`` is Unix time [s]; swarm time is ``clock() - cfg.epoch_s``.
+    ``clock`` is Unix time [s]; swarm time is ``clock() - cfg.epoch_s`` when the epoch is given,
+    else the start barrier's (:class:`swarm.clock.PendingEpochClock`).
+
+    Raises
+    ------
+    StartTimeout
+        When no epoch was announced within ``cfg.start_timeout_s``.
     """
+    from .barrier import EpochFollower
+    from .clock import PendingEpochClock
+
     recording = Recording(list(cfg.robot_ids))
     swarm = cfg.swarm_id
+    pending: PendingEpochClock | None = None
+    if cfg.epoch_s is None:
+        pending = PendingEpochClock(cfg.start_timeout_s)
+        swarm_now = pending.now
+    else:
+        epoch_s = cfg.epoch_s
+
+        def swarm_now() -> float:
+            return clock() - epoch_s
 
     def payload(sample: Any) -> bytes:
         return bytes(sample.payload.to_bytes())
@@ -95,21 +123,46 @@ def run(
         session.declare_subscriber(keys.target(swarm), lambda s: recording.on_target(payload(s), s.key_expr)),
         session.declare_subscriber(
             keys.omega_all(swarm),
-            lambda s: recording.on_robot_state(payload(s), s.key_expr, clock() - cfg.epoch_s),
+            lambda s: recording.on_robot_state(payload(s), s.key_expr, swarm_now()),
         ),
         session.declare_subscriber(
             keys.stats_all(swarm), lambda s: recording.on_stats(payload(s), s.key_expr)
         ),
     ]
     token = session.liveliness().declare_token(keys.alive(swarm, "recorder", 0))
+    follower = EpochFollower(session, swarm, pending) if pending is not None else None
+    ready = session.liveliness().declare_token(keys.ready(swarm, "recorder", 0))
     try:
-        while not stop.is_set() and clock() - cfg.epoch_s < cfg.end_s:
+        while not stop.is_set() and swarm_now() < cfg.end_s:
+            if pending is not None:
+                pending.check_start()
             stop.wait(poll_s)
     finally:
+        if follower is not None:
+            follower.close()
+        ready.undeclare()
         token.undeclare()
         for subscriber in subscribers:
             subscriber.undeclare()
     return recording
+
+
+def initial_states(scenario: Any) -> InitialStates:
+    """The scenario's initial states, for holding robots not yet heard (``swarm.recorder``)."""
+    import numpy as np
+
+    from cgvf.law import target_rate
+
+    from .scenario import initial_state
+
+    x0, omega0, _ = initial_state(scenario)
+    return InitialStates(
+        robot_ids=tuple(scenario.robots.ids),
+        x0=x0,
+        omega0=omega0,
+        drift_rad_s=np.asarray(target_rate(scenario.n, scenario.law.m), dtype=float),
+        target_omega0=np.asarray(scenario.target.omega0, dtype=float),
+    )
 
 
 def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str, Any]:
@@ -117,8 +170,14 @@ def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str,
     from .rundir import write_run
     from .scenario import build_surface
 
-    arrays = resample(recording, cfg.sample_dt_s, surface=build_surface(scenario))
+    arrays = resample(
+        recording, cfg.sample_dt_s, surface=build_surface(scenario), initial=initial_states(scenario)
+    )
     metrics = recorder_metrics(recording)
+    metrics["run_health"] = run_health(
+        recording.columns(), list(cfg.robot_ids), int(metrics["links"]["missed_deadlines"]),
+        scenario.swarm.control_rate_hz, scenario.run.duration_s, scenario.swarm.vehicles == "mavlink",
+    )  # fmt: skip
     if scenario.swarm.vehicles == "mavlink":
         metrics["source"] = "swarm-mavlink"  # judged on lagging vehicles (swarm.report.MAVLINK_THRESHOLDS)
     write_run(cfg.out_dir, scenario, arrays, metrics)
@@ -154,12 +213,19 @@ def run_from_args(args: argparse.Namespace) -> int:
         end_s=duration + args.linger,
         sample_dt_s=scenario.run.sample_dt_s,
         robot_ids=tuple(scenario.robots.ids),
+        start_timeout_s=args.start_timeout,
     )
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    from .clock import StartTimeout
+
     with zenoh.open(config_from_args(args)) as session:
-        recording = run(cfg, session, stop)
+        try:
+            recording = run(cfg, session, stop)
+        except StartTimeout as exc:
+            print(f"cgvf-recorder: {exc}", file=sys.stderr)
+            return 1
     try:
         metrics = write(recording, scenario, cfg)
     except RecordingError as exc:
