@@ -14,6 +14,13 @@ silent for longer than ``vehicle_timeout_s`` is reconnected and the sequence res
 to Zenoh: VelocityCommand on ``cgvf/<swarm>/cmd/<id>`` in, VehiclePose on ``cgvf/<swarm>/pose/<id>``
 out, and a liveliness token ``cgvf/<swarm>/alive/bridge/<id>`` per vehicle. Zenoh callbacks only
 store the latest command with its receive and send times and wake the loop through a pipe.
+
+Start barrier (``swarm.barrier``): each vehicle's start-up phase is shown as the liveliness token
+``cgvf/<swarm>/startup/vehicle/<id>/<phase>``, and ``cgvf/<swarm>/ready/vehicle/<id>`` is held
+while the vehicle streams (armed, in GUIDED/OFFBOARD, holding zero velocity until its agent
+commands it). The epoch may be learnt while the bridge runs: the links then keep their own
+``local_clock`` (it never jumps), and swarm time is used only at the boundary -- pose stamps out,
+command send times in.
 """
 
 from __future__ import annotations
@@ -414,6 +421,9 @@ class Bridge:
         Swarm time [s].
     session : zenoh.Session, optional
         Open session; None runs MAVLink only (commands via :meth:`VehicleLink.on_command`).
+    local_clock : callable, optional
+        Monotonic time [s] for the links' own timers when ``clock`` may still jump to a newly
+        learnt epoch (``swarm.clock.PendingEpochClock``); default: ``clock`` itself.
     """
 
     def __init__(
@@ -423,9 +433,12 @@ class Bridge:
         clock: Callable[[], float],
         session: Any | None = None,
         unix_clock: Callable[[], float] = time.time,
+        local_clock: Callable[[], float] | None = None,
     ) -> None:
         self.swarm_id = swarm_id
-        self.clock = clock
+        self.swarm_clock = clock
+        # the links' time base; swarm time = local + (swarm_clock() - clock()) at the boundary
+        self.clock = local_clock if local_clock is not None else clock
         self.session = session
         self.rejects = RejectCounter()
         self.guard = SequenceGuard()
@@ -433,7 +446,13 @@ class Bridge:
         self._publishers: dict[int, Any] = {}
         self._subscribers: list[Any] = []
         self._tokens: list[Any] = []
-        self.links = {cfg.robot_id: VehicleLink(cfg, clock, unix_clock, self._publish_pose) for cfg in links}
+        self.start_timed_out = False
+        """Set by the bridge's CLI when the start barrier gave no epoch in time."""
+        self._phase_tokens: dict[int, tuple[str, Any]] = {}
+        self._ready_tokens: dict[int, Any] = {}
+        self.links = {
+            cfg.robot_id: VehicleLink(cfg, self.clock, unix_clock, self._publish_pose) for cfg in links
+        }
         # Zenoh's callback wakes the loop through this pipe, so a new command goes out at once.
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
@@ -456,7 +475,8 @@ class Bridge:
             return
         link = self.links.get(cmd.robot_id)
         if link is not None:
-            link.on_command(cmd.vel_enu_m_s, self.clock(), cmd.t_send)
+            local = self.clock()
+            link.on_command(cmd.vel_enu_m_s, local, cmd.t_send - self._swarm_minus_local(local))
             try:
                 os.write(self._wake_w, b"\0")
             except BlockingIOError:
@@ -468,8 +488,36 @@ class Bridge:
             return
         seq = self._pose_seq.get(robot_id, 0) + 1
         self._pose_seq[robot_id] = seq
-        pose = VehiclePose(robot_id, seq, t, tuple(pos_enu_m.tolist()), tuple(vel_enu_m_s.tolist()))
+        t_swarm = t + self._swarm_minus_local(t)
+        pose = VehiclePose(robot_id, seq, t_swarm, tuple(pos_enu_m.tolist()), tuple(vel_enu_m_s.tolist()))
         publisher.put(pose.to_bytes())
+
+    def _swarm_minus_local(self, local_now: float) -> float:
+        """Swarm time minus the links' time (0 when they are the same clock)."""
+        if self.clock is self.swarm_clock:
+            return 0.0
+        return self.swarm_clock() - local_now
+
+    def _update_startup_tokens(self) -> None:
+        """One phase token per vehicle, and its ready token while it streams (see the module doc)."""
+        if self.session is None:
+            return
+        liveliness = self.session.liveliness()
+        for robot_id, link in self.links.items():
+            phase = link.sequence.phase
+            held = self._phase_tokens.get(robot_id)
+            if held is None or held[0] != phase.value:
+                if held is not None:
+                    held[1].undeclare()
+                token = liveliness.declare_token(keys.startup(self.swarm_id, robot_id, phase.value))
+                self._phase_tokens[robot_id] = (phase.value, token)
+            streaming = phase == Phase.STREAM
+            if streaming and robot_id not in self._ready_tokens:
+                self._ready_tokens[robot_id] = liveliness.declare_token(
+                    keys.ready(self.swarm_id, "vehicle", robot_id)
+                )
+            elif not streaming and robot_id in self._ready_tokens:
+                self._ready_tokens.pop(robot_id).undeclare()
 
     def _drain_wake_ups(self) -> None:
         try:
@@ -499,6 +547,7 @@ class Bridge:
                         if fd is not None:
                             selector.register(fd, selectors.EVENT_READ, robot_id)
                         registered[robot_id] = (link.generation, fd)
+                self._update_startup_tokens()
                 t = self.clock()
                 # Only links with something due: incoming telemetry wakes the loop ~60 times a
                 # second per vehicle, and ticking every link on each wake-up would cost N times that.
@@ -525,4 +574,8 @@ class Bridge:
             for pub in self._publishers.values():
                 pub.undeclare()
             for token in self._tokens:
+                token.undeclare()
+            for _, token in self._phase_tokens.values():
+                token.undeclare()
+            for token in self._ready_tokens.values():
                 token.undeclare()

@@ -35,8 +35,10 @@ class BridgeConfig:
     """A bridge process: which vehicles, where, and the swarm it serves."""
 
     swarm_id: str
-    epoch: float
+    epoch: float | None
+    """None: learnt at the start barrier (``swarm.barrier``)."""
     links: tuple[LinkConfig, ...]
+    start_timeout_s: float = 300.0
 
 
 def parse_ids(text: str) -> tuple[int, ...]:
@@ -60,7 +62,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="scenario TOML ([mavlink], [swarm], robots' initial positions)")
     p.add_argument("--case", help="scenario case name")
     p.add_argument("--swarm", help="swarm id (default: the scenario's, else 'demo')")
-    p.add_argument("--epoch", type=float, help="swarm time zero as time.time() (default: now)")
+    p.add_argument(
+        "--epoch",
+        type=float,
+        help="swarm time zero as time.time(); skips the start barrier (default: the target announces it)",
+    )
+    p.add_argument(
+        "--start-timeout", type=float, default=300.0, help="give up when no epoch is announced in [s]"
+    )
     ids = p.add_mutually_exclusive_group()
     ids.add_argument("--id", type=int, help="one vehicle (a companion computer's bridge)")
     ids.add_argument("--ids", help="many vehicles, e.g. 0-21 or 0,3,5")
@@ -156,17 +165,46 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
                 signing_key=key,
             )
         )
-    epoch = args.epoch if args.epoch is not None else time.time()
-    return BridgeConfig(swarm_id=swarm_id, epoch=epoch, links=tuple(links))
+    epoch = args.epoch
+    if epoch is None and args.no_zenoh:
+        epoch = time.time()  # no swarm to meet: swarm time starts now
+    if not args.start_timeout > 0:
+        raise ValueError(f"--start-timeout: must be > 0, got {args.start_timeout}")
+    return BridgeConfig(
+        swarm_id=swarm_id, epoch=epoch, links=tuple(links), start_timeout_s=args.start_timeout
+    )
 
 
 def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge:
-    """Serve until ``stop`` is set; returns the bridge for its statistics."""
-    from swarm.clock import SwarmClock
+    """Serve until ``stop`` is set; returns the bridge for its statistics.
 
-    clock = SwarmClock(cfg.epoch)
-    bridge = Bridge(cfg.links, cfg.swarm_id, clock.now, session)
-    bridge.run(stop)
+    Without an epoch the vehicles start up at once (the barrier waits for them) and the epoch
+    is learnt from the target's announcement while they hold.
+    """
+    from swarm.barrier import EpochFollower
+    from swarm.clock import PendingEpochClock, SwarmClock
+
+    if cfg.epoch is not None or session is None:
+        clock = SwarmClock(cfg.epoch if cfg.epoch is not None else time.time())
+        bridge = Bridge(cfg.links, cfg.swarm_id, clock.now, session)
+        bridge.run(stop)
+        return bridge
+    pending = PendingEpochClock(cfg.start_timeout_s)
+    follower = EpochFollower(session, cfg.swarm_id, pending)
+    bridge = Bridge(cfg.links, cfg.swarm_id, pending.now, session, local_clock=time.monotonic)
+
+    def give_up() -> None:
+        if not pending.wait_epoch(cfg.start_timeout_s, stop) and not stop.is_set():
+            log.error("start barrier: no epoch announced within %g s: stopping", cfg.start_timeout_s)
+            bridge.start_timed_out = True
+            stop.set()
+
+    watchdog = threading.Thread(target=give_up, name="start-timeout", daemon=True)
+    watchdog.start()
+    try:
+        bridge.run(stop)
+    finally:
+        follower.close()
     return bridge
 
 
@@ -209,6 +247,10 @@ def run_from_args(args: argparse.Namespace) -> int:
             robot_id, link.stats, link.sequence.phase.value,
             1e3 * link.stats.command_age_mean_s, 1e3 * link.stats.command_age_max_s,
         )  # fmt: skip
+    if bridge.start_timed_out:
+        timeout = cfg.start_timeout_s
+        print(f"cgvf-bridge: start barrier: no epoch announced within {timeout:g} s", file=sys.stderr)
+        return 1
     return 0
 
 
