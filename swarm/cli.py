@@ -6,9 +6,10 @@ missing or broken module (or a slow import such as zenoh) never affects ``cgvf s
 A module's ``register(subparsers)`` adds exactly one parser, named as in the table, and
 sets ``func=handler`` on it with ``handler(args) -> int`` (the exit status).
 
-Exit status: 0 success, 1 the run failed its objectives or the simulation failed,
-2 bad input (scenario, run directory, flags: one line on stderr, no traceback),
-130 interrupted.
+Exit status (``cgvf sim`` and ``cgvf up`` alike, ``swarm.verdicts``): 0 every objective met,
+1 an objective failed (the barrier r breached included) or the simulation failed; ``--exit-zero``
+makes a completed run 0 whatever its verdicts; 2 bad input (scenario, run directory, flags: one
+line on stderr, no traceback), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 from .progress import ProgressLine
 from .rundir import RunDirError, write_run
 from .scenario import Scenario, ScenarioError, build_law_params, build_surface, initial_state, load_scenario
+from .verdicts import objectives_met, run_exit_code
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "up": ("swarm.launcher:register", "run the multi-process swarm on this machine"),
@@ -157,12 +159,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         overrides["run.method"] = args.method
     scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
     metrics = run_sim(scenario, Path(args.out), report=not args.no_report, progress=ProgressLine())
-    return 0 if _all_ok(metrics) else 1
+    return run_exit_code(metrics, exit_zero=args.exit_zero)
 
 
 def _all_ok(metrics: dict[str, Any]) -> bool:
-    keys = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
-    return all(bool(metrics.get(k, {}).get("ok")) for k in keys)
+    return objectives_met(metrics)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -207,6 +208,11 @@ def _add_sim(subparsers: Any) -> None:
     p.add_argument("--seed", type=_seed, help="override robots.seed")
     p.add_argument("--method", choices=("BDF", "RK45", "Radau", "LSODA", "fixed"), help="override run.method")
     p.add_argument("--no-report", action="store_true", help="write metrics.json but no figures")
+    p.add_argument(
+        "--exit-zero",
+        action="store_true",
+        help="exit 0 whenever the run completed, even if an objective failed",
+    )
     p.set_defaults(func=_cmd_sim)
 
 

@@ -6,12 +6,16 @@ Order of events, and why:
    every child reads that file, so all of them run the same resolved scenario.
 2. The meeting point, ``cgvf router --listen tcp/127.0.0.1:<free port>``, starts first; the
    launcher waits until the port accepts connections, so no client races it.
-3. ``epoch = now + start_delay``: the recorder, the target, the N agents (and in ``mavlink``
-   mode the simhost and one bridge process for all vehicles, with a fresh signing key) start,
-   each through its console script, never imported (docs/ARCHITECTURE.md). The start delay
-   grows with the number of processes because each pays ~0.5-1 s of imports on 2 cores.
-   Children are started before the launcher opens its own Zenoh session: the preexec hook of
-   ``swarm.procs`` then forks a process without Zenoh's threads.
+3. The recorder, the target, the N agents (and in ``mavlink`` mode the simhost and one bridge
+   process for all vehicles, with a fresh signing key) start, each through its console script,
+   never imported (docs/ARCHITECTURE.md), with no epoch: the start barrier (``swarm.barrier``)
+   fixes it once every agent, the recorder and every vehicle (armed, GUIDED/OFFBOARD, holding)
+   is ready, and the target announces it. Meanwhile the launcher shows ``waiting for ...`` with
+   what is missing, and gives up after ``--start-timeout-s`` with one line naming it. With
+   ``--start-delay`` the old way is kept: ``epoch = now + start_delay`` is passed to every child
+   and no barrier is held (tests, back-compat). Children are started before the launcher opens
+   its own Zenoh session: the preexec hook of ``swarm.procs`` then forks a process without
+   Zenoh's threads.
 4. During the run the launcher subscribes to Diagnostics (it keeps only the latest payload per
    robot in the callback) and prints the live progress line; a child that dies unexpectedly
    ends the run with exit 1 naming it, unless ``--tolerate-deaths`` (fault tests).
@@ -19,10 +23,14 @@ Order of events, and why:
    run directory, everything else is stopped (SIGINT, SIGTERM, SIGKILL by escalation), and
    ``cgvf report DIR`` runs; its table is printed.
 
-Exit codes: 0 the run completed (objective verdicts are printed, not encoded), 1 a process
-failed, the run directory could not be written, or it misses robots never recorded (it is
-still written and reported, for diagnosis), 2 bad input, 3 with
-``--require-objectives`` when an objective failed, 130 interrupted (Ctrl-C / SIGTERM).
+Exit codes (the same as ``cgvf sim``): 0 every objective met; 1 an objective failed or the
+barrier r was breached, a process failed, the start barrier was not met, the run directory
+could not be written, or it misses robots never recorded (it is still written and reported,
+for diagnosis); 2 bad input; 130 interrupted (Ctrl-C / SIGTERM). ``--exit-zero`` turns the
+objective verdict into 0 whenever the run completed (scripts that only want the run directory).
+When missed deadlines, late starts, stalls or vehicles that never flew pass their thresholds
+(``swarm.verdicts``), one prominent line says so and ``metrics.json`` holds them under
+``run_health``, since they explain a failed objective.
 
 Files: ``DIR/logs/<name>.log`` per process, ``DIR/launch.json`` (router endpoint, epoch,
 swarm id, pids) so tools and tests can join the running swarm.
@@ -48,8 +56,10 @@ from typing import Any
 
 from .procs import ProcessGroup
 
-OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_OBJECTIVES, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OBJECTIVES = EXIT_FAILED
+"""An objective failed: the same code as ``cgvf sim`` (swarm.verdicts)."""
+DEFAULT_START_TIMEOUT_S = 120.0
 RECORDER_INCOMPLETE = 4
 """cgvf-recorder's exit status for a run directory written without some robot (swarm.recorder_cli)."""
 
@@ -65,8 +75,9 @@ class UpConfig:
     vehicles: str | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     tolerate_deaths: bool = False
-    require_objectives: bool = False
+    exit_zero: bool = False
     start_delay_s: float | None = None
+    start_timeout_s: float = DEFAULT_START_TIMEOUT_S
     report: bool = True
     progress: bool = True
 
@@ -93,6 +104,9 @@ def default_start_delay_s(process_count: int) -> float:
     return 3.0 + 0.3 * process_count
 
 
+CHILD_TIMEOUT_MARGIN_S = 30.0
+"""Children wait this much longer than the launcher for the barrier: its message says what was missing."""
+
 AGENT_NICE_WITH_VEHICLES = 10
 """Niceness of the agents in ``mavlink`` mode. The simhost stands for physics and the bridge for
 the vehicles' companion computers: on one machine they must not queue behind 22 controllers.
@@ -105,27 +119,26 @@ def plan(
     scenario_file: Path,
     out_dir: Path,
     connect: str,
-    epoch_s: float,
+    epoch_s: float | None,
     duration_s: float,
     signing_key_hex: str | None = None,
     mavlink_base_port: int | None = None,
+    start_timeout_s: float = DEFAULT_START_TIMEOUT_S,
 ) -> list[ChildSpec]:
     """The children of a run, in start order (pure: no process is started here).
 
+    ``epoch_s`` None: no ``--epoch``, the children meet at the start barrier; they give up
+    a little after ``start_timeout_s``, so the launcher's own message comes first.
     In ``mavlink`` mode vehicle i of the simhost listens on UDP ``mavlink_base_port + i`` and
     the bridge talks to it there; both get the run's signing key when there is one.
     """
     swarm = scenario.swarm.id
-    common = [
-        "--scenario",
-        str(scenario_file),
-        "--swarm",
-        swarm,
-        "--epoch",
-        repr(epoch_s),
-        "--connect",
-        connect,
-    ]
+    timing = (
+        ["--epoch", repr(epoch_s)]
+        if epoch_s is not None
+        else ["--start-timeout", repr(start_timeout_s + CHILD_TIMEOUT_MARGIN_S)]
+    )
+    common = ["--scenario", str(scenario_file), "--swarm", swarm, *timing, "--connect", connect]
     vehicles = scenario.swarm.vehicles
     specs = [
         ChildSpec(
@@ -222,6 +235,10 @@ class _Progress:
         self.diag_count = 0
         self.latest_stats: dict[str, bytes] = {}
         self.alive_agents: set[str] = set()
+        self.ready: Any = None
+        """swarm.barrier.ReadyWatcher while the start barrier is held."""
+        self.epoch: Any = None
+        """swarm.barrier.EpochFollower while the start barrier is held."""
 
     def on_diag(self, sample: Any) -> None:
         # Keep only the newest payload; decoding happens at the progress rate, not 50 Hz x N.
@@ -291,10 +308,6 @@ def _progress_text(snap: dict[str, Any], rate_hz: float, duration_s: float, t_sw
         f"min pair {snap['min_pair_distance']:.3f}  msgs/s {rate_hz:6.0f}  drops {snap['drops']}  "
         f"rejected {snap['rejected']}  missed {snap['missed_deadlines']}"
     )
-
-
-def _objectives_met(metrics: dict[str, Any]) -> bool:
-    return all(bool(metrics.get(name, {}).get("ok")) for name in OBJECTIVES)
 
 
 def _tail(path: Path, lines: int = 5) -> str:
@@ -387,31 +400,28 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         # A fresh key per run: a vehicle of an earlier run cannot be commanded by this one.
         signing_key = secrets.token_hex(32) if mavlink and scenario.mavlink.signing else None
         base_port = free_udp_block(max(scenario.robots.ids) + 1) if mavlink else None
-        count = len(scenario.robots.ids) + 2 + (2 if mavlink else 0)
-        start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
-        epoch_s = time.time() + start_delay
-        specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port)
+        epoch_s = time.time() + cfg.start_delay_s if cfg.start_delay_s is not None else None
+        specs = plan(
+            scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port,
+            start_timeout_s=cfg.start_timeout_s,
+        )  # fmt: skip
         for spec in specs:
             group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
-        (out_dir / "launch.json").write_text(
-            json.dumps(
-                {
-                    "connect": endpoint,
-                    "epoch_s": epoch_s,
-                    "swarm": scenario.swarm.id,
-                    "duration_s": duration_s,
-                    "pids": {p.name: p.pid for p in group.processes.values()},
-                },
-                indent=2,
-            )
-        )
+        _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group)
+        start = f"epoch in {cfg.start_delay_s:.1f} s" if cfg.start_delay_s is not None else "start barrier"
         out(
             f"cgvf up: {len(scenario.robots.ids)} agents, {scenario.swarm.vehicles} vehicles, "
-            f"router {endpoint}, "
-            f"epoch in {start_delay:.1f} s, {duration_s:g} s run; logs in {out_dir / 'logs'}"
+            f"router {endpoint}, {start}, {duration_s:g} s run; logs in {out_dir / 'logs'}"
         )
         with gate.deferred():
-            session, progress = _open_progress_session(endpoint, scenario.swarm.id)
+            session, progress = _open_progress_session(endpoint, scenario.swarm.id, epoch_s is None)
+        if epoch_s is None:
+            from .barrier import expected_ready
+
+            epoch_s = _await_barrier(cfg, group, progress, expected_ready(scenario), out)
+            if epoch_s is None:
+                return EXIT_FAILED
+            _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group)
         code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
         if code != EXIT_OK:
             return code
@@ -443,9 +453,12 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if incomplete:
             return EXIT_FAILED
         metrics = json.loads((out_dir / "metrics.json").read_text())
-        if cfg.require_objectives and not _objectives_met(metrics):
-            return EXIT_OBJECTIVES
-        return EXIT_OK
+        from .verdicts import health_line, run_exit_code
+
+        health = health_line(metrics)
+        if health is not None:
+            out(health)
+        return run_exit_code(metrics, exit_zero=cfg.exit_zero)
     except _Interrupted:
         out("\ncgvf up: interrupted; stopping every process")
         return EXIT_INTERRUPTED
@@ -464,9 +477,30 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             signal.signal(sig, handler)
 
 
-def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
+def _write_launch(
+    out_dir: Path, endpoint: str, epoch_s: float | None, swarm: str, duration_s: float, group: ProcessGroup
+) -> None:
+    """``launch.json``; ``epoch_s`` is null until the start barrier fixed it (then rewritten)."""
+    text = json.dumps(
+        {
+            "connect": endpoint,
+            "epoch_s": epoch_s,
+            "swarm": swarm,
+            "duration_s": duration_s,
+            "pids": {p.name: p.pid for p in group.processes.values()},
+        },
+        indent=2,
+    )
+    tmp = out_dir / ".launch.json.tmp"
+    tmp.write_text(text)
+    tmp.replace(out_dir / "launch.json")  # readers never see half a file
+
+
+def _open_progress_session(endpoint: str, swarm: str, barrier: bool = False) -> tuple[Any, _Progress]:
     import zenoh
 
+    from .barrier import EpochFollower, ReadyWatcher
+    from .clock import PendingEpochClock
     from .messages import keys
     from .zenoh_session import zenoh_config
 
@@ -477,10 +511,56 @@ def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
         session.declare_subscriber(keys.stats_all(swarm), progress.on_stats)
         alive = keys.alive_all(swarm, "agent")
         session.liveliness().declare_subscriber(alive, progress.on_alive, history=True)
+        if barrier:
+            progress.ready = ReadyWatcher(session, swarm)
+            progress.epoch = EpochFollower(session, swarm, PendingEpochClock())
     except BaseException:
         session.close()  # never leave a session with callbacks open (see _InterruptGate)
         raise
     return session, progress
+
+
+def _await_barrier(
+    cfg: UpConfig,
+    group: ProcessGroup,
+    progress: _Progress,
+    expected: set[tuple[str, int]],
+    out: Callable[[str], None],
+) -> float | None:
+    """Show what the start barrier waits for until the target announces the epoch.
+
+    Returns the epoch, or None (after saying why) when a child died or ``start_timeout_s`` passed.
+    """
+    from .progress import ProgressLine
+
+    assert progress.ready is not None and progress.epoch is not None
+    clock = progress.epoch.clock
+    line = ProgressLine(stream=None if cfg.progress else io.StringIO(), log_interval_s=2.0)
+    started = time.monotonic()
+    while not clock.known:
+        for proc in group.unexpected_deaths():
+            line.finish()
+            out(
+                f"cgvf up: {proc.name} (pid {proc.pid}) died before the start with exit {proc.poll()}; "
+                f"see {proc.log_path}\n{_tail(proc.log_path)}"
+            )
+            return None
+        waited = time.monotonic() - started
+        missing = progress.ready.describe(expected)
+        if waited > cfg.start_timeout_s:
+            line.finish()
+            out(f"cgvf up: start barrier not met after {cfg.start_timeout_s:g} s: waiting for {missing}")
+            return None
+        waiting = missing if missing != "nothing" else "the epoch"
+        line.update(f"waiting for {waiting} ({waited:.0f} s)")
+        time.sleep(0.1)
+    line.finish()
+    assert clock.epoch is not None
+    out(
+        f"cgvf up: start barrier met after {time.monotonic() - started:.1f} s; "
+        f"epoch in {clock.epoch - time.time():.1f} s"
+    )
+    return clock.epoch
 
 
 def _supervise(
@@ -571,9 +651,22 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
         "--tolerate-deaths", action="store_true", help="an agent dying is reported, not fatal (fault tests)"
     )
     parser.add_argument(
-        "--require-objectives", action="store_true", help="exit 3 when an objective of the report fails"
+        "--exit-zero",
+        action="store_true",
+        help="exit 0 whenever the run completed, even when an objective failed",
     )
-    parser.add_argument("--start-delay", type=float, default=None, help="seconds from launch to the epoch")
+    parser.add_argument(
+        "--start-delay",
+        type=float,
+        default=None,
+        help="fix the epoch this long after launch [s] instead of holding the start barrier",
+    )
+    parser.add_argument(
+        "--start-timeout-s",
+        type=float,
+        default=DEFAULT_START_TIMEOUT_S,
+        help="give up when the start barrier is not met within this long [s]",
+    )
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
 
@@ -587,8 +680,9 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         vehicles=args.vehicles,
         overrides=_parse_overrides(args),
         tolerate_deaths=args.tolerate_deaths,
-        require_objectives=args.require_objectives,
+        exit_zero=args.exit_zero,
         start_delay_s=args.start_delay,
+        start_timeout_s=args.start_timeout_s,
         report=not args.no_report,
         progress=not args.no_progress,
     )

@@ -39,7 +39,7 @@ def _run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
 def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Path) -> None:
     out = tmp_path / "mavlink"
     up = _run(
-        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress", "--require-objectives"],
+        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress"],
         500.0,
     )
     print(up.stdout[-3000:])
@@ -55,7 +55,7 @@ def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Pat
     assert flex["centroid_error"] < MAVLINK_THRESHOLDS["centroid_error"]
     assert R_SAFE < flex["neighbour_distance_min"] and flex["neighbour_distance_max"] < R_SENSE
     assert flex["min_pair_distance_all_time"] > R_SAFE
-    assert up.returncode == 0, up.stdout[-3000:] + up.stderr  # --require-objectives: 3 if one failed
+    assert up.returncode == 0, up.stdout[-3000:] + up.stderr  # 1 if an objective failed
     assert pids_with_tag(str(out)) == []
 
     inspect = _run(
