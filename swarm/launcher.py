@@ -541,8 +541,8 @@ def _await_barrier(
         for proc in group.unexpected_deaths():
             line.finish()
             out(
-                f"cgvf up: {proc.name} (pid {proc.pid}) died before the start with exit {proc.poll()}; "
-                f"see {proc.log_path}\n{_tail(proc.log_path)}"
+                f"cgvf up: {proc.name} (pid {proc.pid}) died unexpectedly before the start, "
+                f"exit {proc.poll()}; see {proc.log_path}\n{_tail(proc.log_path)}"
             )
             return None
         waited = time.monotonic() - started

@@ -345,7 +345,7 @@ def run_swarm_cell(
 
     argv = [
         str(Path(sys.executable).with_name("cgvf")), "up", str(scenario_path), "--out", str(cell_dir),
-        "--link-delay", repr(delay_s), "--link-loss", repr(loss), "--no-progress", *extra_args,
+        "--link-delay", repr(delay_s), "--link-loss", repr(loss), "--no-progress", "--exit-zero", *extra_args,
     ]  # fmt: skip
     if case is not None:
         argv += ["--case", case]

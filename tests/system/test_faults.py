@@ -30,7 +30,7 @@ def test_kill_9_of_one_agent_is_survived_and_reported(tmp_path: Path) -> None:
     scenario = small_scenario(tmp_path, duration_s=14.0)
     text = scenario.read_text().replace("[swarm]\n", f"[swarm]\nneighbour_timeout_s = {TIMEOUT_S}\n")
     scenario.write_text(text)
-    proc = start_up(scenario, out, "--tolerate-deaths")
+    proc = start_up(scenario, out, "--tolerate-deaths", "--exit-zero")
     heard: list[tuple[int, float, tuple[int, ...]]] = []
     lock = threading.Lock()
 
@@ -41,6 +41,8 @@ def test_kill_9_of_one_agent_is_survived_and_reported(tmp_path: Path) -> None:
 
     try:
         assert _poll(lambda: all_children_running(out, ROBOTS), 60.0)
+        # launch.json names the epoch once the start barrier fixed it
+        assert _poll(lambda: json.loads((out / "launch.json").read_text())["epoch_s"] is not None, 60.0)
         launch = json.loads((out / "launch.json").read_text())
         epoch = launch["epoch_s"]
         with zenoh.open(zenoh_config(mode="client", connect=[launch["connect"]])) as session:

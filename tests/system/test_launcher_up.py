@@ -69,7 +69,8 @@ def all_children_running(out: Path, robots: int) -> bool:
 @pytest.mark.slow
 def test_up_writes_a_run_directory_that_report_reads(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = start_up(small_scenario(tmp_path), out)
+    # 10 s is too short to converge: --exit-zero, the run completed (verdicts: test_verdicts.py)
+    proc = start_up(small_scenario(tmp_path), out, "--exit-zero")
     output = finish(proc, 120.0)
     assert proc.returncode == 0, output
     metrics = json.loads((out / "metrics.json").read_text())
@@ -87,7 +88,7 @@ def test_up_writes_a_run_directory_that_report_reads(tmp_path: Path) -> None:
     for name in ["router", "recorder", "target", *(f"agent-{i}" for i in range(ROBOTS))]:
         assert (out / "logs" / f"{name}.log").exists()
     assert _poll(lambda: pids_with_tag(str(out)) == [], 10.0), pids_with_tag(str(out))
-    # the pass verdict is printed, not the exit code; with --require-objectives it would be 3
+    # cgvf report's own exit status is the verdict: 0 met, 1 failed
     report = subprocess.run(
         [str(BIN / "cgvf"), "report", str(out)], capture_output=True, text=True, timeout=120
     )
@@ -132,7 +133,7 @@ def test_a_child_dying_is_fatal_and_named(tmp_path: Path) -> None:
 def test_up_in_mavlink_mode_runs_the_full_chain(tmp_path: Path) -> None:
     """Agents -> bridge -> MAVLink 2 (signed, fresh key) -> simhost and back, through cgvf up."""
     out = tmp_path / "run"
-    proc = start_up(small_scenario(tmp_path, robots=3), out, "--vehicles", "mavlink")
+    proc = start_up(small_scenario(tmp_path, robots=3), out, "--vehicles", "mavlink", "--exit-zero")
     output = finish(proc, 180.0)
     assert proc.returncode == 0, output
     metrics = json.loads((out / "metrics.json").read_text())
