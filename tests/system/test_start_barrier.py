@@ -131,3 +131,53 @@ def test_a_barrier_never_met_ends_the_target_with_one_line(tmp_path: Path) -> No
     assert target.returncode == 1, target.stderr
     lines = [line for line in target.stderr.splitlines() if line.startswith("cgvf-target:")]
     assert lines == ["cgvf-target: start barrier not met after 3 s: waiting for agents 0, 1, 2; recorder"]
+
+
+PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
+FROZEN = (4, 11, 17)
+FROZEN_FOR_S = 15.0
+
+
+@pytest.mark.slow
+def test_agents_frozen_from_launch_hold_the_epoch_and_the_run_stays_safe(tmp_path: Path) -> None:
+    """The paper's swarm with agents 4, 11, 17 stopped (SIGSTOP) from launch for 15 s."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    t_launch = time.time()
+    launch_file = out / "launch.json"
+    try:
+        assert wait_for(lambda: launch_file.exists(), 60.0)
+        pids = json.loads(launch_file.read_text())["pids"]
+        for i in FROZEN:
+            os.kill(pids[f"agent-{i}"], signal.SIGSTOP)
+        launch = json.loads(launch_file.read_text())
+        with zenoh.open(zenoh_config(mode="client", connect=[launch["connect"]])) as session:
+            ready_before = [
+                i for i in FROZEN if list(session.liveliness().get(keys.ready(launch["swarm"], "agent", i)))
+            ]
+        time.sleep(max(0.0, t_launch + FROZEN_FOR_S - time.time()))
+        t_resumed = time.time()
+        for i in FROZEN:
+            os.kill(pids[f"agent-{i}"], signal.SIGCONT)
+        output, _ = proc.communicate(timeout=400.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    print(output)
+    epoch_s = json.loads(launch_file.read_text())["epoch_s"]
+    if not ready_before:  # frozen before they were ready (the usual case): the epoch waited
+        assert epoch_s > t_resumed, output
+        assert "start barrier met" in output
+    assert proc.returncode == 0, output  # every objective met
+    run = read_run(out)
+    r = load_scenario(PAPER).law.safe_radius
+    assert run.arrays["t"][0] == pytest.approx(0.0)  # recorded from the epoch
+    assert float(np.min(run.arrays["min_pair_distance_interpolated"])) > r  # by the recorder
+    assert float(np.min(run.arrays["min_reported_neighbour_distance"])) > r  # by the agents
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["recorder"]["robots_unrecorded"] == []
+    assert pids_with_tag(str(out)) == []
