@@ -97,13 +97,6 @@ def script(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
-def default_start_delay_s(process_count: int) -> float:
-    """Seconds between launch and the epoch: imports cost ~0.5-1 s per process and 2 cores
-    share them, so about 0.3 s per process (measured: 22 agents are all alive after ~5 s)
-    plus a fixed 3 s."""
-    return 3.0 + 0.3 * process_count
-
-
 CHILD_TIMEOUT_MARGIN_S = 30.0
 """Children wait this much longer than the launcher for the barrier: its message says what was missing."""
 
