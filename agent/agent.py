@@ -44,6 +44,11 @@ MAX_CATCH_UP_PERIODS = 3
 """A tick integrates at most this many control periods; time missed beyond is coasted."""
 OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
 STATE_RING_SIZE = 4096
+END_LINGER_S = 1.0
+"""After its last tick an agent keeps its liveliness tokens until ``duration + END_LINGER_S``: a
+neighbour whose last ticks run late (a loaded machine) would otherwise see the token vanish and
+forget it (and its estimate) within its final ticks -- a jump of its law in the run's last recorded
+samples, read as a rate spike by the report."""
 """Neighbours' RobotStates wait in a Zenoh ring buffer between ticks (21 neighbours at 25 Hz fill
 it in 8 s; a tick that late has coasted anyway). The loop drains it: no Python thread wakes per
 message (that thread took ~1.8 % of a core per agent at 25 Hz; draining instead cut the agents from
@@ -631,6 +636,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
                 agent.counters.missed_deadlines += skipped
                 tick += skipped * period
             tick = min(tick, cfg.duration_s)
+        if not stop.is_set():
+            clock.sleep_until(cfg.duration_s + END_LINGER_S, stop)
     finally:
         outbox.put(None)
         sender.join(timeout=5.0)

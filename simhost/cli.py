@@ -57,6 +57,8 @@ class SimhostConfig:
     home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
     signing_key: bytes | None = None
     prearm_delay_s: float = 1.0
+    prearm_delay_by_id_s: tuple[tuple[int, float], ...] = ()
+    """(id, delay) pairs overriding ``prearm_delay_s`` for some vehicles: a slow take-off (tests)."""
 
     def __post_init__(self) -> None:
         if not self.ids:
@@ -138,6 +140,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--prearm-delay-s", type=float, default=1.0, help="arming refused until this long after boot"
     )
     p.add_argument(
+        "--prearm-delay-for",
+        action="append",
+        default=[],
+        metavar="ID=S",
+        help="vehicle ID refuses arming for S seconds after boot (a slow take-off; repeatable)",
+    )
+    p.add_argument(
         "--signing-key-hex", help="MAVLink 2 signing key (64 hex digits); unsigned input is rejected"
     )
     p.add_argument("--log-level", default="INFO")
@@ -202,14 +211,27 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
         bind_host=args.bind,
         signing_key=parse_signing_key(args.signing_key_hex),
         prearm_delay_s=args.prearm_delay_s,
+        prearm_delay_by_id_s=tuple(_parse_delay(text) for text in args.prearm_delay_for),
         **values,  # type: ignore[arg-type]
     )
+
+
+def _parse_delay(text: str) -> tuple[int, float]:
+    try:
+        robot_id, _, seconds = text.partition("=")
+        pair = (int(robot_id), float(seconds))
+    except ValueError:
+        raise ValueError(f"--prearm-delay-for: expected ID=SECONDS, got {text!r}") from None
+    if pair[0] < 0 or not pair[1] >= 0:
+        raise ValueError(f"--prearm-delay-for: expected ID >= 0 and SECONDS >= 0, got {text!r}")
+    return pair
 
 
 def build_host(cfg: SimhostConfig) -> SimHost:
     """Bind the sockets and build the fleet and endpoints (not yet serving)."""
     params = VehicleParams.uniform(len(cfg.ids), cfg.velocity_lag_s, cfg.max_speed_m_s, cfg.max_accel_m_s2)
     fleet = Fleet(np.array(cfg.start_ned_m, dtype=float), params)
+    delays = dict(cfg.prearm_delay_by_id_s)
     endpoints = [
         MavlinkEndpoint(
             EndpointConfig(
@@ -218,7 +240,7 @@ def build_host(cfg: SimhostConfig) -> SimHost:
                 telemetry_rate_hz=cfg.telemetry_rate_hz,
                 signing_key=cfg.signing_key,
             ),
-            make_profile(profile, cfg.prearm_delay_s, cfg.max_speed_m_s),
+            make_profile(profile, delays.get(robot_id, cfg.prearm_delay_s), cfg.max_speed_m_s),
         )
         for robot_id, profile in zip(cfg.ids, cfg.profiles, strict=True)
     ]

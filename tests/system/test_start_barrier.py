@@ -181,3 +181,70 @@ def test_agents_frozen_from_launch_hold_the_epoch_and_the_run_stays_safe(tmp_pat
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["recorder"]["robots_unrecorded"] == []
     assert pids_with_tag(str(out)) == []
+
+
+SLOW_VEHICLE = 2
+SLOW_BY_S = 12.0
+
+
+@pytest.mark.slow
+def test_the_epoch_waits_for_a_vehicle_whose_take_off_is_slow(tmp_path: Path) -> None:
+    """MAVLink by hand: simhost (vehicle 2 refuses arming for 12 s), bridge, target, recorder, agents."""
+    from swarm.launcher import free_udp_block
+
+    scenario_file = small_scenario(tmp_path, robots=3, duration_s=6.0)
+    scenario_file.write_text(
+        scenario_file.read_text().replace("[swarm]\n", '[swarm]\nvehicles = "mavlink"\n')
+    )
+    scenario = load_scenario(scenario_file)
+    assert scenario.swarm.vehicles == "mavlink"
+    swarm = scenario.swarm.id
+    ids = ",".join(str(i) for i in scenario.robots.ids)
+    tag = f"cgvf-test-{uuid.uuid4().hex}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    base = str(free_udp_block(len(scenario.robots.ids)))
+    out = tmp_path / "run"
+    common = ["--scenario", str(scenario_file), "--connect", endpoint]
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def log_text(name: str) -> str:
+        return (tmp_path / f"{name}.log").read_text(errors="replace")
+
+    def start(name: str, argv: list[str]) -> None:
+        procs[name] = _start(argv, tmp_path / f"{name}.log", tag)
+
+    start("router", [str(BIN / "cgvf"), "router", "--listen", endpoint])
+    try:
+        t_simhost = time.time()
+        slow = f"{SLOW_VEHICLE}={SLOW_BY_S}"
+        simhost = [str(BIN / "cgvf-simhost"), "--scenario", str(scenario_file), "--ids", ids]
+        start("simhost", [*simhost, "--base-port", base, "--prearm-delay-for", slow])
+        start("bridge", [str(BIN / "cgvf-bridge"), *common, "--ids", ids, "--base-port", base])
+        start("target", [str(BIN / "cgvf-target"), *common])
+        start("recorder", [str(BIN / "cgvf-recorder"), *common, "--out", str(out)])
+        for i in scenario.robots.ids:
+            start(f"agent-{i}", [str(BIN / "cgvf-agent"), *common, "--id", str(i)])
+        with zenoh.open(zenoh_config(mode="client", connect=[endpoint], connect_timeout_s=20.0)) as session:
+            others = [keys.ready(swarm, "vehicle", i) for i in scenario.robots.ids if i != SLOW_VEHICLE]
+
+            def the_others_are_ready() -> bool:
+                return all(list(session.liveliness().get(key)) for key in others)
+
+            assert wait_for(the_others_are_ready, 40.0), log_text("bridge")
+            if time.time() < t_simhost + SLOW_BY_S - 1.0:
+                assert _epoch(session, swarm) is None, log_text("target")
+            assert wait_for(lambda: _epoch(session, swarm) is not None, 60.0), log_text("target")
+            announcement = _epoch(session, swarm)
+            assert announcement is not None
+        assert announcement.announced_s > t_simhost + SLOW_BY_S  # it waited for the slow vehicle
+        assert f"bridge: vehicle {SLOW_VEHICLE} in" in log_text("target")  # and said so
+        for name in ["target", "recorder", *(f"agent-{i}" for i in scenario.robots.ids)]:
+            assert procs[name].wait(90.0) == 0, log_text(name)
+        run = read_run(out)
+        assert run.arrays["t"][0] == pytest.approx(0.0)
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["run_health"]["never_flew"] == []
+    finally:
+        for proc in procs.values():
+            _stop(proc)
+    assert wait_for(lambda: pids_with_tag(tag) == [], 10.0)
