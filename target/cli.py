@@ -111,7 +111,6 @@ def run_args(args: argparse.Namespace) -> int:
         print(f"cgvf-target: {error}", file=sys.stderr)
         return 2
     with zenoh.open(zconf) as session:
-        announcer = None
         if args.epoch is not None:
             epoch = args.epoch
         else:
@@ -119,13 +118,12 @@ def run_args(args: argparse.Namespace) -> int:
             if epoch_or_none is None:
                 return 0 if stop.is_set() else 1
             epoch = epoch_or_none
-            announcer = EpochAnnouncer(session, scenario.swarm.id, epoch)
+        # announced with --epoch too, so a process started without one still learns it
+        announcer = EpochAnnouncer(session, scenario.swarm.id, epoch)
         try:
-            repeat = None if announcer is None else announcer.publish
-            sent = run(cfg, session, SwarmClock(epoch), stop, on_pre_epoch=repeat)
+            sent = run(cfg, session, SwarmClock(epoch), stop, on_pre_epoch=announcer.publish)
         finally:
-            if announcer is not None:
-                announcer.close()
+            announcer.close()
     log.info("target done: %d broadcasts", sent)
     return 0
 

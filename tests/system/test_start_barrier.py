@@ -20,6 +20,7 @@ import zenoh
 from support import wait_for
 from test_launcher_up import small_scenario
 
+from swarm.launcher import wait_for_port
 from swarm.messages import EpochAnnouncement, keys
 from swarm.procs import pids_with_tag
 from swarm.rundir import read_run
@@ -121,6 +122,7 @@ def test_a_barrier_never_met_ends_the_target_with_one_line(tmp_path: Path) -> No
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = _start([str(BIN / "cgvf"), "router", "--listen", endpoint], tmp_path / "router.log", tag)
     try:
+        assert wait_for_port("127.0.0.1", int(endpoint.rsplit(":", 1)[1]), 30.0)
         target = subprocess.run(
             [str(BIN / "cgvf-target"), "--scenario", str(scenario_file), "--connect", endpoint,
              "--start-timeout", "3"],
@@ -248,3 +250,39 @@ def test_the_epoch_waits_for_a_vehicle_whose_take_off_is_slow(tmp_path: Path) ->
         for proc in procs.values():
             _stop(proc)
     assert wait_for(lambda: pids_with_tag(tag) == [], 10.0)
+
+
+GIVE_UP_S = 45.0
+
+
+@pytest.mark.slow
+def test_the_launcher_gives_up_on_a_barrier_never_met_with_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [str(BIN / "cgvf"), "up", str(small_scenario(tmp_path, robots=3)), "--out", str(out),
+         "--no-progress", "--start-timeout-s", str(GIVE_UP_S)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        assert wait_for(lambda: (out / "launch.json").exists(), 60.0)
+        frozen = json.loads((out / "launch.json").read_text())["pids"]["agent-1"]
+        os.kill(frozen, signal.SIGSTOP)  # never resumed: the launcher stops it with the rest
+        launch = json.loads((out / "launch.json").read_text())
+        others = [("agent", 0), ("agent", 2), ("recorder", 0)]
+        config = zenoh_config(mode="client", connect=[launch["connect"]], connect_timeout_s=30.0)
+        with zenoh.open(config) as s:
+
+            def the_others_are_ready() -> bool:
+                return all(list(s.liveliness().get(keys.ready(launch["swarm"], *who))) for who in others)
+
+            assert wait_for(the_others_are_ready, GIVE_UP_S - 5.0)
+        output, _ = proc.communicate(timeout=120.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 1, output
+    lines = [line for line in output.splitlines() if "start barrier not met" in line]
+    assert lines == [f"cgvf up: start barrier not met after {GIVE_UP_S:g} s: waiting for agent 1"], output
+    assert json.loads((out / "launch.json").read_text())["epoch_s"] is None
+    assert wait_for(lambda: pids_with_tag(str(out)) == [], 30.0), pids_with_tag(str(out))
