@@ -37,7 +37,8 @@ follower and for the agents to announce their initial state at least once more."
 QUERY_PERIOD_S = 0.5
 """How often a follower that has not heard the epoch yet asks the announcer for it."""
 
-ROLE_ORDER = ("agent", "recorder", "vehicle", "bridge", "target")
+ROLE_ORDER = ("agent", "recorder", "vehicle")
+"""The roles that declare ready tokens, in the order a wait lists them."""
 
 
 def expected_ready(scenario: Any, roles: Iterable[str] | None = None) -> set[tuple[str, int]]:

@@ -203,6 +203,9 @@ def run_from_args(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"cgvf-recorder: {exc}", file=sys.stderr)
         return 2
+    if not args.start_timeout > 0:
+        print(f"cgvf-recorder: --start-timeout: must be > 0, got {args.start_timeout}", file=sys.stderr)
+        return 2
     duration = scenario.run.duration_s if args.duration is None else args.duration
     cfg = RecorderConfig(
         scenario_path=args.scenario,
