@@ -33,7 +33,8 @@ from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance, 
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
 from swarm import messages as wire
-from swarm.clock import Clock
+from swarm.barrier import EpochFollower
+from swarm.clock import Clock, PendingEpochClock
 from swarm.link import TARGET, DelayLine, LinkModel
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
@@ -43,6 +44,11 @@ MAX_CATCH_UP_PERIODS = 3
 """A tick integrates at most this many control periods; time missed beyond is coasted."""
 OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
 STATE_RING_SIZE = 4096
+END_LINGER_S = 1.0
+"""After its last tick an agent keeps its liveliness tokens until ``duration + END_LINGER_S``: a
+neighbour whose last ticks run late (a loaded machine) would otherwise see the token vanish and
+forget it (and its estimate) within its final ticks -- a jump of its law in the run's last recorded
+samples, read as a rate spike by the report."""
 """Neighbours' RobotStates wait in a Zenoh ring buffer between ticks (21 neighbours at 25 Hz fill
 it in 8 s; a tick that late has coasted anyway). The loop drains it, so no Python thread wakes
 per message (what that costs: bench/README.md, "Scale")."""
@@ -588,6 +594,10 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
     watcher = liveliness.declare_subscriber(keys.alive_all(swarm, "agent"), on_token)
+    # The start barrier: subscribed, so ready; the epoch comes from the target's announcement
+    # unless it was given (then the clock is an ordinary SwarmClock and this is skipped).
+    follower = EpochFollower(session, swarm, clock) if isinstance(clock, PendingEpochClock) else None
+    ready = liveliness.declare_token(keys.ready(swarm, "agent", cfg.robot_id))
 
     period = 1.0 / cfg.control_rate_hz
     rng = random.Random(cfg.phase_seed if cfg.phase_seed is not None else (os.getpid() << 8) ^ cfg.robot_id)
@@ -595,6 +605,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     try:
         # before the epoch: announce the initial state so neighbours know it at t = 0
         while not stop.is_set() and clock.now() < 0.0:
+            if follower is not None:
+                follower.clock.check_start()
             drain_states()
             agent.publish_initial(0.0)
             clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
@@ -623,11 +635,16 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
                 agent.counters.missed_deadlines += skipped
                 tick += skipped * period
             tick = min(tick, cfg.duration_s)
+        if not stop.is_set():
+            clock.sleep_until(cfg.duration_s + END_LINGER_S, stop)
     finally:
         outbox.put(None)
         sender.join(timeout=5.0)
         for sub in subscriptions:
             sub.undeclare()
+        if follower is not None:
+            follower.close()
+        ready.undeclare()
         watcher.undeclare()
         token.undeclare()
         for publisher in publishers.values():

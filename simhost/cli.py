@@ -64,6 +64,8 @@ class SimhostConfig:
     prearm_delay_s: float = 1.0
     udpout: tuple[str, int] | None = None
     udpout_shared: bool = False
+    prearm_delay_by_id_s: tuple[tuple[int, float], ...] = ()
+    """(id, delay) pairs overriding ``prearm_delay_s`` for some vehicles: a slow take-off (tests)."""
 
     def __post_init__(self) -> None:
         if not self.ids:
@@ -151,6 +153,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="with --udpout, every vehicle sends to PORT itself (one ground station sees them all)",
     )
+    p.add_argument(
+        "--prearm-delay-for",
+        action="append",
+        default=[],
+        metavar="ID=S",
+        help="vehicle ID refuses arming for S seconds after boot (a slow take-off; repeatable)",
+    )
     p.add_argument("--log-level", default="INFO")
 
 
@@ -217,14 +226,27 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
         prearm_delay_s=args.prearm_delay_s,
         udpout=parse_udpout(args.udpout),
         udpout_shared=args.udpout_shared,
+        prearm_delay_by_id_s=tuple(_parse_delay(text) for text in args.prearm_delay_for),
         **values,  # type: ignore[arg-type]
     )
+
+
+def _parse_delay(text: str) -> tuple[int, float]:
+    try:
+        robot_id, _, seconds = text.partition("=")
+        pair = (int(robot_id), float(seconds))
+    except ValueError:
+        raise ValueError(f"--prearm-delay-for: expected ID=SECONDS, got {text!r}") from None
+    if pair[0] < 0 or not pair[1] >= 0:
+        raise ValueError(f"--prearm-delay-for: expected ID >= 0 and SECONDS >= 0, got {text!r}")
+    return pair
 
 
 def build_host(cfg: SimhostConfig) -> SimHost:
     """Bind the sockets and build the fleet and endpoints (not yet serving)."""
     params = VehicleParams.uniform(len(cfg.ids), cfg.velocity_lag_s, cfg.max_speed_m_s, cfg.max_accel_m_s2)
     fleet = Fleet(np.array(cfg.start_ned_m, dtype=float), params)
+    delays = dict(cfg.prearm_delay_by_id_s)
     endpoints = [
         MavlinkEndpoint(
             EndpointConfig(
@@ -233,7 +255,9 @@ def build_host(cfg: SimhostConfig) -> SimHost:
                 telemetry_rate_hz=cfg.telemetry_rate_hz,
                 signing_key=cfg.signing_key,
             ),
-            make_profile(profile, cfg.prearm_delay_s, cfg.max_speed_m_s, cfg.velocity_lag_s),
+            make_profile(
+                profile, delays.get(robot_id, cfg.prearm_delay_s), cfg.max_speed_m_s, cfg.velocity_lag_s
+            ),
         )
         for robot_id, profile in zip(cfg.ids, cfg.profiles, strict=True)
     ]
