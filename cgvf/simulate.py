@@ -4,6 +4,8 @@ neighbour knowledge (``law.all_pairs``), integrated by scipy or by a barrier-saf
 State: positions x (N, n) with dx/dt = u (kinetic_F), virtual coordinates Omega (N, 2) with
 dOmega/dt from (desired_law), and, when an estimator is configured, the estimates hat (N, 2) of
 ``cgvf.estimator``. Without an estimator every robot hears the target: hat = Omega*(t).
+Every method integrates Omega and hat in the frame moving with Omega* (``_ClosedLoop``), so the
+tolerances are relative to the formation's size; the samples written out are absolute.
 
 Barrier safety. alpha blows up at r, so a step that jumps a pair across r would leave the
 solution's domain unnoticed (alpha is finite again below r only because of rounding). Two drivers:
@@ -109,7 +111,15 @@ class InitialState(NamedTuple):
 
 
 class _ClosedLoop:
-    """The right-hand side of the closed loop, state y = [x.ravel(), Omega.ravel(), hat.ravel()?]."""
+    """The right-hand side of the closed loop in the frame moving with Omega*.
+
+    State y = [x.ravel(), (Omega - Omega*(t)).ravel(), (hat - Omega*(t)).ravel()?]. The paper's
+    closed loop is written in these coordinates (Omega_tilde = Omega - Omega*); integrating them
+    makes the solvers' rtol relative to the formation's own size, whereas absolute Omega grows
+    without bound with the drift t dOmega*/dt, so rtol of |Omega| becomes noise that the barrier's
+    stiffness amplifies in the rate. ``absolute`` turns a state back into absolute coordinates; pair
+    distances are the same in both frames.
+    """
 
     def __init__(
         self,
@@ -125,37 +135,45 @@ class _ClosedLoop:
         self.estimator = estimator
         self.evaluations = 0
 
-    def pack(self, x: FloatArray, omega: FloatArray, hat: FloatArray | None) -> FloatArray:
-        parts = [x.ravel(), omega.ravel()] + (
-            [hat.ravel()] if self.estimator is not None and hat is not None else []
+    def pack(self, x: FloatArray, omega: FloatArray, hat: FloatArray | None, t: float = 0.0) -> FloatArray:
+        """The moving-frame state at time t from absolute x, Omega, hat."""
+        target = self.target(t)
+        parts = [x.ravel(), (omega - target).ravel()] + (
+            [(hat - target).ravel()] if self.estimator is not None and hat is not None else []
         )
         return np.concatenate(parts)
 
     def unpack(self, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """x, Omega - Omega*, hat - Omega* (moving frame)."""
         split = self.count * self.n
         x = y[:split].reshape(self.count, self.n)
         omega = y[split : split + 2 * self.count].reshape(self.count, 2)
         hat = y[split + 2 * self.count :].reshape(self.count, 2) if self.estimator is not None else None
         return x, omega, hat
 
+    def absolute(self, t: float, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """x, Omega, hat in absolute coordinates at time t."""
+        x, omega_rel, hat_rel = self.unpack(y)
+        target = self.target(t)
+        return x, omega_rel + target, None if hat_rel is None else hat_rel + target
+
     def target(self, t: float) -> FloatArray:
         return self.target_omega0 + t * self.rate
 
     def law(self, t: float, y: FloatArray) -> tuple[LawOutput, FloatArray]:
-        """The law at state y; returns it and the omega_hat it used, (N, 2)."""
-        x, omega, hat = self.unpack(y)
+        """The law at state y; returns it and the (absolute) omega_hat it used, (N, 2)."""
+        x, omega, hat = self.absolute(t, y)
         used = np.broadcast_to(self.target(t), omega.shape) if hat is None else hat
         return cgvf(x, omega, used, self.surface, self.params), used
 
     def __call__(self, t: float, y: FloatArray) -> FloatArray:
         self.evaluations += 1
         out, hat = self.law(t, y)
-        parts = [out.u.ravel(), out.omega_rate.ravel()]
+        parts = [out.u.ravel(), (out.omega_rate - self.rate).ravel()]
         if self.estimator is not None:
             est = self.estimator
-            parts.append(
-                estimator_rate(hat, est.pinned, est.adjacency, self.target(t), self.rate, est.gain).ravel()
-            )
+            rate = estimator_rate(hat, est.pinned, est.adjacency, self.target(t), self.rate, est.gain)
+            parts.append((rate - self.rate).ravel())
         return np.concatenate(parts)
 
     def min_distance(self, y: FloatArray) -> float:
@@ -310,14 +328,14 @@ def _gaps_keep_half(loop: _ClosedLoop, y_old: FloatArray, y_new: FloatArray) -> 
     return bool(np.all(gap_new >= 0.5 * gap_old))
 
 
-def _stiffness_rad_s(loop: _ClosedLoop, y: FloatArray) -> float:
+def _stiffness_rad_s(loop: _ClosedLoop, y: FloatArray, t: float = 0.0) -> float:
     """An upper estimate [1/s] of the closed loop's fastest decay rate at state y.
 
     Surface part: the eigenvalues of K (I + F1 F1^T + F2 F2^T) of (dynamic_path_4) are at most
     k_max (1 + |F1|^2 + |F2|^2). Coordination part: c_i, plus for the relative coordinate of a pair
     2 (|alpha'(s)| + alpha(s)/s) (radial and tangential stiffness of the repulsion, both robots move).
     """
-    x, omega, _ = loop.unpack(y)
+    x, omega, _ = loop.absolute(t, y)
     params = loop.params
     point = loop.surface.evaluate(omega)
     surface_part = float(np.max(params.k)) * (
@@ -370,7 +388,7 @@ def _fixed_driver(
     while recorder.next_index < len(samples):
         goal = float(samples[recorder.next_index])
         while t < goal:
-            h_stable = _RK4_STABLE_H_LAMBDA / _stiffness_rad_s(loop, y)
+            h_stable = _RK4_STABLE_H_LAMBDA / _stiffness_rad_s(loop, y, t)
             h = min(h_try, h_stable, goal - t)
             try:
                 y_new = _rk4(loop, t, y, h)
@@ -485,7 +503,7 @@ def simulate(
     def report(t: float, y: FloatArray) -> None:
         if progress is not None:
             filled = recorder.min_distance[: recorder.next_index]
-            x_now, omega_now, _ = loop.unpack(y)
+            x_now, omega_now, _ = loop.absolute(t, y)
             info = {
                 "sample": recorder.next_index - 1,
                 "samples": len(samples),
@@ -511,7 +529,7 @@ def _assemble(loop: _ClosedLoop, recorder: _Recorder, stats: dict[str, Any]) -> 
     xs, omegas, hats, rates, etas, us = [], [], [], [], [], []
     for time, y in zip(t, recorder.states, strict=True):
         out, hat = loop.law(float(time), y)
-        x, omega, _ = loop.unpack(y)
+        x, omega, _ = loop.absolute(float(time), y)
         xs.append(x)
         omegas.append(omega)
         hats.append(np.array(hat))
