@@ -161,8 +161,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _all_ok(metrics: dict[str, Any]) -> bool:
-    keys = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
-    return all(bool(metrics.get(k, {}).get("ok")) for k in keys)
+    from cgvf.metrics import objectives_met
+
+    return objectives_met(metrics)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

@@ -48,7 +48,6 @@ from typing import Any
 
 from .procs import ProcessGroup
 
-OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_OBJECTIVES, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 RECORDER_INCOMPLETE = 4
 """cgvf-recorder's exit status for a run directory written without some robot (swarm.recorder_cli)."""
@@ -294,7 +293,10 @@ def _progress_text(snap: dict[str, Any], rate_hz: float, duration_s: float, t_sw
 
 
 def _objectives_met(metrics: dict[str, Any]) -> bool:
-    return all(bool(metrics.get(name, {}).get("ok")) for name in OBJECTIVES)
+    # imported here: cgvf.metrics loads scipy, which `cgvf up` does not need before the run ends
+    from cgvf.metrics import objectives_met
+
+    return objectives_met(metrics)
 
 
 def _tail(path: Path, lines: int = 5) -> str:

@@ -22,6 +22,7 @@ Figures (``DIR/figures/NAME.png`` and ``.pdf``), after Section IV of the paper:
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -36,8 +37,13 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from cgvf.diagnostics import coordination_terms, degeneracy, physical_min_distance  # noqa: E402
+from cgvf.diagnostics import (  # noqa: E402
+    coordination_terms,
+    degeneracy_over_run,
+    physical_min_distance,
+)
 from cgvf.law import all_pairs, repulsion, target_rate  # noqa: E402
+from cgvf.metrics import OBJECTIVE_NAMES, OBJECTIVES  # noqa: E402
 from cgvf.surfaces import Surface  # noqa: E402
 from cgvf.types import FloatArray  # noqa: E402
 
@@ -521,19 +527,22 @@ def make_report(
 
 
 def _degeneracy_message(run: Run) -> str | None:
-    """Beyond the paper: where f is nearly singular, Omega gaps do not imply physical gaps."""
-    omega = np.asarray(run.arrays["omega"][-1], dtype=float)
-    x = np.asarray(run.arrays["x"][-1], dtype=float)
-    good = np.all(np.isfinite(omega), axis=1) & np.all(np.isfinite(x), axis=1)
-    warning = degeneracy(build_surface(run.scenario), omega[good], x[good])
+    """Beyond the paper: where f is nearly singular, Omega gaps do not imply physical gaps. Judged at
+    every sample (a pole crossed mid-run leaves no trace at the end)."""
+    warning = degeneracy_over_run(
+        build_surface(run.scenario),
+        np.asarray(run.arrays["t"], dtype=float),
+        np.asarray(run.arrays["omega"], dtype=float),
+        np.asarray(run.arrays["x"], dtype=float),
+    )
     return None if warning is None else warning.message
 
 
 _COMPUTED = (
-    "surface_convergence",
-    "surface_maneuvering",
-    "ordering_flexible",
+    *OBJECTIVE_NAMES,
     "physical_min_distance",
+    "physical_min_distance_all_time",
+    "physical_min_distance_t",
     "ordering",
     "thresholds",
     "degeneracy",
@@ -553,54 +562,29 @@ def _fmt(value: Any, unit: str = "") -> str:
     return f"{value}{(' ' + unit) if unit else ''}"
 
 
+def _fill(template: str, values: Mapping[str, Any]) -> str:
+    """``template`` with each {key} replaced by ``_fmt(values[key])`` ("-" when missing)."""
+    return template.format_map({key: _fmt(values.get(key)) for key in _FIELDS.findall(template)})
+
+
+_FIELDS = re.compile(r"{(\w+)}")
+
+
 def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = None) -> str:
-    """The three objectives of Definition 1 as a table with PASS/FAIL and the figures to look at."""
-    sc = metrics.get("surface_convergence", {})
-    sm = metrics.get("surface_maneuvering", {})
-    of = metrics.get("ordering_flexible", {})
+    """The three objectives of Definition 1 (``cgvf.metrics.OBJECTIVES``) as a table: every check on
+    its own row with its own PASS/FAIL, each objective with its overall verdict, and the figures."""
     th = metrics.get("thresholds", {})
-    rows = [
-        (
-            "1 surface convergence",
-            "max |phi| in final window",
-            _fmt(sc.get("max_abs_phi"), "m"),
-            f"< {_fmt(th.get('max_abs_phi'))}",
-            _verdict(sc.get("ok")),
-            "phi, trajectories_3d",
-        ),
-        (
-            "2 surface maneuvering",
-            "max |dOmega_i/dt - dOmega*/dt|",
-            _fmt(sm.get("max_rate_error"), "rad/s"),
-            f"< {_fmt(th.get('max_rate_error'))}",
-            _verdict(sm.get("ok")),
-            "coordination, top_view",
-        ),
-        (
-            "3 ordering-flexible (a)",
-            "centroid error |mean Omega - Omega*|",
-            _fmt(of.get("centroid_error"), "rad"),
-            f"< {_fmt(th.get('centroid_error'))}",
-            "",
-            "formation",
-        ),
-        (
-            "  (b) neighbours",
-            "final neighbour distances [min, max]",
-            f"[{_fmt(of.get('neighbour_distance_min'))}, {_fmt(of.get('neighbour_distance_max'))}] rad",
-            f"in ({_fmt(th.get('safe_radius'))}, {_fmt(th.get('sensing_radius'))})",
-            "",
-            "formation",
-        ),
-        (
-            "  (b) barrier",
-            "min pair distance over the run",
-            _fmt(of.get("min_pair_distance_all_time"), "rad"),
-            f"> {_fmt(th.get('safe_radius'))}",
-            _verdict(of.get("ok")),
-            "min_distance",
-        ),
-    ]
+    rows = []
+    for objective in OBJECTIVES:
+        values = metrics.get(objective.name, {})
+        overall = _verdict(values.get("ok"))
+        if len(objective.checks) > 1:
+            rows.append((objective.title, "all of:", "", "", overall, objective.figures))
+        for check in objective.checks:
+            value = _fill(check.value, values) + (f" {check.unit}" if check.unit else "")
+            figures = objective.figures if len(objective.checks) == 1 else ""
+            rows.append((check.label, check.text, value, _fill(check.required, th), _verdict(values.get(check.ok)),
+                         figures))  # fmt: skip
     header = ("objective", "measure", "value", "required", "result", "figures")
     widths = [max(len(str(r[c])) for r in [header, *rows]) for c in range(len(header))]
     lines = [
@@ -608,7 +592,12 @@ def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = Non
         for row in [header, *rows]
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    lines.append(f"physical min distance (final window): {_fmt(metrics.get('physical_min_distance'), 'm')}")
+    when = metrics.get("physical_min_distance_t")
+    lines.append(
+        f"physical min distance: {_fmt(metrics.get('physical_min_distance_all_time'), 'm')} over the run"
+        f"{f' (t = {when:.3g} s)' if isinstance(when, float) else ''}, "
+        f"{_fmt(metrics.get('physical_min_distance'), 'm')} in the final window"
+    )
     if metrics.get("degeneracy"):
         lines.append(f"warning: {metrics['degeneracy']}")
     ordering = metrics.get("ordering")

@@ -100,3 +100,49 @@ def test_ordering_is_by_angle_in_the_target_frame() -> None:
         13,
         11,
     ]
+
+
+def _scattered() -> dict[str, np.ndarray]:
+    """Five robots: one close pair (0.5 apart) and three alone, each > R from every other robot."""
+    t = np.linspace(0.0, 10.0, 101)
+    base = np.array([[0.0, 0.0], [0.0, 0.5], [3.0, 0.0], [0.0, 3.0], [-3.0, -3.0]])
+    base -= base.mean(axis=0)  # the centroid sits on the target: only the formation is wrong
+    target = t[:, None] * RATE
+    omega = base[None] + target[:, None, :]
+    x = np.concatenate([omega, np.zeros((len(t), 5, 1))], axis=2)
+    return {"t": t, "x": x, "omega": omega, "omega_target": target,
+            "omega_rate": np.broadcast_to(RATE, omega.shape).copy(),
+            "min_pair_distance": np.full(len(t), 0.5)}  # fmt: skip
+
+
+def test_a_scattered_formation_with_one_close_pair_fails_objective_3() -> None:
+    flex = _metrics(_scattered())["ordering_flexible"]
+    # the paper's (b) holds: its only neighbour pair is inside (r, R), and the centroid is right
+    assert flex["centroid_ok"] and flex["neighbours_ok"] and flex["barrier_ok"]
+    assert flex["neighbour_distance_min"] == pytest.approx(0.5) == flex["neighbour_distance_max"]
+    # but three robots have no neighbour and the neighbour graph falls apart into four pieces
+    assert flex["isolated_robots"] == 3 and flex["neighbour_graph_components"] == 4
+    assert flex["cohesion_ok"] is False and flex["ok"] is False
+
+
+def test_a_chain_is_connected_and_a_pair_below_r_fails_the_paper_check() -> None:
+    flex = _metrics(_trajectory())["ordering_flexible"]
+    assert flex["isolated_robots"] == 0 and flex["neighbour_graph_components"] == 1 and flex["cohesion_ok"]
+    flex = _metrics(_trajectory(gap=0.39))["ordering_flexible"]
+    assert not flex["neighbours_ok"] and not flex["ok"]
+
+
+def test_objectives_table_is_the_one_source_of_names_and_thresholds() -> None:
+    from cgvf.metrics import DEFAULT_THRESHOLDS, OBJECTIVE_NAMES, OBJECTIVES, objectives_met
+
+    assert OBJECTIVE_NAMES == ("surface_convergence", "surface_maneuvering", "ordering_flexible")
+    owned = [c.threshold for o in OBJECTIVES for c in o.checks if c.threshold is not None]
+    assert sorted(owned) == sorted(DEFAULT_THRESHOLDS)
+    metrics = _metrics(_trajectory())
+    assert objectives_met(metrics)
+    assert not objectives_met({k: v for k, v in metrics.items() if k != "surface_maneuvering"})
+    assert not objectives_met(_metrics(_scattered()))
+    # every check's flag is in the metrics it describes
+    for objective in OBJECTIVES:
+        for check in objective.checks:
+            assert isinstance(metrics[objective.name][check.ok], bool), (objective.name, check.ok)

@@ -118,6 +118,31 @@ def test_objectives_table_says_pass_and_fail() -> None:
     assert "1e-06 m" in table[2]
 
 
+def test_each_check_prints_its_own_verdict() -> None:
+    # a centroid failure: before, the barrier row carried objective 3's verdict ("0.426 rad > 0.4 FAIL")
+    metrics = {
+        "surface_convergence": {"max_abs_phi": 1e-6, "ok": True},
+        "surface_maneuvering": {"max_rate_error": 1e-6, "ok": True},
+        "ordering_flexible": {
+            "centroid_error": 0.2, "min_pair_distance_all_time": 0.426, "neighbour_distance_min": 0.45,
+            "neighbour_distance_max": 0.55, "isolated_robots": 0, "neighbour_graph_components": 1,
+            "centroid_ok": False, "neighbours_ok": True, "barrier_ok": True, "cohesion_ok": True, "ok": False,
+        },
+        "physical_min_distance": 1.2,
+        "physical_min_distance_all_time": 0.9,
+        "physical_min_distance_t": 3.5,
+        "thresholds": {"max_abs_phi": 1e-3, "max_rate_error": 1e-3, "centroid_error": 1e-3,
+                       "safe_radius": 0.4, "sensing_radius": 0.6},
+    }  # fmt: skip
+    rows = {line.strip().split("  ")[0]: line for line in format_objectives(metrics).splitlines()}
+    assert rows["3 ordering-flexible"].split()[-3] == "FAIL"
+    assert "0.2 rad" in rows["(a) centroid"] and " FAIL" in rows["(a) centroid"]
+    assert "0.426 rad" in rows["(b) barrier"] and " PASS" in rows["(b) barrier"]
+    assert " PASS" in rows["(b) neighbours"] and " PASS" in rows["(b+) cohesion"]
+    assert "0 alone, 1 component(s)" in rows["(b+) cohesion"]
+    assert "physical min distance: 0.9 m over the run (t = 3.5 s), 1.2 m in the final window" in rows
+
+
 class _Clock:
     def __init__(self) -> None:
         self.now = 0.0
