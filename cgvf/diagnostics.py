@@ -231,10 +231,8 @@ def degeneracy_over_run(
             distance, nearest = cKDTree(frame[ok]).query(frame[ok], k=2)
             i = int(np.argmin(distance[:, 1]))
             a, b = ok[i], ok[int(nearest[i, 1])]
-            pair_text = (
-                f" (robots {min(a, b)} and {max(a, b)}, {float(np.linalg.norm(w[index, a] - w[index, b])):.3g} rad "
-                "apart in Omega then)"
-            )
+            apart = float(np.linalg.norm(w[index, a] - w[index, b]))
+            pair_text = f" (robots {min(a, b)} and {max(a, b)}, {apart:.3g} rad apart in Omega then)"
     when = "" if index is None else f" at t = {float(times[index]):.3g} s"
     message = (
         f"degenerate parametrization during the run at {robots.size} robot(s) {robots[:10].tolist()}: "
@@ -294,5 +292,6 @@ def path_degeneracy(
         return None
     return (
         f"degenerate parametrization ahead: {' and '.join(problems)} near a point where |F1 x F2| is "
-        f"nearly 0 (sigma_min < {condition_threshold:g} sigma_max); Omega gaps do not imply physical gaps there"
+        f"nearly 0 (sigma_min < {condition_threshold:g} sigma_max); "
+        "Omega gaps do not imply physical gaps there"
     )

@@ -583,8 +583,8 @@ def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = Non
         for check in objective.checks:
             value = _fill(check.value, values) + (f" {check.unit}" if check.unit else "")
             figures = objective.figures if len(objective.checks) == 1 else ""
-            rows.append((check.label, check.text, value, _fill(check.required, th), _verdict(values.get(check.ok)),
-                         figures))  # fmt: skip
+            verdict = _verdict(values.get(check.ok))
+            rows.append((check.label, check.text, value, _fill(check.required, th), verdict, figures))
     header = ("objective", "measure", "value", "required", "result", "figures")
     widths = [max(len(str(r[c])) for r in [header, *rows]) for c in range(len(header))]
     lines = [
