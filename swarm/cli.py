@@ -70,6 +70,24 @@ def _progress_text(
     )
 
 
+def degeneracy_ahead(scenario: Scenario, omega0: Any) -> str | None:
+    """Before a run: a warning when the initial states or the formation's path (around Omega*(t)
+    over the run) come near a degenerate point of the surface's parametrization
+    (``cgvf.diagnostics.path_degeneracy``), else None."""
+    from cgvf.diagnostics import path_degeneracy
+    from cgvf.law import target_rate
+
+    law = scenario.law
+    return path_degeneracy(
+        build_surface(scenario),
+        np.asarray(omega0, dtype=float),
+        np.asarray(scenario.target.omega0, dtype=float),
+        target_rate(scenario.n, law.m),
+        scenario.run.duration_s,
+        law.sensing_radius,
+    )
+
+
 def run_sim(
     scenario: Scenario,
     out_dir: Path,
@@ -98,6 +116,9 @@ def run_sim(
         file=stdout,
     )
     print(init_report, file=stdout)
+    ahead = degeneracy_ahead(scenario, omega0)
+    if ahead is not None:
+        print(f"warning: {ahead}", file=stdout)
     ids = scenario.robots.ids
     estimator = None
     if not scenario.target.heard_by_all:
@@ -140,7 +161,11 @@ def run_sim(
     arrays = result.trajectory_arrays()
     arrays["robot_ids"] = np.array(ids, dtype=np.int64)
     write_run(out_dir, scenario, arrays, {"source": "sim"})
-    extra = {"source": "sim", "simulator": {**result.stats, "wall_time_s": wall_s}}
+    extra = {
+        "source": "sim",
+        "simulator": {**result.stats, "wall_time_s": wall_s},
+        "degeneracy_ahead": ahead,
+    }
     metrics = make_report(out_dir, figures=report, extra=extra)
     print(format_objectives(metrics, figures_dir=out_dir / "figures" if report else None), file=stdout)
     print(f"run directory: {out_dir}  (simulated {duration:g} s in {wall_s:.1f} s wall)", file=stdout)
