@@ -55,9 +55,9 @@ def test_the_warning_and_the_report_give_the_same_physical_minimum() -> None:
     x = x.copy()
     x[:10, 2] = np.nan  # a robot not heard yet in a recording
     warning = degeneracy_over_run(SPHERE, t, omega, x)
-    rate = np.array([0.0, 0.0])
-    metrics = compute_metrics(t, x, omega, np.zeros((len(t), 2)), np.zeros_like(omega), np.full(len(t), 0.5),
-                              surface=SPHERE, sensing_radius=0.6, safe_radius=0.4, rate_target=rate)  # fmt: skip
+    zeros = np.zeros((len(t), 2))
+    metrics = compute_metrics(t, x, omega, zeros, np.zeros_like(omega), np.full(len(t), 0.5), surface=SPHERE,
+                              sensing_radius=0.6, safe_radius=0.4, rate_target=zeros[0])  # fmt: skip
     assert warning is not None
     assert metrics["physical_min_distance_all_time"] == warning.physical_min_distance
     assert metrics["physical_min_distance_t"] == warning.t_s
