@@ -16,7 +16,7 @@ from bridge.bridge import Bridge, LinkConfig
 from bridge.frames import VehicleTransform
 from bridge.startup import Phase, StartupConfig
 from simhost.cli import SimhostConfig, build_host
-from swarm.messages import RejectCounter, VehiclePose, VelocityCommand, keys
+from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
 from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
 
 SWARM = "mavz"
@@ -61,11 +61,15 @@ def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptu
         )
         threads.append(threading.Thread(target=b.run, args=(stop,), daemon=True))
         poses: list[VehiclePose] = []
-        rejects = RejectCounter()
-        sub = agent_side.declare_subscriber(
-            keys.pose(SWARM, 4),
-            lambda s: poses.append(VehiclePose.from_bytes(s.payload.to_bytes(), s.key_expr)),
-        )
+        # every pose the bridge publishes must decode and arrive in order, as an agent checks it
+        rejects, pose_guard = RejectCounter(), SequenceGuard()
+
+        def on_pose(sample: zenoh.Sample) -> None:
+            pose = decode_or_count(VehiclePose, sample.payload.to_bytes(), sample.key_expr, rejects, pose_guard)
+            if pose is not None:
+                poses.append(pose)
+
+        sub = agent_side.declare_subscriber(keys.pose(SWARM, 4), on_pose)
         pub = agent_side.declare_publisher(keys.cmd(SWARM, 4))
         for thread in threads:
             thread.start()
@@ -103,6 +107,13 @@ def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptu
             assert link.stats.agent_silences >= 1
             assert any("agent silent" in r.getMessage() for r in caplog.records)
             assert b.rejects.total == 0 and rejects.total == 0
+            assert len(poses) > 10 and pose_guard.rejected == 0
+            # a malformed command is dropped and counted by the bridge, which keeps serving
+            count = len(poses)
+            pub.put(b"not a velocity command")
+            assert wait_for(lambda: b.rejects.total == 1, 5.0), b.rejects.as_dict()
+            assert wait_for(lambda: len(poses) > count + 5, 5.0)
+            assert rejects.total == 0
         finally:
             stop.set()
             for thread in threads:

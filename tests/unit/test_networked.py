@@ -129,7 +129,8 @@ def test_constraints_allow_sliding_and_retreat_but_not_approach() -> None:
     sideways, limited = constraints.filter(np.array([[0.0, 1.0]]), cap)
     away, _ = constraints.filter(np.array([[1.0, 0.0]]), cap)
     assert towards[0, 0] >= -1e-12  # no approach at all
-    np.testing.assert_allclose(sideways, [[0.0, 1.0]]) and not limited[0]
+    np.testing.assert_allclose(sideways, [[0.0, 1.0]])
+    assert not limited[0]
     np.testing.assert_allclose(away, [[1.0, 0.0]])
 
 
