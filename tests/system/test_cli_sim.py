@@ -127,6 +127,8 @@ def _paper_requirements(metrics: dict) -> None:
     assert of["centroid_error"] < 1e-3
     assert 0.4 < of["neighbour_distance_min"] and of["neighbour_distance_max"] < 0.6
     assert of["min_pair_distance_all_time"] > 0.4
+    # the upper bound above holds by construction (neighbours are pairs < R); this can fail
+    assert of["isolated_robots"] == 0 and of["neighbour_graph_components"] == 1
 
 
 @pytest.mark.slow
@@ -137,7 +139,7 @@ def test_shipped_paper_cases_end_in_different_orderings(tmp_path: Path) -> None:
         result = _run(
             "sim", "scenarios/paper-torus.toml", "--case", case, "--out", str(out), "--no-report", timeout=900
         )
-        assert result.returncode in (0, 1), result.stderr
+        assert result.returncode == 0, result.stdout + result.stderr  # every objective met
         metrics = json.loads((out / "metrics.json").read_text())
         _paper_requirements(metrics)
         orderings.append(metrics["ordering"])
@@ -150,7 +152,7 @@ def test_shipped_estimator_scenario_meets_the_papers_numbers(tmp_path: Path) -> 
     result = _run(
         "sim", "scenarios/paper-torus-estimator.toml", "--out", str(tmp_path), "--no-report", timeout=900
     )
-    assert result.returncode in (0, 1), result.stderr
+    assert result.returncode == 0, result.stdout + result.stderr  # every objective met
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     _paper_requirements(metrics)
     with np.load(tmp_path / "trajectory.npz") as data:

@@ -54,6 +54,7 @@ def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Pat
     flex = metrics["ordering_flexible"]
     assert flex["centroid_error"] < MAVLINK_THRESHOLDS["centroid_error"]
     assert R_SAFE < flex["neighbour_distance_min"] and flex["neighbour_distance_max"] < R_SENSE
+    assert flex["isolated_robots"] == 0 and flex["neighbour_graph_components"] == 1
     assert flex["min_pair_distance_all_time"] > R_SAFE
     assert up.returncode == 0, up.stdout[-3000:] + up.stderr  # --require-objectives: 3 if one failed
     assert pids_with_tag(str(out)) == []

@@ -50,6 +50,7 @@ def test_paper_case_meets_the_objectives_and_agrees_with_sim(tmp_path: Path) -> 
     flex = swarm["ordering_flexible"]
     assert flex["centroid_error"] < 1e-2
     assert R_SAFE < flex["neighbour_distance_min"] and flex["neighbour_distance_max"] < R_SENSE
+    assert flex["isolated_robots"] == 0 and flex["neighbour_graph_components"] == 1
     assert flex["min_pair_distance_all_time"] > R_SAFE
     ref_flex = ref["ordering_flexible"]
     assert abs(flex["neighbour_distance_min"] - ref_flex["neighbour_distance_min"]) < 0.05

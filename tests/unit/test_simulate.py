@@ -193,7 +193,9 @@ def _assert_paper_objectives(result: SimResult, metrics: dict, rate_tolerance: f
     assert metrics["surface_maneuvering"]["max_rate_error"] < rate_tolerance
     assert metrics["ordering_flexible"]["centroid_error"] < 1e-3
     assert r < metrics["ordering_flexible"]["neighbour_distance_min"]
-    assert metrics["ordering_flexible"]["neighbour_distance_max"] < R
+    assert metrics["ordering_flexible"]["neighbour_distance_max"] < R  # true by construction (pairs < R)
+    # what the upper bound cannot show: nobody is alone and the neighbour graph is connected
+    assert metrics["ordering_flexible"]["cohesion_ok"] is True
     assert result.min_pair_distance_all_time > r
     assert np.all(result.min_pair_distance > r)
 
