@@ -319,7 +319,8 @@ def _gaps_keep_half(loop: _ClosedLoop, y_old: FloatArray, y_new: FloatArray) -> 
         return True
     moved = float(np.max(np.linalg.norm(w_new - w_old, axis=1)))
     # a pair farther apart than R + 2*moved at the start is still beyond R, where alpha = 0,
-    # at the end, so only closer pairs can approach the barrier
+    # at the end, so only closer pairs can approach the barrier (moved is measured in the moving
+    # frame; a pair's separation changes by the same amount in every frame)
     pairs = cKDTree(w_old).query_pairs(R + 2.0 * moved, output_type="ndarray")
     if len(pairs) == 0:
         return True
