@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
+from cgvf.metrics import objectives_met
+
 EXIT_OK, EXIT_FAILED = 0, 1
 
 HEALTH_LIMITS: dict[str, float] = {
@@ -32,11 +33,6 @@ HEALTH_LIMITS: dict[str, float] = {
 should have; a robot's first Diagnostics later than ``late_start_s`` after the epoch; a gap
 between two of its Diagnostics longer than ``stall_s``; a vehicle whose position never moved
 ``never_flew_m`` from where it was first reported."""
-
-
-def objectives_met(metrics: Mapping[str, Any]) -> bool:
-    """Every objective present and ok (a missing one is not met)."""
-    return all(bool(metrics.get(name, {}).get("ok")) for name in OBJECTIVES)
 
 
 def run_exit_code(metrics: Mapping[str, Any], exit_zero: bool = False) -> int:

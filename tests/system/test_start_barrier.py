@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 import zenoh
 from support import wait_for
-from lab.launcher import wait_for_port
 from test_launcher_up import small_scenario
 
+from lab.launcher import wait_for_port
 from swarm.messages import EpochAnnouncement, keys
 from swarm.procs import pids_with_tag
 from swarm.rundir import read_run

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from lab.launcher import plan
 from recorder.recorder import InitialStates, Recording, resample
-
 from swarm.barrier import describe_missing, expected_ready
 from swarm.clock import UNKNOWN_EPOCH_S, PendingEpochClock, StartTimeout
 from swarm.messages import Diagnostics, RobotState, TargetState, keys

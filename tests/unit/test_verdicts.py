@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lab.cli import build_parser
 
 from lab import launcher
+from lab.cli import build_parser
 from swarm.verdicts import HEALTH_LIMITS, health_line, run_exit_code, run_health
 
 
