@@ -7,8 +7,11 @@ link model and park it in a delay line; the loop takes what is due, forms N_i(t)
 its own Omega with ``cgvf.networked.advance`` (sub-steps, safety rule, speed promises), and
 publishes its state, its velocity command, its estimate of Omega* and diagnostics.
 
-Neighbours not heard for ``neighbour_timeout_s`` are dropped explicitly (and logged), as are
-robots whose liveliness token disappears.
+Neighbours not heard for ``neighbour_timeout_s`` leave N_i(t) (the law) explicitly (and
+logged) but stay obstacles of the safety rule however long they are silent; a robot not heard
+yet is an obstacle where the late-start convention puts it. Only a robot whose liveliness token
+disappears is forgotten. A robot that starts acting late, or restarts, joins through
+``cgvf.networked.join_point`` (``Agent.step``); docs/NETWORKED.md has the proofs.
 """
 
 from __future__ import annotations
@@ -29,7 +32,16 @@ import numpy as np
 
 from cgvf.estimator import build_graph
 from cgvf.law import LawParams, target_rate
-from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, advance, coast, one_robot_params
+from cgvf.networked import (
+    NeighbourView,
+    SafetyConfig,
+    SpeedPromises,
+    advance,
+    coast,
+    join_point,
+    one_robot_params,
+    unheard_view,
+)
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
 from swarm import messages as wire
@@ -62,14 +74,17 @@ class AgentConfig:
     control_rate_hz, publish_rate_hz : loop and state-publication rates [Hz].
     neighbour_timeout_s : a neighbour not heard for this long leaves N_i(t) (the law) [s]; the
         safety rule keeps avoiding it, with a growing uncertainty, until its liveliness token
-        disappears or it has been silent for ``forget_after_s``.
+        disappears, however long it is silent.
     safety : the integrator's sub-step and safety rule.
     diagnostics_rate_hz : rate of the Diagnostics for the recorder [Hz]; the recorder
         interpolates them onto the run's grid. Their ``omega_rate`` is the rate the robot actually
         moved at over the last tick (Definition 1's dOmega_i/dt), not the law's instantaneous
         demand, which under stale neighbour information jitters with the barrier's stiffness.
     pose_timeout_s : in mavlink mode, how old the vehicle's pose may be before the agent holds
-        its command at zero [s].
+        its command at zero and stops extrapolating the pose (x stays the last measured one) [s].
+    join_listen_s : a robot whose first tick comes later than the promise window (a late start,
+        a restart) listens this long, publishing nothing, before it picks where to enter
+        (``cgvf.networked.join_point``) [s]; 0: twice the neighbour timeout.
     vehicle_lag_s : in mavlink mode, the vehicles' velocity time constant tau the command
         compensates [s] (0: none). The command is what the law asks for half a control period
         ahead (the vehicle holds it for a period), plus tau times its rate of change, both taken
@@ -88,11 +103,11 @@ class AgentConfig:
     publish_rate_hz: float = 50.0
     neighbour_timeout_s: float = 0.5
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    forget_after_s: float = 10.0
     diagnostics_rate_hz: float = 10.0
     pose_timeout_s: float = 1.0
     phase_seed: int | None = None
     vehicle_lag_s: float = 0.0
+    join_listen_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.robot_id not in self.scenario.robots.ids:
@@ -103,10 +118,13 @@ class AgentConfig:
             raise ValueError(f"--vehicles: must be ideal or mavlink, got {self.vehicles!r}")
         if not (math.isfinite(self.vehicle_lag_s) and 0 <= self.vehicle_lag_s <= 1.0):
             raise ValueError(f"vehicle_lag_s: must be in [0, 1] s, got {self.vehicle_lag_s!r}")
-        for name in ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s"):
+        positive = ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s", "pose_timeout_s")
+        for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.join_listen_s) and self.join_listen_s >= 0):
+            raise ValueError(f"join_listen_s: must be a finite number >= 0, got {self.join_listen_s!r}")
 
 
 @dataclass
@@ -129,6 +147,8 @@ class AgentCounters:
     limited_substeps: int = 0
     coasted_s: float = 0.0
     diagnostics_dropped: int = 0
+    stale_pose_ticks: int = 0
+    joined_at_s: float | None = None
 
 
 class Agent:
@@ -181,16 +201,21 @@ class Agent:
         self.inbox: DelayLine[Any] = DelayLine()
         self.rejects = wire.RejectCounter()
         self.guard = wire.SequenceGuard()
-        # Everyone starts where the scenario says, moving with the drift until it acts (a
-        # late starter jumps along the drift, see ``step``), promising the floor speed: so a
-        # robot not heard yet is still known, and avoided, from t = 0.
+        # Everyone starts where the scenario says, moving with the drift until it acts,
+        # promising the floor speed (``unheard_view``): so a robot not heard yet is still known,
+        # and avoided, from t = 0 until it is heard, however late that is.
+        self.omega0_of = {robot: np.array(omega0[j]) for j, robot in enumerate(ids)}
         self.neighbours: dict[int, _Neighbour] = {
-            robot: _Neighbour(np.array(omega0[j]), 0.0, cfg.safety.promise_floor, cfg.safety.promise_floor)
-            for j, robot in enumerate(ids)
-            if robot != cfg.robot_id
+            robot: self._unheard(robot) for robot in ids if robot != cfg.robot_id
         }
         self.in_law: set[int] = set(self.neighbours)
         self.gone: set[int] = set()
+        self.alive: set[int] = set()  # robots whose token this process has seen (and not lost)
+        self.returned: set[int] = set()  # tokens that reappeared, handled at the next tick
+        self.heard: set[int] = set()  # robots this process has received a state from
+        self.joining_since: float | None = None
+        self.last_join_log = -math.inf
+        self.pose_stale = False
         self.pose: tuple[FloatArray, FloatArray, float] | None = None
         # own bookkeeping
         self.promises = SpeedPromises(
@@ -208,6 +233,11 @@ class Agent:
         self.counters = AgentCounters()
         self.law = None
         self._lock = threading.Lock()
+
+    def _unheard(self, robot_id: int) -> _Neighbour:
+        """The late-start convention's entry for a robot not heard (``unheard_view``)."""
+        floor = self.cfg.safety.promise_floor
+        return _Neighbour(self.omega0_of[robot_id].copy(), 0.0, floor, floor)
 
     # ------------------------------------------------------------------ receiving (Zenoh threads)
 
@@ -266,16 +296,26 @@ class Agent:
             return
         with self._lock:
             if alive:
+                if robot_id in self.gone:
+                    self.returned.add(robot_id)
                 self.gone.discard(robot_id)
+                self.alive.add(robot_id)
                 self.guard.reset(robot_id)
             else:
                 self.gone.add(robot_id)
+                self.alive.discard(robot_id)
+                self.returned.discard(robot_id)
 
     # ------------------------------------------------------------------ the control tick
 
     def _take_inbox(self, t: float) -> None:
+        with self._lock:
+            gone = set(self.gone)
         for msg in self.inbox.pop_due(t):
             if isinstance(msg, wire.RobotState):
+                if msg.robot_id in gone:  # late copies of a robot forgotten: not brought back
+                    continue
+                self.heard.add(msg.robot_id)
                 old = self.neighbours.get(msg.robot_id)
                 if old is None or msg.t_send >= old.t_sent:
                     before = (
@@ -293,17 +333,29 @@ class Agent:
                     self.estimates[msg.robot_id] = (np.array(msg.omega_hat_rad), msg.t_send)
 
     def _drop_stale(self, t: float) -> None:
+        """Forget robots whose token is gone (only those: a silent robot is still an obstacle),
+        bring back the ones whose token reappeared as never heard, and keep N_i(t) to the
+        robots heard within the neighbour timeout."""
         timeout = self.cfg.neighbour_timeout_s
         with self._lock:
             gone = set(self.gone)
+            returned, self.returned = self.returned, set()
         me = self.cfg.robot_id
+        for robot_id in sorted(returned - gone):
+            if robot_id not in self.neighbours:
+                # it restarted somewhere unknown: avoided as never heard (a ball growing at the
+                # ceiling speed since t = 0) until its first message, which it sends from a point
+                # inside that ball (join_point)
+                log.warning("robot %d: robot %d is back: avoided as never heard until heard", me, robot_id)
+                self.neighbours[robot_id] = self._unheard(robot_id)
+                self.heard.discard(robot_id)
         for robot_id in list(self.neighbours):
             age = t - self.neighbours[robot_id].t_sent
-            if robot_id in gone or age > self.cfg.forget_after_s:
-                reason = "its liveliness token is gone" if robot_id in gone else f"silent for {age:.2f} s"
-                log.warning("robot %d: forgetting robot %d (%s)", me, robot_id, reason)
+            if robot_id in gone:
+                log.warning("robot %d: forgetting robot %d (its liveliness token is gone)", me, robot_id)
                 del self.neighbours[robot_id]
                 self.in_law.discard(robot_id)
+                self.heard.discard(robot_id)
                 self.counters.neighbours_dropped += 1
             elif age > timeout and robot_id in self.in_law:
                 log.warning(
@@ -321,11 +373,12 @@ class Agent:
             if robot_id in gone or t - self.estimates[robot_id][1] > timeout:
                 del self.estimates[robot_id]
 
-    def _view(self) -> NeighbourView:
-        if not self.neighbours:
+    def _view(self, only: list[int] | None = None) -> NeighbourView:
+        chosen = list(self.neighbours) if only is None else only
+        if not chosen:
             return NeighbourView.empty()
-        ids = np.fromiter(self.neighbours, dtype=np.intp, count=len(self.neighbours))
-        values = list(self.neighbours.values())
+        ids = np.array(chosen, dtype=np.intp)
+        values = [self.neighbours[robot_id] for robot_id in chosen]
         return NeighbourView(
             rows=np.zeros(len(ids), dtype=np.intp),
             omega_sent=np.array([v.omega for v in values]),
@@ -348,17 +401,60 @@ class Agent:
             correction += self.omega_hat - (hat_j + (t - t_sent) * self.drift)
         return self.drift - self.estimator_gain * correction
 
+    def _join(self, t: float) -> bool:
+        """Before the first tick that acts: True once this robot may act at ``t``.
+
+        On time (first tick within the promise window) it starts where the others predict it:
+        virtual coordinates are virtual, and by convention a robot not acting yet moved with the
+        drift since t = 0 (relative speed 0, within its floor promise). Later than that (a slow
+        start, a stalled start, a restart: it cannot tell which) it listens for
+        ``join_listen_s``, publishing nothing, then enters at ``join_point``: a point the
+        others' uncertainty about it covers and that its own view says is free of every robot.
+        """
+        center = self.omega0_of[self.cfg.robot_id] + max(t, 0.0) * self.drift
+        if t <= self.cfg.safety.promise_window_s:
+            self.omega = center[None].copy()
+            return True
+        if self.joining_since is None:
+            self.joining_since = t
+        listen = self.cfg.join_listen_s or 2.0 * self.cfg.neighbour_timeout_s
+        if t - self.joining_since < listen:
+            return False
+        with self._lock:
+            alive = set(self.alive)
+        # robots neither heard nor alive are gone or not started (those join the same way later)
+        obstacles = [k for k in self.neighbours if k in self.heard or k in alive]
+        reach = float(
+            unheard_view(center, np.array([0]), self.cfg.safety).uncertainty(
+                t, self.cfg.safety.promise_window_s, self.cfg.safety.max_relative_speed
+            )[0]
+        )
+        choice = join_point(
+            center, self._view(obstacles), t, self.drift, self.cfg.safety, self.params,
+            min(reach, 4.0 * self.params.sensing_radius) - self.params.sensing_radius,
+        )  # fmt: skip
+        if choice is None:
+            if t - self.last_join_log >= 1.0:
+                log.warning("robot %d: waiting to join: no free point near its start yet", self.cfg.robot_id)
+                self.last_join_log = t
+            return False
+        self.omega = choice[0][None].copy()  # the vehicle stays where it is: x is measured or x0
+        self.counters.joined_at_s = t
+        log.info(
+            "robot %d: joins at t = %.2f s, %.3f rad from its start, nearest robot >= %.3f rad",
+            self.cfg.robot_id, t, float(np.linalg.norm(choice[0] - center)), choice[1],
+        )  # fmt: skip
+        return True
+
     def step(self, t: float) -> None:
         """One control tick at swarm time ``t``."""
         started = time.perf_counter()
-        if self.t_last is None:
-            # Virtual coordinates are virtual: a robot that starts acting late (a slow process
-            # start) has, by convention, moved with the drift since t = 0 -- what its initial
-            # promise (the floor, relative speed 0) says -- so it is where everyone predicts it.
-            self.omega = self.omega + max(t, 0.0) * self.drift
-            self.t_last = t
         self._take_inbox(t)
         self._drop_stale(t)
+        if self.t_last is None:
+            if not self._join(t):
+                return
+            self.t_last = t
         t0 = self.t_last
         behind = t - t0 - MAX_CATCH_UP_PERIODS / self.cfg.control_rate_hz
         if behind > 0:
@@ -377,11 +473,22 @@ class Agent:
         if self.cfg.vehicles == "mavlink":
             with self._lock:
                 pose = self.pose
-            if pose is not None:
+            stale = pose is not None and t0 - pose[2] > self.cfg.pose_timeout_s
+            if stale != self.pose_stale:
+                log.warning(
+                    "robot %d: %s", self.cfg.robot_id,
+                    "vehicle pose older than pose_timeout_s: command held at zero" if stale
+                    else "vehicle pose fresh again",
+                )  # fmt: skip
+                self.pose_stale = stale
+            if pose is not None and not stale:
                 pos, vel, t_meas = pose
                 x = (pos + (t0 - t_meas) * vel)[None, :]
                 x_velocity = vel[None, :]
-            else:
+            else:  # no pose, or too old to extrapolate: the last one measured, not moving
+                if pose is not None:
+                    x = pose[0][None, :]
+                    self.counters.stale_pose_ticks += 1
                 x_velocity = np.zeros((1, self.n))
         cap = self.promises.cap(t0)
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
@@ -455,7 +562,7 @@ class Agent:
         if self.cfg.vehicles == "mavlink" or published_state:
             velocity = np.zeros(3)
             velocity[: min(self.n, 3)] = self._command(law)
-            if self.cfg.vehicles == "mavlink" and self.pose is None:
+            if self.cfg.vehicles == "mavlink" and (self.pose is None or self.pose_stale):
                 velocity[:] = 0.0
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
         if not self._diagnostics_due(t):
@@ -463,12 +570,13 @@ class Agent:
         self.last_diagnostics = t
         pairs_ids: list[int] = []
         nearest = math.inf
-        for robot_id in sorted(self.in_law):
-            nb = self.neighbours[robot_id]
-            d = float(np.linalg.norm(self.omega[0] - nb.omega - (t - nb.t_sent) * self.drift))
-            if d < self.params.sensing_radius:
-                pairs_ids.append(robot_id)
-                nearest = min(nearest, d)
+        in_law = sorted(self.in_law)
+        if in_law:
+            distance = np.linalg.norm(self.omega[0] - self._view(in_law).predicted(t, self.drift), axis=1)
+            for robot_id, d in zip(in_law, distance.tolist(), strict=True):
+                if d < self.params.sensing_radius:
+                    pairs_ids.append(robot_id)
+                    nearest = min(nearest, d)
         totals = self.link.totals()
         self._send(wire.Diagnostics(
             robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=tuple(self.x[0]), omega=tuple(self.omega[0]),
@@ -588,7 +696,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
 
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
-    watcher = liveliness.declare_subscriber(keys.alive_all(swarm, "agent"), on_token)
+    # with the tokens already alive: a robot that joins late must know who is there (Agent._join)
+    watcher = liveliness.declare_subscriber(keys.alive_all(swarm, "agent"), on_token, history=True)
 
     period = 1.0 / cfg.control_rate_hz
     rng = random.Random(cfg.phase_seed if cfg.phase_seed is not None else (os.getpid() << 8) ^ cfg.robot_id)

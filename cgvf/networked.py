@@ -38,9 +38,16 @@ Design, and why
    h * gap_rate < 1/2 (checked in ``SafetyConfig``). The bound is what the tests prove on the
    real processes, with delay and loss.
 
-   What it does not cover, stated: a neighbour whose messages are all lost for longer than
-   ``neighbour_timeout_s`` is dropped (assumed gone) and no longer avoided; a neighbour that
-   does not run this rule (a different implementation) is not bounded.
+   A neighbour is kept, with that growing uncertainty, however long it is silent: one never
+   heard is known from the scenario (``unheard_view``: its initial Omega moving with the drift,
+   the floor promise, since t = 0), one silent for long is known from its last message. Only
+   the caller forgets a neighbour, when its liveliness token is lost. A robot that starts
+   acting late or comes back after being forgotten enters at a point the others already avoid
+   (``join_point``). ``docs/NETWORKED.md`` has the proof of each case.
+
+   What it does not cover, stated: a neighbour that does not run this rule (a different
+   implementation) is not bounded; a robot forgotten (token lost) while its process still runs
+   (a partition of the liveliness, not of the data) is not avoided until it is heard again.
 
 4. The bound is inactive in free space (the gap is large) and near the formation (relative
    speeds there are small), so the paper's law is what runs almost all the time; it acts in
@@ -760,3 +767,71 @@ def coast(
     phi = np.asarray(x, dtype=float) - surface.evaluate(omega).f
     k = np.broadcast_to(np.asarray(params.k, dtype=float), phi.shape)
     return surface.evaluate(omega_next).f + phi * np.exp(-k * span_s), omega_next
+
+
+def unheard_view(
+    omega0: FloatArray, ids: IntArray, safety: SafetyConfig, t_sent: float = 0.0
+) -> NeighbourView:
+    """What a robot knows of neighbours it has not heard: the late-start convention, one row each.
+
+    A robot that has not acted yet has, by convention, moved with the drift since t = 0 at
+    relative speed 0, within the floor promise; so it is predicted at ``omega0 + t drift`` with
+    the floor as its promise from ``t_sent`` (0: the epoch). Its uncertainty then grows as any
+    message's does (``NeighbourView.uncertainty``): the floor for the promise window, the
+    ceiling beyond, which covers a robot that did act and whose messages were all lost.
+
+    omega0 : (P, 2) initial Omega [rad]; ids : (P,) their robot ids.
+    """
+    omega0 = np.asarray(omega0, dtype=float).reshape(-1, 2)
+    count = len(omega0)
+    floor = np.full(count, safety.promise_floor)
+    return NeighbourView(
+        np.zeros(count, dtype=np.intp), omega0.copy(), np.full(count, float(t_sent)),
+        np.asarray(ids, dtype=np.intp), floor, floor.copy(),
+    )  # fmt: skip
+
+
+def join_point(
+    center: FloatArray,
+    view: NeighbourView,
+    t: float,
+    drift: FloatArray,
+    safety: SafetyConfig,
+    params: LawParams,
+    reach_rad: float,
+) -> tuple[FloatArray, float] | None:
+    """Where a robot that starts acting late (or comes back after being forgotten) enters.
+
+    The nearest point to ``center`` (its late-start position, Omega_k(0) + t drift), within
+    ``reach_rad`` of it, whose lower bound on the distance to every robot of ``view`` (the
+    prediction minus the uncertainty, as in the safety rule) is at least r + (R - r) / 2; the
+    centre itself when it qualifies. ``reach_rad`` is how far from the centre the others'
+    uncertainty about the joining robot extends (``unheard_view``'s at ``t``): the others do not
+    approach any point of that ball while they have not heard the robot, so a point inside it
+    that is free of every robot now stays free until they have heard it.
+
+    Returns ``(omega (2,), lower bound on the distance to the nearest robot [rad])`` or None
+    when no candidate is free (wait for fresher information and ask again). The candidates
+    are the centre and rings around it (0.05 (R - r) apart in radius and along each ring).
+    """
+    center = np.asarray(center, dtype=float).reshape(2)
+    r, R = params.safe_radius, params.sensing_radius
+    needed = r + 0.5 * (R - r)
+    spacing = 0.05 * (R - r)
+    points = [center[None]]
+    for ring in range(1, int(max(reach_rad, 0.0) / spacing) + 1):
+        radius = ring * spacing
+        angles = np.linspace(0.0, 2.0 * np.pi, max(6, int(2.0 * np.pi * radius / spacing)), endpoint=False)
+        points.append(center + radius * np.column_stack([np.cos(angles), np.sin(angles)]))
+    candidates = np.concatenate(points)
+    if len(view.rows) == 0:
+        return center, math.inf
+    others = view.predicted(t, drift)
+    uncertainty = view.uncertainty(t, safety.promise_window_s, safety.max_relative_speed)
+    distance = np.linalg.norm(candidates[:, None, :] - others[None, :, :], axis=2)
+    lower = (distance - uncertainty[None, :]).min(axis=1)
+    free = np.nonzero(lower >= needed)[0]
+    if len(free) == 0:
+        return None
+    best = int(free[0])  # candidates are ordered by their distance from the centre
+    return candidates[best].copy(), float(lower[best])
