@@ -118,7 +118,8 @@ class AgentConfig:
             raise ValueError(f"--vehicles: must be ideal or mavlink, got {self.vehicles!r}")
         if not (math.isfinite(self.vehicle_lag_s) and 0 <= self.vehicle_lag_s <= 1.0):
             raise ValueError(f"vehicle_lag_s: must be in [0, 1] s, got {self.vehicle_lag_s!r}")
-        positive = ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s", "pose_timeout_s")
+        positive = ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s")
+        positive += ("pose_timeout_s",)
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
