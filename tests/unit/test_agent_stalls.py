@@ -255,7 +255,8 @@ def test_a_stale_vehicle_pose_holds_the_command_at_zero_and_is_not_extrapolated(
     assert sent[-1].vel_enu_m_s == (0.0, 0.0, 0.0)
     np.testing.assert_allclose(agent.x[0], [1.0, 2.0, 0.5])  # held, not extrapolated
     assert agent.counters.stale_pose_ticks == 1
-    agent.on_pose(wire.VehiclePose(0, 2, 1.6, (1.0, 2.0, 0.5), (0.0, 0.0, 0.0)).to_bytes(), wire.keys.pose(scenario.swarm.id, 0), 1.6)
+    fresh = wire.VehiclePose(0, 2, 1.6, (1.0, 2.0, 0.5), (0.0, 0.0, 0.0))
+    agent.on_pose(fresh.to_bytes(), wire.keys.pose(scenario.swarm.id, 0), 1.6)
     agent.step(1.7)
     assert not agent.pose_stale and np.linalg.norm(sent[-1].vel_enu_m_s) > 0
 

@@ -9,11 +9,22 @@ the same situation does breach r when the rule is effectively switched off (so t
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
 from cgvf.law import LawParams, cgvf, target_rate
-from cgvf.networked import NeighbourView, SafetyConfig, SpeedPromises, _Constraints, advance
+from cgvf.networked import (
+    NeighbourView,
+    SafetyConfig,
+    SpeedPromises,
+    _Constraints,
+    advance,
+    coast,
+    join_point,
+    unheard_view,
+)
 from cgvf.surfaces import Torus
 
 PARAMS = LawParams(k=[0.6, 0.6, 0.6], c=3.0, sensing_radius=0.6, safe_radius=0.4)
@@ -129,7 +140,8 @@ def test_constraints_allow_sliding_and_retreat_but_not_approach() -> None:
     sideways, limited = constraints.filter(np.array([[0.0, 1.0]]), cap)
     away, _ = constraints.filter(np.array([[1.0, 0.0]]), cap)
     assert towards[0, 0] >= -1e-12  # no approach at all
-    np.testing.assert_allclose(sideways, [[0.0, 1.0]]) and not limited[0]
+    np.testing.assert_allclose(sideways, [[0.0, 1.0]])
+    assert not limited[0]
     np.testing.assert_allclose(away, [[1.0, 0.0]])
 
 
@@ -197,3 +209,99 @@ def test_the_single_robot_path_equals_the_vectorized_one() -> None:
         np.testing.assert_allclose(fast.law.u, arrays.law.u, atol=1e-10)
         np.testing.assert_allclose(fast.min_distance_bound, arrays.min_distance_bound, atol=1e-12)
         assert fast.limited[0] == arrays.limited[0]
+
+
+def _pulled_through(
+    view: NeighbourView, true_place: Callable[[float], np.ndarray], t_end: float, t0: float = 0.0
+) -> tuple[float, np.ndarray]:
+    """One robot at the origin whose target estimate sits beyond ``view``'s neighbour (+1.5 along
+    w1), ticked at 50 Hz with its own promises; the smallest true distance to ``true_place(t)``
+    and its Omega at the end."""
+    safety = SafetyConfig()
+    omega = np.zeros((1, 2)) + t0 * DRIFT
+    x = SURFACE.evaluate(omega).f
+    promises = SpeedPromises(safety.promise_window_s, safety.promise_floor, safety.max_relative_speed)
+    promises.promise(t0, 0.0, 0.0)
+    smallest = np.inf
+    t = t0
+    while t < t_end - 1e-9:
+        hat = np.array([[1.5, 0.0]]) + t * DRIFT
+        res = advance(
+            t, t + 0.02, x, omega, hat, DRIFT[None], view, SURFACE, PARAMS, safety,
+            speed_cap=np.array([promises.cap(t)]),
+        )  # fmt: skip
+        speed = float(np.linalg.norm((res.omega[0] - omega[0]) / 0.02 - DRIFT))
+        x, omega, t = res.x, res.omega, t + 0.02
+        promises.promise(t, float(np.linalg.norm(res.law.omega_rate[0] - DRIFT)), speed)
+        smallest = min(smallest, float(np.linalg.norm(omega[0] - true_place(t))))
+    return smallest, omega[0]
+
+
+def test_a_never_heard_neighbour_is_avoided_where_the_late_start_convention_puts_it() -> None:
+    """Never heard: predicted at Omega_k(0) + t drift, the floor promise from t = 0 (then the
+    ceiling): the robot pulled through that place never comes within r of it; a robot that
+    forgot it (an empty view) does."""
+    omega0 = np.array([[0.55, 0.02]])
+    safety = SafetyConfig()
+    view = unheard_view(omega0, np.array([7]), safety)
+    np.testing.assert_allclose(view.uncertainty(0.2, 0.5, 20.0), [0.2 * safety.promise_floor])
+    place = lambda t: omega0[0] + t * DRIFT  # noqa: E731
+    smallest, _ = _pulled_through(view, place, 4.0)
+    assert smallest > PARAMS.safe_radius
+    forgotten, _ = _pulled_through(NeighbourView.empty(), place, 4.0)
+    assert forgotten <= PARAMS.safe_radius
+
+
+def test_a_long_silent_neighbour_freezes_a_robot_within_its_uncertainty() -> None:
+    """Heard 30 s ago with a promise of 0.2 rad/s: it may be anywhere within 0.1 + 20 x 29.5
+    rad of its prediction, so a robot pulled towards it moves exactly with the drift."""
+    view = NeighbourView(
+        np.array([0]), np.array([[1.0, 0.0]]), np.array([-30.0]), np.array([3]), np.array([0.2])
+    )
+    smallest, omega = _pulled_through(view, lambda t: np.array([1.0, 0.0]) + (t + 30.0) * DRIFT, 1.0)
+    np.testing.assert_allclose(omega, 1.0 * DRIFT, atol=1e-12)
+    assert smallest > PARAMS.safe_radius
+
+
+def test_join_point_is_the_start_when_free_else_the_nearest_free_point_within_reach() -> None:
+    safety = SafetyConfig()
+    fresh = NeighbourView(
+        np.zeros(2, dtype=np.intp), np.array([[0.0, 0.3], [0.2, -0.1]]), np.zeros(2), np.array([1, 2]),
+        np.full(2, 0.05),
+    )  # fmt: skip
+    r, R = PARAMS.safe_radius, PARAMS.sensing_radius
+    free = join_point(np.array([3.0, 0.0]), fresh, 0.0, DRIFT, safety, PARAMS, reach_rad=2.0)
+    assert free is not None
+    np.testing.assert_allclose(free[0], [3.0, 0.0])
+    taken = join_point(np.zeros(2), fresh, 0.0, DRIFT, safety, PARAMS, reach_rad=2.0)
+    assert taken is not None
+    point, lower = taken
+    distances = np.linalg.norm(fresh.omega_sent - point, axis=1)
+    assert lower >= r + 0.5 * (R - r) and distances.min() >= r + 0.5 * (R - r)
+    assert np.linalg.norm(point) < r + 0.5 * (R - r) + 0.5  # near the start, not anywhere
+    assert join_point(np.zeros(2), fresh, 0.0, DRIFT, safety, PARAMS, reach_rad=0.0) is None
+    # a neighbour heard long ago may be anywhere near: nothing is free
+    old = NeighbourView(
+        np.array([0]), np.array([[5.0, 5.0]]), np.array([-10.0]), np.array([1]), np.array([0.05])
+    )
+    assert join_point(np.zeros(2), old, 0.0, DRIFT, safety, PARAMS, reach_rad=2.0) is None
+
+
+def test_coast_moves_omega_with_the_drift_and_lets_phi_decay_as_the_law_does() -> None:
+    """Relative speed 0 (within any promise); in ideal mode x = f(Omega) + phi with phi' = -k phi,
+    which is what x' = u of (desired_law) gives while Omega moves with the drift. Coasting in one
+    call or in many gives the same state."""
+    omega = np.array([[0.3, -0.2], [1.0, 0.5]])
+    x = SURFACE.evaluate(omega).f + np.array([[0.2, -0.1, 0.05], [0.0, 0.3, -0.2]])
+    phi0 = x - SURFACE.evaluate(omega).f
+    x1, omega1 = coast(x, omega, 2.5, SURFACE, PARAMS)
+    np.testing.assert_allclose(omega1, omega + 2.5 * DRIFT)
+    np.testing.assert_allclose(x1 - SURFACE.evaluate(omega1).f, phi0 * np.exp(-0.6 * 2.5), atol=1e-12)
+    xs, omegas = x, omega
+    for _ in range(50):
+        xs, omegas = coast(xs, omegas, 0.05, SURFACE, PARAMS)
+    np.testing.assert_allclose(omegas, omega1, atol=1e-12)
+    np.testing.assert_allclose(xs, x1, atol=1e-12)
+    held, moved = coast(x, omega, 2.5, SURFACE, PARAMS, move_x=False)
+    np.testing.assert_allclose(held, x)  # a real vehicle's x is measured, not coasted
+    np.testing.assert_allclose(moved, omega1)
