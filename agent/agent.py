@@ -423,8 +423,18 @@ class Agent:
             return False
         with self._lock:
             alive = set(self.alive)
-        # robots neither heard nor alive are gone or not started (those join the same way later)
-        obstacles = [k for k in self.neighbours if k in self.heard or k in alive]
+        # A robot alive but not heard during the listening is joining too (an acting robot
+        # publishes every period) or stalled. Joiners go in the order of their ids, so two never
+        # pick their points at once: wait for a lower id to be heard, ignore a higher one (it
+        # waits for this one). Robots neither heard nor alive are gone or not started (those
+        # join the same way later).
+        waiting_for = sorted(k for k in alive - self.heard if k < self.cfg.robot_id and k in self.neighbours)
+        if waiting_for:
+            if t - self.last_join_log >= 1.0:
+                log.info("robot %d: waiting to join after robot %d", self.cfg.robot_id, waiting_for[0])
+                self.last_join_log = t
+            return False
+        obstacles = [k for k in self.neighbours if k in self.heard]
         reach = float(
             unheard_view(center, np.array([0]), self.cfg.safety).uncertainty(
                 t, self.cfg.safety.promise_window_s, self.cfg.safety.max_relative_speed
