@@ -51,6 +51,13 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument(
         "--neighbour-timeout", type=float, default=None, help="drop silent neighbours after [s]"
     )
+    parser.add_argument(
+        "--pose-timeout", type=float, default=None, help="mavlink: pose age that zeroes the command [s]"
+    )
+    parser.add_argument(
+        "--join-listen", type=float, default=None,
+        help="a robot starting late listens this long before it joins [s] (default: 2 x neighbour timeout)",
+    )  # fmt: skip
     parser.add_argument("--substep", type=float, default=None, help="inner integration step [s]")
     parser.add_argument("--gap-rate", type=float, default=None, help="safety rule gain [1/s]")
     parser.add_argument("--log-level", default="INFO")
@@ -84,6 +91,8 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
         safety=safety,
         diagnostics_rate_hz=swarm.diagnostics_rate_hz,
         vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
+        **({"pose_timeout_s": args.pose_timeout} if args.pose_timeout is not None else {}),
+        **({"join_listen_s": args.join_listen} if args.join_listen is not None else {}),
     )
 
 

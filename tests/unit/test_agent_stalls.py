@@ -277,3 +277,17 @@ def test_robots_late_together_join_one_after_the_other_without_deadlock() -> Non
     order = sorted(joined, key=lambda robot: joined[robot] or 0.0)
     assert order == sorted(order), joined
     assert schedule.min_distance > R_SAFE, schedule.closest
+
+
+def test_the_command_line_sets_the_pose_timeout_and_the_join_listening() -> None:
+    from pathlib import Path
+
+    from agent.cli import agent_config_from_args, build_parser
+
+    paper = str(Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml")
+    argv = ["--scenario", paper, "--id", "0"]
+    args = build_parser().parse_args([*argv, "--pose-timeout", "0.3", "--join-listen", "2"])
+    cfg = agent_config_from_args(args)
+    assert (cfg.pose_timeout_s, cfg.join_listen_s) == (0.3, 2.0)
+    with pytest.raises(ValueError, match="join_listen_s"):
+        agent_config_from_args(build_parser().parse_args([*argv, "--join-listen", "-1"]))
