@@ -410,7 +410,8 @@ class Agent:
         drift since t = 0 (relative speed 0, within its floor promise). Later than that (a slow
         start, a stalled start, a restart: it cannot tell which) it listens for
         ``join_listen_s``, publishing nothing, then enters at ``join_point``: a point the
-        others' uncertainty about it covers and that its own view says is free of every robot.
+        others' uncertainty about it covers and that its own view says is free of every robot
+        (its own start point when that is free; see the comment below for other joiners).
         """
         center = self.omega0_of[self.cfg.robot_id] + max(t, 0.0) * self.drift
         if t <= self.cfg.safety.promise_window_s:
@@ -424,26 +425,39 @@ class Agent:
         with self._lock:
             alive = set(self.alive)
         # A robot alive but not heard during the listening is joining too (an acting robot
-        # publishes every period) or stalled. Joiners go in the order of their ids, so two never
-        # pick their points at once: wait for a lower id to be heard, ignore a higher one (it
-        # waits for this one). Robots neither heard nor alive are gone or not started (those
-        # join the same way later).
-        waiting_for = sorted(k for k in alive - self.heard if k < self.cfg.robot_id and k in self.neighbours)
-        if waiting_for:
-            if t - self.last_join_log >= 1.0:
-                log.info("robot %d: waiting to join after robot %d", self.cfg.robot_id, waiting_for[0])
-                self.last_join_log = t
-            return False
-        obstacles = [k for k in self.neighbours if k in self.heard]
-        reach = float(
-            unheard_view(center, np.array([0]), self.cfg.safety).uncertainty(
-                t, self.cfg.safety.promise_window_s, self.cfg.safety.max_relative_speed
-            )[0]
-        )
-        choice = join_point(
-            center, self._view(obstacles), t, self.drift, self.cfg.safety, self.params,
-            min(reach, 4.0 * self.params.sensing_radius) - self.params.sensing_radius,
-        )  # fmt: skip
+        # publishes every period) or stalled; robots neither heard nor alive are gone or not
+        # started (those join the same way later). Its own start point, when free of every robot
+        # heard, is safe from the other joiners too: they enter at their own start points (the
+        # scenario's initial states are more than r apart, Assumption 2) or away from this one's.
+        # A joiner whose start is taken goes in the order of ids: it waits for the silent robots
+        # of a lower id to be heard and keeps away from the start points of the higher ones.
+        heard = [k for k in self.neighbours if k in self.heard]
+        silent = sorted(k for k in alive - self.heard if k in self.neighbours)
+        heard_view = self._view(heard)
+        safety, drift = self.cfg.safety, self.drift
+        choice = join_point(center, heard_view, t, drift, safety, self.params, reach_rad=0.0)
+        if choice is None:
+            waiting_for = [k for k in silent if k < self.cfg.robot_id]
+            if waiting_for:
+                if t - self.last_join_log >= 1.0:
+                    log.info("robot %d: waiting to join after robot %d", self.cfg.robot_id, waiting_for[0])
+                    self.last_join_log = t
+                return False
+            starts = np.array([self.omega0_of[k] + t * drift for k in silent]).reshape(-1, 2)
+            view = NeighbourView(
+                np.zeros(len(heard) + len(silent), dtype=np.intp),
+                np.concatenate([heard_view.omega_sent.reshape(-1, 2), starts]),
+                np.concatenate([heard_view.t_sent, np.full(len(silent), t)]),
+                np.array(heard + silent, dtype=np.intp),
+                np.concatenate([heard_view.speed_bound, np.zeros(len(silent))]),
+            )
+            reach = float(
+                unheard_view(center, np.array([0]), safety).uncertainty(
+                    t, safety.promise_window_s, safety.max_relative_speed
+                )[0]
+            )
+            reach = min(reach, 4.0 * self.params.sensing_radius) - self.params.sensing_radius
+            choice = join_point(center, view, t, drift, safety, self.params, reach)
         if choice is None:
             if t - self.last_join_log >= 1.0:
                 log.warning("robot %d: waiting to join: no free point near its start yet", self.cfg.robot_id)

@@ -266,16 +266,15 @@ def test_a_bad_pose_timeout_is_rejected_by_name() -> None:
         AgentConfig(robot_id=0, scenario=loads_scenario(SCENARIO), duration_s=1.0, pose_timeout_s=0.0)
 
 
-def test_robots_late_together_join_one_after_the_other_without_deadlock() -> None:
-    """Every robot's first tick late (an overloaded start): each listens, then they join in the
-    order of their ids, each free of those already in; none waits forever."""
+def test_robots_late_together_all_join_and_keep_apart() -> None:
+    """Every robot's first tick late (an overloaded start): each listens, then joins at its start
+    point when that is free (the others' starts are more than r from it), else in the order of
+    ids; none waits forever for another joiner."""
     schedule = Schedule()
     schedule.paused = lambda robot, t: t < 3.0 + 0.1 * robot
     schedule.run(0.0, 10.0)
     joined = {robot: agent.counters.joined_at_s for robot, agent in schedule.agents.items()}
     assert all(t is not None for t in joined.values()), joined
-    order = sorted(joined, key=lambda robot: joined[robot] or 0.0)
-    assert order == sorted(order), joined
     assert schedule.min_distance > R_SAFE, schedule.closest
 
 
