@@ -11,7 +11,7 @@ its last Omega (what it coasts over when it resumes), so distances are measured 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 
 import numpy as np
 import pytest
@@ -139,7 +139,7 @@ def _quiet() -> None:
     logging.getLogger("cgvf.agent").setLevel(logging.ERROR)
 
 
-def _start(schedule: Schedule, skip: set[int] = frozenset()) -> None:  # type: ignore[assignment]
+def _start(schedule: Schedule, skip: Collection[int] = ()) -> None:
     for robot, agent in schedule.agents.items():
         if robot not in skip:
             agent.publish_initial(0.0)
