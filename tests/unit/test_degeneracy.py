@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lab.cli import degeneracy_ahead, run_sim
 
 from cgvf.diagnostics import (
     degeneracy,
@@ -18,6 +17,7 @@ from cgvf.diagnostics import (
 )
 from cgvf.metrics import compute_metrics
 from cgvf.surfaces import Sphere, Torus
+from lab.cli import degeneracy_ahead, run_sim
 from swarm.rundir import read_run
 from swarm.scenario import loads_scenario
 
