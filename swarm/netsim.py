@@ -33,9 +33,10 @@ def _link_config(
     loss: float | None,
     jitter_s: float | None = None,
     burst: Mapping[str, float] | None = None,
+    link_seed: int | None = None,
 ) -> Any:
     """The scenario's [link] table with the sweep's axes set on every link (None keeps it)."""
-    if delay_s is None and loss is None and jitter_s is None and burst is None:
+    if delay_s is None and loss is None and jitter_s is None and burst is None and link_seed is None:
         return build_link_config(scenario)
     from .scenario import _thaw  # the validated [link] table as plain data
 
@@ -48,6 +49,8 @@ def _link_config(
         table["jitter_s"] = float(jitter_s)
     if burst is not None:
         table["burst"] = dict(burst)
+    if link_seed is not None:
+        table["seed"] = int(link_seed)
     return parse_link_config(table, where="link")
 
 
@@ -434,6 +437,7 @@ def simulate_networked(
     loss: float | None = None,
     jitter_s: float | None = None,
     burst: Mapping[str, float] | None = None,
+    link_seed: int | None = None,
     duration_s: float | None = None,
     safety: SafetyConfig | None = None,
     substeps_per_tick: int = 4,
@@ -449,6 +453,7 @@ def simulate_networked(
         jitter [s] on every link.
     burst : override the Gilbert-Elliott burst loss on every link (``p_good_to_bad``,
         ``p_bad_to_good``, optional ``loss_good``, ``loss_bad``; ``swarm.link``).
+    link_seed : override ``link.seed``, the seed of every link's random stream.
     duration_s : override ``run.duration_s``.
     safety : the agents' integrator settings (default: the agent's defaults).
     substeps_per_tick : grid steps per control period.
@@ -461,7 +466,7 @@ def simulate_networked(
         minimum over every grid step since the previous sample.
     link_stats : the link model's counters summed over every link.
     """
-    link_config = _link_config(scenario, delay_s, loss, jitter_s, burst)
+    link_config = _link_config(scenario, delay_s, loss, jitter_s, burst, link_seed)
     safety_in = safety or SafetyConfig()
     grid = 1.0 / scenario.swarm.control_rate_hz / substeps_per_tick
     if grid > safety_in.substep_s:
