@@ -54,8 +54,8 @@ def sweep_wall(runs: int, duration_s: float) -> None:
     for jobs in sorted({1, cores}):
         out = Path(tempfile.mkdtemp(prefix="bench_netsim_"))
         try:
-            cfg = SweepConfig(PAPER, out, delays, (0.1,), engines=("sim",), case="case1", duration_s=duration_s,
-                              jobs=jobs)  # fmt: skip
+            cfg = SweepConfig(PAPER, out, delays, (0.1,), engines=("sim",), case="case1",
+                              duration_s=duration_s, jobs=jobs)  # fmt: skip
             started = time.perf_counter()
             run_sweep(cfg, progress=ProgressLine(open(os.devnull, "w"), log_interval_s=60.0))
             wall = time.perf_counter() - started
