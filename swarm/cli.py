@@ -166,11 +166,24 @@ def _all_ok(metrics: dict[str, Any]) -> bool:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report import format_objectives, make_report
+    from .report import format_objectives, make_report, write_case_comparison
+    from .rundir import read_run
 
-    metrics = make_report(Path(args.dir))
-    print(format_objectives(metrics, figures_dir=Path(args.dir) / "figures"))
-    return 0 if _all_ok(metrics) else 1
+    dirs = [Path(d) for d in args.dir]
+    if args.out is not None and len(dirs) < 2:
+        raise RunDirError("--out: only with two or more run directories (where their comparison goes)")
+    ok = True
+    for directory in dirs:
+        metrics = make_report(directory)
+        if len(dirs) > 1:
+            print(f"== {directory}")
+        print(format_objectives(metrics, figures_dir=directory / "figures"))
+        ok = ok and _all_ok(metrics)
+    if len(dirs) > 1:
+        out = args.out if args.out is not None else dirs[0] / "figures"
+        written = write_case_comparison([read_run(d) for d in dirs], out)
+        print(f"side by side (the paper's Fig. 2): {written[0]}")
+    return 0 if ok else 1
 
 
 def _positive_float(text: str) -> float:
@@ -214,7 +227,13 @@ def _add_report(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "report", help="figures, metrics.json and the objectives table of a run directory"
     )
-    p.add_argument("dir", type=Path, help="run directory (written by cgvf sim or by the swarm's recorder)")
+    p.add_argument(
+        "dir", type=Path, nargs="+",
+        help="run directory (written by cgvf sim or by the swarm's recorder); with two or more, also "
+        "their figures side by side, e.g. case1 and case2 as the paper's Fig. 2",
+    )  # fmt: skip
+    p.add_argument("--out", type=Path, default=None,
+                   help="directory for the side-by-side figure (default: the first run's figures/)")
     p.set_defaults(func=_cmd_report)
 
 

@@ -22,7 +22,7 @@ Figures (``DIR/figures/NAME.png`` and ``.pdf``), after Section IV of the paper:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -179,13 +179,18 @@ def _colors(count: int) -> Any:
 
 
 def _robot_colorbar(fig: Figure, ax: Any, ids: np.ndarray, pad: float = 0.02) -> None:
-    mappable = matplotlib.cm.ScalarMappable(
-        norm=matplotlib.colors.Normalize(vmin=0, vmax=max(len(ids) - 1, 1)), cmap="turbo"
-    )
-    bar = fig.colorbar(mappable, ax=ax, shrink=0.7, pad=pad)
-    bar.set_label("robot (index)")
-    if len(ids) <= 12:
-        bar.set_ticks(np.arange(len(ids)), labels=[str(i) for i in ids])
+    """A colour bar of the robots: one colour band per robot (the colours ``_colors`` draws them
+    in), ticks only at whole robots, labelled with their ids."""
+    count = max(len(ids), 1)
+    colors = _colors(count)
+    cmap = matplotlib.colors.ListedColormap(colors)
+    norm = matplotlib.colors.BoundaryNorm(np.arange(count + 1) - 0.5, count)
+    bar = fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.7, pad=pad)
+    bar.set_label("robot id")
+    step = max(1, int(np.ceil(count / 12)))  # at most a dozen labels, each on a whole robot
+    ticks = np.arange(0, count, step)
+    bar.set_ticks(ticks, labels=[str(ids[i]) for i in ticks] if len(ids) else ["0"])
+    bar.minorticks_off()
 
 
 def _periodic(surface: Surface, axis: int) -> bool:
@@ -228,7 +233,9 @@ def _title(scenario: Scenario) -> str:
     return f"{scenario.name}{case}: N = {scenario.robots.count}, {scenario.surface.kind} in {space}"
 
 
-def _fig_trajectories(run: Run, surface: Surface) -> Figure:
+def _fig_trajectories(run: Run, surface: Surface, fig: Figure | None = None, ax: Any = None) -> Figure:
+    """Fig. 2 (a)/(c); drawn into ``ax`` of ``fig`` when given (a 3-D axes for n >= 3)."""
+    standalone = ax is None
     x = np.asarray(run.arrays["x"], dtype=float)
     omega = np.asarray(run.arrays["omega"], dtype=float)
     ids = np.asarray(run.arrays["robot_ids"])
@@ -236,7 +243,8 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
     n = x.shape[2]
     mesh = _surface_mesh(surface, omega)
     if n == 2:
-        fig, ax = plt.subplots(figsize=(6.4, 5.2))
+        if standalone:
+            fig, ax = plt.subplots(figsize=(6.4, 5.2))
         coarse = mesh[::4, ::4]
         ax.plot(coarse[..., 0], coarse[..., 1], color="tab:green", alpha=0.25, lw=0.5)
         ax.plot(coarse[..., 0].T, coarse[..., 1].T, color="tab:green", alpha=0.25, lw=0.5)
@@ -246,8 +254,9 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
         ax.scatter(x[-1, :, 0], x[-1, :, 1], c="red", s=14, label="final", zorder=3)
         ax.set(xlabel="$x_1$ [m]", ylabel="$x_2$ [m]", aspect="equal")
     else:
-        fig = plt.figure(figsize=(7.2, 5.6))
-        ax = fig.add_subplot(projection="3d")
+        if standalone:
+            fig = plt.figure(figsize=(7.2, 5.6))
+            ax = fig.add_subplot(projection="3d")
         ax.plot_surface(
             mesh[..., 0],
             mesh[..., 1],
@@ -269,18 +278,23 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
         if n > 3:
             ax.set_title(f"first three of {n} coordinates", fontsize=8)
     ax.legend(loc="upper left")
-    _robot_colorbar(fig, ax, ids, pad=0.12 if n > 2 else 0.02)
-    fig.suptitle(f"Trajectories on the surface - {_title(run.scenario)}")
+    assert fig is not None
+    if standalone:
+        _robot_colorbar(fig, ax, ids, pad=0.12 if n > 2 else 0.02)
+        fig.suptitle(f"Trajectories on the surface - {_title(run.scenario)}")
     return fig
 
 
-def _fig_top_view(run: Run, surface: Surface) -> Figure:
+def _fig_top_view(run: Run, surface: Surface, fig: Figure | None = None, ax: Any = None) -> Figure:
+    """Fig. 2 (b)/(d); drawn into ``ax`` of ``fig`` when given."""
+    standalone = ax is None
     x = np.asarray(run.arrays["x"], dtype=float)
     omega = np.asarray(run.arrays["omega"], dtype=float)
     ids = np.asarray(run.arrays["robot_ids"])
     colors = _colors(len(ids))
     mesh = _surface_mesh(surface, omega, resolution=40)
-    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    if standalone:
+        fig, ax = plt.subplots(figsize=(6.4, 5.6))
     ax.plot(mesh[..., 0], mesh[..., 1], color="tab:green", alpha=0.12, lw=0.5)
     ax.plot(mesh[..., 0].T, mesh[..., 1].T, color="tab:green", alpha=0.12, lw=0.5)
     for i in range(len(ids)):
@@ -306,8 +320,10 @@ def _fig_top_view(run: Run, surface: Surface) -> Figure:
         )
     ax.set(xlabel="$x_1$ [m]", ylabel="$x_2$ [m]", aspect="equal")
     ax.legend(loc="upper right")
-    ax.set_title(f"Top view - {_title(run.scenario)}")
-    fig.tight_layout()
+    assert fig is not None
+    if standalone:
+        ax.set_title(f"Top view - {_title(run.scenario)}")
+        fig.tight_layout()
     return fig
 
 
@@ -319,15 +335,19 @@ def _fig_phi(run: Run, phi: FloatArray) -> Figure:
     fig, axes = plt.subplots(
         n, 1, figsize=(6.4, 1.6 + 1.5 * n), sharex=True, squeeze=False, layout="constrained"
     )
+    # |phi| on a log axis: the law makes phi decay exponentially (rate k), a straight line here,
+    # from metres at the start to the integrator's residual, which a linear axis flattens to 0
+    magnitude = np.abs(phi)
+    floor = max(float(np.nanmin(magnitude[magnitude > 0])) if np.any(magnitude > 0) else 1e-12, 1e-12)
     for j in range(n):
         ax = axes[j, 0]
         for i in range(len(ids)):
-            ax.plot(t, phi[:, i, j], color=colors[i], lw=0.8)
-        ax.set_ylabel(f"$\\phi_{{i,{j + 1}}}$ [m]")
+            ax.semilogy(t, np.maximum(magnitude[:, i, j], floor), color=colors[i], lw=0.8)
+        ax.set_ylabel(f"$|\\phi_{{i,{j + 1}}}|$ [m]")
     axes[-1, 0].set_xlabel("time $t$ [s]")
-    final = float(np.nanmax(np.abs(phi[-1])))
+    final = float(np.nanmax(magnitude[-1]))
     axes[0, 0].set_title(
-        f"Surface errors $\\phi_{{i,j}} = x_{{i,j}} - f_{{i,j}}(\\Omega_i)$, "
+        f"Surface errors $|\\phi_{{i,j}}| = |x_{{i,j}} - f_{{i,j}}(\\Omega_i)|$, "
         f"final max $|\\phi|$ = {final:.2e} m"
     )
     _robot_colorbar(fig, axes[:, 0].tolist(), ids)
@@ -357,7 +377,8 @@ def _fig_coordination(run: Run, terms: FloatArray) -> Figure:
         -0.01,
         "The paper's caption writes $c_i\\omega_{i,j} - \\eta_{i,j}$, which tends to "
         "$c_i\\omega^*_j$ and cannot vanish while $\\Omega^*$ moves;\nplotted is what does vanish "
-        "($-\\epsilon_i$ of eq. (replace_coordination) with $\\hat\\Omega_i$ for $\\Omega^*$).",
+        "($-\\epsilon_i$, the paper's coordination error $\\epsilon_{i,j} = -c_i\\tilde\\omega_{i,j} + "
+        "\\eta_{i,j}$, with $\\hat\\Omega_i$ for $\\Omega^*$).",
         fontsize=7,
         va="top",
     )
@@ -486,6 +507,39 @@ def write_figures(run: Run, directory: Path | None = None) -> list[Path]:
                     written.append(path)
             finally:
                 plt.close(fig)
+    return written
+
+
+def write_case_comparison(runs: Sequence[Run], out_dir: Path, stem: str = "cases") -> list[Path]:
+    """The paper's Fig. 2 for two (or more) runs side by side: per run, its trajectories on the
+    surface ((a), (c)) and the top view of the initial and final positions ((b), (d)), one row
+    per run, titled by the run's case (the ordering each case ends in is the finding).
+    Written as ``out_dir/STEM.png`` and ``.pdf``; returns the paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    written: list[Path] = []
+    with plt.rc_context(_STYLE):
+        fig = plt.figure(figsize=(11.5, 4.6 * len(runs)), layout="constrained")
+        for row, run in enumerate(runs):
+            surface = build_surface(run.scenario)
+            three_d = run.scenario.n >= 3
+            left = fig.add_subplot(len(runs), 2, 2 * row + 1, projection="3d" if three_d else None)
+            right = fig.add_subplot(len(runs), 2, 2 * row + 2)
+            _fig_trajectories(run, surface, fig, left)
+            _fig_top_view(run, surface, fig, right)
+            case = run.scenario.case or run.path.name
+            left.set_title(f"({letters[2 * row]}) {case}: trajectories", fontsize=9)
+            right.set_title(f"({letters[2 * row + 1]}) {case}: top view, initial and final", fontsize=9)
+            _robot_colorbar(fig, right, np.asarray(run.arrays["robot_ids"]))
+        names = ", ".join(run.scenario.case or run.path.name for run in runs)
+        fig.suptitle(f"{runs[0].scenario.name}: {names} side by side (the paper's Fig. 2)", fontsize=10)
+        try:
+            for suffix in ("png", "pdf"):
+                path = out_dir / f"{stem}.{suffix}"
+                fig.savefig(path, dpi=130)
+                written.append(path)
+        finally:
+            plt.close(fig)
     return written
 
 
