@@ -157,3 +157,105 @@ def test_each_kind_of_run_is_judged_at_its_own_tolerance() -> None:
     assert thresholds_for("swarm-mavlink") == MAVLINK_THRESHOLDS
     # looser only where the vehicles lag; never looser than the networked swarm for ideal vehicles
     assert all(MAVLINK_THRESHOLDS[k] >= NETWORKED_THRESHOLDS[k] >= SIM_THRESHOLDS[k] for k in SIM_THRESHOLDS)
+
+
+# ---------------------------------------------------------------------------------------
+# Figures: the paper's Fig. 2 side by side, the robot colour bar, |phi| on a log axis, notes
+
+
+@pytest.fixture(scope="module")
+def second_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run2")
+    run_sim(loads_scenario(SMALL.replace("seed = 3", "seed = 4")), out, report=False, stdout=io.StringIO())
+    return out
+
+
+def _texts(fig: object) -> list[str]:
+    import matplotlib.text
+
+    return [t.get_text() for t in fig.findobj(matplotlib.text.Text)]  # type: ignore[attr-defined]
+
+
+def test_robot_colour_bar_ticks_whole_robots_only() -> None:
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from swarm.report import _robot_colorbar
+
+    for count in (5, 22, 100):
+        ids = np.arange(10, 10 + count)
+        fig, ax = plt.subplots()
+        _robot_colorbar(fig, ax, ids)
+        bar = fig.axes[-1]
+        ticks = bar.get_yticks()
+        assert len(ticks) <= 12 and np.all(ticks == np.round(ticks)), (count, ticks)
+        assert ticks.min() >= 0 and ticks.max() <= count - 1
+        labels = [t.get_text() for t in bar.get_yticklabels()]
+        assert labels == [str(10 + int(t)) for t in ticks]  # labelled with the robots' ids
+        assert bar.get_ylim() == (-0.5, count - 0.5)  # one band per robot, centred on its tick
+        plt.close(fig)
+
+
+def test_phi_on_a_log_axis_and_no_latex_label_in_any_figure(sim_run: Path) -> None:
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from cgvf.diagnostics import coordination_terms
+    from swarm.report import _eta, _fig_coordination, _fig_phi, _omega_hat, _surface_errors
+    from swarm.scenario import build_law_params, build_surface
+
+    run = read_run(sim_run)
+    phi = _surface_errors(build_surface(run.scenario), run.arrays["x"], run.arrays["omega"])
+    fig = _fig_phi(run, phi)
+    plotted = [ax for ax in fig.axes if ax.get_lines()]
+    assert len(plotted) == 3 and all(ax.get_yscale() == "log" for ax in plotted)
+    assert all(np.all(line.get_ydata() > 0) for ax in plotted for line in ax.get_lines())
+    plt.close(fig)
+    c = build_law_params(run.scenario).c
+    terms = coordination_terms(run.arrays["omega"], _omega_hat(run), _eta(run), c)
+    fig = _fig_coordination(run, terms)
+    fig.canvas.draw()
+    texts = " ".join(_texts(fig))
+    assert "epsilon" in texts  # the note is there, ...
+    assert "replace_coordination" not in texts and "eq. (" not in texts  # ... without a \label name
+    plt.close(fig)
+
+
+def test_report_of_two_runs_writes_them_side_by_side(sim_run: Path, second_run: Path, tmp_path: Path) -> None:
+    from swarm.cli import main
+
+    out = tmp_path / "compare"
+    assert main(["report", str(sim_run), str(second_run), "--out", str(out)]) in (0, 1)
+    for suffix in ("png", "pdf"):
+        assert (out / f"cases.{suffix}").stat().st_size > 10_000
+    assert (second_run / "figures" / "phi.png").exists()  # each run is reported too
+
+    import matplotlib.pyplot as plt
+
+    from swarm.report import write_case_comparison
+
+    captured: list[list[str]] = []
+    original = plt.Figure.savefig
+
+    def grab(self: plt.Figure, *args: object, **kwargs: object) -> None:
+        captured.append(_texts(self))
+        original(self, *args, **kwargs)
+
+    plt.Figure.savefig = grab  # type: ignore[method-assign]
+    try:
+        write_case_comparison([read_run(sim_run), read_run(second_run)], tmp_path / "again")
+    finally:
+        plt.Figure.savefig = original  # type: ignore[method-assign]
+    titles = captured[0]
+    for letter in "abcd":
+        assert any(t.startswith(f"({letter}) ") for t in titles), titles
+
+
+def test_report_out_without_a_second_run_is_a_one_line_error(
+    sim_run: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarm.cli import main
+
+    assert main(["report", str(sim_run), "--out", "x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0]
