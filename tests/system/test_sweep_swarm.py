@@ -26,13 +26,17 @@ def test_two_cell_swarm_sweep_applies_the_link_model_per_cell(tmp_path: Path) ->
     assert run.returncode == 0, run.stdout + run.stderr
     with open(out / "sweep.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [(r["loss"], r["status"]) for r in rows] == [("0.0", "completed"), ("0.3", "completed")]
-    assert int(rows[0]["link_dropped"]) == 0
-    assert int(rows[1]["link_dropped"]) > 0  # the cell's --link-loss reached every agent
+    assert [(r["loss"], r["completed"], r["runs"]) for r in rows] == [("0.0", "1", "1"), ("0.3", "1", "1")]
+    with open(out / "runs.csv") as f:
+        runs = list(csv.DictReader(f))
+    assert int(runs[0]["link_dropped"]) == 0
+    assert int(runs[1]["link_dropped"]) > 0  # the cell's loss reached every agent
     for r in rows:
-        assert r["min_pair_distance"] != ""
+        assert r["breaches"] == "0"  # the safety rule holds on the real processes too
+        assert float(r["margin_to_r_mean"]) > 0
     assert "| 0 | 0.3 |" in (out / "sweep.md").read_text()
     for cell in ("delay0_loss0", "delay0_loss0.3"):
-        assert (out / "cells" / cell / "metrics.json").exists()
-        assert (out / "logs" / f"{cell}.log").exists()
+        assert (out / "cells" / "swarm" / cell / "seed0" / "metrics.json").exists()
+        assert (out / "cells" / "swarm" / cell / "timeseries.png").exists()
+        assert (out / "logs" / f"{cell}_seed0.log").exists()
     assert pids_with_tag(str(out)) == []
