@@ -1,14 +1,19 @@
 """The networked simulator: the swarm's sampling, delay and loss, all robots in one process.
 
-Every robot runs exactly the agent's integrator (``cgvf.networked.advance``, safety rule and
-speed promises included) on its own view of the others, and every message passes through the
-same link model the agent processes use (``swarm.link.LinkModel``, one per receiver). What is
+Every robot runs the agent's integrator (``cgvf.networked.advance``, safety rule and speed
+promises included) on its own view of the others, and every message passes through the same
+link model the agent processes use (``swarm.link.LinkModel``, one per receiver). What is
 simplified, stated: time advances on a common grid of ``control period / substeps_per_tick``;
 each robot publishes at its own phase and takes in what was delivered only at its own control
 ticks (as the agent process does), but delivery times are rounded up to the grid. There is no
 transport latency besides the link model's, and no CPU contention. ``cgvf sweep --engine sim``
 uses it for fast exploration; the multi-process swarm is the reference for the real thing.
-"""
+
+Two engines, one model: :func:`simulate_networked_reference` calls the agent's own objects
+(``advance`` on a ``NeighbourView``, a ``LinkModel`` and ``SpeedPromises`` per robot);
+:func:`simulate_networked` restates the same steps on dense (N, N) arrays, which is what makes
+seeds per sweep cell affordable. ``tests/unit/test_sweep_netsim.py`` holds the two to the same
+trajectories, law outputs and link counters."""
 
 from __future__ import annotations
 
