@@ -30,7 +30,7 @@ from .scenario import Scenario, ScenarioError, build_law_params, build_surface, 
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "up": ("swarm.launcher:register", "run the multi-process swarm on this machine"),
-    "sweep": ("swarm.sweep:register", "sweep link delay and loss, one run per cell"),
+    "sweep": ("swarm.sweep:register", "sweep link delay, loss, jitter and bursts, seeds per cell"),
     "router": ("swarm.router:register", "the Zenoh router every process meets at"),
     "recorder": ("swarm.recorder_cli:register", "record a swarm's messages into a run directory"),
     "inspect": ("swarm.inspect:register", "show live swarm traffic"),
