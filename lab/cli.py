@@ -40,7 +40,7 @@ from .progress import ProgressLine
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "up": ("lab.launcher:register", "run the multi-process swarm on this machine"),
-    "sweep": ("lab.sweep:register", "sweep link delay and loss, one run per cell"),
+    "sweep": ("lab.sweep:register", "sweep link delay, loss, jitter and bursts, seeds per cell"),
     "router": ("lab.router:register", "the Zenoh router every process meets at"),
     "recorder": ("recorder.cli:register", "record a swarm's messages into a run directory"),
     "inspect": ("bridge.inspect:register", "show live swarm traffic"),
@@ -198,11 +198,25 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report import format_objectives, make_report
+    from swarm.rundir import read_run
 
-    metrics = make_report(Path(args.dir))
-    print(format_objectives(metrics, figures_dir=Path(args.dir) / "figures"))
-    return 0 if objectives_met(metrics) else 1
+    from .report import format_objectives, make_report, write_case_comparison
+
+    dirs = [Path(d) for d in args.dir]
+    if args.out is not None and len(dirs) < 2:
+        raise RunDirError("--out: only with two or more run directories (where their comparison goes)")
+    ok = True
+    for directory in dirs:
+        metrics = make_report(directory)
+        if len(dirs) > 1:
+            print(f"== {directory}")
+        print(format_objectives(metrics, figures_dir=directory / "figures"))
+        ok = ok and objectives_met(metrics)
+    if len(dirs) > 1:
+        out = args.out if args.out is not None else dirs[0] / "figures"
+        written = write_case_comparison([read_run(d) for d in dirs], out)
+        print(f"side by side (the paper's Fig. 2): {written[0]}")
+    return 0 if ok else 1
 
 
 def _positive_float(text: str) -> float:
@@ -254,7 +268,13 @@ def _add_report(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "report", help="figures, metrics.json and the objectives table of a run directory"
     )
-    p.add_argument("dir", type=Path, help="run directory (written by cgvf sim or by the swarm's recorder)")
+    p.add_argument(
+        "dir", type=Path, nargs="+",
+        help="run directory (written by cgvf sim or by the swarm's recorder); with two or more, also "
+        "their figures side by side, e.g. case1 and case2 as the paper's Fig. 2",
+    )  # fmt: skip
+    p.add_argument("--out", type=Path, default=None,
+                   help="directory for the side-by-side figure (default: the first run's figures/)")
     p.set_defaults(func=_cmd_report)
 
 
