@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .law import LawParams, Pairs, _per_robot, all_pairs, alpha_integral, surface_error
 from .surfaces import Surface, as_omega
@@ -86,15 +85,30 @@ def physical_min_distance(x: FloatArray) -> float | FloatArray:
         return np.array([physical_min_distance(frame) for frame in arr])
     if len(arr) < 2:
         return float("inf")
+    from scipy.spatial import cKDTree
+
     distance, _ = cKDTree(arr).query(arr, k=2)
     return float(np.min(distance[:, 1]))
 
 
+_DENSE_MAX = 512
+"""Up to this many robots omega_min_distance compares all pairs (an (N, N) array, 2 MiB at 512)."""
+
+
 def omega_min_distance(omega: FloatArray) -> float:
-    """Smallest pairwise Omega-distance [rad] (inf when N < 2), k-d tree."""
+    """Smallest pairwise Omega-distance [rad] (inf when N < 2): all pairs for a few hundred robots,
+    a k-d tree beyond. Every agent checks its initial states with it, and the dense path spares
+    it importing scipy (tens of MB per process)."""
     w = as_omega(omega)
     if len(w) < 2:
         return float("inf")
+    if len(w) <= _DENSE_MAX:
+        d = w[:, None, :] - w[None, :, :]
+        squared = np.einsum("ijk,ijk->ij", d, d)
+        np.fill_diagonal(squared, np.inf)
+        return float(np.sqrt(squared.min()))
+    from scipy.spatial import cKDTree
+
     distance, _ = cKDTree(w).query(w, k=2)
     return float(np.min(distance[:, 1]))
 

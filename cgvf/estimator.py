@@ -19,11 +19,11 @@ otherwise some component's error stays constant. ``check_estimator_graph`` enfor
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-from scipy.sparse import csgraph, csr_matrix, issparse
 
 from .law import PAPER_M, target_rate
 from .types import BoolArray, FloatArray
@@ -105,8 +105,15 @@ def build_graph(spec: str | Sequence[Sequence[int]], count: int) -> FloatArray:
     return adjacency
 
 
+def _issparse(adjacency: object) -> bool:
+    # a scipy sparse matrix exists only once scipy.sparse is imported: an agent, which never
+    # checks a graph, then never pays for importing scipy
+    sparse = sys.modules.get("scipy.sparse")
+    return sparse is not None and bool(sparse.issparse(adjacency))
+
+
 def _as_adjacency(adjacency: FloatArray, count: int | None = None) -> FloatArray:
-    arr = adjacency.toarray() if issparse(adjacency) else np.asarray(adjacency, dtype=float)
+    arr = adjacency.toarray() if _issparse(adjacency) else np.asarray(adjacency, dtype=float)
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1] or (count is not None and arr.shape[0] != count):
         raise EstimatorError(f"estimator.graph: adjacency must be ({count}, {count}), got {arr.shape}")
     if np.any(~np.isfinite(arr)) or np.any(arr < 0) or np.any(np.diag(arr) != 0):
@@ -128,6 +135,8 @@ def check_estimator_graph(adjacency: FloatArray, pinned: BoolArray) -> None:
             "target.heard_by: no robot hears the target, so no estimate can converge to Omega*; "
             "pin at least one"
         )
+    from scipy.sparse import csgraph, csr_matrix
+
     # information flows along j -> i when a_ij > 0, i.e. along the transposed adjacency
     order = csgraph.breadth_first_order
     reached = np.zeros(len(pinned_mask), dtype=bool)

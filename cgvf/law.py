@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .surfaces import Surface, SurfacePoint, as_omega
 from .types import FloatArray, IntArray
@@ -171,6 +170,8 @@ def all_pairs(omega: FloatArray, sensing_radius: float) -> Pairs:
 
     A k-d tree makes this O(N log N) in N for a bounded number of neighbours each.
     """
+    from scipy.spatial import cKDTree  # here, not at import: an agent never builds the whole swarm's pairs
+
     w = as_omega(omega)
     tree = cKDTree(w)
     undirected = tree.query_pairs(sensing_radius, output_type="ndarray")

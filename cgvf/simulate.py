@@ -21,18 +21,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import scipy.integrate
-from scipy.integrate import OdeSolver
-from scipy.spatial import cKDTree
 
 from .diagnostics import omega_min_distance
 from .estimator import check_estimator_graph, estimator_rate, target_state
 from .law import BarrierViolation, LawOutput, LawParams, cgvf
 from .surfaces import Surface
 from .types import BoolArray, FloatArray, IntArray
+
+if TYPE_CHECKING:  # scipy is imported where it runs: an agent uses only generate_initial_state
+    from scipy.integrate import OdeSolver
 
 ProgressCallback = Callable[[float, dict[str, Any]], None]
 
@@ -302,6 +302,8 @@ def _gaps_keep_half(loop: _ClosedLoop, y_old: FloatArray, y_new: FloatArray) -> 
     moved = float(np.max(np.linalg.norm(w_new - w_old, axis=1)))
     # a pair farther apart than R + 2*moved at the start is still beyond R, where alpha = 0,
     # at the end, so only closer pairs can approach the barrier
+    from scipy.spatial import cKDTree
+
     pairs = cKDTree(w_old).query_pairs(R + 2.0 * moved, output_type="ndarray")
     if len(pairs) == 0:
         return True
@@ -325,6 +327,8 @@ def _stiffness_rad_s(loop: _ClosedLoop, y: FloatArray) -> float:
     )
     repulsion_part = np.zeros(loop.count)
     if loop.count > 1:
+        from scipy.spatial import cKDTree
+
         pairs = cKDTree(omega).query_pairs(params.sensing_radius, output_type="ndarray")
         if len(pairs):
             s = np.linalg.norm(omega[pairs[:, 0]] - omega[pairs[:, 1]], axis=1)
@@ -399,6 +403,9 @@ def _fixed_driver(
 
 
 def _solver_class(method: str | type[OdeSolver]) -> type[OdeSolver]:
+    import scipy.integrate
+    from scipy.integrate import OdeSolver
+
     if isinstance(method, type) and issubclass(method, OdeSolver):
         return method
     if method in _SCIPY_METHODS:
