@@ -1,7 +1,19 @@
-"""Scale: N = 22, 50, 100 agent processes at 50 Hz on this machine, through ``cgvf up``.
+"""Scale: N agents against the floor, N = 22 and 50 at 50 Hz, N = 100 at 20 Hz, on this machine.
 
-Per N, one whole run of the paper's torus (more robots get a proportionally wider initial
-Omega spread so Assumption 2 can hold). Measured:
+Per row, one after the other with the same router settings:
+
+- **floor**: ``cgvf router`` + N ``bench/skeleton.py`` processes (an agent's Zenoh traffic, keys,
+  rates, sizes and RingChannel draining, no law) + one skeleton as the target;
+- **floor-hearK** (``--hear K``): the same, each skeleton subscribed to K neighbours only: what
+  a fan-in cut to the neighbourhood would leave;
+- **agent**: one whole ``cgvf up`` run of the paper's torus (more robots get a proportionally
+  wider initial Omega spread so Assumption 2 can hold);
+- **before** (``--before DIR``): the same ``cgvf up`` with ``PYTHONPATH=DIR``, a git worktree of
+  an earlier commit, so that before and after are measured in one run;
+- each ``--zenoh-runtime LABEL=RON`` repeats the floor and the agent with ``ZENOH_RUNTIME=RON``
+  in the children's environment (``env`` for "none": Zenoh's defaults).
+
+Measured:
 
 - control steps done: the ticks each agent reports on exit, summed, / (N * rate * duration);
 - missed control deadlines: the agents' own counter (their latest Diagnostics), as a fraction
@@ -11,7 +23,8 @@ Omega spread so Assumption 2 can hold). Measured:
 - delivery latency of RobotState (publish -> recorder receive, one clock), p50 and p99;
 - whether the three objectives are met (``cgvf report`` on the recorded run).
 
-Run: ``.venv/bin/python -m bench.bench_scale [--sizes 22,50,100] [--duration 30]``.
+Run: ``.venv/bin/python -m bench.bench_scale [--rows 22@50,50@50,100@20] [--duration 30]
+[--before /tmp/before] [--hear 4] [--zenoh-runtime one=(rx: (worker_threads: 1))]``.
 """
 
 from __future__ import annotations
@@ -20,6 +33,7 @@ import argparse
 import json
 import os
 import re
+import socket
 import subprocess
 import sys
 import tempfile
@@ -31,18 +45,21 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper-torus.toml"
 CGVF = Path(sys.executable).with_name("cgvf")
+PYTHON = sys.executable
 TICKS_S = os.sysconf("SC_CLK_TCK")
 
 
-def scenario_for(n: int, duration_s: float, directory: Path) -> Path:
+def scenario_for(n: int, duration_s: float, directory: Path, rate_hz: float = 50.0) -> Path:
     """The paper's case with n robots; the Omega spread grows as sqrt(n / 22) to keep the density."""
     text = PAPER.read_text().split("[cases.")[0]
     spread = 2.0 * (n / 22) ** 0.5
     text = re.sub(r"count = \d+", f"count = {n}", text)
     text = re.sub(r"omega_spread_rad = [0-9.]+", f"omega_spread_rad = {spread:.3f}", text)
     text = re.sub(r"duration_s = [0-9.]+", f"duration_s = {duration_s}", text)
-    path = directory / f"scale-{n}.toml"
-    path.write_text(text + f'\n[swarm]\nid = "scale{n}"\ncontrol_rate_hz = 50.0\npublish_rate_hz = 50.0\n')
+    path = directory / f"scale-{n}-{rate_hz:g}hz.toml"
+    path.write_text(
+        text + f'\n[swarm]\nid = "scale{n}"\ncontrol_rate_hz = {rate_hz}\npublish_rate_hz = {rate_hz}\n'
+    )
     return path
 
 
@@ -73,86 +90,184 @@ def rss_mib(pid: int) -> float | None:
     return None
 
 
-def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
+def _sample(pids: dict[str, int], t_from: float, t_to: float, epoch: float, alive: Any) -> dict[str, Any]:
+    """CPU [% of a core] per process between swarm times t_from and t_to, RSS [MiB] at t_to."""
+    while time.time() - epoch < t_from and alive():
+        time.sleep(0.1)
+    cpu0 = {k: cpu_s(p) for k, p in pids.items()}
+    machine0 = machine_busy_s()
+    wall0 = time.monotonic()
+    while time.time() - epoch < t_to and alive():
+        time.sleep(0.1)
+    cpu1 = {k: cpu_s(p) for k, p in pids.items()}
+    machine1 = machine_busy_s()
+    wall = time.monotonic() - wall0
+    rss = {k: rss_mib(p) for k, p in pids.items()}
+    cpu = {
+        k: 100.0 * (cpu1[k] - cpu0[k]) / wall  # type: ignore[operator]
+        for k in pids
+        if cpu0.get(k) is not None and cpu1.get(k) is not None and wall > 0
+    }
+    busy = 100.0 * (machine1[0] - machine0[0]) / max(machine1[1] - machine0[1], 1e-9)
+    return {"cpu": cpu, "rss": rss, "busy": busy}
+
+
+def _summary(robots: Sequence[str], sample: dict[str, Any]) -> dict[str, Any]:
+    cpu = [sample["cpu"][k] for k in robots if k in sample["cpu"]]
+    rss = [r for r in (sample["rss"].get(k) for k in robots) if r is not None]
+    infra = {k: v for k, v in sample["cpu"].items() if k not in robots}
+    return {
+        "cpu_pct_mean": sum(cpu) / len(cpu) if cpu else None,
+        "cpu_pct_max": max(cpu) if cpu else None,
+        "rss_mib_mean": sum(rss) / len(rss) if rss else None,
+        "robots_cpu_total_pct": sum(cpu),
+        "infra_cpu_pct": infra,
+        "machine_busy_pct": sample["busy"],
+    }
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _wait_port(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.1)
+    return False
+
+
+def measure_floor(
+    n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str], hear: int | None = None
+) -> dict[str, Any]:
+    """Router + n skeletons + a target skeleton; the floor's row."""
+    label = f"floor-{n}-{rate_hz:g}" + ("" if hear is None else f"-hear{hear}")
+    logs = work / label
+    logs.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(name: str, argv: list[str]) -> None:
+        with (logs / f"{name}.log").open("wb") as log:
+            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                           start_new_session=True, cwd=ROOT)  # fmt: skip
+
+    started = time.monotonic()
+    try:
+        start("router", [str(CGVF), "router", "--listen", endpoint])
+        if not _wait_port(port, 20.0):
+            raise RuntimeError(f"{label}: the router did not come up")
+        epoch = time.time() + 3.0 + 0.1 * n  # every skeleton is up before t = 0
+        common = ["--connect", endpoint, "--count", str(n), "--epoch", repr(epoch),
+                  "--duration", str(duration_s), "--control-rate", str(rate_hz),
+                  "--publish-rate", str(rate_hz)]  # fmt: skip
+        start("target", [PYTHON, "-m", "bench.skeleton", "--role", "target", *common])
+        for i in range(n):
+            extra = [] if hear is None else ["--hear", str(hear)]
+            start(f"agent-{i}", [PYTHON, "-m", "bench.skeleton", "--id", str(i), *common, *extra])
+        robots = [f"agent-{i}" for i in range(n)]
+        sample = _sample({k: p.pid for k, p in procs.items()}, 0.25 * duration_s, 0.85 * duration_s, epoch,
+                         lambda: all(procs[k].poll() is None for k in robots))  # fmt: skip
+        for name in ["target", *robots]:
+            try:
+                procs[name].wait(timeout=max(10.0, epoch + duration_s + 30 - time.time()))
+            except subprocess.TimeoutExpired:
+                os.killpg(procs[name].pid, 2)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, 2)
+        for proc in procs.values():
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, 9)
+    results = []
+    for name in robots:
+        lines = (logs / f"{name}.log").read_text(errors="replace").strip().splitlines()
+        try:
+            results.append(json.loads(lines[-1]))
+        except (IndexError, json.JSONDecodeError):
+            results.append(None)
+    done = [r for r in results if r is not None]
+    steps = n * rate_hz * duration_s
+    missed = sum(r["missed"] for r in done) if len(done) == n else None
+    received = [r["received"] for r in done]
+    return {
+        "variant": "floor" if hear is None else f"floor-hear{hear}",
+        "n": n,
+        "rate_hz": rate_hz,
+        "exit": sum(1 for name in robots if procs[name].returncode != 0),
+        "wall_s": time.monotonic() - started,
+        "ticks_pct": 100.0 * sum(r["ticks"] for r in done) / steps if len(done) == n else None,
+        "missed": missed,
+        "missed_pct": None if missed is None else 100.0 * missed / steps,
+        "received_per_s": sum(received) / len(received) / duration_s if received else None,
+        **_summary(robots, sample),
+        "objectives": [None, None, None],
+        "min_pair": None,
+    }
+
+
+def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str],
+            variant: str = "agent") -> dict[str, Any]:
     """One ``cgvf up`` with n agents; returns the row of the table."""
-    out = work / f"run-{n}"
-    scenario = scenario_for(n, duration_s, work)
-    log = (work / f"up-{n}.log").open("w")
+    out = work / f"run-{variant}-{n}-{rate_hz:g}"
+    scenario = scenario_for(n, duration_s, work, rate_hz)
+    log_path = work / f"up-{variant}-{n}-{rate_hz:g}.log"
+    log = log_path.open("w")
     started = time.monotonic()
     proc = subprocess.Popen(
         [str(CGVF), "up", str(scenario), "--out", str(out), "--no-progress"],
-        stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+        stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 180
         while not (out / "launch.json").exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
         if not (out / "launch.json").exists():
             proc.wait(60)
             log.flush()
-            tail = (work / f"up-{n}.log").read_text(errors="replace").strip().splitlines()[-3:]
+            tail = log_path.read_text(errors="replace").strip().splitlines()[-3:]
             raise RuntimeError(f"N = {n}: cgvf up exited {proc.returncode} before starting: {tail}")
         launch = json.loads((out / "launch.json").read_text())
-        agents = {k: v for k, v in launch["pids"].items() if k.startswith("agent-")}
-        infra = {k: v for k, v in launch["pids"].items() if not k.startswith("agent-")}
-        infra["launcher"] = proc.pid
-        epoch = launch["epoch_s"]
+        pids = dict(launch["pids"])
+        pids["launcher"] = proc.pid
+        robots = [k for k in pids if k.startswith("agent-")]
         # Sample the middle of the run: after start-up and the first transient, before the end.
-        t0, t1 = 0.25 * duration_s, 0.85 * duration_s
-        while time.time() - epoch < t0 and proc.poll() is None:
-            time.sleep(0.1)
-        cpu0 = {k: cpu_s(p) for k, p in {**agents, **infra}.items()}
-        machine0 = machine_busy_s()
-        wall0 = time.monotonic()
-        while time.time() - epoch < t1 and proc.poll() is None:
-            time.sleep(0.1)
-        cpu1 = {k: cpu_s(p) for k, p in {**agents, **infra}.items()}
-        machine1 = machine_busy_s()
-        wall = time.monotonic() - wall0
-        rss = [r for r in (rss_mib(p) for p in agents.values()) if r is not None]
+        sample = _sample(pids, 0.25 * duration_s, 0.85 * duration_s, launch["epoch_s"],
+                         lambda: proc.poll() is None)  # fmt: skip
         code = proc.wait(timeout=duration_s + 300)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, 2)
             proc.wait(60)
         log.close()
-    cpu = [
-        100.0 * (cpu1[k] - cpu0[k]) / wall
-        for k in agents
-        if cpu0.get(k) is not None and cpu1.get(k) is not None
-    ]
-    infra_cpu = {
-        k: 100.0 * (cpu1[k] - cpu0[k]) / wall
-        for k in infra
-        if cpu0.get(k) is not None and cpu1.get(k) is not None
-    }
-    busy = 100.0 * (machine1[0] - machine0[0]) / (machine1[1] - machine0[1])
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
     links = metrics.get("links", {})
-    recorder = metrics.get("recorder", {})
-    steps = n * 50.0 * duration_s
-    ticks = [_ticks_done(log) for log in (out / "logs").glob("agent-*.log")]
+    steps = n * rate_hz * duration_s
+    ticks = [_ticks_done(p) for p in (out / "logs").glob("agent-*.log")]
     complete = bool(ticks) and None not in ticks
-    ticks_pct = 100.0 * sum(t for t in ticks if t is not None) / steps if complete else None
-    latency = recorder.get("robot_state_latency_s", {})
     objectives = [metrics.get(k, {}).get("ok") for k in ("surface_convergence", "surface_maneuvering",
                                                          "ordering_flexible")]  # fmt: skip
     return {
+        "variant": variant,
         "n": n,
+        "rate_hz": rate_hz,
         "exit": code,
         "wall_s": time.monotonic() - started,
-        "ticks_pct": ticks_pct,
+        "ticks_pct": 100.0 * sum(t for t in ticks if t is not None) / steps if complete else None,
         "missed": links.get("missed_deadlines"),
         "missed_pct": None if "missed_deadlines" not in links else 100.0 * links["missed_deadlines"] / steps,
-        "cpu_pct_mean": sum(cpu) / len(cpu) if cpu else None,
-        "cpu_pct_max": max(cpu) if cpu else None,
-        "rss_mib_mean": sum(rss) / len(rss) if rss else None,
-        "agents_cpu_total_pct": sum(cpu),
-        "infra_cpu_pct": infra_cpu,
-        "machine_busy_pct": busy,
-        "latency_p50_ms": None if "p50" not in latency else 1e3 * latency["p50"],
-        "latency_p99_ms": None if "p99" not in latency else 1e3 * latency["p99"],
-        "gaps": recorder.get("gaps_total"),
+        "received_per_s": None,
+        **_summary(robots, sample),
         "objectives": objectives,
         "min_pair": metrics.get("ordering_flexible", {}).get("min_pair_distance_all_time"),
     }
@@ -168,51 +283,91 @@ def _f(value: Any, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
-def table(rows: Sequence[dict[str, Any]], duration_s: float) -> str:
+def table(rows: Sequence[dict[str, Any]]) -> str:
     lines = [
-        "| N agents | exit | control steps done | missed deadlines | CPU per agent mean / max [% core] | "
-        "RSS per agent [MiB] | RobotState latency p50 / p99 [ms] | recorder gaps | min pair [rad] | "
+        "| N @ rate | variant | runtime | exit | steps done | missed deadlines | CPU per robot mean / max "
+        "[% core] | x floor | RSS [MiB] | samples in /s | router [% core] | machine busy | min pair [rad] | "
         "objectives met |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    floors = {
+        (r["n"], r["rate_hz"], r["runtime"]): r["cpu_pct_mean"] for r in rows if r["variant"] == "floor"
+    }
     for r in rows:
         names = ("surface", "maneuvering", "ordering")
-        met_names = [name for name, ok in zip(names, r["objectives"], strict=True) if ok]
-        met = "all three" if len(met_names) == 3 else ", ".join(met_names) or "none"
+        if r["objectives"] == [None, None, None]:
+            met = "-"
+        else:
+            met_names = [name for name, ok in zip(names, r["objectives"], strict=True) if ok]
+            met = "all three" if len(met_names) == 3 else ", ".join(met_names) or "none"
+        floor = floors.get((r["n"], r["rate_hz"], r["runtime"]))
+        ratio = None if not floor or r["cpu_pct_mean"] is None else r["cpu_pct_mean"] / floor
         lines.append(
-            f"| {r['n']} | {r['exit']} | {_f(r['ticks_pct'], '.1f')} % | "
-            f"{_f(r['missed'], 'd')} ({_f(r['missed_pct'], '.2f')} %) | "
-            f"{_f(r['cpu_pct_mean'], '.1f')} / {_f(r['cpu_pct_max'], '.1f')} | "
-            f"{_f(r['rss_mib_mean'], '.0f')} | "
-            f"{_f(r['latency_p50_ms'], '.1f')} / {_f(r['latency_p99_ms'], '.1f')} | {_f(r['gaps'], 'd')} | "
+            f"| {r['n']} @ {r['rate_hz']:g} Hz | {r['variant']} | {r['runtime']} | {r['exit']} | "
+            f"{_f(r['ticks_pct'], '.1f')} % | {_f(r['missed'], 'd')} ({_f(r['missed_pct'], '.2f')} %) | "
+            f"{_f(r['cpu_pct_mean'], '.1f')} / {_f(r['cpu_pct_max'], '.1f')} | {_f(ratio, '.2f')} | "
+            f"{_f(r['rss_mib_mean'], '.0f')} | {_f(r['received_per_s'], '.0f')} | "
+            f"{_f(r['infra_cpu_pct'].get('router'), '.0f')} | {r['machine_busy_pct']:.0f} % | "
             f"{_f(r['min_pair'], '.3f')} | {met} |"
         )
-    note = f"(each run {duration_s:g} s of swarm time at 50 Hz, {os.cpu_count()} cores)"
-    return "\n".join(lines) + "\n\n" + note
+    return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="bench_scale", description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", default="22,50,100")
+    parser.add_argument("--rows", default="22@50,50@50,100@20", help="N@rate_hz, comma-separated")
     parser.add_argument("--duration", type=float, default=30.0)
+    parser.add_argument("--variants", default="floor,agent", help="of floor, agent, before (needs --before)")
+    parser.add_argument("--before", type=Path, default=None, help="source tree of the 'before' agent")
+    parser.add_argument("--hear", type=int, default=None, help="add a floor row hearing this many others")
+    parser.add_argument("--zenoh-runtime", action="append", default=[], metavar="LABEL=RON",
+                        help="repeat the rows with ZENOH_RUNTIME=RON ('env' keeps the environment's)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs (logs, run dirs) here")
     args = parser.parse_args([] if argv is None else argv)
-    rows = []
+    runtimes = [tuple(v.split("=", 1)) for v in args.zenoh_runtime] or [("env", "")]
+    variants = args.variants.split(",")
+    if "before" in variants and args.before is None:
+        parser.error("--variants before needs --before DIR")
+    rows: list[dict[str, Any]] = []
+    print(f"bench_scale: {os.cpu_count()} cores; {Path('/proc/loadavg').read_text().strip()}", flush=True)
     with tempfile.TemporaryDirectory(prefix="cgvf-scale-") as tmp:
         work = args.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        for n in (int(s) for s in args.sizes.split(",")):
-            print(f"bench_scale: N = {n} ...", flush=True)
-            rows.append(measure(n, args.duration, work))
-            print(table(rows[-1:], args.duration).splitlines()[2], flush=True)
-    print(table(rows, args.duration))
-    for r in rows:
-        infra = ", ".join(f"{k} {v:.0f}" for k, v in sorted(r["infra_cpu_pct"].items()))
-        print(
-            f"N = {r['n']}: agents together {r['agents_cpu_total_pct']:.0f} % of one core; {infra} "
-            f"(% of one core); machine busy {r['machine_busy_pct']:.0f} % of all cores "
-            f"(other work on the machine included)"
-        )
+        for spec in args.rows.split(","):
+            n_text, rate_text = spec.split("@")
+            n, rate = int(n_text), float(rate_text)
+            for label, ron in runtimes:
+                env = dict(os.environ)
+                if label != "env":
+                    env["ZENOH_RUNTIME"] = ron
+                runs: list[tuple[str, Any]] = []
+                for variant in variants:
+                    if variant == "floor":
+                        runs.append(("floor", lambda: measure_floor(n, rate, args.duration, work, env)))
+                        if args.hear is not None:
+                            runs.append(("floor-hear", lambda: measure_floor(
+                                n, rate, args.duration, work, env, args.hear)))  # fmt: skip
+                    elif variant == "agent":
+                        runs.append(("agent", lambda: measure(n, rate, args.duration, work, env)))
+                    elif variant == "before":
+                        before_env = {**env, "PYTHONPATH": str(args.before.resolve())}
+                        runs.append(("before", lambda: measure(n, rate, args.duration, work, before_env,
+                                                               "before")))  # fmt: skip
+                for name, run in runs:
+                    print(f"bench_scale: N = {n} @ {rate:g} Hz, {name}, runtime {label} ...", flush=True)
+                    try:
+                        row = run()
+                    except RuntimeError as error:
+                        print(f"bench_scale: {error}", flush=True)
+                        continue
+                    row["runtime"] = label
+                    rows.append(row)
+                    print(table(rows[-1:]).splitlines()[2], flush=True)
+    load = Path("/proc/loadavg").read_text().strip()
+    print(f"\n(each run {args.duration:g} s of swarm time; load after: {load})")
+    print(table(rows))
+    if args.keep:
+        (args.keep / "rows.json").write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":
