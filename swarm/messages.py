@@ -226,15 +226,28 @@ def _check_finite(name: str, field_name: str, values: Iterable[float]) -> None:
             raise MessageError("non_finite", f"{name}.{field_name}: {v!r}")
 
 
+_KEYS_SEEN: set[tuple[str, str, int | None]] = set()
+"""(key, kind, robot id) triples that passed :func:`_check_key`: a receiver sees the same few
+keys at every sample, so each is checked once. Bounded by ``_KEYS_SEEN_MAX`` (cleared when full);
+set membership and ``add`` are atomic, so Zenoh's threads may share it."""
+_KEYS_SEEN_MAX = 65536
+
+
 def _check_key(msg: _Message, key: object | None) -> None:
     if key is None:
         return
     robot_id = getattr(msg, "robot_id", None)
     text = str(key)
+    seen = (text, msg.KIND, robot_id)
+    if seen in _KEYS_SEEN:
+        return
     # Fast path for the common, correct case; anything else is diagnosed below.
     if text.startswith("cgvf/") and text.endswith(
         f"/{msg.KIND}" if robot_id is None else f"/{msg.KIND}/{robot_id}"
     ) and text.count("/") == (2 if robot_id is None else 3):
+        if len(_KEYS_SEEN) >= _KEYS_SEEN_MAX:
+            _KEYS_SEEN.clear()
+        _KEYS_SEEN.add(seen)
         return
     try:
         kind = parse_kind(key)
