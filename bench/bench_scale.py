@@ -42,6 +42,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from swarm.zenoh_session import child_environment
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper-torus.toml"
 CGVF = Path(sys.executable).with_name("cgvf")
@@ -148,16 +150,21 @@ def measure_floor(
 ) -> dict[str, Any]:
     """Router + n skeletons + a target skeleton; the floor's row."""
     label = f"floor-{n}-{rate_hz:g}" + ("" if hear is None else f"-hear{hear}")
+    label = re.sub(r"[^A-Za-z0-9.-]+", "_", f"{label}-{env.get('ZENOH_RUNTIME', 'default')}")
     logs = work / label
     logs.mkdir(parents=True, exist_ok=True)
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     procs: dict[str, subprocess.Popen[bytes]] = {}
 
+    # as the launcher: the router in this environment, the swarm's processes with child_environment
+    skeleton_env = child_environment(env)
+
     def start(name: str, argv: list[str]) -> None:
         with (logs / f"{name}.log").open("wb") as log:
-            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                           start_new_session=True, cwd=ROOT)  # fmt: skip
+            child = env if name == "router" else skeleton_env
+            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                           env=child, cwd=ROOT)  # fmt: skip
 
     started = time.monotonic()
     try:
@@ -219,9 +226,11 @@ def measure_floor(
 def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str],
             variant: str = "agent") -> dict[str, Any]:
     """One ``cgvf up`` with n agents; returns the row of the table."""
-    out = work / f"run-{variant}-{n}-{rate_hz:g}"
+    label = f"{variant}-{n}-{rate_hz:g}-{env.get('ZENOH_RUNTIME', 'default')}"
+    label = re.sub(r"[^A-Za-z0-9.-]+", "_", label)
+    out = work / f"run-{label}"
     scenario = scenario_for(n, duration_s, work, rate_hz)
-    log_path = work / f"up-{variant}-{n}-{rate_hz:g}.log"
+    log_path = work / f"up-{label}.log"
     log = log_path.open("w")
     started = time.monotonic()
     proc = subprocess.Popen(

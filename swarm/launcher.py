@@ -34,6 +34,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import secrets
 import signal
 import socket
@@ -346,7 +347,7 @@ class _InterruptGate:
 def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     """Run the swarm of ``cfg``; returns the exit code (see the module docstring)."""
     from .scenario import ScenarioError, load_scenario, scenario_to_toml
-    from .zenoh_session import free_tcp_port
+    from .zenoh_session import child_environment, free_tcp_port
 
     overrides = dict(cfg.overrides)
     if cfg.duration_s is not None:
@@ -391,8 +392,9 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
         epoch_s = time.time() + start_delay
         specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port)
+        child_env = child_environment(os.environ)  # Zenoh's threads: see swarm.zenoh_session.CHILD_RUNTIME
         for spec in specs:
-            group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
+            group.start(spec.name, spec.argv, env=child_env, expected_exit=spec.finishes, nice=spec.nice)
         (out_dir / "launch.json").write_text(
             json.dumps(
                 {

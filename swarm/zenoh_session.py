@@ -13,6 +13,10 @@ a full peer mesh does not):
   on the LAN (or each other's, when two runs share a machine).
 
 Nothing is read from the environment (no ``ZENOH_CONFIG``); a config file is used only when passed.
+
+Zenoh's threads are configured by the environment of the process, before its first session
+(``ZENOH_RUNTIME``, read by the Rust library): :func:`child_environment` is what the launcher
+gives its children, :data:`CHILD_RUNTIME` the setting (bench/README.md, "Zenoh's own cost").
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import zenoh
@@ -28,6 +32,11 @@ import zenoh
 MODES = ("client", "peer", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 _DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
+CHILD_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
+"""``ZENOH_RUNTIME`` for the swarm's processes: the receive, accept and network runtimes hand
+their work to the application runtime, so a client has one pool of worker threads instead of
+four. A process publishing and hearing a few kB/s gains nothing from parallel runtimes and pays
+for their wake-ups; ``tx`` keeps its own thread, so sending never waits behind receiving."""
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
 
 
@@ -142,6 +151,13 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
         mode = getattr(args, "_zenoh_default_mode", "client")
     return zenoh_config(mode=mode, connect=args.connect, listen=args.listen, config_file=args.zenoh_config,
                         connect_timeout_s=args.zenoh_connect_timeout)
+
+
+def child_environment(base: Mapping[str, str]) -> dict[str, str]:
+    """``base`` with :data:`CHILD_RUNTIME` as ``ZENOH_RUNTIME``, unless ``base`` sets one itself."""
+    env = dict(base)
+    env.setdefault("ZENOH_RUNTIME", CHILD_RUNTIME)
+    return env
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
