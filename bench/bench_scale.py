@@ -146,10 +146,12 @@ def _wait_port(port: int, timeout_s: float) -> bool:
 
 
 def measure_floor(
-    n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str], hear: int | None = None
+    n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str], hear: int | None = None,
+    session: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Router + n skeletons + a target skeleton; the floor's row."""
-    label = f"floor-{n}-{rate_hz:g}" + ("" if hear is None else f"-hear{hear}")
+    """Router + n skeletons + a target skeleton; the floor's row. ``session``: PATH=JSON5 settings
+    of the skeletons' Zenoh sessions (``bench/skeleton.py --zenoh-json``)."""
+    label = f"floor-{n}-{rate_hz:g}" + ("" if hear is None else f"-hear{hear}") + "-".join(["", *session])
     label = re.sub(r"[^A-Za-z0-9.-]+", "_", f"{label}-{env.get('ZENOH_RUNTIME', 'default')}")
     logs = work / label
     logs.mkdir(parents=True, exist_ok=True)
@@ -173,6 +175,7 @@ def measure_floor(
             raise RuntimeError(f"{label}: the router did not come up")
         epoch = time.time() + 3.0 + 0.1 * n  # every skeleton is up before t = 0
         common = ["--connect", endpoint, "--count", str(n), "--epoch", repr(epoch),
+                  *(f"--zenoh-json={setting}" for setting in session),
                   "--duration", str(duration_s), "--control-rate", str(rate_hz),
                   "--publish-rate", str(rate_hz)]  # fmt: skip
         start("target", [PYTHON, "-m", "bench.skeleton", "--role", "target", *common])
@@ -208,7 +211,7 @@ def measure_floor(
     missed = sum(r["missed"] for r in done) if len(done) == n else None
     received = [r["received"] for r in done]
     return {
-        "variant": "floor" if hear is None else f"floor-hear{hear}",
+        "variant": ("floor" if hear is None else f"floor-hear{hear}") + "".join(f" {s}" for s in session),
         "n": n,
         "rate_hz": rate_hz,
         "exit": sum(1 for name in robots if procs[name].returncode != 0),
@@ -331,6 +334,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--hear", type=int, default=None, help="add a floor row hearing this many others")
     parser.add_argument("--zenoh-runtime", action="append", default=[], metavar="LABEL=RON",
                         help="repeat the rows with ZENOH_RUNTIME=RON ('env' keeps the environment's)")
+    parser.add_argument("--floor-session", action="append", default=[], metavar="PATH=JSON5[;...]",
+                        help="add a floor row with these skeleton session settings, e.g. "
+                             "transport/link/tx/queue/batching/enabled=false")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs (logs, run dirs) here")
     args = parser.parse_args([] if argv is None else argv)
     runtimes = [tuple(v.split("=", 1)) for v in args.zenoh_runtime] or [("env", "")]
@@ -356,6 +362,9 @@ def main(argv: Sequence[str] | None = None) -> None:
                         if args.hear is not None:
                             runs.append(("floor-hear", lambda: measure_floor(
                                 n, rate, args.duration, work, env, args.hear)))  # fmt: skip
+                        for settings in args.floor_session:
+                            runs.append(("floor-session", lambda settings=settings: measure_floor(
+                                n, rate, args.duration, work, env, session=settings.split(";"))))  # fmt: skip
                     elif variant == "agent":
                         runs.append(("agent", lambda: measure(n, rate, args.duration, work, env)))
                     elif variant == "before":

@@ -65,6 +65,9 @@ def payloads(robot_id: int, neighbours_in_diag: int) -> dict[str, bytes]:
 
 def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
     config = zenoh_config(mode="client", connect=[args.connect], connect_timeout_s=30.0)
+    for setting in args.zenoh_json:
+        path, value = setting.split("=", 1)
+        config.insert_json5(path, value)
     swarm = args.swarm
     keys = wire.keys
     data = payloads(args.id, args.diag_neighbours)
@@ -180,6 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--publish-rate", type=float, default=50.0)
     parser.add_argument("--diagnostics-rate", type=float, default=10.0)
     parser.add_argument("--target-rate", type=float, default=20.0)
+    parser.add_argument("--zenoh-json", action="append", default=[], metavar="PATH=JSON5",
+                        help="a session config setting, e.g. transport/link/tx/queue/batching/enabled=false")
     parser.add_argument("--diag-neighbours", type=int, default=6, help="neighbour ids in a Diagnostics")
     return parser
 
