@@ -17,8 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from lab.netsim import simulate_networked, simulate_networked_reference
 
+from lab.netsim import simulate_networked, simulate_networked_reference
 from swarm.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper-torus.toml"

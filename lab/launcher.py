@@ -42,6 +42,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import secrets
 import signal
 import socket
@@ -354,7 +355,7 @@ class _InterruptGate:
 def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     """Run the swarm of ``cfg``; returns the exit code (see the module docstring)."""
     from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
-    from swarm.zenoh_session import free_tcp_port
+    from swarm.zenoh_session import child_environment, free_tcp_port
 
     overrides = dict(cfg.overrides)
     if cfg.duration_s is not None:
@@ -405,8 +406,9 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port,
             start_timeout_s=cfg.start_timeout_s,
         )  # fmt: skip
+        child_env = child_environment(os.environ)  # Zenoh's threads: see swarm.zenoh_session.CHILD_RUNTIME
         for spec in specs:
-            group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
+            group.start(spec.name, spec.argv, env=child_env, expected_exit=spec.finishes, nice=spec.nice)
         _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group)
         start = f"epoch in {cfg.start_delay_s:.1f} s" if cfg.start_delay_s is not None else "start barrier"
         out(

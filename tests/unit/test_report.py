@@ -204,6 +204,7 @@ def _texts(fig: object) -> list[str]:
 def test_robot_colour_bar_ticks_whole_robots_only() -> None:
     import matplotlib.pyplot as plt
     import numpy as np
+
     from lab.report import _robot_colorbar
 
     for count in (5, 22, 100):
@@ -223,9 +224,9 @@ def test_robot_colour_bar_ticks_whole_robots_only() -> None:
 def test_phi_on_a_log_axis_and_no_latex_label_in_any_figure(sim_run: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
-    from lab.report import _eta, _fig_coordination, _fig_phi, _omega_hat, _surface_errors
 
     from cgvf.diagnostics import coordination_terms
+    from lab.report import _eta, _fig_coordination, _fig_phi, _omega_hat, _surface_errors
     from swarm.scenario import build_law_params, build_surface
 
     run = read_run(sim_run)
@@ -255,6 +256,7 @@ def test_report_of_two_runs_writes_them_side_by_side(sim_run: Path, second_run: 
     assert (second_run / "figures" / "phi.png").exists()  # each run is reported too
 
     import matplotlib.pyplot as plt
+
     from lab.report import write_case_comparison
 
     captured: list[list[str]] = []

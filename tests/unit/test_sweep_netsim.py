@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from lab.netsim import simulate_networked, simulate_networked_reference
 
+from lab.netsim import simulate_networked, simulate_networked_reference
 from swarm.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
