@@ -1,0 +1,101 @@
+"""The host-namespace plan is pure: names, addresses, commands and placement, checked without root."""
+
+from __future__ import annotations
+
+import ipaddress
+
+import pytest
+
+from lab.netns import (
+    HostPlan,
+    cross_host_link_overrides,
+    loss_per_mille,
+    loss_ruleset,
+    plan_hosts,
+)
+
+PRIVATE_OR_PUBLIC = [ipaddress.ip_network(n) for n in ("10.0.0.0/8", "172.16.0.0/12", "192.168.0.0/16")]
+
+
+def test_addresses_are_loopback_only_and_distinct() -> None:
+    for run_id in ("000000", "abcdef", "ffffff", "123456"):
+        plan = HostPlan(run_id, 8)
+        addresses = [ipaddress.ip_address(plan.address(k)) for k in range(8)]
+        assert len(set(addresses)) == 8
+        for addr in addresses:
+            assert addr in ipaddress.ip_network("127.0.0.0/8")
+            assert addr not in ipaddress.ip_network("127.0.0.0/16")  # the machine's own loopback services
+            assert not any(addr in net for net in PRIVATE_OR_PUBLIC)
+
+
+def test_every_address_in_the_commands_is_loopback() -> None:
+    plan = HostPlan("a1b2c3", 3)
+    for argv in plan.setup_commands():
+        for word in argv:
+            if word.count(".") == 3 and word.split("/")[0].replace(".", "").isdigit():
+                assert ipaddress.ip_interface(word).ip in ipaddress.ip_network("127.0.0.0/8"), argv
+
+
+def test_names_carry_the_prefix_and_fit_interface_limits() -> None:
+    plan = HostPlan("a1b2c3", 64)
+    for ns in plan.namespaces:
+        assert ns.startswith("cgvf-a1b2c3-")
+    for k in (0, 9, 63):
+        assert len(plan.host_veth(k)) <= 15 and len(plan.bridge_veth(k)) <= 15
+    assert plan.exec_prefix(2) == ["ip", "netns", "exec", "cgvf-a1b2c3-h2"]
+
+
+def test_route_localnet_is_set_for_every_host_veth_and_ipv6_is_off() -> None:
+    plan = HostPlan("a1b2c3", 3)
+    flat = [" ".join(argv) for argv in plan.setup_commands()]
+    for k in range(3):
+        assert any(f"net.ipv4.conf.{plan.host_veth(k)}.route_localnet=1" in c and
+                   "net.ipv4.conf.all.route_localnet=1" in c for c in flat)
+    for ns in plan.namespaces:
+        assert any(ns in c and "net.ipv6.conf.default.disable_ipv6=1" in c for c in flat)
+
+
+@pytest.mark.parametrize(
+    ("run_id", "hosts", "field"),
+    [("xyz", 2, "run_id"), ("ABCDEF", 2, "run_id"), ("abcdef", 0, "hosts"), ("abcdef", 65, "hosts"),
+     ("abcdef", True, "hosts")],
+)
+def test_bad_plans_name_the_field(run_id: str, hosts: int, field: str) -> None:
+    with pytest.raises(ValueError, match=f"^{field}:"):
+        HostPlan(run_id, hosts)
+
+
+def test_host_index_is_checked() -> None:
+    with pytest.raises(ValueError, match="^host:"):
+        HostPlan("abcdef", 2).address(2)
+
+
+def test_loss_rule_uses_numgen_per_mille() -> None:
+    assert loss_per_mille(0.05) == 50
+    assert "numgen random mod 1000 < 200 counter drop" in loss_ruleset(0.2)
+    assert "hook forward" in loss_ruleset(0.2)
+    for bad in (-0.1, 1.5, float("nan"), True):
+        with pytest.raises(ValueError, match="^host_loss:"):
+            loss_per_mille(bad)
+
+
+def test_agents_round_robin_target_and_recorder_apart() -> None:
+    placement = plan_hosts(range(22), 3)
+    assert [placement.agents[i] for i in range(6)] == [0, 1, 2, 0, 1, 2]
+    counts = [sum(1 for h in placement.agents.values() if h == k) for k in range(3)]
+    assert counts == [8, 7, 7]
+    assert placement.host_of("target") == 0 and placement.host_of("recorder") == 2
+    assert placement.host_of("agent-4") == 1
+    assert plan_hosts([0, 1], 1).recorder == 0
+
+
+def test_cross_host_overrides_cover_exactly_the_links_between_hosts() -> None:
+    placement = plan_hosts(range(4), 2)  # hosts 0: 0, 2 (+ target), 1: 1, 3
+    rules = cross_host_link_overrides(placement, ["target", 0, 1, 2, 3], [0, 1, 2, 3], 0.03)
+    pairs = {(r["from"], r["to"]) for r in rules}
+    assert (0, 1) in pairs and (1, 0) in pairs and ("target", 3) in pairs
+    assert (0, 2) not in pairs and ("target", 2) not in pairs and (1, 1) not in pairs
+    assert all(r["delay_s"] == 0.03 for r in rules)
+    assert len(pairs) == 8 + 2
+    with pytest.raises(ValueError, match="^host_delay_s:"):
+        cross_host_link_overrides(placement, [0], [1], -1.0)
