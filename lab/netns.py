@@ -288,6 +288,7 @@ def remove_run(run_id: str) -> list[str]:
         _kill_namespace_processes(name)
     for name in names:
         _run(["ip", "netns", "del", name], check=False)
+    (STATE_DIR / f"{run_id}-h0.sock").unlink(missing_ok=True)
     (STATE_DIR / f"{run_id}.json").unlink(missing_ok=True)
     return names
 
@@ -375,6 +376,12 @@ class HostNetwork:
 
     def exec_prefix(self, k: int) -> list[str]:
         return self.plan.exec_prefix(k)
+
+    @property
+    def control_socket(self) -> Path:
+        """A Unix socket path for host 0's router: reachable from the machine's own namespace
+        (the filesystem is shared), without any address there. Removed with the run."""
+        return STATE_DIR / f"{self.run_id}-h0.sock"
 
     def __enter__(self) -> HostNetwork:
         self.open()

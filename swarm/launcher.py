@@ -69,6 +69,12 @@ class UpConfig:
     start_delay_s: float | None = None
     report: bool = True
     progress: bool = True
+    hosts: int = 0
+    """K > 0: split the run over K network namespaces (``--hosts``; lab/netns.py)."""
+    host_loss: float = 0.0
+    """Kernel loss on the links between hosts (nftables), a probability."""
+    host_delay_s: float = 0.0
+    """The in-app link model's delay on links between hosts [s] (the kernel here has no netem)."""
 
 
 @dataclass(frozen=True)
@@ -369,6 +375,13 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
     duration_s = scenario.run.duration_s
 
+    hostnet, placement = None, None
+    if cfg.hosts:
+        try:
+            hostnet, placement, scenario = _open_hosts(cfg, scenario, overrides, scenario_file, out)
+        except (ValueError, RuntimeError, ScenarioError) as exc:
+            out(f"cgvf up: {str(exc).splitlines()[0]}")
+            return EXIT_USAGE
     group = ProcessGroup(out_dir / "logs", run_tag=str(out_dir))
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
@@ -377,12 +390,18 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         signal.signal(sig, gate.handler)
     session = None
     try:
-        port = free_tcp_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
-        router = group.start("router", [script("cgvf"), "router", "--listen", endpoint])
-        if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
-            out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
-            return EXIT_FAILED
+        host_endpoints: list[str] = []
+        if hostnet is not None:
+            endpoint, host_endpoints = _start_host_routers(group, hostnet, out)
+            if not endpoint:
+                return EXIT_FAILED
+        else:
+            port = free_tcp_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            router = group.start("router", [script("cgvf"), "router", "--listen", endpoint])
+            if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
+                out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
+                return EXIT_FAILED
         mavlink = scenario.swarm.vehicles == "mavlink"
         # A fresh key per run: a vehicle of an earlier run cannot be commanded by this one.
         signing_key = secrets.token_hex(32) if mavlink and scenario.mavlink.signing else None
@@ -391,6 +410,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
         epoch_s = time.time() + start_delay
         specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port)
+        if hostnet is not None and placement is not None:
+            specs = place_on_hosts(specs, hostnet.plan, placement, host_endpoints)
         for spec in specs:
             group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
         (out_dir / "launch.json").write_text(
@@ -401,6 +422,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
                     "swarm": scenario.swarm.id,
                     "duration_s": duration_s,
                     "pids": {p.name: p.pid for p in group.processes.values()},
+                    **_hosts_json(hostnet, placement, host_endpoints),
                 },
                 indent=2,
             )
@@ -453,15 +475,132 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         # Stop the recorder last among the swarm so it writes what it got, the router after all.
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)
-        names = [n for n in group.processes if n not in ("recorder", "router")]
+        names = [n for n in group.processes if n not in ("recorder", "router") and not n.startswith("router-")]
         group.stop(names)
         if "recorder" in group.processes:
             group.stop(["recorder"], sigint_timeout_s=20.0)
         group.stop()
         if session is not None:
             session.close()
+        if hostnet is not None:
+            hostnet.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+HOST_ROUTER_PORT = 7447
+"""Every host namespace has its own port space: each host's router listens on this port."""
+
+
+def _netns_module() -> Any:
+    """``lab.netns``. Until ``lab/`` is an installed package (the swarm/ -> lab/ split in progress)
+    the console scripts cannot import it, so it is then loaded from its file next to ``swarm/``."""
+    try:
+        from lab import netns
+    except ImportError:
+        import importlib.util
+
+        path = Path(__file__).resolve().parents[1] / "lab" / "netns.py"
+        spec = importlib.util.spec_from_file_location("lab.netns", path)
+        if spec is None or spec.loader is None:
+            raise
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["lab.netns"] = module  # dataclasses look their module up while it executes
+        spec.loader.exec_module(module)
+        return module
+    return netns
+
+
+def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenario_file: Path,
+                out: Callable[[str], None]) -> tuple[Any, Any, Any]:
+    """``--hosts``: place the processes, give links between hosts the in-app ``--host-delay``,
+    rewrite the resolved scenario, create the namespaces; (network, placement, scenario)."""
+    from .scenario import load_scenario, scenario_to_toml
+
+    netns = _netns_module()
+    if not 0.0 <= cfg.host_loss <= 1.0:
+        raise ValueError(f"--host-loss: must be a probability in [0, 1], got {cfg.host_loss!r}")
+    if not cfg.host_delay_s >= 0:
+        raise ValueError(f"--host-delay: must be >= 0 s, got {cfg.host_delay_s!r}")
+    netns.require_root("cgvf up --hosts")
+    placement = netns.plan_hosts(scenario.robots.ids, cfg.hosts)
+    if cfg.host_delay_s > 0 and cfg.hosts > 1:
+        ids = list(scenario.robots.ids)
+        extra = netns.cross_host_link_overrides(placement, ["target", *ids], ids, cfg.host_delay_s)
+        rules = [dict(rule) for rule in scenario.link.get("override", ())]
+        with_delay = dict(overrides, **{"link.override": rules + extra})
+        scenario = load_scenario(cfg.scenario_path, case=cfg.case, overrides=with_delay)
+        scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
+    hostnet = netns.HostNetwork(cfg.hosts, loss=cfg.host_loss)
+    hostnet.open()
+    out(f"cgvf up: {cfg.hosts} host namespaces (run {hostnet.run_id}), kernel loss {cfg.host_loss:g} between "
+        f"hosts, in-app delay {cfg.host_delay_s:g} s between hosts")
+    return hostnet, placement, scenario
+
+
+def _start_host_routers(group: ProcessGroup, hostnet: Any, out: Callable[[str], None]) -> tuple[str, list[str]]:
+    """One router per host namespace, each connecting to those started before it (a full mesh of
+    TCP links between hosts). Router 0 also listens on a Unix socket: the launcher lives in the
+    machine's own namespace and joins through it. Returns (the launcher's endpoint, each host's
+    endpoint); ("", ...) when a router did not come up (reported)."""
+    plan = hostnet.plan
+    host_endpoints = [f"tcp/{plan.address(k)}:{HOST_ROUTER_PORT}" for k in range(plan.hosts)]
+    local = f"unixsock-stream/{hostnet.control_socket}"
+    for k in range(plan.hosts):
+        argv = [*plan.exec_prefix(k), script("cgvf"), "router", "--listen", host_endpoints[k]]
+        if k == 0:
+            argv += ["--listen", local]
+        for j in range(k):
+            argv += ["--connect", host_endpoints[j]]
+        router = group.start(f"router-{k}", argv)
+        if not _wait_for_line(router.log_path, "router ready on", 20.0, alive=lambda: router.poll() is None):
+            out(f"cgvf up: the router of host {k} did not come up on {host_endpoints[k]}\n"
+                f"{_tail(router.log_path)}")
+            return "", host_endpoints
+    return local, host_endpoints
+
+
+def _wait_for_line(path: Path, text: str, timeout_s: float, alive: Callable[[], bool]) -> bool:
+    """Poll a child's log until it holds ``text``; False on timeout or if ``alive()`` fails."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and alive():
+        try:
+            if text in path.read_text(errors="replace"):
+                return True
+        except OSError:
+            pass
+        time.sleep(0.05)
+    return False
+
+
+def place_on_hosts(specs: Sequence[ChildSpec], plan: Any, placement: Any, host_endpoints: Sequence[str]
+                   ) -> list[ChildSpec]:
+    """The children of :func:`plan`, each run inside its host's namespace (``placement``) and
+    connected to that host's router."""
+    placed = []
+    for spec in specs:
+        k = placement.host_of(spec.name)
+        argv = list(spec.argv)
+        if "--connect" in argv:
+            argv[argv.index("--connect") + 1] = host_endpoints[k]
+        placed.append(ChildSpec(spec.name, [*plan.exec_prefix(k), *argv], spec.finishes, spec.nice))
+    return placed
+
+
+def _hosts_json(hostnet: Any, placement: Any, host_endpoints: Sequence[str]) -> dict[str, Any]:
+    if hostnet is None:
+        return {}
+    return {
+        "hosts": {
+            "run_id": hostnet.run_id,
+            "namespaces": [hostnet.plan.host_ns(k) for k in range(hostnet.hosts)],
+            "routers": list(host_endpoints),
+            "loss": hostnet.loss,
+            "agents": {str(i): k for i, k in placement.agents.items()},
+            "target": placement.target,
+            "recorder": placement.recorder,
+        }
+    }
 
 
 def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
@@ -576,6 +715,12 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-delay", type=float, default=None, help="seconds from launch to the epoch")
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
+    parser.add_argument("--hosts", type=int, default=0, metavar="K",
+                        help="split the run over K network namespaces with peered routers (root)")
+    parser.add_argument("--host-loss", type=float, default=0.0, metavar="P",
+                        help="kernel (nftables) loss between hosts, with --hosts")
+    parser.add_argument("--host-delay", type=float, default=0.0, metavar="S",
+                        help="in-app link model delay between hosts [s], with --hosts (no netem here)")
 
 
 def config_from_args(args: argparse.Namespace) -> UpConfig:
@@ -591,6 +736,9 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         start_delay_s=args.start_delay,
         report=not args.no_report,
         progress=not args.no_progress,
+        hosts=args.hosts,
+        host_loss=args.host_loss,
+        host_delay_s=args.host_delay,
     )
 
 
