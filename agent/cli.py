@@ -53,6 +53,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     parser.add_argument("--substep", type=float, default=None, help="inner integration step [s]")
     parser.add_argument("--gap-rate", type=float, default=None, help="safety rule gain [1/s]")
+    parser.add_argument(
+        "--clock-offset-s", type=float, default=0.0,
+        help="for tests: add this to every clock reading [s], as if this machine's clock were off",
+    )
     parser.add_argument("--log-level", default="INFO")
     add_zenoh_arguments(parser)
     return parser
@@ -106,6 +110,7 @@ def run_args(args: argparse.Namespace) -> int:
     try:
         cfg = agent_config_from_args(args)
         zconf = zenoh_config_from_args(args)
+        SwarmClock(0.0, offset_s=args.clock_offset_s)  # a bad offset is bad input: exit 2, one line
     except (ScenarioError, ValueError, OSError) as error:
         print(f"cgvf-agent: {str(error).splitlines()[0]}", file=sys.stderr)
         return 2
@@ -114,7 +119,7 @@ def run_args(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     epoch = args.epoch if args.epoch is not None else time.time() + 2.0
     with zenoh.open(zconf) as session:
-        counters = run(cfg, session, SwarmClock(epoch), stop)
+        counters = run(cfg, session, SwarmClock(epoch, offset_s=args.clock_offset_s), stop)
     logging.getLogger("cgvf.agent").info(
         "robot %d done: %d ticks, %d missed deadlines, %.2f s coasted, %d neighbours dropped",
         cfg.robot_id,

@@ -33,13 +33,19 @@ class SwarmClock:
     ----------
     epoch : float
         Wall-clock time (``time.time()``, seconds since 1970) that is swarm time zero.
+    offset_s : float
+        Added to every reading [s]: stands for a machine whose wall clock is that far ahead
+        (negative: behind), so tests can give one process a wrong clock (issue 9, clocks).
     """
 
-    def __init__(self, epoch: float) -> None:
+    def __init__(self, epoch: float, offset_s: float = 0.0) -> None:
         if not math.isfinite(epoch):
             raise ValueError(f"epoch: must be a finite time.time() value, got {epoch!r}")
+        if not math.isfinite(offset_s):
+            raise ValueError(f"clock_offset_s: must be a finite number of seconds, got {offset_s!r}")
         self.epoch = float(epoch)
-        self._offset = time.time() - self.epoch - time.monotonic()
+        self.offset_s = float(offset_s)
+        self._offset = time.time() - self.epoch - time.monotonic() + self.offset_s
 
     def now(self) -> float:
         return time.monotonic() + self._offset

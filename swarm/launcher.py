@@ -75,6 +75,8 @@ class UpConfig:
     """Kernel loss on the links between hosts (nftables), a probability."""
     host_delay_s: float = 0.0
     """The in-app link model's delay on links between hosts [s] (the kernel here has no netem)."""
+    agent_clock_offsets_s: dict[int, float] = field(default_factory=dict)
+    """Tests: robot id -> offset of that agent's clock [s] (``cgvf-agent --clock-offset-s``)."""
 
 
 @dataclass(frozen=True)
@@ -410,6 +412,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
         epoch_s = time.time() + start_delay
         specs = plan(scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key, base_port)
+        specs = with_clock_offsets(specs, cfg.agent_clock_offsets_s)
         if hostnet is not None and placement is not None:
             specs = place_on_hosts(specs, hostnet.plan, placement, host_endpoints)
         for spec in specs:
@@ -587,6 +590,27 @@ def place_on_hosts(specs: Sequence[ChildSpec], plan: Any, placement: Any, host_e
     return placed
 
 
+def with_clock_offsets(specs: Sequence[ChildSpec], offsets_s: dict[int, float]) -> list[ChildSpec]:
+    """``--agent-clock-offset ID=S``: the agents named get ``--clock-offset-s S`` (tests of the
+    safety rule under clocks that disagree, issue 9)."""
+    return [
+        ChildSpec(s.name, [*s.argv, "--clock-offset-s", repr(offsets_s[int(s.name.removeprefix("agent-"))])],
+                  s.finishes, s.nice)
+        if s.name.startswith("agent-") and int(s.name.removeprefix("agent-")) in offsets_s else s
+        for s in specs
+    ]
+
+
+def _clock_offset(text: str) -> tuple[int, float]:
+    robot, sep, offset = text.partition("=")
+    try:
+        if not sep:
+            raise ValueError
+        return int(robot), float(offset)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--agent-clock-offset: must look like ID=SECONDS, got {text!r}") from None
+
+
 def _hosts_json(hostnet: Any, placement: Any, host_endpoints: Sequence[str]) -> dict[str, Any]:
     if hostnet is None:
         return {}
@@ -721,6 +745,8 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
                         help="kernel (nftables) loss between hosts, with --hosts")
     parser.add_argument("--host-delay", type=float, default=0.0, metavar="S",
                         help="in-app link model delay between hosts [s], with --hosts (no netem here)")
+    parser.add_argument("--agent-clock-offset", type=_clock_offset, action="append", default=[],
+                        metavar="ID=S", help="tests: offset robot ID's clock by S seconds (repeatable)")
 
 
 def config_from_args(args: argparse.Namespace) -> UpConfig:
@@ -739,6 +765,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         hosts=args.hosts,
         host_loss=args.host_loss,
         host_delay_s=args.host_delay,
+        agent_clock_offsets_s=dict(args.agent_clock_offset),
     )
 
 

@@ -99,3 +99,29 @@ def test_cross_host_overrides_cover_exactly_the_links_between_hosts() -> None:
     assert len(pairs) == 8 + 2
     with pytest.raises(ValueError, match="^host_delay_s:"):
         cross_host_link_overrides(placement, [0], [1], -1.0)
+
+
+def test_children_run_in_their_host_and_connect_to_its_router() -> None:
+    from swarm.launcher import ChildSpec, place_on_hosts, with_clock_offsets
+
+    plan = HostPlan("a1b2c3", 2)
+    placement = plan_hosts([0, 1, 2], 2)
+    routers = [f"tcp/{plan.address(k)}:7447" for k in range(2)]
+    specs = [ChildSpec(name, ["cgvf-x", "--connect", "unixsock-stream//run/x.sock", "--id", "1"], True)
+             for name in ("recorder", "target", "agent-0", "agent-1", "agent-2")]
+    placed = {s.name: s.argv for s in place_on_hosts(with_clock_offsets(specs, {1: 0.25}), plan, placement, routers)}
+    assert placed["agent-1"][:4] == plan.exec_prefix(1)
+    assert placed["agent-1"][placed["agent-1"].index("--connect") + 1] == routers[1]
+    assert placed["agent-1"][-2:] == ["--clock-offset-s", "0.25"]
+    assert "--clock-offset-s" not in placed["agent-2"]
+    assert placed["agent-2"][:4] == plan.exec_prefix(0)
+    assert placed["recorder"][:4] == plan.exec_prefix(1) and placed["target"][:4] == plan.exec_prefix(0)
+
+
+def test_not_root_is_a_one_line_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import lab.netns as netns
+
+    monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)
+    with pytest.raises(netns.NetnsError, match=r"^cgvf up --hosts: needs root") as info:
+        netns.HostNetwork(2).open()
+    assert "\n" not in str(info.value)

@@ -1,0 +1,30 @@
+"""``SwarmClock(offset_s=...)``: a process whose clock is off by a known amount (issue 9, clocks)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from swarm.clock import SwarmClock
+
+
+def test_offset_shifts_every_reading() -> None:
+    epoch = time.time()
+    plain, ahead, behind = SwarmClock(epoch), SwarmClock(epoch, offset_s=0.5), SwarmClock(epoch, offset_s=-0.25)
+    t = plain.now()
+    assert ahead.now() - t == pytest.approx(0.5, abs=0.02)
+    assert behind.now() - t == pytest.approx(-0.25, abs=0.02)
+
+
+def test_sleep_until_waits_for_the_offset_clock() -> None:
+    clock = SwarmClock(time.time(), offset_s=10.0)
+    assert clock.sleep_until(clock.now() - 1.0)  # already past on the offset clock: no wait
+    assert clock.now() > 9.0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_bad_offset_names_the_field(bad: float) -> None:
+    with pytest.raises(ValueError, match="^clock_offset_s:"):
+        SwarmClock(time.time(), offset_s=bad)
