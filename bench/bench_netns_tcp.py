@@ -44,13 +44,15 @@ def peered_routers(net, log_dir: Path) -> Iterator[list[str]]:  # noqa: ANN001
     cgvf = str(Path(sys.executable).with_name("cgvf"))
     endpoints = [f"tcp/{net.address(k)}:{ROUTER_PORT}" for k in range(net.hosts)]
     procs: list[subprocess.Popen[bytes]] = []
+    logs = []
     log_dir.mkdir(parents=True, exist_ok=True)
     try:
         for k in range(net.hosts):
             argv = [*net.exec_prefix(k), cgvf, "router", "--listen", endpoints[k]]
             for j in range(k):
                 argv += ["--connect", endpoints[j]]
-            log = open(log_dir / f"router-{k}.log", "wb")  # noqa: SIM115 (closed with the process)
+            log = open(log_dir / f"router-{k}.log", "wb")  # noqa: SIM115 (closed in the finally below)
+            logs.append(log)
             procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
             deadline = time.monotonic() + 20.0
             while b"router ready" not in (log_dir / f"router-{k}.log").read_bytes():
@@ -62,6 +64,8 @@ def peered_routers(net, log_dir: Path) -> Iterator[list[str]]:  # noqa: ANN001
         for proc in procs:
             proc.kill()
             proc.wait()
+        for log in logs:
+            log.close()
 
 
 def probe_across(net, endpoints: Sequence[str], count: int, rate_hz: float = RATE_HZ,  # noqa: ANN001

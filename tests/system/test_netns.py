@@ -1,0 +1,256 @@
+"""Host namespaces for real (root, as CI runs): created and torn down with nothing left, TCP
+across hosts, kernel loss near P, cleanup after kill -9 of the owner, Zenoh through peered
+routers, and the paper's case over 3 hosts with kernel loss (slow).
+
+Every address used is in 127.0.0.0/8, inside the run's own namespaces.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from support import wait_for
+
+from lab import netns
+from lab.netns import HostNetwork, cleanup_leftovers, list_namespaces, run_namespaces
+from swarm.procs import pids_with_tag
+
+pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root (CI runs as root)")
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+PAPER = ROOT / "scenarios" / "paper-torus.toml"
+R_SAFE = 0.4
+
+
+def _leftovers(run_id: str) -> list[str]:
+    """Anything of ``run_id`` still on the machine: namespaces, root-namespace links, nft tables,
+    its state file."""
+    found = [ns for ns in list_namespaces() if run_id in ns]
+    links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True, check=True).stdout
+    found += [line for line in links.splitlines() if f"cv{run_id}" in line]
+    tables = subprocess.run(["nft", "list", "tables"], capture_output=True, text=True, check=True).stdout
+    found += [line for line in tables.splitlines() if "cgvf" in line]
+    found += [str(p) for p in netns.STATE_DIR.glob(f"{run_id}*")]
+    return found
+
+
+def _in_host(net: HostNetwork, k: int, code: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*net.exec_prefix(k), sys.executable, "-c", textwrap.dedent(code)],
+                          capture_output=True, text=True, timeout=timeout_s)
+
+
+def test_namespaces_are_created_and_nothing_is_left_after(tmp_path: Path) -> None:
+    with HostNetwork(3, loss=0.1) as net:
+        run_id = net.run_id
+        assert sorted(run_namespaces(run_id)[run_id]) == sorted(net.plan.namespaces)
+        for k in range(3):
+            addrs = subprocess.run(["ip", "-n", net.plan.host_ns(k), "-o", "addr"], capture_output=True,
+                                   text=True, check=True).stdout
+            assert f"inet {net.address(k)}/24" in addrs
+            assert "inet6" not in addrs.replace("::1/128", "")  # no link-local address on the veth
+            sysctl = _in_host(net, k, f"print(open('/proc/sys/net/ipv4/conf/{net.plan.host_veth(k)}/route_localnet').read())")
+            assert sysctl.stdout.strip() == "1"
+        ruleset = subprocess.run([*net.exec_prefix(0)[:3], net.plan.bridge_ns, "nft", "list", "ruleset"],
+                                 capture_output=True, text=True, check=True).stdout
+        assert "numgen random mod 1000 < 100" in ruleset
+        # nothing of the run in the machine's own namespace, even while it runs
+        root_links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True, check=True).stdout
+        assert f"cv{run_id}" not in root_links
+    assert _leftovers(run_id) == []
+    assert net.reaper is not None and net.reaper.returncode == 0
+
+
+def test_teardown_on_an_exception() -> None:
+    with pytest.raises(RuntimeError, match="boom"), HostNetwork(2) as net:
+        run_id = net.run_id
+        raise RuntimeError("boom")
+    assert _leftovers(run_id) == []
+
+
+def test_tcp_across_hosts() -> None:
+    with HostNetwork(2) as net:
+        server = subprocess.Popen(
+            [*net.exec_prefix(1), sys.executable, "-c", textwrap.dedent(f"""
+                import socket
+                s = socket.create_server(("{net.address(1)}", 5000)); print("ready", flush=True)
+                c, peer = s.accept(); c.sendall(("from " + peer[0]).encode()); c.close()
+            """)], stdout=subprocess.PIPE, text=True)  # fmt: skip
+        try:
+            assert server.stdout is not None and server.stdout.readline().strip() == "ready"
+            client = _in_host(net, 0, f"""
+                import socket
+                c = socket.create_connection(("{net.address(1)}", 5000), timeout=5); print(c.recv(100).decode())
+            """)
+            assert client.returncode == 0, client.stderr
+            assert client.stdout.strip() == f"from {net.address(0)}"
+            # host 1's server is not reachable from host 0 through 127.0.0.1: they are separate hosts
+            local = _in_host(net, 0, """
+                import socket
+                try:
+                    socket.create_connection(("127.0.0.1", 5000), timeout=2); print("connected")
+                except OSError:
+                    print("refused")
+            """)
+            assert local.stdout.strip() == "refused"
+        finally:
+            server.kill()
+            server.communicate()
+
+
+@pytest.mark.parametrize("loss", [0.05, 0.2])
+def test_kernel_loss_is_near_p(loss: float) -> None:
+    count = 4000
+    with HostNetwork(2, loss=loss) as net:
+        receiver = subprocess.Popen(
+            [*net.exec_prefix(1), sys.executable, "-c", textwrap.dedent(f"""
+                import socket
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+                s.bind(("{net.address(1)}", 5001)); s.settimeout(3.0); print("ready", flush=True)
+                seen = set()
+                try:
+                    while True:
+                        data = s.recv(64)
+                        if data == b"end":
+                            break
+                        seen.add(int(data))
+                except TimeoutError:
+                    pass
+                print(len(seen), flush=True)
+            """)], stdout=subprocess.PIPE, text=True)  # fmt: skip
+        try:
+            assert receiver.stdout is not None and receiver.stdout.readline().strip() == "ready"
+            before = net.loss_counter()
+            sender = _in_host(net, 0, f"""
+                import socket, time
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                for i in range({count}):
+                    s.sendto(str(i).encode(), ("{net.address(1)}", 5001))
+                    if i % 200 == 0:
+                        time.sleep(0.01)  # never fill the receiver's buffer: only the kernel rule drops
+                for _ in range(50):
+                    s.sendto(b"end", ("{net.address(1)}", 5001)); time.sleep(0.002)
+            """)
+            assert sender.returncode == 0, sender.stderr
+            received = int(receiver.communicate(timeout=30)[0].strip().splitlines()[-1])
+        finally:
+            receiver.kill()
+            receiver.communicate()
+        dropped_by_rule = net.loss_counter() - before
+    measured = 1.0 - received / count
+    sigma = math.sqrt(loss * (1 - loss) / count)
+    assert abs(measured - loss) < 5 * sigma, (measured, loss)
+    assert dropped_by_rule >= count - received  # every loss is the rule's (plus some of the end markers)
+
+
+def test_zenoh_through_two_peered_routers_under_loss(tmp_path: Path) -> None:
+    from bench.bench_netns_tcp import peered_routers, probe_across
+
+    with HostNetwork(2, loss=0.05) as net, peered_routers(net, tmp_path / "logs") as endpoints:
+        rx = probe_across(net, endpoints, count=150)
+    # TCP between the routers retransmits: kernel loss delays probes, it does not lose them
+    assert sorted(seq for seq, _, _ in rx) == list(range(150))
+
+
+_OWNER = """
+import sys, time, subprocess
+sys.path.insert(0, {root!r})
+from lab.netns import HostNetwork
+net = HostNetwork(2, reaper={reaper})
+net.open()
+sleeper = subprocess.Popen([*net.exec_prefix(1), "sleep", "300"], stdout=subprocess.DEVNULL)
+print(net.run_id, sleeper.pid, flush=True)
+time.sleep(300)
+"""
+
+
+def _start_owner(reaper: bool) -> tuple[subprocess.Popen[str], str, int]:
+    owner = subprocess.Popen([sys.executable, "-c", _OWNER.format(root=str(ROOT), reaper=reaper)],
+                             stdout=subprocess.PIPE, text=True, start_new_session=True)
+    assert owner.stdout is not None
+    run_id, sleeper = owner.stdout.readline().split()
+    assert run_namespaces(run_id)
+    return owner, run_id, int(sleeper)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
+def test_kill_9_of_the_owner_leaves_nothing_for_long() -> None:
+    owner, run_id, sleeper = _start_owner(reaper=True)
+    os.kill(owner.pid, signal.SIGKILL)
+    owner.communicate()
+    # the reaper notices at once (its pipe closes with the owner); no later run is needed
+    assert wait_for(lambda: _leftovers(run_id) == [], 10.0), _leftovers(run_id)
+    assert wait_for(lambda: not _alive(sleeper), 5.0), "a process of the dead run still runs"
+
+
+def test_cleanup_leftovers_removes_a_crashed_run_without_its_reaper() -> None:
+    owner, run_id, sleeper = _start_owner(reaper=False)
+    try:
+        assert run_id not in cleanup_leftovers()  # its owner lives: not a leftover
+        assert run_namespaces(run_id)
+    finally:
+        os.kill(owner.pid, signal.SIGKILL)
+        owner.communicate()
+    assert run_namespaces(run_id), "without a reaper the namespaces stay until a cleanup"
+    assert run_id in cleanup_leftovers()
+    assert _leftovers(run_id) == []
+    assert wait_for(lambda: not _alive(sleeper), 5.0)
+
+
+def _up(out: Path, *flags: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", *flags],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+
+@pytest.mark.slow
+def test_paper_case_over_three_hosts_with_kernel_loss(tmp_path: Path) -> None:
+    out = tmp_path / "hosts"
+    proc = _up(out, "--hosts", "3", "--host-loss", "0.05")
+    output, _ = proc.communicate(timeout=500)
+    assert proc.returncode == 0, output
+    launch = json.loads((out / "launch.json").read_text())
+    run_id = launch["hosts"]["run_id"]
+    assert sorted(set(launch["hosts"]["agents"].values())) == [0, 1, 2]
+    metrics = json.loads((out / "metrics.json").read_text())
+    print(output)
+    assert metrics["recorder"]["robots_heard"] == list(range(22))
+    assert metrics["surface_convergence"]["ok"], metrics["surface_convergence"]
+    assert metrics["surface_maneuvering"]["ok"], metrics["surface_maneuvering"]
+    assert metrics["ordering_flexible"]["ok"], metrics["ordering_flexible"]
+    assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
+    assert _leftovers(run_id) == []
+    assert wait_for(lambda: pids_with_tag(str(out)) == [], 10.0), pids_with_tag(str(out))
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_launcher_with_hosts_leaves_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    proc = _up(out, "--hosts", "2", "--host-loss", "0.05", "--duration", "60")
+    try:
+        assert wait_for(lambda: (out / "launch.json").exists() and len(pids_with_tag(str(out))) >= 22 + 5, 90.0,
+                        0.2), pids_with_tag(str(out))
+        run_id = json.loads((out / "launch.json").read_text())["hosts"]["run_id"]
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        assert wait_for(lambda: pids_with_tag(str(out)) == [], 20.0), f"left behind: {pids_with_tag(str(out))}"
+        assert wait_for(lambda: _leftovers(run_id) == [], 20.0), _leftovers(run_id)
+    finally:
+        for pid in pids_with_tag(str(out)):
+            os.kill(pid, signal.SIGKILL)
