@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 SCENARIO ?= scenarios/paper-torus.toml
 OUT    ?= runs/demo
 
-.PHONY: demo test test-fast test-slow bench venv clean
+.PHONY: demo test test-fast test-slow bench venv clean sysdeps
 
 venv: $(STAMP)
 
@@ -20,17 +20,26 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --no-deps mavproxy
 	@touch $(STAMP)
 
+# cgvf up --hosts and tests/system/test_netns.py need iproute2 and nftables (and root; as another
+# user those tests skip). CI runs as root: install them when missing.
+APT_NETNS := iproute2 nftables
+sysdeps:
+	@if [ "$$(id -u)" = 0 ] && ! { command -v ip && command -v nft; } >/dev/null; then \
+		apt-get install -y --no-install-recommends $(APT_NETNS) >/dev/null \
+		|| { apt-get update -qq && apt-get install -y --no-install-recommends $(APT_NETNS) >/dev/null; }; \
+	fi
+
 demo: $(STAMP)
 	$(VENV)/bin/cgvf up $(SCENARIO) --out $(OUT)
 
-test: $(STAMP)
+test: $(STAMP) sysdeps
 	$(PY) -m pytest -m "not slow" -q
 	$(PY) -m pytest -m slow -q
 
-test-fast: $(STAMP)
+test-fast: $(STAMP) sysdeps
 	$(PY) -m pytest -m "not slow" -q
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) sysdeps
 	$(PY) -m pytest -m slow -q
 
 bench: $(STAMP)

@@ -254,3 +254,24 @@ def test_kill_9_of_the_launcher_with_hosts_leaves_nothing(tmp_path: Path) -> Non
     finally:
         for pid in pids_with_tag(str(out)):
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("offset_s", [0.2, -0.2], ids=["ahead", "behind"])
+def test_one_host_with_a_wrong_clock_keeps_every_pair_apart(tmp_path: Path, offset_s: float) -> None:
+    """Every agent of host 1 stamps with a clock ``offset_s`` off (a machine without time sync):
+    its neighbours misjudge the age of its messages by that much, the rule must stay safe."""
+    out = tmp_path / "clocks"
+    odd = [f"--agent-clock-offset={i}={offset_s}" for i in range(1, 22, 2)]  # host 1 of 2: the odd ids
+    proc = _up(out, "--hosts", "2", "--duration", "20", *odd)
+    output, _ = proc.communicate(timeout=400)
+    assert proc.returncode == 0, output
+    print(output)  # the objectives: reported, not asserted (a 20 s run, clocks off)
+    launch = json.loads((out / "launch.json").read_text())
+    assert {launch["hosts"]["agents"][str(i)] for i in range(1, 22, 2)} == {1}
+    agent_log = (out / "logs" / "agent-1.log").read_text()
+    assert "Traceback" not in agent_log
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["recorder"]["robots_heard"] == list(range(22))
+    assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
+    assert _leftovers(launch["hosts"]["run_id"]) == []
