@@ -57,7 +57,9 @@ def peered_routers(net, log_dir: Path) -> Iterator[list[str]]:  # noqa: ANN001
             deadline = time.monotonic() + 20.0
             while b"router ready" not in (log_dir / f"router-{k}.log").read_bytes():
                 if time.monotonic() > deadline or procs[-1].poll() is not None:
-                    raise RuntimeError(f"router {k} did not come up: {(log_dir / f'router-{k}.log').read_text()}")
+                    raise RuntimeError(
+                        f"router {k} did not come up: {(log_dir / f'router-{k}.log').read_text()}"
+                    )
                 time.sleep(0.05)
         yield endpoints
     finally:
@@ -68,8 +70,14 @@ def peered_routers(net, log_dir: Path) -> Iterator[list[str]]:  # noqa: ANN001
             log.close()
 
 
-def probe_across(net, endpoints: Sequence[str], count: int, rate_hz: float = RATE_HZ,  # noqa: ANN001
-                 src: int = 0, dst: int = 1) -> list[tuple[int, float, float]]:
+def probe_across(
+    net,
+    endpoints: Sequence[str],
+    count: int,
+    rate_hz: float = RATE_HZ,  # noqa: ANN001
+    src: int = 0,
+    dst: int = 1,
+) -> list[tuple[int, float, float]]:
     """Publish ``count`` probes from host ``src`` to host ``dst``; the (seq, t_send, t_recv) received."""
     key = f"cgvf/probe/{os.getpid()}"
     sub = subprocess.Popen(
@@ -82,7 +90,8 @@ def probe_across(net, endpoints: Sequence[str], count: int, rate_hz: float = RAT
         if sub.stdout.readline().strip() != "ready":
             raise RuntimeError(f"subscriber failed: {sub.stderr.read() if sub.stderr else ''}")
         pub = subprocess.run(
-            [*net.exec_prefix(src), sys.executable, str(PROBE), "pub", endpoints[src], key, str(rate_hz), str(count)],
+            [*net.exec_prefix(src), sys.executable, str(PROBE), "pub", endpoints[src], key, str(rate_hz),
+             str(count)],
             capture_output=True, text=True, timeout=count / rate_hz + 60.0,
         )  # fmt: skip
         if pub.returncode != 0:
@@ -116,7 +125,9 @@ def summary(rx: Sequence[tuple[int, float, float]], count: int) -> dict[str, flo
     }
 
 
-def in_app(rx: Sequence[tuple[int, float, float]], loss: float, seed: int = 0) -> list[tuple[int, float, float]]:
+def in_app(
+    rx: Sequence[tuple[int, float, float]], loss: float, seed: int = 0
+) -> list[tuple[int, float, float]]:
     """The probes an agent's link model with loss ``loss`` (no delay) lets through, in order."""
     from swarm.link import LinkConfig, LinkModel
 
@@ -136,7 +147,10 @@ def main(losses: Sequence[float] = (0.0, 0.05, 0.2), seconds: float = 60.0) -> N
     netns = _load_netns()
     count = int(seconds * RATE_HZ)
     rows: list[tuple[str, float, dict[str, float]]] = []
-    with netns.HostNetwork(2) as net, peered_routers(net, Path(f"/tmp/cgvf-bench-netns-{os.getpid()}")) as eps:
+    with (
+        netns.HostNetwork(2) as net,
+        peered_routers(net, Path(f"/tmp/cgvf-bench-netns-{os.getpid()}")) as eps,
+    ):
         base: list[tuple[int, float, float]] = []
         for loss in losses:
             net.set_loss(loss)
@@ -151,8 +165,10 @@ def main(losses: Sequence[float] = (0.0, 0.05, 0.2), seconds: float = 60.0) -> N
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for path, loss, s in rows:
-        print(f"| {path} | {loss:g} | {s['delivered']:.3f} | {s['p50_ms']:.2f} | {s['p90_ms']:.2f} | "
-              f"{s['p99_ms']:.1f} | {s['max_ms']:.0f} | {100 * s['late_100ms']:.1f} % | {s['max_gap_ms']:.0f} |")
+        print(
+            f"| {path} | {loss:g} | {s['delivered']:.3f} | {s['p50_ms']:.2f} | {s['p90_ms']:.2f} | "
+            f"{s['p99_ms']:.1f} | {s['max_ms']:.0f} | {100 * s['late_100ms']:.1f} % | {s['max_gap_ms']:.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -80,7 +80,11 @@ class HostPlan:
     def __post_init__(self) -> None:
         if not isinstance(self.run_id, str) or not _RUN_ID_RE.match(self.run_id):
             raise ValueError(f"run_id: must be six lowercase hex digits, got {self.run_id!r}")
-        if isinstance(self.hosts, bool) or not isinstance(self.hosts, int) or not 1 <= self.hosts <= MAX_HOSTS:
+        if (
+            isinstance(self.hosts, bool)
+            or not isinstance(self.hosts, int)
+            or not 1 <= self.hosts <= MAX_HOSTS
+        ):
             raise ValueError(f"hosts: must be an integer in [1, {MAX_HOSTS}], got {self.hosts!r}")
 
     @property
@@ -122,8 +126,19 @@ class HostPlan:
         for ns in self.namespaces:
             # No IPv6: a veth would otherwise send link-local neighbour discovery, traffic to
             # addresses outside 127.0.0.0/8. Set before the veths exist, so "default" covers them.
-            cmds.append(["ip", "netns", "exec", ns, "sysctl", "-q", "-w", "net.ipv6.conf.all.disable_ipv6=1",
-                         "net.ipv6.conf.default.disable_ipv6=1"])
+            cmds.append(
+                [
+                    "ip",
+                    "netns",
+                    "exec",
+                    ns,
+                    "sysctl",
+                    "-q",
+                    "-w",
+                    "net.ipv6.conf.all.disable_ipv6=1",
+                    "net.ipv6.conf.default.disable_ipv6=1",
+                ]
+            )
         cmds += [
             ["ip", "-n", br, "link", "set", "lo", "up"],
             ["ip", "-n", br, "link", "add", "br0", "type", "bridge"],
@@ -225,8 +240,9 @@ def cross_host_link_overrides(
 
 def _run(argv: Sequence[str], check: bool = True, input_text: str | None = None) -> str:
     try:
-        done = subprocess.run(list(argv), capture_output=True, text=True, timeout=_COMMAND_TIMEOUT_S,
-                              input=input_text)
+        done = subprocess.run(
+            list(argv), capture_output=True, text=True, timeout=_COMMAND_TIMEOUT_S, input=input_text
+        )
     except (OSError, subprocess.TimeoutExpired) as exc:
         raise NetnsError(f"{' '.join(argv)}: {exc}") from exc
     if check and done.returncode != 0:
@@ -398,7 +414,9 @@ class HostNetwork:
             return
         require_root()
         if self.loss > 0 and shutil.which("nft") is None:
-            raise NetnsError("cgvf up --host-loss: the 'nft' command is not installed (apt-get install nftables)")
+            raise NetnsError(
+                "cgvf up --host-loss: the 'nft' command is not installed (apt-get install nftables)"
+            )
         cleanup_leftovers()
         STATE_DIR.mkdir(mode=0o700, parents=True, exist_ok=True)
         state = {
@@ -431,8 +449,10 @@ class HostNetwork:
 
     def loss_counter(self) -> int:
         """Frames dropped so far by the loss rule (0 without one)."""
-        out = _run(["ip", "netns", "exec", self.plan.bridge_ns, "nft", "list", "table", "bridge",
-                    f"{PREFIX}_loss"], check=False)
+        out = _run(
+            ["ip", "netns", "exec", self.plan.bridge_ns, "nft", "list", "table", "bridge", f"{PREFIX}_loss"],
+            check=False,
+        )
         match = re.search(r"counter packets (\d+)", out)
         return int(match.group(1)) if match else 0
 

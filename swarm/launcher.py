@@ -478,7 +478,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         # Stop the recorder last among the swarm so it writes what it got, the router after all.
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)
-        names = [n for n in group.processes if n not in ("recorder", "router") and not n.startswith("router-")]
+        names = [n for n in group.processes if n not in ("recorder", "router") and not n.startswith("router")]
         group.stop(names)
         if "recorder" in group.processes:
             group.stop(["recorder"], sigint_timeout_s=20.0)
@@ -541,7 +541,9 @@ def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenari
     return hostnet, placement, scenario
 
 
-def _start_host_routers(group: ProcessGroup, hostnet: Any, out: Callable[[str], None]) -> tuple[str, list[str]]:
+def _start_host_routers(
+    group: ProcessGroup, hostnet: Any, out: Callable[[str], None]
+) -> tuple[str, list[str]]:
     """One router per host namespace, each connecting to those started before it (a full mesh of
     TCP links between hosts). Router 0 also listens on a Unix socket: the launcher lives in the
     machine's own namespace and joins through it. Returns (the launcher's endpoint, each host's
@@ -556,7 +558,8 @@ def _start_host_routers(group: ProcessGroup, hostnet: Any, out: Callable[[str], 
         for j in range(k):
             argv += ["--connect", host_endpoints[j]]
         router = group.start(f"router-{k}", argv)
-        if not _wait_for_line(router.log_path, "router ready on", 20.0, alive=lambda: router.poll() is None):
+        up = _wait_for_line(router.log_path, "router ready on", 20.0, alive=lambda p=router: p.poll() is None)
+        if not up:
             out(f"cgvf up: the router of host {k} did not come up on {host_endpoints[k]}\n"
                 f"{_tail(router.log_path)}")
             return "", host_endpoints
@@ -608,7 +611,8 @@ def _clock_offset(text: str) -> tuple[int, float]:
             raise ValueError
         return int(robot), float(offset)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--agent-clock-offset: must look like ID=SECONDS, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"--agent-clock-offset: must look like ID=SECONDS, got {text!r}") from None
 
 
 def _hosts_json(hostnet: Any, placement: Any, host_endpoints: Sequence[str]) -> dict[str, Any]:

@@ -14,7 +14,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -44,9 +43,15 @@ def _leftovers(run_id: str) -> list[str]:
     return found
 
 
-def _in_host(net: HostNetwork, k: int, code: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*net.exec_prefix(k), sys.executable, "-c", textwrap.dedent(code)],
-                          capture_output=True, text=True, timeout=timeout_s)
+def _in_host(
+    net: HostNetwork, k: int, code: str, timeout_s: float = 30.0
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*net.exec_prefix(k), sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
 
 
 def test_namespaces_are_created_and_nothing_is_left_after(tmp_path: Path) -> None:
@@ -54,14 +59,23 @@ def test_namespaces_are_created_and_nothing_is_left_after(tmp_path: Path) -> Non
         run_id = net.run_id
         assert sorted(run_namespaces(run_id)[run_id]) == sorted(net.plan.namespaces)
         for k in range(3):
-            addrs = subprocess.run(["ip", "-n", net.plan.host_ns(k), "-o", "addr"], capture_output=True,
-                                   text=True, check=True).stdout
+            addrs = subprocess.run(
+                ["ip", "-n", net.plan.host_ns(k), "-o", "addr"], capture_output=True, text=True, check=True
+            ).stdout
             assert f"inet {net.address(k)}/24" in addrs
             assert "inet6" not in addrs.replace("::1/128", "")  # no link-local address on the veth
-            sysctl = _in_host(net, k, f"print(open('/proc/sys/net/ipv4/conf/{net.plan.host_veth(k)}/route_localnet').read())")
+            sysctl = _in_host(
+                net,
+                k,
+                f"print(open('/proc/sys/net/ipv4/conf/{net.plan.host_veth(k)}/route_localnet').read())",
+            )
             assert sysctl.stdout.strip() == "1"
-        ruleset = subprocess.run([*net.exec_prefix(0)[:3], net.plan.bridge_ns, "nft", "list", "ruleset"],
-                                 capture_output=True, text=True, check=True).stdout
+        ruleset = subprocess.run(
+            [*net.exec_prefix(0)[:3], net.plan.bridge_ns, "nft", "list", "ruleset"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         assert "numgen random mod 1000 < 100" in ruleset
         # nothing of the run in the machine's own namespace, even while it runs
         root_links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True, check=True).stdout
@@ -87,20 +101,29 @@ def test_tcp_across_hosts() -> None:
             """)], stdout=subprocess.PIPE, text=True)  # fmt: skip
         try:
             assert server.stdout is not None and server.stdout.readline().strip() == "ready"
-            client = _in_host(net, 0, f"""
+            client = _in_host(
+                net,
+                0,
+                f"""
                 import socket
-                c = socket.create_connection(("{net.address(1)}", 5000), timeout=5); print(c.recv(100).decode())
-            """)
+                c = socket.create_connection(("{net.address(1)}", 5000), timeout=5)
+                print(c.recv(100).decode())
+            """,
+            )
             assert client.returncode == 0, client.stderr
             assert client.stdout.strip() == f"from {net.address(0)}"
             # host 1's server is not reachable from host 0 through 127.0.0.1: they are separate hosts
-            local = _in_host(net, 0, """
+            local = _in_host(
+                net,
+                0,
+                """
                 import socket
                 try:
                     socket.create_connection(("127.0.0.1", 5000), timeout=2); print("connected")
                 except OSError:
                     print("refused")
-            """)
+            """,
+            )
             assert local.stdout.strip() == "refused"
         finally:
             server.kill()
@@ -131,7 +154,10 @@ def test_kernel_loss_is_near_p(loss: float) -> None:
         try:
             assert receiver.stdout is not None and receiver.stdout.readline().strip() == "ready"
             before = net.loss_counter()
-            sender = _in_host(net, 0, f"""
+            sender = _in_host(
+                net,
+                0,
+                f"""
                 import socket, time
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 for i in range({count}):
@@ -140,7 +166,8 @@ def test_kernel_loss_is_near_p(loss: float) -> None:
                         time.sleep(0.01)  # never fill the receiver's buffer: only the kernel rule drops
                 for _ in range(50):
                     s.sendto(b"end", ("{net.address(1)}", 5001)); time.sleep(0.002)
-            """)
+            """,
+            )
             assert sender.returncode == 0, sender.stderr
             received = int(receiver.communicate(timeout=30)[0].strip().splitlines()[-1])
         finally:
@@ -175,8 +202,12 @@ time.sleep(300)
 
 
 def _start_owner(reaper: bool) -> tuple[subprocess.Popen[str], str, int]:
-    owner = subprocess.Popen([sys.executable, "-c", _OWNER.format(root=str(ROOT), reaper=reaper)],
-                             stdout=subprocess.PIPE, text=True, start_new_session=True)
+    owner = subprocess.Popen(
+        [sys.executable, "-c", _OWNER.format(root=str(ROOT), reaper=reaper)],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     assert owner.stdout is not None
     run_id, sleeper = owner.stdout.readline().split()
     assert run_namespaces(run_id)
@@ -215,8 +246,13 @@ def test_cleanup_leftovers_removes_a_crashed_run_without_its_reaper() -> None:
 
 
 def _up(out: Path, *flags: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", *flags],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    return subprocess.Popen(
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", *flags],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
 
 
 @pytest.mark.slow
@@ -244,12 +280,15 @@ def test_kill_9_of_the_launcher_with_hosts_leaves_nothing(tmp_path: Path) -> Non
     out = tmp_path / "killed"
     proc = _up(out, "--hosts", "2", "--host-loss", "0.05", "--duration", "60")
     try:
-        assert wait_for(lambda: (out / "launch.json").exists() and len(pids_with_tag(str(out))) >= 22 + 5, 90.0,
-                        0.2), pids_with_tag(str(out))
+        assert wait_for(
+            lambda: (out / "launch.json").exists() and len(pids_with_tag(str(out))) >= 22 + 5, 90.0, 0.2
+        ), pids_with_tag(str(out))
         run_id = json.loads((out / "launch.json").read_text())["hosts"]["run_id"]
         os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate()
-        assert wait_for(lambda: pids_with_tag(str(out)) == [], 20.0), f"left behind: {pids_with_tag(str(out))}"
+        assert wait_for(lambda: pids_with_tag(str(out)) == [], 20.0), (
+            f"left behind: {pids_with_tag(str(out))}"
+        )
         assert wait_for(lambda: _leftovers(run_id) == [], 20.0), _leftovers(run_id)
     finally:
         for pid in pids_with_tag(str(out)):

@@ -12,7 +12,11 @@ from swarm.clock import SwarmClock
 
 def test_offset_shifts_every_reading() -> None:
     epoch = time.time()
-    plain, ahead, behind = SwarmClock(epoch), SwarmClock(epoch, offset_s=0.5), SwarmClock(epoch, offset_s=-0.25)
+    plain, ahead, behind = (
+        SwarmClock(epoch),
+        SwarmClock(epoch, offset_s=0.5),
+        SwarmClock(epoch, offset_s=-0.25),
+    )
     t = plain.now()
     assert ahead.now() - t == pytest.approx(0.5, abs=0.02)
     assert behind.now() - t == pytest.approx(-0.25, abs=0.02)

@@ -49,16 +49,24 @@ def test_route_localnet_is_set_for_every_host_veth_and_ipv6_is_off() -> None:
     plan = HostPlan("a1b2c3", 3)
     flat = [" ".join(argv) for argv in plan.setup_commands()]
     for k in range(3):
-        assert any(f"net.ipv4.conf.{plan.host_veth(k)}.route_localnet=1" in c and
-                   "net.ipv4.conf.all.route_localnet=1" in c for c in flat)
+        assert any(
+            f"net.ipv4.conf.{plan.host_veth(k)}.route_localnet=1" in c
+            and "net.ipv4.conf.all.route_localnet=1" in c
+            for c in flat
+        )
     for ns in plan.namespaces:
         assert any(ns in c and "net.ipv6.conf.default.disable_ipv6=1" in c for c in flat)
 
 
 @pytest.mark.parametrize(
     ("run_id", "hosts", "field"),
-    [("xyz", 2, "run_id"), ("ABCDEF", 2, "run_id"), ("abcdef", 0, "hosts"), ("abcdef", 65, "hosts"),
-     ("abcdef", True, "hosts")],
+    [
+        ("xyz", 2, "run_id"),
+        ("ABCDEF", 2, "run_id"),
+        ("abcdef", 0, "hosts"),
+        ("abcdef", 65, "hosts"),
+        ("abcdef", True, "hosts"),
+    ],
 )
 def test_bad_plans_name_the_field(run_id: str, hosts: int, field: str) -> None:
     with pytest.raises(ValueError, match=f"^{field}:"):
@@ -107,9 +115,13 @@ def test_children_run_in_their_host_and_connect_to_its_router() -> None:
     plan = HostPlan("a1b2c3", 2)
     placement = plan_hosts([0, 1, 2], 2)
     routers = [f"tcp/{plan.address(k)}:7447" for k in range(2)]
-    specs = [ChildSpec(name, ["cgvf-x", "--connect", "unixsock-stream//run/x.sock", "--id", "1"], True)
-             for name in ("recorder", "target", "agent-0", "agent-1", "agent-2")]
-    placed = {s.name: s.argv for s in place_on_hosts(with_clock_offsets(specs, {1: 0.25}), plan, placement, routers)}
+    specs = [
+        ChildSpec(name, ["cgvf-x", "--connect", "unixsock-stream//run/x.sock", "--id", "1"], True)
+        for name in ("recorder", "target", "agent-0", "agent-1", "agent-2")
+    ]
+    placed = {
+        s.name: s.argv for s in place_on_hosts(with_clock_offsets(specs, {1: 0.25}), plan, placement, routers)
+    }
     assert placed["agent-1"][:4] == plan.exec_prefix(1)
     assert placed["agent-1"][placed["agent-1"].index("--connect") + 1] == routers[1]
     assert placed["agent-1"][-2:] == ["--clock-offset-s", "0.25"]
