@@ -304,7 +304,10 @@ def remove_run(run_id: str) -> list[str]:
         _kill_namespace_processes(name)
     for name in names:
         _run(["ip", "netns", "del", name], check=False)
-    (STATE_DIR / f"{run_id}-h0.sock").unlink(missing_ok=True)
+    # The control socket, the lock file Zenoh keeps next to it (left when the router is killed
+    # -9), and the state file last: while it exists the run is still known to cleanup.
+    for path in sorted(STATE_DIR.glob(f"{run_id}-*")):
+        path.unlink(missing_ok=True)
     (STATE_DIR / f"{run_id}.json").unlink(missing_ok=True)
     return names
 
@@ -326,7 +329,7 @@ def cleanup_leftovers() -> list[str]:
     removed = []
     run_ids = set(run_namespaces())
     if STATE_DIR.is_dir():
-        run_ids |= {p.stem for p in STATE_DIR.glob("*.json") if _RUN_ID_RE.match(p.stem)}
+        run_ids |= {p.name[:6] for p in STATE_DIR.iterdir() if _RUN_ID_RE.match(p.name[:6])}
     for run_id in sorted(run_ids):
         state = _read_state(run_id)
         if state is not None and _owner_alive(state):
