@@ -310,6 +310,8 @@ def test_one_host_with_a_wrong_clock_keeps_every_pair_apart(tmp_path: Path, offs
     assert {launch["hosts"]["agents"][str(i)] for i in range(1, 22, 2)} == {1}
     agent_log = (out / "logs" / "agent-1.log").read_text()
     assert "Traceback" not in agent_log
+    assert f"clock offset by {offset_s:+g} s" in agent_log
+    assert "clock offset" not in (out / "logs" / "agent-0.log").read_text()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["recorder"]["robots_heard"] == list(range(22))
     assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
