@@ -119,7 +119,8 @@ def run_args(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     epoch = args.epoch if args.epoch is not None else time.time() + 2.0
     if args.clock_offset_s:
-        logging.getLogger("cgvf.agent").warning("clock offset by %+g s (--clock-offset-s, tests)", args.clock_offset_s)
+        log = logging.getLogger("cgvf.agent")
+        log.warning("clock offset by %+g s (--clock-offset-s, tests)", args.clock_offset_s)
     with zenoh.open(zconf) as session:
         counters = run(cfg, session, SwarmClock(epoch, offset_s=args.clock_offset_s), stop)
     logging.getLogger("cgvf.agent").info(
