@@ -307,7 +307,10 @@ def remove_run(run_id: str) -> list[str]:
     # The control socket, the lock file Zenoh keeps next to it (left when the router is killed
     # -9), and the state file last: while it exists the run is still known to cleanup.
     for path in sorted(STATE_DIR.glob(f"{run_id}-*")):
-        path.unlink(missing_ok=True)
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
     (STATE_DIR / f"{run_id}.json").unlink(missing_ok=True)
     return names
 
@@ -398,9 +401,26 @@ class HostNetwork:
 
     @property
     def control_socket(self) -> Path:
-        """A Unix socket path for host 0's router: reachable from the machine's own namespace
-        (the filesystem is shared), without any address there. Removed with the run."""
-        return STATE_DIR / f"{self.run_id}-h0.sock"
+        """Host 0's client socket: the machine's own namespace (the launcher) joins through it."""
+        return self.client_socket(0)
+
+    def client_socket(self, k: int) -> Path:
+        """The Unix socket host k's router serves its own clients on. Only the run's user can
+        reach it (``STATE_DIR`` is mode 0700), and no other host can: clients never cross the
+        network, only routers do, over mutual TLS."""
+        return STATE_DIR / f"{self.run_id}-h{self.plan._check(k)}.sock"
+
+    def router_endpoint(self, k: int, port: int = 7447) -> str:
+        """Where host k's router listens for the other hosts' routers (mutual TLS)."""
+        return f"tls/{self.address(k)}:{port}"
+
+    def router_config_file(self, k: int) -> Path:
+        """Host k's router's Zenoh config (its TLS identity and the run's CA), written by :meth:`open`."""
+        return self.tls_dir / f"router-{self.plan._check(k)}.json5"
+
+    @property
+    def tls_dir(self) -> Path:
+        return STATE_DIR / f"{self.run_id}-tls"
 
     def __enter__(self) -> HostNetwork:
         self.open()
@@ -437,6 +457,7 @@ class HostNetwork:
                 _run(argv)
             if self.loss > 0:
                 self.set_loss(self.loss)
+            self._write_router_tls()
         except BaseException:
             self.close()
             raise
@@ -474,6 +495,88 @@ class HostNetwork:
             except subprocess.TimeoutExpired:
                 self.reaper.kill()
                 self.reaper.wait()
+
+    def _write_router_tls(self) -> None:
+        """A CA for this run only and one certificate per host's router (its address as IP SAN),
+        so the routers authenticate each other (mutual TLS) and nothing without the run's
+        certificates joins them. Files are mode 0600 in a 0700 directory; the CA's key is deleted
+        once the certificates are signed. Generated with the ``openssl`` command."""
+        if shutil.which("openssl") is None:
+            raise NetnsError("cgvf up --hosts: the 'openssl' command is not installed (router certificates)")
+        d = self.tls_dir
+        d.mkdir(mode=0o700)
+        old_umask = os.umask(0o077)
+        try:
+            ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes"]
+            _run(
+                [
+                    "openssl",
+                    "req",
+                    "-x509",
+                    *ec,
+                    "-keyout",
+                    str(d / "ca.key"),
+                    "-out",
+                    str(d / "ca.pem"),
+                    "-days",
+                    "2",
+                    "-subj",
+                    f"/CN=cgvf-run-{self.run_id}-ca",
+                ]
+            )
+            for k in range(self.hosts):
+                key, csr, cert, ext = (d / f"router-{k}.{x}" for x in ("key", "csr", "pem", "ext"))
+                _run(
+                    [
+                        "openssl",
+                        "req",
+                        *ec,
+                        "-keyout",
+                        str(key),
+                        "-out",
+                        str(csr),
+                        "-subj",
+                        f"/CN=cgvf-run-{self.run_id}-router-{k}",
+                    ]
+                )
+                ext.write_text(
+                    f"subjectAltName=IP:{self.address(k)}\nbasicConstraints=CA:FALSE\n"
+                    "extendedKeyUsage=serverAuth,clientAuth\n"
+                )
+                _run(
+                    [
+                        "openssl",
+                        "x509",
+                        "-req",
+                        "-in",
+                        str(csr),
+                        "-CA",
+                        str(d / "ca.pem"),
+                        "-CAkey",
+                        str(d / "ca.key"),
+                        "-CAcreateserial",
+                        "-out",
+                        str(cert),
+                        "-days",
+                        "2",
+                        "-extfile",
+                        str(ext),
+                    ]
+                )
+                tls = {
+                    "root_ca_certificate": str(d / "ca.pem"),
+                    "listen_private_key": str(key),
+                    "listen_certificate": str(cert),
+                    "connect_private_key": str(key),
+                    "connect_certificate": str(cert),
+                    "enable_mtls": True,
+                    "verify_name_on_connect": True,
+                }
+                config = {"mode": "router", "transport": {"link": {"tls": tls}}}
+                self.router_config_file(k).write_text(json.dumps(config, indent=2))
+            (d / "ca.key").unlink()
+        finally:
+            os.umask(old_umask)
 
     def _start_reaper(self) -> None:
         read_fd, write_fd = os.pipe()

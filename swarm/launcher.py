@@ -545,22 +545,23 @@ def _start_host_routers(
     group: ProcessGroup, hostnet: Any, out: Callable[[str], None]
 ) -> tuple[str, list[str]]:
     """One router per host namespace, each connecting to those started before it (a full mesh of
-    TCP links between hosts). Router 0 also listens on a Unix socket: the launcher lives in the
-    machine's own namespace and joins through it. Returns (the launcher's endpoint, each host's
-    endpoint); ("", ...) when a router did not come up (reported)."""
+    mutual-TLS links over TCP between hosts, with the run's certificates). Each router serves its
+    own host's clients on a Unix socket; the launcher, in the machine's own namespace, joins
+    router 0 through its socket. Returns (the launcher's endpoint, each host's client endpoint);
+    ("", ...) when a router did not come up (reported)."""
     plan = hostnet.plan
-    host_endpoints = [f"tcp/{plan.address(k)}:{HOST_ROUTER_PORT}" for k in range(plan.hosts)]
-    local = f"unixsock-stream/{hostnet.control_socket}"
+    tls = [hostnet.router_endpoint(k, HOST_ROUTER_PORT) for k in range(plan.hosts)]
+    host_endpoints = [f"unixsock-stream/{hostnet.client_socket(k)}" for k in range(plan.hosts)]
+    local = host_endpoints[0]
     for k in range(plan.hosts):
-        argv = [*plan.exec_prefix(k), script("cgvf"), "router", "--listen", host_endpoints[k]]
-        if k == 0:
-            argv += ["--listen", local]
+        argv = [*plan.exec_prefix(k), script("cgvf"), "router", "--zenoh-config",
+                str(hostnet.router_config_file(k)), "--listen", tls[k], "--listen", host_endpoints[k]]
         for j in range(k):
-            argv += ["--connect", host_endpoints[j]]
+            argv += ["--connect", tls[j]]
         router = group.start(f"router-{k}", argv)
         up = _wait_for_line(router.log_path, "router ready on", 20.0, alive=lambda p=router: p.poll() is None)
         if not up:
-            out(f"cgvf up: the router of host {k} did not come up on {host_endpoints[k]}\n"
+            out(f"cgvf up: the router of host {k} did not come up on {tls[k]}\n"
                 f"{_tail(router.log_path)}")
             return "", host_endpoints
     return local, host_endpoints
@@ -622,7 +623,8 @@ def _hosts_json(hostnet: Any, placement: Any, host_endpoints: Sequence[str]) -> 
         "hosts": {
             "run_id": hostnet.run_id,
             "namespaces": [hostnet.plan.host_ns(k) for k in range(hostnet.hosts)],
-            "routers": list(host_endpoints),
+            "routers": [hostnet.router_endpoint(k, HOST_ROUTER_PORT) for k in range(hostnet.hosts)],
+            "clients": list(host_endpoints),
             "loss": hostnet.loss,
             "agents": {str(i): k for i, k in placement.agents.items()},
             "target": placement.target,

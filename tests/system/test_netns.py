@@ -316,3 +316,94 @@ def test_one_host_with_a_wrong_clock_keeps_every_pair_apart(tmp_path: Path, offs
     assert metrics["recorder"]["robots_heard"] == list(range(22))
     assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
     assert _leftovers(launch["hosts"]["run_id"]) == []
+
+
+_JOIN = """
+import json, sys, zenoh
+endpoint, ca, cert, key = sys.argv[1:5]
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+c.insert_json5("scouting/multicast/enabled", "false")
+tls = {"root_ca_certificate": ca}
+if cert:
+    tls.update(connect_certificate=cert, connect_private_key=key, enable_mtls=True)
+c.insert_json5("transport/link/tls", json.dumps(tls))
+try:
+    zenoh.open(c).close()
+    print("joined")
+except Exception as exc:  # zenoh raises ZError: the refusal is the outcome under test
+    print("refused", str(exc).splitlines()[0][:80])
+"""
+
+
+def test_routers_peer_over_mutual_tls_and_an_outsider_cannot_join(tmp_path: Path) -> None:
+    from swarm.launcher import _start_host_routers
+    from swarm.procs import ProcessGroup
+
+    group = ProcessGroup(tmp_path / "logs", run_tag=str(tmp_path))
+    with HostNetwork(2) as net:
+        try:
+            local, clients = _start_host_routers(group, net, print)
+            assert local and clients[1].startswith("unixsock-stream/")
+            for path in net.tls_dir.iterdir():
+                assert path.stat().st_mode & 0o077 == 0, f"{path} readable by others"
+            assert not (net.tls_dir / "ca.key").exists()
+            # members: a client of host 0 reaches a client of host 1 through the two TLS-peered routers
+            from bench.bench_netns_tcp import probe_across
+
+            assert len(probe_across(net, clients, count=20)) == 20
+            # an outsider: its own namespace, plugged into the run's bridge, with an address of the run's /24
+            outsider, veth, peer = f"cgvf-{net.run_id}-h9", f"cv{net.run_id}o", f"cv{net.run_id}p"
+            for argv in (
+                ["ip", "netns", "add", outsider],
+                ["ip", "link", "add", veth, "netns", outsider, "type", "veth", "peer", "name", peer, "netns",
+                 net.plan.bridge_ns],
+                ["ip", "-n", net.plan.bridge_ns, "link", "set", peer, "master", "br0", "up"],
+                ["ip", "netns", "exec", outsider, "sysctl", "-q", "-w", "net.ipv4.conf.all.route_localnet=1",
+                 f"net.ipv4.conf.{veth}.route_localnet=1"],
+                ["ip", "-n", outsider, "addr", "add", f"127.{net.plan.octet}.0.200/24", "dev", veth],
+                ["ip", "-n", outsider, "link", "set", veth, "up"],
+            ):  # fmt: skip
+                subprocess.run(argv, check=True, capture_output=True)
+            # it can reach the router's port (the network is open to it) ...
+            connect = (
+                f"import socket; socket.create_connection(('{net.address(0)}', 7447), 3); print('reached')"
+            )
+            reach = subprocess.run(["ip", "netns", "exec", outsider, sys.executable, "-c", connect],
+                                   capture_output=True, text=True, timeout=30)  # fmt: skip
+            assert reach.stdout.strip() == "reached", reach.stderr
+            # ... but without a certificate of the run's CA it is refused, with TLS or plain TCP
+            other = tmp_path / "other"
+            other.mkdir()
+            subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
+                            "-nodes", "-keyout", str(other / "k.pem"), "-out", str(other / "c.pem"),
+                            "-days", "1", "-subj", "/CN=outsider"], check=True, capture_output=True)  # fmt: skip
+            ca = str(net.tls_dir / "ca.pem")
+            attempts = {
+                "no certificate": [net.router_endpoint(0), ca, "", ""],
+                "a foreign certificate": [
+                    net.router_endpoint(0),
+                    ca,
+                    str(other / "c.pem"),
+                    str(other / "k.pem"),
+                ],
+                "plain tcp": [f"tcp/{net.address(0)}:7447", ca, "", ""],
+            }
+            for what, args in attempts.items():
+                joined = subprocess.run(["ip", "netns", "exec", outsider, sys.executable, "-c", _JOIN, *args],
+                                        capture_output=True, text=True, timeout=60)  # fmt: skip
+                assert joined.stdout.startswith("refused"), (what, joined.stdout, joined.stderr)
+            # the same attempt from host 1 with host 1's certificate joins: the test can tell the two apart
+            member = [
+                net.router_endpoint(0),
+                ca,
+                str(net.tls_dir / "router-1.pem"),
+                str(net.tls_dir / "router-1.key"),
+            ]
+            joined = subprocess.run([*net.exec_prefix(1), sys.executable, "-c", _JOIN, *member],
+                                    capture_output=True, text=True, timeout=60)  # fmt: skip
+            assert joined.stdout.startswith("joined"), (joined.stdout, joined.stderr)
+        finally:
+            group.stop()
+    assert _leftovers(net.run_id) == []
