@@ -378,7 +378,8 @@ def test_routers_peer_over_mutual_tls_and_an_outsider_cannot_join(tmp_path: Path
             other.mkdir()
             subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
                             "-nodes", "-keyout", str(other / "k.pem"), "-out", str(other / "c.pem"),
-                            "-days", "1", "-subj", "/CN=outsider"], check=True, capture_output=True)  # fmt: skip
+                            "-days", "1", "-subj", "/CN=outsider"],
+                           check=True, capture_output=True)  # fmt: skip
             ca = str(net.tls_dir / "ca.pem")
             attempts = {
                 "no certificate": [net.router_endpoint(0), ca, "", ""],
