@@ -13,6 +13,12 @@ it exactly once, TCP's ACKs and retransmissions included. Traffic inside one hos
 its own router) never reaches the bridge and is never dropped. This kernel has no netem, so
 delay between hosts is the in-app link model's (``--host-delay``), not the kernel's.
 
+Security between hosts (issue 8): :meth:`HostNetwork.open` makes a CA for the run alone and one
+certificate per host's router (its address as IP SAN); routers listen and connect only with
+mutual TLS, so a namespace on the bridge without the run's certificates cannot join. Clients
+never cross the network: each reaches its own host's router on a Unix socket in ``STATE_DIR``
+(mode 0700). Everything of a run under ``STATE_DIR`` is named ``<run>-...`` and removed with it.
+
 Names start with :data:`PREFIX` and the run id (``cgvf-<run>-h<k>``, ``cgvf-<run>-br``; veths
 ``cv<run>h<k>``/``cv<run>b<k>``, within the 15-character limit of interface names), and a
 state file ``STATE_DIR/<run>.json`` names the owner's pid and start time. Teardown deletes the
