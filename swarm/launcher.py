@@ -525,7 +525,7 @@ def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenari
         raise ValueError(f"--host-loss: must be a probability in [0, 1], got {cfg.host_loss!r}")
     if not cfg.host_delay_s >= 0:
         raise ValueError(f"--host-delay: must be >= 0 s, got {cfg.host_delay_s!r}")
-    netns.require_root("cgvf up --hosts")
+    netns.require_root("--hosts")
     placement = netns.plan_hosts(scenario.robots.ids, cfg.hosts)
     if cfg.host_delay_s > 0 and cfg.hosts > 1:
         ids = list(scenario.robots.ids)
