@@ -66,6 +66,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument("--substep", type=float, default=None, help="inner integration step [s]")
     parser.add_argument("--gap-rate", type=float, default=None, help="safety rule gain [1/s]")
+    parser.add_argument(
+        "--clock-offset-s", type=float, default=0.0,
+        help="for tests: add this to every clock reading [s], as if this machine's clock were off",
+    )
     parser.add_argument("--log-level", default="INFO")
     add_zenoh_arguments(parser)
     return parser
@@ -119,17 +123,25 @@ def run_args(args: argparse.Namespace) -> int:
     try:
         cfg = agent_config_from_args(args)
         zconf = zenoh_config_from_args(args)
+        SwarmClock(0.0, offset_s=args.clock_offset_s)  # a bad offset is bad input: exit 2, one line
     except (ScenarioError, ValueError, OSError) as error:
         print(f"cgvf-agent: {str(error).splitlines()[0]}", file=sys.stderr)
         return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if args.clock_offset_s:
+        logging.getLogger("cgvf.agent").warning(
+            "clock offset by %+g s (--clock-offset-s, tests)", args.clock_offset_s
+        )
     clock: SwarmClock | PendingEpochClock
     try:
-        clock = SwarmClock(args.epoch) if args.epoch is not None else PendingEpochClock(args.start_timeout)
+        if args.epoch is not None:
+            clock = SwarmClock(args.epoch, offset_s=args.clock_offset_s)
+        else:
+            clock = PendingEpochClock(args.start_timeout, offset_s=args.clock_offset_s)
     except ValueError as error:
-        print(f"cgvf-agent: --epoch/--start-timeout: {error}", file=sys.stderr)
+        print(f"cgvf-agent: --epoch/--start-timeout/--clock-offset-s: {error}", file=sys.stderr)
         return 2
     with zenoh.open(zconf) as session:
         try:

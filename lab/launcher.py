@@ -82,6 +82,14 @@ class UpConfig:
     start_timeout_s: float = DEFAULT_START_TIMEOUT_S
     report: bool = True
     progress: bool = True
+    hosts: int = 0
+    """K > 0: split the run over K network namespaces (``--hosts``; lab/netns.py)."""
+    host_loss: float = 0.0
+    """Kernel loss on the links between hosts (nftables), a probability."""
+    host_delay_s: float = 0.0
+    """The in-app link model's delay on links between hosts [s] (the kernel here has no netem)."""
+    agent_clock_offsets_s: dict[int, float] = field(default_factory=dict)
+    """Tests: robot id -> offset of that agent's clock [s] (``cgvf-agent --clock-offset-s``)."""
 
 
 @dataclass(frozen=True)
@@ -378,6 +386,13 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
     duration_s = scenario.run.duration_s
 
+    hostnet, placement = None, None
+    if cfg.hosts:
+        try:
+            hostnet, placement, scenario = _open_hosts(cfg, scenario, overrides, scenario_file, out)
+        except (ValueError, RuntimeError, ScenarioError) as exc:
+            out(f"cgvf up: {str(exc).splitlines()[0]}")
+            return EXIT_USAGE
     group = ProcessGroup(out_dir / "logs", run_tag=str(out_dir))
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
@@ -386,12 +401,18 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         signal.signal(sig, gate.handler)
     session = None
     try:
-        port = free_tcp_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
-        router = group.start("router", [script("cgvf"), "router", "--listen", endpoint])
-        if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
-            out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
-            return EXIT_FAILED
+        host_endpoints: list[str] = []
+        if hostnet is not None:
+            endpoint, host_endpoints = _start_host_routers(group, hostnet, out)
+            if not endpoint:
+                return EXIT_FAILED
+        else:
+            port = free_tcp_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            router = group.start("router", [script("cgvf"), "router", "--listen", endpoint])
+            if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
+                out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
+                return EXIT_FAILED
         mavlink = scenario.swarm.vehicles == "mavlink"
         # A fresh key per run: a vehicle of an earlier run cannot be commanded by this one.
         signing_key_file: Path | None = None
@@ -406,10 +427,14 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port,
             start_timeout_s=cfg.start_timeout_s,
         )  # fmt: skip
+        specs = with_clock_offsets(specs, cfg.agent_clock_offsets_s)
+        if hostnet is not None and placement is not None:
+            specs = place_on_hosts(specs, hostnet.plan, placement, host_endpoints)
         child_env = child_environment(os.environ)  # Zenoh's threads: see swarm.zenoh_session.CHILD_RUNTIME
         for spec in specs:
             group.start(spec.name, spec.argv, env=child_env, expected_exit=spec.finishes, nice=spec.nice)
-        _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group)
+        hosts_json = _hosts_json(hostnet, placement, host_endpoints)
+        _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json)
         start = f"epoch in {cfg.start_delay_s:.1f} s" if cfg.start_delay_s is not None else "start barrier"
         out(
             f"cgvf up: {len(scenario.robots.ids)} agents, {scenario.swarm.vehicles} vehicles, "
@@ -423,7 +448,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             epoch_s = _await_barrier(cfg, group, progress, expected_ready(scenario), out)
             if epoch_s is None:
                 return EXIT_FAILED
-            _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group)
+            _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json)
         code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
         if code != EXIT_OK:
             return code
@@ -468,19 +493,27 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         # Stop the recorder last among the swarm so it writes what it got, the router after all.
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)
-        names = [n for n in group.processes if n not in ("recorder", "router")]
+        names = [n for n in group.processes if n not in ("recorder", "router") and not n.startswith("router")]
         group.stop(names)
         if "recorder" in group.processes:
             group.stop(["recorder"], sigint_timeout_s=20.0)
         group.stop()
         if session is not None:
             session.close()
+        if hostnet is not None:
+            hostnet.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
 
 def _write_launch(
-    out_dir: Path, endpoint: str, epoch_s: float | None, swarm: str, duration_s: float, group: ProcessGroup
+    out_dir: Path,
+    endpoint: str,
+    epoch_s: float | None,
+    swarm: str,
+    duration_s: float,
+    group: ProcessGroup,
+    extra: dict[str, Any] | None = None,
 ) -> None:
     """``launch.json``; ``epoch_s`` is null until the start barrier fixed it (then rewritten)."""
     text = json.dumps(
@@ -490,12 +523,136 @@ def _write_launch(
             "swarm": swarm,
             "duration_s": duration_s,
             "pids": {p.name: p.pid for p in group.processes.values()},
+            **(extra or {}),
         },
         indent=2,
     )
     tmp = out_dir / ".launch.json.tmp"
     tmp.write_text(text)
     tmp.replace(out_dir / "launch.json")  # readers never see half a file
+
+
+HOST_ROUTER_PORT = 7447
+"""Every host namespace has its own port space: each host's router listens on this port."""
+
+
+def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenario_file: Path,
+                out: Callable[[str], None]) -> tuple[Any, Any, Any]:
+    """``--hosts``: place the processes, give links between hosts the in-app ``--host-delay``,
+    rewrite the resolved scenario, create the namespaces; (network, placement, scenario)."""
+    from lab import netns
+    from swarm.scenario import load_scenario, scenario_to_toml
+
+    if not 0.0 <= cfg.host_loss <= 1.0:
+        raise ValueError(f"--host-loss: must be a probability in [0, 1], got {cfg.host_loss!r}")
+    if not cfg.host_delay_s >= 0:
+        raise ValueError(f"--host-delay: must be >= 0 s, got {cfg.host_delay_s!r}")
+    netns.require_root("--hosts")
+    placement = netns.plan_hosts(scenario.robots.ids, cfg.hosts)
+    if cfg.host_delay_s > 0 and cfg.hosts > 1:
+        ids = list(scenario.robots.ids)
+        extra = netns.cross_host_link_overrides(placement, ["target", *ids], ids, cfg.host_delay_s)
+        rules = scenario.link.as_dict().get("override", [])
+        with_delay = dict(overrides, **{"link.override": rules + extra})
+        scenario = load_scenario(cfg.scenario_path, case=cfg.case, overrides=with_delay)
+        scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
+    hostnet = netns.HostNetwork(cfg.hosts, loss=cfg.host_loss)
+    hostnet.open()
+    out(f"cgvf up: {cfg.hosts} host namespaces (run {hostnet.run_id}), kernel loss {cfg.host_loss:g} between "
+        f"hosts, in-app delay {cfg.host_delay_s:g} s between hosts")
+    return hostnet, placement, scenario
+
+
+def _start_host_routers(
+    group: ProcessGroup, hostnet: Any, out: Callable[[str], None]
+) -> tuple[str, list[str]]:
+    """One router per host namespace, each connecting to those started before it (a full mesh of
+    mutual-TLS links over TCP between hosts, with the run's certificates). Each router serves its
+    own host's clients on a Unix socket; the launcher, in the machine's own namespace, joins
+    router 0 through its socket. Returns (the launcher's endpoint, each host's client endpoint);
+    ("", ...) when a router did not come up (reported)."""
+    plan = hostnet.plan
+    tls = [hostnet.router_endpoint(k, HOST_ROUTER_PORT) for k in range(plan.hosts)]
+    host_endpoints = [f"unixsock-stream/{hostnet.client_socket(k)}" for k in range(plan.hosts)]
+    local = host_endpoints[0]
+    for k in range(plan.hosts):
+        argv = [*plan.exec_prefix(k), script("cgvf"), "router", "--zenoh-config",
+                str(hostnet.router_config_file(k)), "--listen", tls[k], "--listen", host_endpoints[k]]
+        for j in range(k):
+            argv += ["--connect", tls[j]]
+        router = group.start(f"router-{k}", argv)
+        up = _wait_for_line(router.log_path, "router ready on", 20.0, alive=lambda p=router: p.poll() is None)
+        if not up:
+            out(f"cgvf up: the router of host {k} did not come up on {tls[k]}\n"
+                f"{_tail(router.log_path)}")
+            return "", host_endpoints
+    return local, host_endpoints
+
+
+def _wait_for_line(path: Path, text: str, timeout_s: float, alive: Callable[[], bool]) -> bool:
+    """Poll a child's log until it holds ``text``; False on timeout or if ``alive()`` fails."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and alive():
+        try:
+            if text in path.read_text(errors="replace"):
+                return True
+        except OSError:
+            pass
+        time.sleep(0.05)
+    return False
+
+
+def place_on_hosts(specs: Sequence[ChildSpec], plan: Any, placement: Any, host_endpoints: Sequence[str]
+                   ) -> list[ChildSpec]:
+    """The children of :func:`plan`, each run inside its host's namespace (``placement``) and
+    connected to that host's router."""
+    placed = []
+    for spec in specs:
+        k = placement.host_of(spec.name)
+        argv = list(spec.argv)
+        if "--connect" in argv:
+            argv[argv.index("--connect") + 1] = host_endpoints[k]
+        placed.append(ChildSpec(spec.name, [*plan.exec_prefix(k), *argv], spec.finishes, spec.nice))
+    return placed
+
+
+def with_clock_offsets(specs: Sequence[ChildSpec], offsets_s: dict[int, float]) -> list[ChildSpec]:
+    """``--agent-clock-offset ID=S``: the agents named get ``--clock-offset-s S`` (tests of the
+    safety rule under clocks that disagree, issue 9)."""
+    return [
+        ChildSpec(s.name, [*s.argv, "--clock-offset-s", repr(offsets_s[int(s.name.removeprefix("agent-"))])],
+                  s.finishes, s.nice)
+        if s.name.startswith("agent-") and int(s.name.removeprefix("agent-")) in offsets_s else s
+        for s in specs
+    ]
+
+
+def _clock_offset(text: str) -> tuple[int, float]:
+    robot, sep, offset = text.partition("=")
+    try:
+        if not sep:
+            raise ValueError
+        return int(robot), float(offset)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--agent-clock-offset: must look like ID=SECONDS, got {text!r}") from None
+
+
+def _hosts_json(hostnet: Any, placement: Any, host_endpoints: Sequence[str]) -> dict[str, Any]:
+    if hostnet is None:
+        return {}
+    return {
+        "hosts": {
+            "run_id": hostnet.run_id,
+            "namespaces": [hostnet.plan.host_ns(k) for k in range(hostnet.hosts)],
+            "routers": [hostnet.router_endpoint(k, HOST_ROUTER_PORT) for k in range(hostnet.hosts)],
+            "clients": list(host_endpoints),
+            "loss": hostnet.loss,
+            "agents": {str(i): k for i, k in placement.agents.items()},
+            "target": placement.target,
+            "recorder": placement.recorder,
+        }
+    }
 
 
 def _open_progress_session(endpoint: str, swarm: str, barrier: bool = False) -> tuple[Any, _Progress]:
@@ -676,6 +833,14 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
     )
+    parser.add_argument("--hosts", type=int, default=0, metavar="K",
+                        help="split the run over K network namespaces with peered routers (root)")
+    parser.add_argument("--host-loss", type=float, default=0.0, metavar="P",
+                        help="kernel (nftables) loss between hosts, with --hosts")
+    parser.add_argument("--host-delay", type=float, default=0.0, metavar="S",
+                        help="in-app link model delay between hosts [s], with --hosts (no netem here)")
+    parser.add_argument("--agent-clock-offset", type=_clock_offset, action="append", default=[],
+                        metavar="ID=S", help="tests: offset robot ID's clock by S seconds (repeatable)")
 
 
 def config_from_args(args: argparse.Namespace) -> UpConfig:
@@ -692,6 +857,10 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         start_timeout_s=args.start_timeout_s,
         report=not args.no_report,
         progress=not args.no_progress,
+        hosts=args.hosts,
+        host_loss=args.host_loss,
+        host_delay_s=args.host_delay,
+        agent_clock_offsets_s=dict(args.agent_clock_offset),
     )
 
 

@@ -36,13 +36,19 @@ class SwarmClock:
     ----------
     epoch : float
         Wall-clock time (``time.time()``, seconds since 1970) that is swarm time zero.
+    offset_s : float
+        Added to every reading [s]: stands for a machine whose wall clock is that far ahead
+        (negative: behind), so tests can give one process a wrong clock (issue 9, clocks).
     """
 
-    def __init__(self, epoch: float) -> None:
+    def __init__(self, epoch: float, offset_s: float = 0.0) -> None:
         if not math.isfinite(epoch):
             raise ValueError(f"epoch: must be a finite time.time() value, got {epoch!r}")
+        if not math.isfinite(offset_s):
+            raise ValueError(f"clock_offset_s: must be a finite number of seconds, got {offset_s!r}")
         self.epoch = float(epoch)
-        self._offset = time.time() - self.epoch - time.monotonic()
+        self.offset_s = float(offset_s)
+        self._offset = time.time() - self.epoch - time.monotonic() + self.offset_s
 
     def now(self) -> float:
         return time.monotonic() + self._offset
@@ -81,12 +87,18 @@ class PendingEpochClock:
     start_timeout_s : float
         :meth:`check_start` raises :class:`StartTimeout` when the epoch is still unknown this long
         after construction [s].
+    offset_s : float
+        Added to every reading once the epoch is known, as :class:`SwarmClock`'s (tests of clocks
+        that disagree).
     """
 
-    def __init__(self, start_timeout_s: float = math.inf) -> None:
+    def __init__(self, start_timeout_s: float = math.inf, offset_s: float = 0.0) -> None:
         if not start_timeout_s > 0:
             raise ValueError(f"start_timeout_s: must be > 0, got {start_timeout_s!r}")
+        if not math.isfinite(offset_s):
+            raise ValueError(f"clock_offset_s: must be a finite number of seconds, got {offset_s!r}")
         self.start_timeout_s = float(start_timeout_s)
+        self.offset_s = float(offset_s)
         self._t0 = time.monotonic()
         self._offset: float | None = None
         self._known = threading.Event()
@@ -108,7 +120,7 @@ class PendingEpochClock:
                     self.conflicts += 1
                 return False
             self.epoch = float(epoch)
-            self._offset = time.time() - self.epoch - time.monotonic()
+            self._offset = time.time() - self.epoch - time.monotonic() + self.offset_s
         self._known.set()
         return True
 
