@@ -4,8 +4,10 @@ For each ``vehicle_<id>.tlog`` (or any tlog given): the SET_POSITION_TARGET_LOCA
 count, rate and gaps, its coordinate frame and type_mask decoded into names, the latest velocity
 in NED and in the swarm's ENU, the start-up sequence's commands with their COMMAND_ACK results,
 and anything rejected (refused acks, warnings the autopilot sent as STATUSTEXT). A terminal
-table, or ``--csv`` for scripts. ``--follow S`` re-reads the growing tlogs every S seconds while
-a swarm runs (the bridge flushes them continuously), which is how it attaches to a live swarm.
+table that fits the terminal (``--wide`` for every column in full), or ``--csv`` for scripts, one
+number per field. ``--follow S`` re-reads the growing tlogs every S seconds while a swarm runs (the
+bridge flushes them continuously), redrawing in place on a terminal, and stops when the run ends:
+the run directory's metrics.json appears or the tlogs stop growing.
 
 The ENU column uses ``bridge.frames.enu_ned_swap``, the code base's one ENU <-> NED function.
 """
@@ -16,10 +18,11 @@ import argparse
 import csv
 import io
 import re
+import shutil
 import struct
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -155,47 +158,142 @@ COLUMNS = (
     "vehicle", "sysid", "autopilot", "mode", "armed", "setpoints", "rate_hz", "max_gap_ms", "gaps",
     "frame", "type_mask", "vel_ned_m_s", "vel_enu_m_s", "acks", "rejected",
 )  # fmt: skip
+"""The table's columns (all of them with ``--wide``)."""
+
+DROP_ORDER = ("acks", "vel_ned_m_s", "sysid", "frame", "autopilot", "max_gap_ms", "armed", "type_mask")
+"""Columns a narrow terminal loses first; ``rejected`` is shortened last, because it says what went wrong."""
+
+LAST_COLUMN_MIN = 30
+"""Characters of ``rejected`` kept before another column is dropped to make room."""
+
+CSV_COLUMNS = (
+    "vehicle", "sysid", "autopilot", "mode", "armed", "setpoints", "rate_hz", "max_gap_ms", "gaps",
+    "frame", "type_mask", "vx", "vy", "vz", "vx_enu", "vy_enu", "vz_enu", "acks", "rejected",
+)  # fmt: skip
+"""CSV header: one number per field. ``vx, vy, vz`` are the setpoint's own fields (NED, m/s, as in
+SET_POSITION_TARGET_LOCAL_NED); ``vx_enu, vy_enu, vz_enu`` the same velocity in the swarm's ENU [m/s].
+A value that does not exist yet (no setpoint, no heartbeat) is an empty field."""
+
+
+class InspectError(ValueError):
+    """A user error (no such path, no tlogs): reported in one line, exit status 2."""
 
 
 def _vec(v: tuple[float, float, float] | None) -> str:
     return "-" if v is None else "(" + ", ".join(f"{c + 0.0:+.2f}" for c in v) + ")"  # no "-0.00"
 
 
-def rows(reports: Sequence[VehicleReport]) -> list[list[str]]:
-    """One row of strings per vehicle, in :data:`COLUMNS` order."""
+def _frame_short(name: str) -> str:
+    return name.removeprefix("MAV_FRAME_")
+
+
+def rows(reports: Sequence[VehicleReport], *, wide: bool = True) -> list[list[str]]:
+    """One row of strings per vehicle, in :data:`COLUMNS` order; ``wide=False`` abbreviates names.
+
+    Abbreviated: the frame without ``MAV_FRAME_``, the type_mask as its hex value only.
+    """
     out = []
     for r in reports:
         rejected = "; ".join(sorted(set(r.rejected))) if r.rejected else "-"
+        frames = sorted(r.frames) if wide else sorted(_frame_short(f) for f in r.frames)
+        masks = sorted(r.type_masks) if wide else sorted({m.split(" ")[0] for m in r.type_masks})
         out.append([
             r.vehicle, str(r.system_id or "-"), r.autopilot, r.mode,
             "-" if r.armed is None else str(r.armed).lower(),
             str(r.setpoints), f"{r.rate_hz:.1f}", f"{r.max_gap_ms:.0f}", str(r.gaps),
-            "|".join(sorted(r.frames)) or "-", "|".join(sorted(r.type_masks)) or "-",
+            "|".join(frames) or "-", "|".join(masks) or "-",
             _vec(r.vel_ned_m_s), _vec(r.vel_enu_m_s), r.acks_text() or "-", rejected,
         ])  # fmt: skip
     return out
 
 
-def render_table(reports: Sequence[VehicleReport]) -> str:
-    """A plain-text table (one line per vehicle)."""
-    table = [list(COLUMNS)] + rows(reports)
-    widths = [max(len(row[i]) for row in table) for i in range(len(COLUMNS))]
+def _shorten(cell: str, width: int) -> str:
+    return cell if len(cell) <= width else cell[: max(width - 1, 0)] + "\N{HORIZONTAL ELLIPSIS}"
+
+
+def _layout(table: list[list[str]]) -> str:
+    widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
     return "\n".join(
         "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip() for row in table
     )
 
 
+def render_table(reports: Sequence[VehicleReport], width: int | None = None) -> str:
+    """A plain-text table, one line per vehicle, no line longer than ``width`` characters.
+
+    ``width=None`` shows every column in full (``--wide``). Otherwise names are abbreviated,
+    the columns of :data:`DROP_ORDER` are left out one by one until the table fits with the
+    last column cut to :data:`LAST_COLUMN_MIN`, then the last column is shortened (an ellipsis)
+    to the room left; a last line names the hidden columns.
+    """
+    if width is None:
+        return _layout([list(COLUMNS)] + rows(reports))
+    names = list(COLUMNS)
+    body = rows(reports, wide=False)
+    hidden: list[str] = []
+
+    def table() -> list[list[str]]:
+        keep = [i for i, name in enumerate(names) if name not in hidden]
+        return [[row[i] for i in keep] for row in [names] + body]
+
+    def fits() -> bool:  # judged with the last column cut to LAST_COLUMN_MIN, as it will be if need be
+        shown = [row[:-1] + [_shorten(row[-1], LAST_COLUMN_MIN)] for row in table()]
+        return max(map(len, _layout(shown).splitlines())) <= width
+
+    for name in DROP_ORDER:
+        if fits():
+            break
+        hidden.append(name)
+    shown = table()
+    lead = max(len(line) for line in _layout([row[:-1] for row in shown]).splitlines())
+    room = width - lead - 2  # what the last column may take after its separator
+    if room >= 4:
+        for row in shown[1:]:
+            row[-1] = _shorten(row[-1], room)
+    lines = [_shorten(line, width) for line in _layout(shown).splitlines()]
+    if hidden:
+        lines.append(_shorten(f"(--wide shows all; hidden: {', '.join(hidden)})", width))
+    return "\n".join(lines)
+
+
+def _number(value: float) -> str:
+    return "" if value != value else repr(float(value))  # NaN -> empty
+
+
+def csv_rows(reports: Sequence[VehicleReport]) -> list[list[str]]:
+    """One row per vehicle, in :data:`CSV_COLUMNS` order, every number in a field of its own."""
+    out = []
+    for r in reports:
+        ned = r.vel_ned_m_s or (float("nan"),) * 3
+        enu = r.vel_enu_m_s or (float("nan"),) * 3
+        out.append([
+            r.vehicle, "" if r.system_id is None else str(r.system_id), r.autopilot, r.mode,
+            "" if r.armed is None else str(r.armed).lower(),
+            str(r.setpoints), _number(r.rate_hz), _number(r.max_gap_ms), str(r.gaps),
+            "|".join(sorted(r.frames)), "|".join(sorted(m.split(" ")[0] for m in r.type_masks)),
+            *(_number(v + 0.0) for v in ned), *(_number(v + 0.0) for v in enu),
+            r.acks_text(), "; ".join(sorted(set(r.rejected))),
+        ])  # fmt: skip
+    return out
+
+
 def render_csv(reports: Sequence[VehicleReport]) -> str:
-    """CSV with a header row."""
+    """CSV with a header row (:data:`CSV_COLUMNS`)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    writer.writerows(rows(reports))
+    writer.writerow(CSV_COLUMNS)
+    writer.writerows(csv_rows(reports))
     return buf.getvalue()
 
 
 def find_tlogs(paths: Sequence[str | Path]) -> list[Path]:
-    """Tlog files named directly, or found in directories (``DIR/*.tlog``, ``DIR/tlogs/*.tlog``)."""
+    """Tlog files named directly, or found in directories (``DIR/*.tlog``, ``DIR/tlogs/*.tlog``).
+
+    Raises
+    ------
+    InspectError
+        If a path does not exist, or no tlog is found.
+    """
     found: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
@@ -203,9 +301,9 @@ def find_tlogs(paths: Sequence[str | Path]) -> list[Path]:
         elif p.is_file():
             found.append(p)
         else:
-            raise ValueError(f"inspect: {str(p)!r} is neither a tlog nor a directory")
+            raise InspectError(f"{str(p)!r} is neither a tlog nor a directory")
     if not found:
-        raise ValueError(f"inspect: no .tlog files in {', '.join(map(str, paths))}")
+        raise InspectError(f"no .tlog files in {', '.join(map(str, paths))} (nor in its tlogs/)")
 
     def key(path: Path) -> tuple[int, str]:
         m = re.search(r"vehicle_(\d+)", path.stem)
@@ -214,25 +312,101 @@ def find_tlogs(paths: Sequence[str | Path]) -> list[Path]:
     return sorted(found, key=key)
 
 
+def run_ended(paths: Sequence[str | Path]) -> bool:
+    """True once a run directory among ``paths`` (or above a tlog / tlogs directory) has metrics.json.
+
+    The recorder writes metrics.json when the run is over, so its appearance ends ``--follow``.
+    """
+    for p in map(Path, paths):
+        base = p if p.is_dir() else p.parent
+        if any((d / "metrics.json").is_file() for d in (base, base.parent)):
+            return True
+    return False
+
+
+def _sizes(tlogs: Sequence[Path]) -> tuple[tuple[str, int], ...]:
+    return tuple((str(p), p.stat().st_size if p.exists() else -1) for p in tlogs)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of ``cgvf inspect``."""
     parser.add_argument("paths", nargs="+", help="tlog files, a tlog directory or a run directory")
-    parser.add_argument("--csv", action="store_true", help="CSV on stdout instead of a table")
+    parser.add_argument("--csv", action="store_true", help="CSV on stdout (numeric columns)")
+    parser.add_argument("--wide", action="store_true", help="every column in full, however wide the terminal")
     parser.add_argument("--rate-hz", type=float, help="expected setpoint rate (gaps > 2 periods are counted)")
-    parser.add_argument("--follow", type=float, metavar="S", help="re-read every S seconds (live swarm)")
+    parser.add_argument(
+        "--follow", type=float, metavar="S",
+        help="re-read every S seconds (live swarm): redraws in place on a terminal, and stops when the "
+        "run ends (metrics.json appears) or the tlogs stop growing for --idle-s",
+    )  # fmt: skip
+    parser.add_argument(
+        "--idle-s", type=float, default=10.0,
+        help="with --follow: stop after the tlogs have not grown for this long [s] (default 10)",
+    )  # fmt: skip
+
+
+CLEAR_HOME = "\x1b[H\x1b[2J"
+"""ANSI: cursor home, clear screen (a redraw in place on a terminal)."""
+
+
+def _render(args: argparse.Namespace, reports: Sequence[VehicleReport]) -> str:
+    if args.csv:
+        return render_csv(reports)
+    width = None if getattr(args, "wide", False) else shutil.get_terminal_size((120, 24)).columns
+    return render_table(reports, width) + "\n"
+
+
+def follow(
+    args: argparse.Namespace,
+    out: Any,
+    *,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> int:
+    """``--follow``: redraw every ``args.follow`` s until the run ends; returns the exit status."""
+    tty = bool(getattr(out, "isatty", lambda: False)())
+    idle_s = getattr(args, "idle_s", 10.0)
+    last_sizes: tuple[tuple[str, int], ...] = ()
+    grew_at = clock()
+    first = True
+    while True:
+        tlogs = find_tlogs(args.paths)
+        sizes = _sizes(tlogs)
+        if sizes != last_sizes:
+            last_sizes, grew_at = sizes, clock()
+        ended = run_ended(args.paths)
+        idle = clock() - grew_at >= idle_s
+        text = _render(args, [analyse(p, args.rate_hz) for p in tlogs])
+        if tty:
+            out.write(CLEAR_HOME + text)
+        else:
+            out.write(("" if first else "\n") + text)
+        first = False
+        if ended or idle:
+            reason = "the run ended (metrics.json)" if ended else f"the tlogs have not grown for {idle_s:g} s"
+            if not args.csv:
+                out.write(f"stopped following: {reason}\n")
+            out.flush()
+            return 0
+        out.flush()
+        sleep(args.follow)  # a display refresh, not a synchronisation
 
 
 def run_from_args(args: argparse.Namespace, out: Any = None) -> int:
-    """Handler of ``cgvf inspect``; returns the exit status."""
+    """Handler of ``cgvf inspect``; returns the exit status (2 and one line on stderr for a user error)."""
     out = out or sys.stdout
-    while True:
+    try:
+        if args.follow is not None and not (args.follow > 0):
+            raise InspectError(f"--follow must be > 0 s, got {args.follow:g}")
+        if args.follow:
+            return follow(args, out)
         reports = [analyse(p, args.rate_hz) for p in find_tlogs(args.paths)]
-        out.write(render_csv(reports) if args.csv else render_table(reports) + "\n")
+        out.write(_render(args, reports))
         out.flush()
-        if not args.follow:
-            return 0
-        time.sleep(args.follow)  # a display refresh, not a synchronisation
-        out.write("\n")
+        return 0
+    except InspectError as exc:
+        sys.stderr.write(f"cgvf inspect: error: {exc}\n")
+        return 2
 
 
 def register(subparsers: Any) -> None:
@@ -248,8 +422,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Standalone entry (same as ``cgvf inspect``)."""
     parser = argparse.ArgumentParser(prog="cgvf inspect")
     add_arguments(parser)
-    try:
-        return run_from_args(parser.parse_args(argv))
-    except ValueError as exc:
-        sys.stderr.write(f"cgvf inspect: error: {exc}\n")
-        return 2
+    return run_from_args(parser.parse_args(argv))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from bridge.inspect import analyse, find_tlogs, main, read_tlog
+from bridge.inspect import CLEAR_HOME, analyse, find_tlogs, follow, main, read_tlog, render_table
 from bridge.tlog import TlogWriter
 
 
@@ -89,3 +90,88 @@ def test_csv_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert [r["vehicle"] for r in rows] == ["5", "10"] and rows[0]["setpoints"] == "100"
     assert main([str(tmp_path / "missing")]) == 2
     assert "neither a tlog nor a directory" in capsys.readouterr().err
+
+
+def test_table_fits_the_terminal_and_wide_shows_all(tmp_path: Path) -> None:
+    write_tlog(tmp_path / "vehicle_0.tlog")
+    reports = [analyse(p) for p in find_tlogs([tmp_path])]
+    wide = render_table(reports)
+    assert max(map(len, wide.splitlines())) > 200  # the whole story, as before
+    assert "velocity-only (X|Y|Z|AX|AY|AZ|YAW|YAW_RATE ignored)" in wide
+    for width in (80, 100, 132):
+        narrow = render_table(reports, width)
+        lines = narrow.splitlines()
+        assert max(map(len, lines)) <= width, narrow
+        header = lines[0].split()
+        assert header[0] == "vehicle" and "rate_hz" in header and "gaps" in header and "rejected" in header
+        assert "--wide shows all" in lines[-1]
+    assert "0x0DC7" in render_table(reports, 132)  # abbreviated to the hex value, not dropped
+
+
+def test_csv_has_numeric_velocity_columns(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    write_tlog(tmp_path / "vehicle_3.tlog")
+    assert main([str(tmp_path), "--csv"]) == 0
+    text = capsys.readouterr().out
+    assert '"(' not in text
+    (row,) = csv.DictReader(io.StringIO(text))
+    assert [float(row[k]) for k in ("vx", "vy", "vz")] == [1.0, 2.0, -0.5]  # NED, the message's fields
+    assert [float(row[k]) for k in ("vx_enu", "vy_enu", "vz_enu")] == [2.0, 1.0, 0.5]
+    assert float(row["rate_hz"]) > 0 and int(row["sysid"]) == 4 and row["type_mask"] == "0x0DC7"
+
+
+def _follow_args(paths: list[Path], **kw: object) -> argparse.Namespace:
+    base = {"paths": [str(p) for p in paths], "csv": False, "wide": False, "rate_hz": None, "follow": 0.5}
+    return argparse.Namespace(**{**base, "idle_s": 10.0, **kw})
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_follow_redraws_on_a_tty_and_stops_when_metrics_appear(tmp_path: Path) -> None:
+    tlog = tmp_path / "tlogs" / "vehicle_0.tlog"
+    tlog.parent.mkdir()
+    write_tlog(tlog, count=10)
+    sleeps: list[float] = []
+
+    def sleep(s: float) -> None:  # the run goes on for three refreshes, then the recorder finishes
+        sleeps.append(s)
+        write_tlog(tlog, count=10 + 10 * len(sleeps))
+        if len(sleeps) == 3:
+            (tmp_path / "metrics.json").write_text("{}")
+
+    out = _Tty()
+    assert follow(_follow_args([tmp_path]), out, sleep=sleep) == 0
+    text = out.getvalue()
+    assert len(sleeps) == 3 and text.count(CLEAR_HOME) == 4 and text.startswith(CLEAR_HOME)
+    assert "stopped following: the run ended" in text
+
+
+def test_follow_appends_when_not_a_tty_and_stops_when_tlogs_stop_growing(tmp_path: Path) -> None:
+    write_tlog(tmp_path / "vehicle_0.tlog", count=10)
+    now = [0.0]
+
+    def sleep(s: float) -> None:
+        now[0] += s
+
+    out = io.StringIO()
+    args = _follow_args([tmp_path], follow=1.0, idle_s=3.0)
+    assert follow(args, out, clock=lambda: now[0], sleep=sleep) == 0
+    text = out.getvalue()
+    assert CLEAR_HOME not in text and text.count("vehicle ") == 4  # t = 0, 1, 2, 3 s
+    assert "have not grown for 3 s" in text
+
+
+def test_user_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from lab.cli import main as cgvf
+
+    assert cgvf(["inspect", str(tmp_path / "nothere")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "neither a tlog nor a directory" in err and "Traceback" not in err
+    (tmp_path / "scenario.toml").write_text("")
+    assert cgvf(["inspect", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no .tlog files" in err
+    assert cgvf(["inspect", str(tmp_path), "--follow", "0"]) == 2
+    assert "--follow" in capsys.readouterr().err
