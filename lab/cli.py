@@ -41,7 +41,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("lab.sweep:register", "sweep link delay and loss, one run per cell"),
     "router": ("lab.router:register", "the Zenoh router every process meets at"),
     "recorder": ("recorder.cli:register", "record a swarm's messages into a run directory"),
-    "inspect": ("bridge.inspect:register", "show live swarm traffic"),
+    "inspect": ("bridge.inspect:register", "MAVLink setpoints, acks and rejections per vehicle (tlogs)"),
+    "view": ("lab.view:register", "the swarm in 3-D in a browser, live or from a run directory"),
     "agent": ("agent.cli:register", "one robot's controller"),
     "target": ("target.cli:register", "the virtual target"),
     "bridge": ("bridge.cli:register", "Zenoh <-> MAVLink bridge for vehicles"),
@@ -180,6 +181,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     metrics = make_report(Path(args.dir))
     print(format_objectives(metrics, figures_dir=Path(args.dir) / "figures"))
+    if args.animate is not None:
+        from .animate import AnimationError, write_animation
+
+        target = Path(args.animate) if args.animate else Path(args.dir) / "figures" / "animation.mp4"
+        try:
+            path, frames = write_animation(Path(args.dir), target, fps=args.fps, speed=args.speed)
+        except AnimationError as exc:
+            sys.stderr.write(f"cgvf report: error: {exc}\n")
+            return 2
+        print(f"animation: {path} ({frames} frames at {args.fps:g} fps, {args.speed:g}x swarm time)")
     return 0 if _all_ok(metrics) else 1
 
 
@@ -228,6 +239,14 @@ def _add_report(subparsers: Any) -> None:
         "report", help="figures, metrics.json and the objectives table of a run directory"
     )
     p.add_argument("dir", type=Path, help="run directory (written by cgvf sim or by the swarm's recorder)")
+    p.add_argument(
+        "--animate", nargs="?", const="", default=None, metavar="FILE",
+        help="also write the run as a video: FILE.mp4 or FILE.gif (default DIR/figures/animation.mp4)",
+    )  # fmt: skip
+    p.add_argument("--fps", type=_positive_float, default=15.0, help="video frames per second (default 15)")
+    p.add_argument(
+        "--speed", type=_positive_float, default=4.0, help="swarm seconds per video second (default 4)"
+    )
     p.set_defaults(func=_cmd_report)
 
 
