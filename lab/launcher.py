@@ -70,6 +70,7 @@ class UpConfig:
     start_delay_s: float | None = None
     report: bool = True
     progress: bool = True
+    view: bool = False
 
 
 @dataclass(frozen=True)
@@ -378,6 +379,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     for sig in previous:
         signal.signal(sig, gate.handler)
     session = None
+    viewer: ProcessGroup | None = None
     try:
         port = free_tcp_port()
         endpoint = f"tcp/127.0.0.1:{port}"
@@ -414,6 +416,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
                 indent=2,
             )
         )
+        if cfg.view:
+            viewer = _start_viewer(out_dir, out)
         out(
             f"cgvf up: {len(scenario.robots.ids)} agents, {scenario.swarm.vehicles} vehicles, "
             f"router {endpoint}, "
@@ -467,10 +471,32 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if "recorder" in group.processes:
             group.stop(["recorder"], sigint_timeout_s=20.0)
         group.stop()
+        if viewer is not None:
+            viewer.stop()
         if session is not None:
             session.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _start_viewer(out_dir: Path, out: Callable[[str], None], wait_s: float = 10.0) -> ProcessGroup:
+    """``--view``: ``cgvf view DIR`` (live, through DIR/launch.json) in a group of its own.
+
+    Its own group, so the swarm's supervision neither waits for it nor fails when it does; niced,
+    so it takes CPU only when the swarm leaves some. Prints the viewer's URL once it is serving.
+    """
+    viewer = ProcessGroup(out_dir / "logs", run_tag=str(out_dir))
+    proc = viewer.start("view", [script("cgvf"), "view", str(out_dir)], nice=10)
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        with contextlib.suppress(OSError):
+            for line in proc.log_path.read_text(errors="replace").splitlines():
+                if line.startswith("cgvf view: open "):
+                    out("cgvf up: live view: " + line.removeprefix("cgvf view: "))
+                    return viewer
+        time.sleep(0.2)
+    out(f"cgvf up: the live view is not serving (see {proc.log_path}); the run goes on without it")
+    return viewer
 
 
 def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
@@ -588,6 +614,9 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
     parser.add_argument(
+        "--view", action="store_true", help="also start `cgvf view` (3-D in a browser; the view extra)"
+    )
+    parser.add_argument(
         "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
     )
 
@@ -605,6 +634,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         start_delay_s=args.start_delay,
         report=not args.no_report,
         progress=not args.no_progress,
+        view=getattr(args, "view", False),
     )
 
 
