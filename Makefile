@@ -14,7 +14,11 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,view]'
+	# Chromium for the live view's browser test; Debian's package, installed when we may.
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
+	  { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then apt-get install -y -q chromium; \
+	    else echo "note: apt-get install chromium for tests/system/test_view_browser.py (fails in CI)"; fi; }
 	# MAVProxy is the ground station nobody here wrote, used by the interop tests.
 	# --no-deps: its GUI dependencies (wxPython, opencv) are not needed headless.
 	$(PY) -m pip install --quiet --no-deps mavproxy
