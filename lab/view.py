@@ -217,7 +217,9 @@ class LiveSnapshot:
             self._diag.clear()
         for key, payload in diag.items():
             msg = decode_or_count(Diagnostics, payload, key, self.rejects)
-            if msg is not None:
+            previous = self._decoded.get(key)
+            # a late (reordered) sample never replaces a newer one
+            if msg is not None and (previous is None or msg.t_s >= previous.t_s):
                 self._decoded[key] = msg
         target = None
         if target_payload is not None:
@@ -469,9 +471,12 @@ def run_from_args(args: argparse.Namespace) -> int:
         else:
             omega0 = initial_state(scenario)[1]
         view = RerunView(scenario, surface, omega0)
-        url = view.serve(
-            args.web_port or free_tcp_port(), args.grpc_port or free_tcp_port(), args.memory_limit
-        )
+        try:
+            url = view.serve(
+                args.web_port or free_tcp_port(), args.grpc_port or free_tcp_port(), args.memory_limit
+            )
+        except (RuntimeError, ValueError) as exc:  # a port in use, a bad --memory-limit
+            raise ViewError(f"cannot serve the viewer: {str(exc).splitlines()[0]}") from exc
     except ViewError as exc:
         sys.stderr.write(f"cgvf view: error: {exc}\n")
         return 2

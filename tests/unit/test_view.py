@@ -182,3 +182,35 @@ def test_report_animate_flag(sim_run: Path, capsys: pytest.CaptureFixture[str]) 
     assert "animation:" in capsys.readouterr().out and (sim_run / "a.gif").is_file()
     assert cgvf(["report", str(sim_run), "--animate", str(sim_run / "a.avi")]) == 2
     assert "must end in .mp4 or .gif" in capsys.readouterr().err
+
+
+def test_a_late_sample_never_replaces_a_newer_one() -> None:
+    snap = LiveSnapshot(build_surface(loads_scenario(SMALL)))
+    snap.on_diagnostics(_diag(1, 5, 1.0, (0.0, 0.0)).to_bytes(), "cgvf/s/diag/1")
+    assert snap.frame().t_s == 1.0  # type: ignore[union-attr]
+    snap.on_diagnostics(_diag(1, 4, 0.8, (0.0, 0.0)).to_bytes(), "cgvf/s/diag/1")  # reordered by the link
+    assert snap.frame().t_s == 1.0  # type: ignore[union-attr]
+
+
+def test_view_port_in_use_is_one_line(sim_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("rerun", reason="the view extra is not installed")
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        assert cgvf(["view", str(sim_run), "--grpc-port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot serve the viewer" in err
+
+
+def test_up_view_flag_reaches_the_config() -> None:
+    import argparse
+
+    from lab.launcher import add_up_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_up_arguments(parser)
+    assert config_from_args(parser.parse_args(["s.toml", "--out", "d", "--view"])).view
+    assert not config_from_args(parser.parse_args(["s.toml", "--out", "d"])).view
