@@ -370,7 +370,19 @@ def follow(
     grew_at = clock()
     first = True
     while True:
-        tlogs = find_tlogs(args.paths)
+        try:
+            tlogs = find_tlogs(args.paths)
+        except InspectError:
+            # a run that is starting has its directory before the bridge's first tlog: wait for it,
+            # as long as --idle-s allows; a path that does not exist at all fails at once
+            if clock() - grew_at >= idle_s or not all(Path(p).exists() for p in args.paths):
+                raise
+            if first:
+                out.write(f"waiting for tlogs in {', '.join(map(str, args.paths))}\n")
+                out.flush()
+                first = False
+            sleep(args.follow)
+            continue
         sizes = _sizes(tlogs)
         if sizes != last_sizes:
             last_sizes, grew_at = sizes, clock()

@@ -11,7 +11,16 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from bridge.inspect import CLEAR_HOME, analyse, find_tlogs, follow, main, read_tlog, render_table
+from bridge.inspect import (
+    CLEAR_HOME,
+    InspectError,
+    analyse,
+    find_tlogs,
+    follow,
+    main,
+    read_tlog,
+    render_table,
+)
 from bridge.tlog import TlogWriter
 
 
@@ -175,3 +184,37 @@ def test_user_errors_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureF
     assert err.count("\n") == 1 and "no .tlog files" in err
     assert cgvf(["inspect", str(tmp_path), "--follow", "0"]) == 2
     assert "--follow" in capsys.readouterr().err
+
+
+def test_follow_waits_for_the_first_tlog_of_a_starting_run(tmp_path: Path) -> None:
+    (tmp_path / "tlogs").mkdir()
+    now = [0.0]
+
+    def sleep(s: float) -> None:
+        now[0] += s
+        if now[0] == 2.0:  # the bridge starts writing
+            write_tlog(tmp_path / "tlogs" / "vehicle_0.tlog", count=10)
+        if now[0] == 4.0:
+            (tmp_path / "metrics.json").write_text("{}")
+
+    out = io.StringIO()
+    args = _follow_args([tmp_path], follow=1.0, idle_s=5.0)
+    assert follow(args, out, clock=lambda: now[0], sleep=sleep) == 0
+    text = out.getvalue()
+    assert text.startswith("waiting for tlogs") and "stopped following: the run ended" in text
+    (tmp_path / "empty").mkdir()
+    never = [0.0]
+
+    def tick(s: float) -> None:
+        never[0] += s
+
+    with pytest.raises(InspectError, match="no .tlog files"):  # never any tlog: gives up after --idle-s
+        follow(
+            _follow_args([tmp_path / "empty"], follow=1.0, idle_s=3.0),
+            out,
+            clock=lambda: never[0],
+            sleep=tick,
+        )
+    assert never[0] == 3.0
+    with pytest.raises(InspectError, match="neither a tlog nor a directory"):  # a typo fails at once
+        follow(_follow_args([tmp_path / "nothere"], follow=1.0), out, sleep=tick)
