@@ -536,7 +536,7 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "view",
         help="the swarm in 3-D in a browser, live or from a run directory",
-        description=__doc__.split("\n\n")[0],
+        description="The swarm in 3-D in a browser, live from Zenoh or replayed from a run directory.",
     )
     add_arguments(parser)
     parser.set_defaults(func=run_from_args)
