@@ -14,19 +14,20 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,view]'
 	# MAVProxy is the ground station nobody here wrote, used by the interop tests.
 	# --no-deps: its GUI dependencies (wxPython, opencv) are not needed headless.
 	$(PY) -m pip install --quiet --no-deps mavproxy
 	@touch $(STAMP)
 
-# cgvf up --hosts and tests/system/test_netns.py need iproute2 and nftables (and root; as another
-# user those tests skip). CI runs as root: install them when missing.
-APT_NETNS := iproute2 nftables
+# What the tests need from Debian: iproute2 and nftables for cgvf up --hosts and
+# tests/system/test_netns.py (root; as another user those tests skip), Chromium for the live
+# view's browser test. CI runs as root: install them when missing.
+APT_TEST := iproute2 nftables chromium
 sysdeps:
-	@if [ "$$(id -u)" = 0 ] && ! { command -v ip && command -v nft; } >/dev/null; then \
-		apt-get install -y --no-install-recommends $(APT_NETNS) >/dev/null \
-		|| { apt-get update -qq && apt-get install -y --no-install-recommends $(APT_NETNS) >/dev/null; }; \
+	@if [ "$$(id -u)" = 0 ] && ! { command -v ip && command -v nft && command -v chromium; } >/dev/null; then \
+		apt-get install -y --no-install-recommends $(APT_TEST) >/dev/null \
+		|| { apt-get update -qq && apt-get install -y --no-install-recommends $(APT_TEST) >/dev/null; }; \
 	fi
 
 demo: $(STAMP)

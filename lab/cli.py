@@ -43,7 +43,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("lab.sweep:register", "sweep link delay, loss, jitter and bursts, seeds per cell"),
     "router": ("lab.router:register", "the Zenoh router every process meets at"),
     "recorder": ("recorder.cli:register", "record a swarm's messages into a run directory"),
-    "inspect": ("bridge.inspect:register", "show live swarm traffic"),
+    "inspect": ("bridge.inspect:register", "MAVLink setpoints, acks and rejections per vehicle (tlogs)"),
+    "view": ("lab.view:register", "the swarm in 3-D in a browser, live or from a run directory"),
     "agent": ("agent.cli:register", "one robot's controller"),
     "target": ("target.cli:register", "the virtual target"),
     "bridge": ("bridge.cli:register", "Zenoh <-> MAVLink bridge for vehicles"),
@@ -212,6 +213,19 @@ def _cmd_report(args: argparse.Namespace) -> int:
             print(f"== {directory}")
         print(format_objectives(metrics, figures_dir=directory / "figures"))
         ok = ok and objectives_met(metrics)
+    if args.animate is not None:
+        if len(dirs) > 1:
+            raise RunDirError("--animate: one run directory at a time")
+        from .animate import AnimationError, write_animation
+
+        directory = dirs[0]
+        target = Path(args.animate) if args.animate else directory / "figures" / "animation.mp4"
+        try:
+            path, frames = write_animation(directory, target, fps=args.fps, speed=args.speed)
+        except AnimationError as exc:
+            sys.stderr.write(f"cgvf report: error: {exc}\n")
+            return 2
+        print(f"animation: {path} ({frames} frames at {args.fps:g} fps, {args.speed:g}x swarm time)")
     if len(dirs) > 1:
         out = args.out if args.out is not None else dirs[0] / "figures"
         written = write_case_comparison([read_run(d) for d in dirs], out)
@@ -275,6 +289,14 @@ def _add_report(subparsers: Any) -> None:
     )  # fmt: skip
     p.add_argument("--out", type=Path, default=None,
                    help="directory for the side-by-side figure (default: the first run's figures/)")
+    p.add_argument(
+        "--animate", nargs="?", const="", default=None, metavar="FILE",
+        help="also write the run as a video: FILE.mp4 or FILE.gif (default DIR/figures/animation.mp4)",
+    )  # fmt: skip
+    p.add_argument("--fps", type=_positive_float, default=15.0, help="video frames per second (default 15)")
+    p.add_argument(
+        "--speed", type=_positive_float, default=4.0, help="swarm seconds per video second (default 4)"
+    )
     p.set_defaults(func=_cmd_report)
 
 

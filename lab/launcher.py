@@ -90,6 +90,7 @@ class UpConfig:
     """The in-app link model's delay on links between hosts [s] (the kernel here has no netem)."""
     agent_clock_offsets_s: dict[int, float] = field(default_factory=dict)
     """Tests: robot id -> offset of that agent's clock [s] (``cgvf-agent --clock-offset-s``)."""
+    view: bool = False
 
 
 @dataclass(frozen=True)
@@ -400,6 +401,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     for sig in previous:
         signal.signal(sig, gate.handler)
     session = None
+    viewer: ProcessGroup | None = None
     try:
         host_endpoints: list[str] = []
         if hostnet is not None:
@@ -436,6 +438,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         hosts_json = _hosts_json(hostnet, placement, host_endpoints)
         _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json)
         start = f"epoch in {cfg.start_delay_s:.1f} s" if cfg.start_delay_s is not None else "start barrier"
+        if cfg.view:
+            viewer = _start_viewer(out_dir, out)
         out(
             f"cgvf up: {len(scenario.robots.ids)} agents, {scenario.swarm.vehicles} vehicles, "
             f"router {endpoint}, {start}, {duration_s:g} s run; logs in {out_dir / 'logs'}"
@@ -498,6 +502,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if "recorder" in group.processes:
             group.stop(["recorder"], sigint_timeout_s=20.0)
         group.stop()
+        if viewer is not None:
+            viewer.stop()
         if session is not None:
             session.close()
         if hostnet is not None:
@@ -653,6 +659,26 @@ def _hosts_json(hostnet: Any, placement: Any, host_endpoints: Sequence[str]) -> 
             "recorder": placement.recorder,
         }
     }
+
+
+def _start_viewer(out_dir: Path, out: Callable[[str], None], wait_s: float = 10.0) -> ProcessGroup:
+    """``--view``: ``cgvf view DIR`` (live, through DIR/launch.json) in a group of its own.
+
+    Its own group, so the swarm's supervision neither waits for it nor fails when it does; niced,
+    so it takes CPU only when the swarm leaves some. Prints the viewer's URL once it is serving.
+    """
+    viewer = ProcessGroup(out_dir / "logs", run_tag=str(out_dir))
+    proc = viewer.start("view", [script("cgvf"), "view", str(out_dir)], nice=10)
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        with contextlib.suppress(OSError):
+            for line in proc.log_path.read_text(errors="replace").splitlines():
+                if line.startswith("cgvf view: open "):
+                    out("cgvf up: live view: " + line.removeprefix("cgvf view: "))
+                    return viewer
+        time.sleep(0.2)
+    out(f"cgvf up: the live view is not serving (see {proc.log_path}); the run goes on without it")
+    return viewer
 
 
 def _open_progress_session(endpoint: str, swarm: str, barrier: bool = False) -> tuple[Any, _Progress]:
@@ -831,6 +857,9 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
     parser.add_argument(
+        "--view", action="store_true", help="also start `cgvf view` (3-D in a browser; the view extra)"
+    )
+    parser.add_argument(
         "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
     )
     parser.add_argument("--hosts", type=int, default=0, metavar="K",
@@ -861,6 +890,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         host_loss=args.host_loss,
         host_delay_s=args.host_delay,
         agent_clock_offsets_s=dict(args.agent_clock_offset),
+        view=getattr(args, "view", False),
     )
 
 

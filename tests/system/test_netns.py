@@ -339,7 +339,6 @@ except Exception as exc:  # zenoh raises ZError: the refusal is the outcome unde
 
 def test_routers_peer_over_mutual_tls_and_an_outsider_cannot_join(tmp_path: Path) -> None:
     from lab.launcher import _start_host_routers
-
     from swarm.procs import ProcessGroup
 
     group = ProcessGroup(tmp_path / "logs", run_tag=str(tmp_path))
