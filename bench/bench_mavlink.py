@@ -70,13 +70,13 @@ def _simhost_child(count: int, ports_out: Any, results: Any, stop: Any) -> None:
 def _bridge_child(ports: list[int], endpoint: str, rate_hz: float, ready: Any, stop: Any) -> None:
     import zenoh
 
-    from bridge.bridge import Bridge, LinkConfig
+    from bridge.bridge import Bridge, VehicleLinkConfig
     from bridge.frames import VehicleTransform
     from bridge.startup import Phase, StartupConfig
     from swarm.zenoh_session import zenoh_config
 
     links = [
-        LinkConfig(
+        VehicleLinkConfig(
             robot_id=i,
             url=f"udpout:127.0.0.1:{port}",
             transform=VehicleTransform((0.0, 0.0, 2.0)),

@@ -61,7 +61,7 @@ SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us
 
 
 @dataclass(frozen=True)
-class LinkConfig:
+class VehicleLinkConfig:
     """One vehicle's link settings.
 
     Parameters
@@ -129,7 +129,7 @@ class LinkConfig:
 
 
 @dataclass
-class LinkStats:
+class VehicleLinkStats:
     """What a link did; ``dropped`` counts rejected input by reason."""
 
     received: int = 0
@@ -155,7 +155,7 @@ class VehicleLink:
 
     Parameters
     ----------
-    config : LinkConfig
+    config : VehicleLinkConfig
     clock : callable
         Swarm time [s] (monotonic).
     unix_clock : callable
@@ -166,7 +166,7 @@ class VehicleLink:
 
     def __init__(
         self,
-        config: LinkConfig,
+        config: VehicleLinkConfig,
         clock: Callable[[], float],
         unix_clock: Callable[[], float] = time.time,
         publish_pose: Callable[[int, float, FloatArray, FloatArray], None] | None = None,
@@ -175,7 +175,7 @@ class VehicleLink:
         self.clock = clock
         self.unix_clock = unix_clock
         self.publish_pose = publish_pose
-        self.stats = LinkStats()
+        self.stats = VehicleLinkStats()
         self.sequence = StartupSequence(config.startup, name=f"vehicle {config.robot_id}")
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path is not None else None
         # (velocity ENU, received at, sent at by the agent, rate from the previous command)
@@ -446,7 +446,7 @@ class Bridge:
 
     Parameters
     ----------
-    links : sequence of LinkConfig
+    links : sequence of VehicleLinkConfig
     swarm_id : str
     clock : callable
         Swarm time [s].
@@ -459,7 +459,7 @@ class Bridge:
 
     def __init__(
         self,
-        links: Sequence[LinkConfig],
+        links: Sequence[VehicleLinkConfig],
         swarm_id: str,
         clock: Callable[[], float],
         session: Any | None = None,

@@ -24,7 +24,7 @@ from typing import Any
 from swarm.ids import parse_ids
 from swarm.mavlink_config import DEFAULTS as MAVLINK_DEFAULTS
 
-from .bridge import Bridge, LinkConfig
+from .bridge import Bridge, VehicleLinkConfig
 from .frames import VehicleTransform
 from .startup import StartupConfig
 
@@ -40,7 +40,7 @@ class BridgeConfig:
     swarm_id: str
     epoch: float | None
     """None: learnt at the start barrier (``swarm.barrier``)."""
-    links: tuple[LinkConfig, ...]
+    links: tuple[VehicleLinkConfig, ...]
     start_timeout_s: float = 300.0
 
 
@@ -156,7 +156,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         except (KeyError, IndexError):
             raise ValueError(f"--mavlink-url: unknown placeholder in {args.mavlink_url!r}") from None
         links.append(
-            LinkConfig(
+            VehicleLinkConfig(
                 robot_id=robot_id,
                 url=url,
                 transform=transform,

@@ -24,7 +24,7 @@ from swarm.scenario import ScenarioError, load_scenario
 from swarm.zenoh_session import add_zenoh_arguments
 from swarm.zenoh_session import config_from_args as zenoh_config_from_args
 
-from .target import TargetConfig, run
+from .target import TargetProcessConfig, run
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -89,7 +89,7 @@ def run_args(args: argparse.Namespace) -> int:
     try:
         overrides = {"swarm.id": args.swarm} if args.swarm else None
         scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
-        cfg = TargetConfig(
+        cfg = TargetProcessConfig(
             scenario=scenario,
             rate_hz=args.rate if args.rate is not None else scenario.target.rate_hz,
             duration_s=args.duration if args.duration is not None else scenario.run.duration_s,

@@ -22,7 +22,7 @@ from swarm.scenario import Scenario
 
 
 @dataclass(frozen=True)
-class TargetConfig:
+class TargetProcessConfig:
     """The target process: the scenario, its broadcast rate [Hz] and when to stop [s]."""
 
     scenario: Scenario
@@ -34,7 +34,7 @@ class TargetConfig:
             raise ValueError(f"target.rate_hz: must be > 0, got {self.rate_hz}")
 
 
-def target_state(cfg: TargetConfig, seq: int, t: float) -> wire.TargetState:
+def target_state(cfg: TargetProcessConfig, seq: int, t: float) -> wire.TargetState:
     """The broadcast at swarm time ``t`` [s]."""
     rate = target_rate(cfg.scenario.n, cfg.scenario.law.m)
     omega = np.asarray(cfg.scenario.target.omega0, dtype=float) + t * rate
@@ -42,7 +42,7 @@ def target_state(cfg: TargetConfig, seq: int, t: float) -> wire.TargetState:
 
 
 def run(
-    cfg: TargetConfig,
+    cfg: TargetProcessConfig,
     session: Any,
     clock: Clock,
     stop: threading.Event | None = None,

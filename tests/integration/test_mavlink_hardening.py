@@ -18,7 +18,7 @@ import pytest
 import support
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from bridge.bridge import LinkConfig, VehicleLink
+from bridge.bridge import VehicleLink, VehicleLinkConfig
 from simhost.cli import SimhostConfig, build_host
 from simhost.host import MAX_PEERS, SimHost
 
@@ -160,7 +160,7 @@ def bridge_link(key: bytes | None) -> Iterator[tuple[VehicleLink, socket.socket,
     vehicle = udp()
     t0 = time.monotonic()
     link = VehicleLink(
-        LinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", signing_key=key),
+        VehicleLinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", signing_key=key),
         lambda: time.monotonic() - t0,
     )
     try:
@@ -238,7 +238,7 @@ def test_bridge_udpin_answers_only_the_first_signed_source() -> None:
     key = os.urandom(32)
     t0 = time.monotonic()
     link = VehicleLink(
-        LinkConfig(robot_id=0, url="udpin:127.0.0.1:0", signing_key=key), lambda: time.monotonic() - t0
+        VehicleLinkConfig(robot_id=0, url="udpin:127.0.0.1:0", signing_key=key), lambda: time.monotonic() - t0
     )
     address = link.conn.port.getsockname()
     try:

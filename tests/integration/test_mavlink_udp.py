@@ -16,7 +16,7 @@ import support
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from bridge.bridge import Bridge, LinkConfig
+from bridge.bridge import Bridge, VehicleLinkConfig
 from bridge.startup import Phase, StartupConfig
 from simhost.cli import SimhostConfig, build_host
 from simhost.host import SimHost
@@ -52,7 +52,7 @@ def bridge(
 ) -> Iterator[Bridge]:
     t0 = time.monotonic()
     links = [
-        LinkConfig(
+        VehicleLinkConfig(
             robot_id=i,
             url=f"udpout:127.0.0.1:{host.ports[i]}",
             startup=StartupConfig(takeoff_alt_m=4.0),
@@ -192,7 +192,7 @@ def test_garbage_leaves_the_other_vehicles_served() -> None:
 def test_vehicle_silence_reconnects_and_resumes(profile: str) -> None:
     with simhost((profile,)) as host:
         t0 = time.monotonic()
-        link_cfg = LinkConfig(
+        link_cfg = VehicleLinkConfig(
             robot_id=0,
             url=f"udpout:127.0.0.1:{host.ports[0]}",
             startup=StartupConfig(takeoff_alt_m=3.0),

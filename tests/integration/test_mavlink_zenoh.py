@@ -12,7 +12,7 @@ import pytest
 import support
 import zenoh
 
-from bridge.bridge import Bridge, LinkConfig
+from bridge.bridge import Bridge, VehicleLinkConfig
 from bridge.frames import VehicleTransform
 from bridge.startup import Phase, StartupConfig
 from simhost.cli import SimhostConfig, build_host
@@ -46,7 +46,7 @@ def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptu
         clock = lambda: time.monotonic() - t0  # noqa: E731
         b = Bridge(
             [
-                LinkConfig(
+                VehicleLinkConfig(
                     robot_id=4,
                     url=f"udpout:127.0.0.1:{host.ports[0]}",
                     transform=VehicleTransform(origin),

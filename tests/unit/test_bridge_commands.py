@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge.bridge import MAX_EXTRAPOLATION_S, LinkConfig, VehicleLink
+from bridge.bridge import MAX_EXTRAPOLATION_S, VehicleLink, VehicleLinkConfig
 from bridge.startup import Phase
 
 
@@ -21,7 +21,7 @@ class Clock:
 def _link(compensate: bool = True) -> tuple[VehicleLink, Clock]:
     clock = Clock()
     # udpout opens a socket without anyone listening; the vehicle side is not exercised here
-    cfg = LinkConfig(
+    cfg = VehicleLinkConfig(
         robot_id=0, url="udpout:127.0.0.1:9", latency_compensation=compensate, agent_timeout_s=1.0
     )
     link = VehicleLink(cfg, clock)

@@ -166,13 +166,24 @@ def _read_frames(path: Path) -> list[np.ndarray]:
 
         with Image.open(path) as image:
             return [np.asarray(frame.convert("RGB")) for frame in ImageSequence.Iterator(image)]
-    import imageio_ffmpeg
+    import subprocess
 
-    reader = imageio_ffmpeg.read_frames(str(path))
-    meta = next(reader)
-    width, height = meta["size"]
-    frames = [np.frombuffer(buf, np.uint8).reshape(height, width, 3) for buf in reader]
-    reader.close()
+    import imageio_ffmpeg
+    from PIL import Image
+
+    # ffmpeg (the one imageio-ffmpeg ships) decodes to PNG files: imageio-ffmpeg's own frame
+    # reader leaves its pipes to the garbage collector (a ResourceWarning, an error here)
+    frames_dir = path.parent / f"{path.stem}_frames"
+    frames_dir.mkdir()
+    subprocess.run(
+        [imageio_ffmpeg.get_ffmpeg_exe(), "-i", str(path), str(frames_dir / "%05d.png")],
+        check=True,
+        timeout=120,
+    )
+    frames = []
+    for png in sorted(frames_dir.glob("*.png")):
+        with Image.open(png) as image:
+            frames.append(np.asarray(image.convert("RGB")))
     return frames
 
 
