@@ -13,13 +13,19 @@ a full peer mesh does not):
   on the LAN (or each other's, when two runs share a machine).
 
 Nothing is read from the environment (no ``ZENOH_CONFIG``); a config file is used only when passed.
+A config file may hold credentials (``cgvf up`` writes one per process, swarm/zenoh_security.py):
+such a file is refused unless only its owner can read it, and the files it names (password
+dictionary, certificates, keys) are resolved relative to the file's own directory, so a run's
+``zenoh/`` directory can be copied to another machine as it is.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
+import stat
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,6 +34,16 @@ import zenoh
 MODES = ("client", "peer", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 _DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
+_FILE_KEYS = (
+    "transport/auth/usrpwd/dictionary_file",
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/link/tls/connect_certificate",
+)
+"""Config entries that name a file: a relative name is relative to the config file's directory."""
+_SECRET_MARKERS = ("password", "private_key")
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
 
 
@@ -52,6 +68,40 @@ def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
     return endpoint
 
 
+def read_config_file(path: str | Path, flag: str = "--zenoh-config") -> zenoh.Config:
+    """The Zenoh config in ``path``, with the files it names resolved against its directory.
+
+    Raises
+    ------
+    ValueError
+        Naming ``flag`` when the file is missing, not a regular file, not valid, or holds a
+        password or private key and is readable by anyone but its owner.
+    """
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError as exc:
+        raise ValueError(f"{flag}: cannot open {str(path)!r}: {exc.strerror}") from None
+    with os.fdopen(fd, "r", encoding="utf-8", errors="replace") as f:
+        info = os.fstat(f.fileno())  # what was checked is what is read
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError(f"{flag}: {str(path)!r} is not a regular file")
+        text = f.read()
+    mode = stat.S_IMODE(info.st_mode)
+    if mode & 0o077 and any(marker in text for marker in _SECRET_MARKERS):
+        raise ValueError(f"{flag}: {str(path)!r} holds credentials and has mode {mode:04o}; "
+                         "it must be readable by its owner only (chmod 600)")
+    try:
+        config = zenoh.Config.from_json5(text)
+    except zenoh.ZError as exc:
+        raise ValueError(f"{flag}: {str(path)!r} is not a valid Zenoh config: {exc}") from None
+    for key in _FILE_KEYS:
+        name = json.loads(config.get_json(key))
+        if isinstance(name, str) and name and not Path(name).is_absolute():
+            config.insert_json5(key, json.dumps(str(path.resolve().parent / name)))
+    return config
+
+
 def zenoh_config(
     mode: str | None = None,
     connect: Sequence[str] | None = None,
@@ -72,7 +122,8 @@ def zenoh_config(
         Endpoints to listen on. Defaults: router ``tcp/127.0.0.1:7447``, peer ``tcp/127.0.0.1:0``,
         client none.
     config_file : path, optional
-        A Zenoh JSON5 config file to start from; the other arguments, when given, override it.
+        A Zenoh JSON5 config file to start from (:func:`read_config_file`); the other arguments,
+        when given, override it.
     multicast_scouting : bool or None
         Default False; None leaves the file's (or Zenoh's) setting alone.
     connect_timeout_s : float, optional
@@ -87,10 +138,7 @@ def zenoh_config(
     if mode is not None and mode not in MODES:
         raise ValueError(f"zenoh mode: must be one of {', '.join(MODES)}, got {mode!r}")
     if config_file is not None:
-        path = Path(config_file)
-        if not path.is_file():
-            raise ValueError(f"zenoh config file: {str(path)!r} does not exist")
-        config = zenoh.Config.from_file(str(path))
+        config = read_config_file(config_file)
         if mode is None:
             mode = json.loads(config.get_json("mode")) or "peer"  # Zenoh's own default mode
     else:
@@ -127,7 +175,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "cl
                        help="endpoint to listen on, repeatable (router default: "
                             f"{DEFAULT_ROUTER_ENDPOINT}; loopback only)")
     group.add_argument("--zenoh-config", metavar="FILE", default=None,
-                       help="Zenoh JSON5 config file to start from; the flags above override it")
+                       help="Zenoh JSON5 config file to start from, e.g. the credentials cgvf up writes "
+                            "(mode 0600 if it holds any); the flags above override it")
     group.add_argument("--zenoh-mode", choices=MODES, default=None,
                        help=f"session mode (default: {default_mode}, or the config file's)")
     group.add_argument("--zenoh-connect-timeout", type=float, metavar="SECONDS", default=None,
