@@ -5,7 +5,9 @@ Order of events, and why:
 1. The scenario is resolved (CLI flags override it) and written to ``DIR/scenario.toml``;
    every child reads that file, so all of them run the same resolved scenario.
 2. The meeting point, ``cgvf router --listen tcp/127.0.0.1:<free port>``, starts first; the
-   launcher waits until the port accepts connections, so no client races it.
+   launcher waits until the port accepts connections, so no client races it. It admits only
+   this run's processes: per-run credentials and access rules are written to ``DIR/zenoh/``
+   (swarm/zenoh_security.py, docs/SECURITY.md) and each child gets the path of its own config.
 3. ``epoch = now + start_delay``: the recorder, the target, the N agents (and in ``mavlink``
    mode the simhost and one bridge process for all vehicles, with a fresh signing key) start,
    each through its console script, never imported (docs/ARCHITECTURE.md). The start delay
@@ -42,7 +44,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +72,7 @@ class UpConfig:
     start_delay_s: float | None = None
     report: bool = True
     progress: bool = True
+    zenoh_tls: bool = False
 
 
 @dataclass(frozen=True)
@@ -178,6 +181,27 @@ def plan(
             )
         )
     return specs
+
+
+def prepare_zenoh_security(out_dir: Path, scenario: Any, endpoint: str, tls: bool) -> Any:
+    """Fresh credentials and access rules of this run under ``out_dir/zenoh`` (a RunSecurity).
+
+    An earlier run's ``zenoh/`` in the same directory is removed first: its passwords are retired.
+    """
+    import shutil
+
+    from swarm.zenoh_security import swarm_members, write_run_security
+
+    shutil.rmtree(out_dir / "zenoh", ignore_errors=True)
+    members = swarm_members(scenario.swarm.id, scenario.robots.ids, scenario.swarm.vehicles == "mavlink")
+    return write_run_security(out_dir, scenario.swarm.id, members, [endpoint], tls=tls)
+
+
+def with_zenoh_configs(specs: Sequence[ChildSpec], security: Any) -> list[ChildSpec]:
+    """``specs`` with ``--zenoh-config <its own config>`` added to every child that speaks Zenoh."""
+    configs = security.member_configs
+    return [replace(s, argv=[*s.argv, "--zenoh-config", str(configs[s.name])]) if s.name in configs else s
+            for s in specs]
 
 
 def free_udp_block(count: int, host: str = "127.0.0.1", attempts: int = 50) -> int:
@@ -380,8 +404,10 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     session = None
     try:
         port = free_tcp_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
-        router = group.start("router", [script("cgvf"), "router", "--listen", endpoint])
+        endpoint = f"{'tls' if cfg.zenoh_tls else 'tcp'}/127.0.0.1:{port}"
+        security = prepare_zenoh_security(out_dir, scenario, endpoint, cfg.zenoh_tls)
+        router = group.start("router", [script("cgvf"), "router", "--listen", endpoint,
+                                        "--zenoh-config", str(security.router_config)])
         if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
             out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
             return EXIT_FAILED
@@ -400,12 +426,15 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         specs = plan(
             scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port
         )
+        specs = with_zenoh_configs(specs, security)
         for spec in specs:
             group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
         (out_dir / "launch.json").write_text(
             json.dumps(
                 {
                     "connect": endpoint,
+                    # a path, not a credential: subscribe-only rights for tools that join the run
+                    "zenoh_config": str(security.member_configs["observer"]),
                     "epoch_s": epoch_s,
                     "swarm": scenario.swarm.id,
                     "duration_s": duration_s,
@@ -420,7 +449,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             f"epoch in {start_delay:.1f} s, {duration_s:g} s run; logs in {out_dir / 'logs'}"
         )
         with gate.deferred():
-            session, progress = _open_progress_session(endpoint, scenario.swarm.id)
+            session, progress = _open_progress_session(
+                endpoint, scenario.swarm.id, security.member_configs["observer"])
         code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
         if code != EXIT_OK:
             return code
@@ -473,14 +503,16 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             signal.signal(sig, handler)
 
 
-def _open_progress_session(endpoint: str, swarm: str) -> tuple[Any, _Progress]:
+def _open_progress_session(
+    endpoint: str, swarm: str, config_file: Path | None = None
+) -> tuple[Any, _Progress]:
     import zenoh
 
     from swarm.messages import keys
     from swarm.zenoh_session import zenoh_config
 
     progress = _Progress()
-    session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
+    session = zenoh.open(zenoh_config(mode="client", connect=[endpoint], config_file=config_file))
     try:
         session.declare_subscriber(keys.diag_all(swarm), progress.on_diag)
         session.declare_subscriber(keys.stats_all(swarm), progress.on_stats)
@@ -590,6 +622,10 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
     )
+    parser.add_argument(
+        "--zenoh-tls", action="store_true",
+        help="mutual TLS between the router and every process (per-run CA, made with openssl)",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> UpConfig:
@@ -605,6 +641,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         start_delay_s=args.start_delay,
         report=not args.no_report,
         progress=not args.no_progress,
+        zenoh_tls=args.zenoh_tls,
     )
 
 

@@ -117,8 +117,12 @@ def access_control(swarm: str, members: Sequence[Member]) -> dict[str, object]:
         mine: list[dict[str, object]] = []
         if m.publishes:
             mine.append(_rule(f"{m.name}/publish", _PUBLISH, "ingress", m.publishes))
-            # the router tells a publisher who listens (so its session sends at all)
-            mine.append(_rule(f"{m.name}/publish-interest", ["declare_subscriber"], "egress", m.publishes))
+            # A declared publisher sends only while the router has told it of a matching subscriber,
+            # and the router checks that declaration's own key expression (omega/*, stats/**,
+            # cgvf/<swarm>/**) against the rule, so the rule must cover them all: a member learns
+            # which key expressions are subscribed to, nothing more.
+            mine.append(_rule(f"{m.name}/publish-interest", ["declare_subscriber"], "egress",
+                              [f"{keys.prefix(swarm)}/**"]))
         if m.tokens:
             mine.append(_rule(f"{m.name}/token", ["liveliness_token"], "ingress", m.tokens))
         if m.subscribes:

@@ -43,7 +43,8 @@ def test_kill_9_of_one_agent_is_survived_and_reported(tmp_path: Path) -> None:
         assert _poll(lambda: all_children_running(out, ROBOTS), 60.0)
         launch = json.loads((out / "launch.json").read_text())
         epoch = launch["epoch_s"]
-        with zenoh.open(zenoh_config(mode="client", connect=[launch["connect"]])) as session:
+        observer = launch["zenoh_config"]  # the run admits only its members
+        with zenoh.open(zenoh_config(connect=[launch["connect"]], config_file=observer)) as session:
             session.declare_subscriber(keys.diag_all(launch["swarm"]), on_diag)
             # kill once the victim has been somebody's neighbour and the formation is moving
             def victim_is_a_neighbour() -> bool:
