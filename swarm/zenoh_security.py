@@ -144,8 +144,12 @@ def access_control(swarm: str, members: Sequence[Member]) -> dict[str, object]:
     router_rules = [_rule(f"{ROUTER_USER}/{flow}", every_message, flow, everything)
                     for flow in ("ingress", "egress")]
     rules += router_rules
+    # The router that connects presents its username; the one it connects to presents only its
+    # certificate (usrpwd authenticates the connecting side), hence a subject for each.
     subjects.append({"id": ROUTER_USER, "usernames": [ROUTER_USER]})
-    policies.append({"id": ROUTER_USER, "rules": [r["id"] for r in router_rules], "subjects": [ROUTER_USER]})
+    subjects.append({"id": f"{ROUTER_USER}-certificate", "cert_common_names": [ROUTER_USER]})
+    policies.append({"id": ROUTER_USER, "rules": [r["id"] for r in router_rules],
+                     "subjects": [ROUTER_USER, f"{ROUTER_USER}-certificate"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 

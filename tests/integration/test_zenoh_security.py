@@ -237,3 +237,57 @@ def test_mutual_tls_admits_a_member_and_refuses_a_client_without_a_certificate(t
             zenoh.open(zenoh_config(connect=[endpoint], config_file=no_cert))
     finally:
         stop(process)
+
+
+def _cgvf_router(*argv: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "lab.router", *argv], capture_output=True, text=True,
+                          timeout=60)
+
+
+def test_a_secured_router_refuses_a_plaintext_endpoint_off_loopback(tmp_path: Path) -> None:
+    security = write_run_security(tmp_path, SWARM, swarm_members(SWARM, [0], mavlink=False),
+                                  [tcp_endpoint(free_tcp_port())])
+    result = _cgvf_router("--listen", "tcp/0.0.0.0:7447", "--zenoh-config", str(security.router_config))
+    assert result.returncode == 2
+    assert "tcp/0.0.0.0:7447 is plaintext off loopback" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_two_routers_with_written_security_files_join_one_swarm_over_tls(tmp_path: Path) -> None:
+    """The multi-machine set-up on one machine: ``cgvf router --write-security``, the directory
+    copied (moved) elsewhere, two routers joined over mutual TLS, one member on each."""
+    port_a, port_b = free_tcp_port(), free_tcp_port()
+    written = _cgvf_router("--write-security", str(tmp_path / "made"), "--swarm", SWARM, "--ids", "0-1",
+                           "--host", "127.0.0.1", "--listen", f"tls/127.0.0.1:{port_a}")
+    assert written.returncode == 0, written.stderr
+    copied = tmp_path / "copy"  # "the other machine"
+    (tmp_path / "made" / "zenoh").rename(copied)
+    router_config = str(copied / "router.json5")
+    a = subprocess.Popen([sys.executable, "-m", "lab.router", "--listen", f"tls/127.0.0.1:{port_a}",
+                          "--zenoh-config", router_config], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    b = subprocess.Popen([sys.executable, "-m", "lab.router", "--listen", f"tls/127.0.0.1:{port_b}",
+                          "--connect", f"tls/127.0.0.1:{port_a}", "--zenoh-config", router_config],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        for process in (a, b):
+            assert process.stdout is not None and process.stdout.readline().startswith("router ready")
+        got: list[str] = []
+        on_a = zenoh_config(connect=[f"tls/127.0.0.1:{port_a}"], config_file=copied / "agent-0.json5")
+        on_b = zenoh_config(connect=[f"tls/127.0.0.1:{port_b}"], config_file=copied / "agent-1.json5")
+        with zenoh.open(on_a) as robot_0, zenoh.open(on_b) as robot_1:
+            robot_1.declare_subscriber(keys.omega_all(SWARM), lambda s: got.append(str(s.key_expr)))
+            publisher = robot_0.declare_publisher(keys.omega(SWARM, 0))
+            seq = 0
+
+            def heard() -> bool:
+                nonlocal seq
+                seq += 1
+                publisher.put(RobotState(0, seq, 0.0, (1.0, 2.0), (0.0, 0.0)).to_bytes())
+                return bool(got)
+
+            assert support.wait_for(heard, DEADLINE_S, 0.05)
+    finally:
+        stop(b)
+        stop(a)
