@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from cgvf.networked import SafetyConfig
-from swarm.clock import SwarmClock
+from swarm.clock import PendingEpochClock, StartTimeout, SwarmClock
 from swarm.scenario import ScenarioError, load_scenario
 from swarm.zenoh_session import add_zenoh_arguments
 from swarm.zenoh_session import config_from_args as zenoh_config_from_args
@@ -42,7 +42,13 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--id", type=int, required=True, help="this robot's id")
     parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
     parser.add_argument(
-        "--epoch", type=float, default=None, help="time.time() of swarm time 0 (default: now + 2 s)"
+        "--epoch",
+        type=float,
+        default=None,
+        help="time.time() of swarm time 0; skips the start barrier (default: the target announces it)",
+    )
+    parser.add_argument(
+        "--start-timeout", type=float, default=300.0, help="give up when no epoch is announced in [s]"
     )
     parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
     parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None)
@@ -51,6 +57,13 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument(
         "--neighbour-timeout", type=float, default=None, help="drop silent neighbours after [s]"
     )
+    parser.add_argument(
+        "--pose-timeout", type=float, default=None, help="mavlink: pose age that zeroes the command [s]"
+    )
+    parser.add_argument(
+        "--join-listen", type=float, default=None,
+        help="a robot starting late listens this long before it joins [s] (default: 2 x neighbour timeout)",
+    )  # fmt: skip
     parser.add_argument("--substep", type=float, default=None, help="inner integration step [s]")
     parser.add_argument("--gap-rate", type=float, default=None, help="safety rule gain [1/s]")
     parser.add_argument("--log-level", default="INFO")
@@ -84,6 +97,8 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
         safety=safety,
         diagnostics_rate_hz=swarm.diagnostics_rate_hz,
         vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
+        **({"pose_timeout_s": args.pose_timeout} if args.pose_timeout is not None else {}),
+        **({"join_listen_s": args.join_listen} if args.join_listen is not None else {}),
     )
 
 
@@ -96,8 +111,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run_args(args: argparse.Namespace) -> int:
     """Run the agent for parsed arguments; returns the exit status."""
-    import time
-
     import zenoh
 
     logging.basicConfig(
@@ -112,9 +125,18 @@ def run_args(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    epoch = args.epoch if args.epoch is not None else time.time() + 2.0
+    clock: SwarmClock | PendingEpochClock
+    try:
+        clock = SwarmClock(args.epoch) if args.epoch is not None else PendingEpochClock(args.start_timeout)
+    except ValueError as error:
+        print(f"cgvf-agent: --epoch/--start-timeout: {error}", file=sys.stderr)
+        return 2
     with zenoh.open(zconf) as session:
-        counters = run(cfg, session, SwarmClock(epoch), stop)
+        try:
+            counters = run(cfg, session, clock, stop)
+        except StartTimeout as error:
+            print(f"cgvf-agent {cfg.robot_id}: {error}", file=sys.stderr)
+            return 1
     logging.getLogger("cgvf.agent").info(
         "robot %d done: %d ticks, %d missed deadlines, %.2f s coasted, %d neighbours dropped",
         cfg.robot_id,

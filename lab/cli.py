@@ -6,9 +6,10 @@ missing or broken module (or a slow import such as zenoh) never affects ``cgvf s
 A module's ``register(subparsers)`` adds exactly one parser, named as in the table, and
 sets ``func=handler`` on it with ``handler(args) -> int`` (the exit status).
 
-Exit status: 0 success, 1 the run failed its objectives or the simulation failed,
-2 bad input (scenario, run directory, flags: one line on stderr, no traceback),
-130 interrupted.
+Exit status (``cgvf sim`` and ``cgvf up`` alike, ``swarm.verdicts``): 0 every objective met,
+1 an objective failed (the barrier r breached included) or the simulation failed; ``--exit-zero``
+makes a completed run 0 whatever its verdicts; 2 bad input (scenario, run directory, flags: one
+line on stderr, no traceback), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -33,12 +34,13 @@ from swarm.scenario import (
     initial_state,
     load_scenario,
 )
+from swarm.verdicts import objectives_met, run_exit_code
 
 from .progress import ProgressLine
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "up": ("lab.launcher:register", "run the multi-process swarm on this machine"),
-    "sweep": ("lab.sweep:register", "sweep link delay and loss, one run per cell"),
+    "sweep": ("lab.sweep:register", "sweep link delay, loss, jitter and bursts, seeds per cell"),
     "router": ("lab.router:register", "the Zenoh router every process meets at"),
     "recorder": ("recorder.cli:register", "record a swarm's messages into a run directory"),
     "inspect": ("bridge.inspect:register", "show live swarm traffic"),
@@ -78,6 +80,24 @@ def _progress_text(
     )
 
 
+def degeneracy_ahead(scenario: Scenario, omega0: Any) -> str | None:
+    """Before a run: a warning when the initial states or the formation's path (around Omega*(t)
+    over the run) come near a degenerate point of the surface's parametrization
+    (``cgvf.diagnostics.path_degeneracy``), else None."""
+    from cgvf.diagnostics import path_degeneracy
+    from cgvf.law import target_rate
+
+    law = scenario.law
+    return path_degeneracy(
+        build_surface(scenario),
+        np.asarray(omega0, dtype=float),
+        np.asarray(scenario.target.omega0, dtype=float),
+        target_rate(scenario.n, law.m),
+        scenario.run.duration_s,
+        law.sensing_radius,
+    )
+
+
 def run_sim(
     scenario: Scenario,
     out_dir: Path,
@@ -106,6 +126,9 @@ def run_sim(
         file=stdout,
     )
     print(init_report, file=stdout)
+    ahead = degeneracy_ahead(scenario, omega0)
+    if ahead is not None:
+        print(f"warning: {ahead}", file=stdout)
     ids = scenario.robots.ids
     estimator = None
     if not scenario.target.heard_by_all:
@@ -148,7 +171,11 @@ def run_sim(
     arrays = result.trajectory_arrays()
     arrays["robot_ids"] = np.array(ids, dtype=np.int64)
     write_run(out_dir, scenario, arrays, {"source": "sim"})
-    extra = {"source": "sim", "simulator": {**result.stats, "wall_time_s": wall_s}}
+    extra = {
+        "source": "sim",
+        "simulator": {**result.stats, "wall_time_s": wall_s},
+        "degeneracy_ahead": ahead,
+    }
     metrics = make_report(out_dir, figures=report, extra=extra)
     print(format_objectives(metrics, figures_dir=out_dir / "figures" if report else None), file=stdout)
     print(f"run directory: {out_dir}  (simulated {duration:g} s in {wall_s:.1f} s wall)", file=stdout)
@@ -167,20 +194,29 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         overrides["surface.allow_hook"] = True
     scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
     metrics = run_sim(scenario, Path(args.out), report=not args.no_report, progress=ProgressLine())
-    return 0 if _all_ok(metrics) else 1
-
-
-def _all_ok(metrics: dict[str, Any]) -> bool:
-    keys = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
-    return all(bool(metrics.get(k, {}).get("ok")) for k in keys)
+    return run_exit_code(metrics, exit_zero=args.exit_zero)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report import format_objectives, make_report
+    from swarm.rundir import read_run
 
-    metrics = make_report(Path(args.dir))
-    print(format_objectives(metrics, figures_dir=Path(args.dir) / "figures"))
-    return 0 if _all_ok(metrics) else 1
+    from .report import format_objectives, make_report, write_case_comparison
+
+    dirs = [Path(d) for d in args.dir]
+    if args.out is not None and len(dirs) < 2:
+        raise RunDirError("--out: only with two or more run directories (where their comparison goes)")
+    ok = True
+    for directory in dirs:
+        metrics = make_report(directory)
+        if len(dirs) > 1:
+            print(f"== {directory}")
+        print(format_objectives(metrics, figures_dir=directory / "figures"))
+        ok = ok and objectives_met(metrics)
+    if len(dirs) > 1:
+        out = args.out if args.out is not None else dirs[0] / "figures"
+        written = write_case_comparison([read_run(d) for d in dirs], out)
+        print(f"side by side (the paper's Fig. 2): {written[0]}")
+    return 0 if ok else 1
 
 
 def _positive_float(text: str) -> float:
@@ -220,6 +256,11 @@ def _add_sim(subparsers: Any) -> None:
     )
     p.add_argument("--method", choices=("BDF", "RK45", "Radau", "LSODA", "fixed"), help="override run.method")
     p.add_argument("--no-report", action="store_true", help="write metrics.json but no figures")
+    p.add_argument(
+        "--exit-zero",
+        action="store_true",
+        help="exit 0 whenever the run completed, even if an objective failed",
+    )
     p.set_defaults(func=_cmd_sim)
 
 
@@ -227,7 +268,13 @@ def _add_report(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "report", help="figures, metrics.json and the objectives table of a run directory"
     )
-    p.add_argument("dir", type=Path, help="run directory (written by cgvf sim or by the swarm's recorder)")
+    p.add_argument(
+        "dir", type=Path, nargs="+",
+        help="run directory (written by cgvf sim or by the swarm's recorder); with two or more, also "
+        "their figures side by side, e.g. case1 and case2 as the paper's Fig. 2",
+    )  # fmt: skip
+    p.add_argument("--out", type=Path, default=None,
+                   help="directory for the side-by-side figure (default: the first run's figures/)")
     p.set_defaults(func=_cmd_report)
 
 

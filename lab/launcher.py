@@ -8,12 +8,16 @@ Order of events, and why:
    launcher waits until the port accepts connections, so no client races it. It admits only
    this run's processes: per-run credentials and access rules are written to ``DIR/zenoh/``
    (swarm/zenoh_security.py, docs/SECURITY.md) and each child gets the path of its own config.
-3. ``epoch = now + start_delay``: the recorder, the target, the N agents (and in ``mavlink``
-   mode the simhost and one bridge process for all vehicles, with a fresh signing key) start,
-   each through its console script, never imported (docs/ARCHITECTURE.md). The start delay
-   grows with the number of processes because each pays ~0.5-1 s of imports on 2 cores.
-   Children are started before the launcher opens its own Zenoh session: the preexec hook of
-   ``swarm.procs`` then forks a process without Zenoh's threads.
+3. The recorder, the target, the N agents (and in ``mavlink`` mode the simhost and one bridge
+   process for all vehicles, with a fresh signing key) start, each through its console script,
+   never imported (docs/ARCHITECTURE.md), with no epoch: the start barrier (``swarm.barrier``)
+   fixes it once every agent, the recorder and every vehicle (armed, GUIDED/OFFBOARD, holding)
+   is ready, and the target announces it. Meanwhile the launcher shows ``waiting for ...`` with
+   what is missing, and gives up after ``--start-timeout-s`` with one line naming it. With
+   ``--start-delay`` the old way is kept: ``epoch = now + start_delay`` is passed to every child
+   and no barrier is held (tests, back-compat). Children are started before the launcher opens
+   its own Zenoh session: the preexec hook of ``swarm.procs`` then forks a process without
+   Zenoh's threads.
 4. During the run the launcher subscribes to Diagnostics (it keeps only the latest payload per
    robot in the callback) and prints the live progress line; a child that dies unexpectedly
    ends the run with exit 1 naming it, unless ``--tolerate-deaths`` (fault tests).
@@ -21,10 +25,14 @@ Order of events, and why:
    run directory, everything else is stopped (SIGINT, SIGTERM, SIGKILL by escalation), and
    ``cgvf report DIR`` runs; its table is printed.
 
-Exit codes: 0 the run completed (objective verdicts are printed, not encoded), 1 a process
-failed, the run directory could not be written, or it misses robots never recorded (it is
-still written and reported, for diagnosis), 2 bad input, 3 with
-``--require-objectives`` when an objective failed, 130 interrupted (Ctrl-C / SIGTERM).
+Exit codes (the same as ``cgvf sim``): 0 every objective met; 1 an objective failed or the
+barrier r was breached, a process failed, the start barrier was not met, the run directory
+could not be written, or it misses robots never recorded (it is still written and reported,
+for diagnosis); 2 bad input; 130 interrupted (Ctrl-C / SIGTERM). ``--exit-zero`` turns the
+objective verdict into 0 whenever the run completed (scripts that only want the run directory).
+When missed deadlines, late starts, stalls or vehicles that never flew pass their thresholds
+(``swarm.verdicts``), one prominent line says so and ``metrics.json`` holds them under
+``run_health``, since they explain a failed objective.
 
 Files: ``DIR/logs/<name>.log`` per process, ``DIR/launch.json`` (router endpoint, epoch,
 swarm id, pids) so tools and tests can join the running swarm.
@@ -36,6 +44,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import secrets
 import signal
 import socket
@@ -51,8 +60,10 @@ from typing import Any
 from swarm.keyfile import write_signing_key_file
 from swarm.procs import ProcessGroup
 
-OBJECTIVES = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_OBJECTIVES, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OBJECTIVES = EXIT_FAILED
+"""An objective failed: the same code as ``cgvf sim`` (swarm.verdicts)."""
+DEFAULT_START_TIMEOUT_S = 120.0
 RECORDER_INCOMPLETE = 4
 """cgvf-recorder's exit status for a run directory written without some robot (recorder.cli)."""
 
@@ -68,8 +79,9 @@ class UpConfig:
     vehicles: str | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     tolerate_deaths: bool = False
-    require_objectives: bool = False
+    exit_zero: bool = False
     start_delay_s: float | None = None
+    start_timeout_s: float = DEFAULT_START_TIMEOUT_S
     report: bool = True
     progress: bool = True
     zenoh_tls: bool = False
@@ -90,12 +102,8 @@ def script(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
-def default_start_delay_s(process_count: int) -> float:
-    """Seconds between launch and the epoch: imports cost ~0.5-1 s per process and 2 cores
-    share them, so about 0.3 s per process (measured: 22 agents are all alive after ~5 s)
-    plus a fixed 3 s."""
-    return 3.0 + 0.3 * process_count
-
+CHILD_TIMEOUT_MARGIN_S = 30.0
+"""Children wait this much longer than the launcher for the barrier: its message says what was missing."""
 
 AGENT_NICE_WITH_VEHICLES = 10
 """Niceness of the agents in ``mavlink`` mode. The simhost stands for physics and the bridge for
@@ -109,28 +117,27 @@ def plan(
     scenario_file: Path,
     out_dir: Path,
     connect: str,
-    epoch_s: float,
+    epoch_s: float | None,
     duration_s: float,
     signing_key_file: Path | None = None,
     mavlink_base_port: int | None = None,
+    start_timeout_s: float = DEFAULT_START_TIMEOUT_S,
 ) -> list[ChildSpec]:
     """The children of a run, in start order (pure: no process is started here).
 
+    ``epoch_s`` None: no ``--epoch``, the children meet at the start barrier; they give up
+    a little after ``start_timeout_s``, so the launcher's own message comes first.
     In ``mavlink`` mode vehicle i of the simhost listens on UDP ``mavlink_base_port + i`` and
     the bridge talks to it there; both get the path of the run's signing key file when there is
     one (never the key: a command line is readable by every local user).
     """
     swarm = scenario.swarm.id
-    common = [
-        "--scenario",
-        str(scenario_file),
-        "--swarm",
-        swarm,
-        "--epoch",
-        repr(epoch_s),
-        "--connect",
-        connect,
-    ]
+    timing = (
+        ["--epoch", repr(epoch_s)]
+        if epoch_s is not None
+        else ["--start-timeout", repr(start_timeout_s + CHILD_TIMEOUT_MARGIN_S)]
+    )
+    common = ["--scenario", str(scenario_file), "--swarm", swarm, *timing, "--connect", connect]
     vehicles = scenario.swarm.vehicles
     specs = [
         ChildSpec(
@@ -248,6 +255,10 @@ class _Progress:
         self.diag_count = 0
         self.latest_stats: dict[str, bytes] = {}
         self.alive_agents: set[str] = set()
+        self.ready: Any = None
+        """swarm.barrier.ReadyWatcher while the start barrier is held."""
+        self.epoch: Any = None
+        """swarm.barrier.EpochFollower while the start barrier is held."""
 
     def on_diag(self, sample: Any) -> None:
         # Keep only the newest payload; decoding happens at the progress rate, not 50 Hz x N.
@@ -319,10 +330,6 @@ def _progress_text(snap: dict[str, Any], rate_hz: float, duration_s: float, t_sw
     )
 
 
-def _objectives_met(metrics: dict[str, Any]) -> bool:
-    return all(bool(metrics.get(name, {}).get("ok")) for name in OBJECTIVES)
-
-
 def _tail(path: Path, lines: int = 5) -> str:
     try:
         text = path.read_text(errors="replace").splitlines()
@@ -372,7 +379,7 @@ class _InterruptGate:
 def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     """Run the swarm of ``cfg``; returns the exit code (see the module docstring)."""
     from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
-    from swarm.zenoh_session import free_tcp_port
+    from swarm.zenoh_session import child_environment, free_tcp_port
 
     overrides = dict(cfg.overrides)
     if cfg.duration_s is not None:
@@ -420,37 +427,31 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             signing_key_file.unlink(missing_ok=True)
             write_signing_key_file(signing_key_file, secrets.token_bytes(32))
         base_port = free_udp_block(max(scenario.robots.ids) + 1) if mavlink else None
-        count = len(scenario.robots.ids) + 2 + (2 if mavlink else 0)
-        start_delay = cfg.start_delay_s if cfg.start_delay_s is not None else default_start_delay_s(count)
-        epoch_s = time.time() + start_delay
+        epoch_s = time.time() + cfg.start_delay_s if cfg.start_delay_s is not None else None
         specs = plan(
-            scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port
-        )
+            scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port,
+            start_timeout_s=cfg.start_timeout_s,
+        )  # fmt: skip
         specs = with_zenoh_configs(specs, security)
+        child_env = child_environment(os.environ)  # Zenoh's threads: see swarm.zenoh_session.CHILD_RUNTIME
         for spec in specs:
-            group.start(spec.name, spec.argv, expected_exit=spec.finishes, nice=spec.nice)
-        (out_dir / "launch.json").write_text(
-            json.dumps(
-                {
-                    "connect": endpoint,
-                    # a path, not a credential: subscribe-only rights for tools that join the run
-                    "zenoh_config": str(security.member_configs["observer"]),
-                    "epoch_s": epoch_s,
-                    "swarm": scenario.swarm.id,
-                    "duration_s": duration_s,
-                    "pids": {p.name: p.pid for p in group.processes.values()},
-                },
-                indent=2,
-            )
-        )
+            group.start(spec.name, spec.argv, env=child_env, expected_exit=spec.finishes, nice=spec.nice)
+        observer = security.member_configs["observer"]
+        _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, observer)
+        start = f"epoch in {cfg.start_delay_s:.1f} s" if cfg.start_delay_s is not None else "start barrier"
         out(
             f"cgvf up: {len(scenario.robots.ids)} agents, {scenario.swarm.vehicles} vehicles, "
-            f"router {endpoint}, "
-            f"epoch in {start_delay:.1f} s, {duration_s:g} s run; logs in {out_dir / 'logs'}"
+            f"router {endpoint}, {start}, {duration_s:g} s run; logs in {out_dir / 'logs'}"
         )
         with gate.deferred():
-            session, progress = _open_progress_session(
-                endpoint, scenario.swarm.id, security.member_configs["observer"])
+            session, progress = _open_progress_session(endpoint, scenario.swarm.id, epoch_s is None, observer)
+        if epoch_s is None:
+            from swarm.barrier import expected_ready
+
+            epoch_s = _await_barrier(cfg, group, progress, expected_ready(scenario), out)
+            if epoch_s is None:
+                return EXIT_FAILED
+            _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, observer)
         code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
         if code != EXIT_OK:
             return code
@@ -482,9 +483,12 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if incomplete:
             return EXIT_FAILED
         metrics = json.loads((out_dir / "metrics.json").read_text())
-        if cfg.require_objectives and not _objectives_met(metrics):
-            return EXIT_OBJECTIVES
-        return EXIT_OK
+        from swarm.verdicts import health_line, run_exit_code
+
+        health = health_line(metrics)
+        if health is not None:
+            out(health)
+        return run_exit_code(metrics, exit_zero=cfg.exit_zero)
     except _Interrupted:
         out("\ncgvf up: interrupted; stopping every process")
         return EXIT_INTERRUPTED
@@ -503,11 +507,35 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             signal.signal(sig, handler)
 
 
+def _write_launch(
+    out_dir: Path, endpoint: str, epoch_s: float | None, swarm: str, duration_s: float, group: ProcessGroup,
+    zenoh_config: Path | None = None,
+) -> None:
+    """``launch.json``; ``epoch_s`` is null until the start barrier fixed it (then rewritten)."""
+    text = json.dumps(
+        {
+            "connect": endpoint,
+            # a path, not a credential: subscribe-only rights for tools that join the run
+            "zenoh_config": None if zenoh_config is None else str(zenoh_config),
+            "epoch_s": epoch_s,
+            "swarm": swarm,
+            "duration_s": duration_s,
+            "pids": {p.name: p.pid for p in group.processes.values()},
+        },
+        indent=2,
+    )
+    tmp = out_dir / ".launch.json.tmp"
+    tmp.write_text(text)
+    tmp.replace(out_dir / "launch.json")  # readers never see half a file
+
+
 def _open_progress_session(
-    endpoint: str, swarm: str, config_file: Path | None = None
+    endpoint: str, swarm: str, barrier: bool = False, config_file: Path | None = None
 ) -> tuple[Any, _Progress]:
     import zenoh
 
+    from swarm.barrier import EpochFollower, ReadyWatcher
+    from swarm.clock import PendingEpochClock
     from swarm.messages import keys
     from swarm.zenoh_session import zenoh_config
 
@@ -518,10 +546,56 @@ def _open_progress_session(
         session.declare_subscriber(keys.stats_all(swarm), progress.on_stats)
         alive = keys.alive_all(swarm, "agent")
         session.liveliness().declare_subscriber(alive, progress.on_alive, history=True)
+        if barrier:
+            progress.ready = ReadyWatcher(session, swarm)
+            progress.epoch = EpochFollower(session, swarm, PendingEpochClock())
     except BaseException:
         session.close()  # never leave a session with callbacks open (see _InterruptGate)
         raise
     return session, progress
+
+
+def _await_barrier(
+    cfg: UpConfig,
+    group: ProcessGroup,
+    progress: _Progress,
+    expected: set[tuple[str, int]],
+    out: Callable[[str], None],
+) -> float | None:
+    """Show what the start barrier waits for until the target announces the epoch.
+
+    Returns the epoch, or None (after saying why) when a child died or ``start_timeout_s`` passed.
+    """
+    from .progress import ProgressLine
+
+    assert progress.ready is not None and progress.epoch is not None
+    clock = progress.epoch.clock
+    line = ProgressLine(stream=None if cfg.progress else io.StringIO(), log_interval_s=2.0)
+    started = time.monotonic()
+    while not clock.known:
+        for proc in group.unexpected_deaths():
+            line.finish()
+            out(
+                f"cgvf up: {proc.name} (pid {proc.pid}) died unexpectedly before the start, "
+                f"exit {proc.poll()}; see {proc.log_path}\n{_tail(proc.log_path)}"
+            )
+            return None
+        waited = time.monotonic() - started
+        missing = progress.ready.describe(expected)
+        if waited > cfg.start_timeout_s:
+            line.finish()
+            out(f"cgvf up: start barrier not met after {cfg.start_timeout_s:g} s: waiting for {missing}")
+            return None
+        waiting = missing if missing != "nothing" else "the epoch"
+        line.update(f"waiting for {waiting} ({waited:.0f} s)")
+        time.sleep(0.1)
+    line.finish()
+    assert clock.epoch is not None
+    out(
+        f"cgvf up: start barrier met after {time.monotonic() - started:.1f} s; "
+        f"epoch in {clock.epoch - time.time():.1f} s"
+    )
+    return clock.epoch
 
 
 def _supervise(
@@ -614,9 +688,22 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
         "--tolerate-deaths", action="store_true", help="an agent dying is reported, not fatal (fault tests)"
     )
     parser.add_argument(
-        "--require-objectives", action="store_true", help="exit 3 when an objective of the report fails"
+        "--exit-zero",
+        action="store_true",
+        help="exit 0 whenever the run completed, even when an objective failed",
     )
-    parser.add_argument("--start-delay", type=float, default=None, help="seconds from launch to the epoch")
+    parser.add_argument(
+        "--start-delay",
+        type=float,
+        default=None,
+        help="fix the epoch this long after launch [s] instead of holding the start barrier",
+    )
+    parser.add_argument(
+        "--start-timeout-s",
+        type=float,
+        default=DEFAULT_START_TIMEOUT_S,
+        help="give up when the start barrier is not met within this long [s]",
+    )
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
     parser.add_argument(
@@ -637,8 +724,9 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         vehicles=args.vehicles,
         overrides=_parse_overrides(args),
         tolerate_deaths=args.tolerate_deaths,
-        require_objectives=args.require_objectives,
+        exit_zero=args.exit_zero,
         start_delay_s=args.start_delay,
+        start_timeout_s=args.start_timeout_s,
         report=not args.no_report,
         progress=not args.no_progress,
         zenoh_tls=args.zenoh_tls,

@@ -22,7 +22,8 @@ Figures (``DIR/figures/NAME.png`` and ``.pdf``), after Section IV of the paper:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +37,13 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from cgvf.diagnostics import coordination_terms, degeneracy, physical_min_distance  # noqa: E402
+from cgvf.diagnostics import (  # noqa: E402
+    coordination_terms,
+    degeneracy_over_run,
+    physical_min_distance,
+)
 from cgvf.law import all_pairs, repulsion, target_rate  # noqa: E402
+from cgvf.metrics import OBJECTIVE_NAMES, OBJECTIVES  # noqa: E402
 from cgvf.surfaces import Surface  # noqa: E402
 from cgvf.types import FloatArray  # noqa: E402
 from swarm.rundir import Run, read_metrics, read_run, write_metrics  # noqa: E402
@@ -176,13 +182,18 @@ def _colors(count: int) -> Any:
 
 
 def _robot_colorbar(fig: Figure, ax: Any, ids: np.ndarray, pad: float = 0.02) -> None:
-    mappable = matplotlib.cm.ScalarMappable(
-        norm=matplotlib.colors.Normalize(vmin=0, vmax=max(len(ids) - 1, 1)), cmap="turbo"
-    )
-    bar = fig.colorbar(mappable, ax=ax, shrink=0.7, pad=pad)
-    bar.set_label("robot (index)")
-    if len(ids) <= 12:
-        bar.set_ticks(np.arange(len(ids)), labels=[str(i) for i in ids])
+    """A colour bar of the robots: one colour band per robot (the colours ``_colors`` draws them
+    in), ticks only at whole robots, labelled with their ids."""
+    count = max(len(ids), 1)
+    colors = _colors(count)
+    cmap = matplotlib.colors.ListedColormap(colors)
+    norm = matplotlib.colors.BoundaryNorm(np.arange(count + 1) - 0.5, count)
+    bar = fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.7, pad=pad)
+    bar.set_label("robot id")
+    step = max(1, int(np.ceil(count / 12)))  # at most a dozen labels, each on a whole robot
+    ticks = np.arange(0, count, step)
+    bar.set_ticks(ticks, labels=[str(ids[i]) for i in ticks] if len(ids) else ["0"])
+    bar.minorticks_off()
 
 
 def _periodic(surface: Surface, axis: int) -> bool:
@@ -225,7 +236,9 @@ def _title(scenario: Scenario) -> str:
     return f"{scenario.name}{case}: N = {scenario.robots.count}, {scenario.surface.kind} in {space}"
 
 
-def _fig_trajectories(run: Run, surface: Surface) -> Figure:
+def _fig_trajectories(run: Run, surface: Surface, fig: Figure | None = None, ax: Any = None) -> Figure:
+    """Fig. 2 (a)/(c); drawn into ``ax`` of ``fig`` when given (a 3-D axes for n >= 3)."""
+    standalone = ax is None
     x = np.asarray(run.arrays["x"], dtype=float)
     omega = np.asarray(run.arrays["omega"], dtype=float)
     ids = np.asarray(run.arrays["robot_ids"])
@@ -233,7 +246,8 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
     n = x.shape[2]
     mesh = _surface_mesh(surface, omega)
     if n == 2:
-        fig, ax = plt.subplots(figsize=(6.4, 5.2))
+        if standalone:
+            fig, ax = plt.subplots(figsize=(6.4, 5.2))
         coarse = mesh[::4, ::4]
         ax.plot(coarse[..., 0], coarse[..., 1], color="tab:green", alpha=0.25, lw=0.5)
         ax.plot(coarse[..., 0].T, coarse[..., 1].T, color="tab:green", alpha=0.25, lw=0.5)
@@ -243,8 +257,9 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
         ax.scatter(x[-1, :, 0], x[-1, :, 1], c="red", s=14, label="final", zorder=3)
         ax.set(xlabel="$x_1$ [m]", ylabel="$x_2$ [m]", aspect="equal")
     else:
-        fig = plt.figure(figsize=(7.2, 5.6))
-        ax = fig.add_subplot(projection="3d")
+        if standalone:
+            fig = plt.figure(figsize=(7.2, 5.6))
+            ax = fig.add_subplot(projection="3d")
         ax.plot_surface(
             mesh[..., 0],
             mesh[..., 1],
@@ -266,18 +281,23 @@ def _fig_trajectories(run: Run, surface: Surface) -> Figure:
         if n > 3:
             ax.set_title(f"first three of {n} coordinates", fontsize=8)
     ax.legend(loc="upper left")
-    _robot_colorbar(fig, ax, ids, pad=0.12 if n > 2 else 0.02)
-    fig.suptitle(f"Trajectories on the surface - {_title(run.scenario)}")
+    assert fig is not None
+    if standalone:
+        _robot_colorbar(fig, ax, ids, pad=0.12 if n > 2 else 0.02)
+        fig.suptitle(f"Trajectories on the surface - {_title(run.scenario)}")
     return fig
 
 
-def _fig_top_view(run: Run, surface: Surface) -> Figure:
+def _fig_top_view(run: Run, surface: Surface, fig: Figure | None = None, ax: Any = None) -> Figure:
+    """Fig. 2 (b)/(d); drawn into ``ax`` of ``fig`` when given."""
+    standalone = ax is None
     x = np.asarray(run.arrays["x"], dtype=float)
     omega = np.asarray(run.arrays["omega"], dtype=float)
     ids = np.asarray(run.arrays["robot_ids"])
     colors = _colors(len(ids))
     mesh = _surface_mesh(surface, omega, resolution=40)
-    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    if standalone:
+        fig, ax = plt.subplots(figsize=(6.4, 5.6))
     ax.plot(mesh[..., 0], mesh[..., 1], color="tab:green", alpha=0.12, lw=0.5)
     ax.plot(mesh[..., 0].T, mesh[..., 1].T, color="tab:green", alpha=0.12, lw=0.5)
     for i in range(len(ids)):
@@ -303,8 +323,10 @@ def _fig_top_view(run: Run, surface: Surface) -> Figure:
         )
     ax.set(xlabel="$x_1$ [m]", ylabel="$x_2$ [m]", aspect="equal")
     ax.legend(loc="upper right")
-    ax.set_title(f"Top view - {_title(run.scenario)}")
-    fig.tight_layout()
+    assert fig is not None
+    if standalone:
+        ax.set_title(f"Top view - {_title(run.scenario)}")
+        fig.tight_layout()
     return fig
 
 
@@ -316,15 +338,19 @@ def _fig_phi(run: Run, phi: FloatArray) -> Figure:
     fig, axes = plt.subplots(
         n, 1, figsize=(6.4, 1.6 + 1.5 * n), sharex=True, squeeze=False, layout="constrained"
     )
+    # |phi| on a log axis: the law makes phi decay exponentially (rate k), a straight line here,
+    # from metres at the start to the integrator's residual, which a linear axis flattens to 0
+    magnitude = np.abs(phi)
+    floor = max(float(np.nanmin(magnitude[magnitude > 0])) if np.any(magnitude > 0) else 1e-12, 1e-12)
     for j in range(n):
         ax = axes[j, 0]
         for i in range(len(ids)):
-            ax.plot(t, phi[:, i, j], color=colors[i], lw=0.8)
-        ax.set_ylabel(f"$\\phi_{{i,{j + 1}}}$ [m]")
+            ax.semilogy(t, np.maximum(magnitude[:, i, j], floor), color=colors[i], lw=0.8)
+        ax.set_ylabel(f"$|\\phi_{{i,{j + 1}}}|$ [m]")
     axes[-1, 0].set_xlabel("time $t$ [s]")
-    final = float(np.nanmax(np.abs(phi[-1])))
+    final = float(np.nanmax(magnitude[-1]))
     axes[0, 0].set_title(
-        f"Surface errors $\\phi_{{i,j}} = x_{{i,j}} - f_{{i,j}}(\\Omega_i)$, "
+        f"Surface errors $|\\phi_{{i,j}}| = |x_{{i,j}} - f_{{i,j}}(\\Omega_i)|$, "
         f"final max $|\\phi|$ = {final:.2e} m"
     )
     _robot_colorbar(fig, axes[:, 0].tolist(), ids)
@@ -354,7 +380,8 @@ def _fig_coordination(run: Run, terms: FloatArray) -> Figure:
         -0.01,
         "The paper's caption writes $c_i\\omega_{i,j} - \\eta_{i,j}$, which tends to "
         "$c_i\\omega^*_j$ and cannot vanish while $\\Omega^*$ moves;\nplotted is what does vanish "
-        "($-\\epsilon_i$ of eq. (replace_coordination) with $\\hat\\Omega_i$ for $\\Omega^*$).",
+        "($-\\epsilon_i$, the paper's coordination error $\\epsilon_{i,j} = -c_i\\tilde\\omega_{i,j} + "
+        "\\eta_{i,j}$, with $\\hat\\Omega_i$ for $\\Omega^*$).",
         fontsize=7,
         va="top",
     )
@@ -486,6 +513,39 @@ def write_figures(run: Run, directory: Path | None = None) -> list[Path]:
     return written
 
 
+def write_case_comparison(runs: Sequence[Run], out_dir: Path, stem: str = "cases") -> list[Path]:
+    """The paper's Fig. 2 for two (or more) runs side by side: per run, its trajectories on the
+    surface ((a), (c)) and the top view of the initial and final positions ((b), (d)), one row
+    per run, titled by the run's case (the ordering each case ends in is the finding).
+    Written as ``out_dir/STEM.png`` and ``.pdf``; returns the paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    written: list[Path] = []
+    with plt.rc_context(_STYLE):
+        fig = plt.figure(figsize=(11.5, 4.6 * len(runs)), layout="constrained")
+        for row, run in enumerate(runs):
+            surface = build_surface(run.scenario)
+            three_d = run.scenario.n >= 3
+            left = fig.add_subplot(len(runs), 2, 2 * row + 1, projection="3d" if three_d else None)
+            right = fig.add_subplot(len(runs), 2, 2 * row + 2)
+            _fig_trajectories(run, surface, fig, left)
+            _fig_top_view(run, surface, fig, right)
+            case = run.scenario.case or run.path.name
+            left.set_title(f"({letters[2 * row]}) {case}: trajectories", fontsize=9)
+            right.set_title(f"({letters[2 * row + 1]}) {case}: top view, initial and final", fontsize=9)
+            _robot_colorbar(fig, right, np.asarray(run.arrays["robot_ids"]))
+        names = ", ".join(run.scenario.case or run.path.name for run in runs)
+        fig.suptitle(f"{runs[0].scenario.name}: {names} side by side (the paper's Fig. 2)", fontsize=10)
+        try:
+            for suffix in ("png", "pdf"):
+                path = out_dir / f"{stem}.{suffix}"
+                fig.savefig(path, dpi=130)
+                written.append(path)
+        finally:
+            plt.close(fig)
+    return written
+
+
 # ---------------------------------------------------------------------------------------
 # The report
 
@@ -518,19 +578,22 @@ def make_report(
 
 
 def _degeneracy_message(run: Run) -> str | None:
-    """Beyond the paper: where f is nearly singular, Omega gaps do not imply physical gaps."""
-    omega = np.asarray(run.arrays["omega"][-1], dtype=float)
-    x = np.asarray(run.arrays["x"][-1], dtype=float)
-    good = np.all(np.isfinite(omega), axis=1) & np.all(np.isfinite(x), axis=1)
-    warning = degeneracy(build_surface(run.scenario), omega[good], x[good])
+    """Beyond the paper: where f is nearly singular, Omega gaps do not imply physical gaps. Judged at
+    every sample (a pole crossed mid-run leaves no trace at the end)."""
+    warning = degeneracy_over_run(
+        build_surface(run.scenario),
+        np.asarray(run.arrays["t"], dtype=float),
+        np.asarray(run.arrays["omega"], dtype=float),
+        np.asarray(run.arrays["x"], dtype=float),
+    )
     return None if warning is None else warning.message
 
 
 _COMPUTED = (
-    "surface_convergence",
-    "surface_maneuvering",
-    "ordering_flexible",
+    *OBJECTIVE_NAMES,
     "physical_min_distance",
+    "physical_min_distance_all_time",
+    "physical_min_distance_t",
     "ordering",
     "thresholds",
     "degeneracy",
@@ -550,54 +613,29 @@ def _fmt(value: Any, unit: str = "") -> str:
     return f"{value}{(' ' + unit) if unit else ''}"
 
 
+def _fill(template: str, values: Mapping[str, Any]) -> str:
+    """``template`` with each {key} replaced by ``_fmt(values[key])`` ("-" when missing)."""
+    return template.format_map({key: _fmt(values.get(key)) for key in _FIELDS.findall(template)})
+
+
+_FIELDS = re.compile(r"{(\w+)}")
+
+
 def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = None) -> str:
-    """The three objectives of Definition 1 as a table with PASS/FAIL and the figures to look at."""
-    sc = metrics.get("surface_convergence", {})
-    sm = metrics.get("surface_maneuvering", {})
-    of = metrics.get("ordering_flexible", {})
+    """The three objectives of Definition 1 (``cgvf.metrics.OBJECTIVES``) as a table: every check on
+    its own row with its own PASS/FAIL, each objective with its overall verdict, and the figures."""
     th = metrics.get("thresholds", {})
-    rows = [
-        (
-            "1 surface convergence",
-            "max |phi| in final window",
-            _fmt(sc.get("max_abs_phi"), "m"),
-            f"< {_fmt(th.get('max_abs_phi'))}",
-            _verdict(sc.get("ok")),
-            "phi, trajectories_3d",
-        ),
-        (
-            "2 surface maneuvering",
-            "max |dOmega_i/dt - dOmega*/dt|",
-            _fmt(sm.get("max_rate_error"), "rad/s"),
-            f"< {_fmt(th.get('max_rate_error'))}",
-            _verdict(sm.get("ok")),
-            "coordination, top_view",
-        ),
-        (
-            "3 ordering-flexible (a)",
-            "centroid error |mean Omega - Omega*|",
-            _fmt(of.get("centroid_error"), "rad"),
-            f"< {_fmt(th.get('centroid_error'))}",
-            "",
-            "formation",
-        ),
-        (
-            "  (b) neighbours",
-            "final neighbour distances [min, max]",
-            f"[{_fmt(of.get('neighbour_distance_min'))}, {_fmt(of.get('neighbour_distance_max'))}] rad",
-            f"in ({_fmt(th.get('safe_radius'))}, {_fmt(th.get('sensing_radius'))})",
-            "",
-            "formation",
-        ),
-        (
-            "  (b) barrier",
-            "min pair distance over the run",
-            _fmt(of.get("min_pair_distance_all_time"), "rad"),
-            f"> {_fmt(th.get('safe_radius'))}",
-            _verdict(of.get("ok")),
-            "min_distance",
-        ),
-    ]
+    rows = []
+    for objective in OBJECTIVES:
+        values = metrics.get(objective.name, {})
+        overall = _verdict(values.get("ok"))
+        if len(objective.checks) > 1:
+            rows.append((objective.title, "all of:", "", "", overall, objective.figures))
+        for check in objective.checks:
+            value = _fill(check.value, values) + (f" {check.unit}" if check.unit else "")
+            figures = objective.figures if len(objective.checks) == 1 else ""
+            verdict = _verdict(values.get(check.ok))
+            rows.append((check.label, check.text, value, _fill(check.required, th), verdict, figures))
     header = ("objective", "measure", "value", "required", "result", "figures")
     widths = [max(len(str(r[c])) for r in [header, *rows]) for c in range(len(header))]
     lines = [
@@ -605,7 +643,12 @@ def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = Non
         for row in [header, *rows]
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    lines.append(f"physical min distance (final window): {_fmt(metrics.get('physical_min_distance'), 'm')}")
+    when = metrics.get("physical_min_distance_t")
+    lines.append(
+        f"physical min distance: {_fmt(metrics.get('physical_min_distance_all_time'), 'm')} over the run"
+        f"{f' (t = {when:.3g} s)' if isinstance(when, float) else ''}, "
+        f"{_fmt(metrics.get('physical_min_distance'), 'm')} in the final window"
+    )
     if metrics.get("degeneracy"):
         lines.append(f"warning: {metrics['degeneracy']}")
     ordering = metrics.get("ordering")

@@ -17,6 +17,10 @@ A config file may hold credentials (``cgvf up`` writes one per process, swarm/ze
 such a file is refused unless only its owner can read it, and the files it names (password
 dictionary, certificates, keys) are resolved relative to the file's own directory, so a run's
 ``zenoh/`` directory can be copied to another machine as it is.
+
+Zenoh's threads are configured by the environment of the process, before its first session
+(``ZENOH_RUNTIME``, read by the Rust library): :func:`child_environment` is what the launcher
+gives its children, :data:`CHILD_RUNTIME` the setting (bench/README.md, "Zenoh's own cost").
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import json
 import os
 import socket
 import stat
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import zenoh
@@ -44,6 +48,11 @@ _FILE_KEYS = (
 )
 """Config entries that name a file: a relative name is relative to the config file's directory."""
 _SECRET_MARKERS = ("password", "private_key")
+CHILD_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
+"""``ZENOH_RUNTIME`` for the swarm's processes: the receive, accept and network runtimes hand
+their work to the application runtime, so a client has one pool of worker threads instead of
+four. A process publishing and hearing a few kB/s gains nothing from parallel runtimes and pays
+for their wake-ups; ``tx`` keeps its own thread, so sending never waits behind receiving."""
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
 
 
@@ -191,6 +200,13 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
         mode = getattr(args, "_zenoh_default_mode", "client")
     return zenoh_config(mode=mode, connect=args.connect, listen=args.listen, config_file=args.zenoh_config,
                         connect_timeout_s=args.zenoh_connect_timeout)
+
+
+def child_environment(base: Mapping[str, str]) -> dict[str, str]:
+    """``base`` with :data:`CHILD_RUNTIME` as ``ZENOH_RUNTIME``, unless ``base`` sets one itself."""
+    env = dict(base)
+    env.setdefault("ZENOH_RUNTIME", CHILD_RUNTIME)
+    return env
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
