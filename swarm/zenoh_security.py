@@ -45,13 +45,16 @@ _PUBLISH = ["put", "delete"]
 
 @dataclass(frozen=True)
 class Member:
-    """One process's rights: key expressions it may publish, declare tokens on, hear and watch."""
+    """One process's rights: key expressions it may publish, declare tokens on, hear, watch, query
+    (``get``) and answer (a queryable)."""
 
     name: str
     publishes: tuple[str, ...] = ()
     tokens: tuple[str, ...] = ()
     subscribes: tuple[str, ...] = ()
     watches: tuple[str, ...] = ()
+    queries: tuple[str, ...] = ()
+    answers: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -73,29 +76,40 @@ class RunSecurity:
 
 
 def swarm_members(swarm: str, robot_ids: Iterable[int], mavlink: bool) -> list[Member]:
-    """Every process of a ``cgvf up`` run with what it may publish and hear (the launcher's plan)."""
+    """Every process of a ``cgvf up`` run with what it may publish and hear (the launcher's plan).
+
+    The start barrier (swarm/barrier.py): agents, the recorder and the bridge (per vehicle)
+    declare ``ready/<role>/<id>`` tokens and follow the epoch (subscribe to and query
+    ``epoch``); only the target watches the ready tokens and announces the epoch.
+    """
     ids = list(robot_ids)
+    epoch = keys.epoch(swarm)
     members = []
     for i in ids:
         publishes = [keys.omega(swarm, i), keys.estimate(swarm, i), keys.diag(swarm, i),
                      keys.stats(swarm, "agent", i)]
-        subscribes = [keys.omega_all(swarm), keys.target(swarm), keys.estimate_all(swarm)]
+        subscribes = [keys.omega_all(swarm), keys.target(swarm), keys.estimate_all(swarm), epoch]
         if mavlink:
             publishes.append(keys.cmd(swarm, i))
             subscribes.append(keys.pose(swarm, i))
-        members.append(Member(f"agent-{i}", tuple(publishes), (keys.alive(swarm, "agent", i),),
-                              tuple(subscribes), (keys.alive_all(swarm, "agent"),)))
-    members.append(Member("target", (keys.target(swarm),), (keys.alive(swarm, "target", 0),)))
+        members.append(Member(f"agent-{i}", tuple(publishes),
+                              (keys.alive(swarm, "agent", i), keys.ready(swarm, "agent", i)),
+                              tuple(subscribes), (keys.alive_all(swarm, "agent"),), queries=(epoch,)))
+    members.append(Member("target", (keys.target(swarm), epoch), (keys.alive(swarm, "target", 0),),
+                          watches=(keys.ready_all(swarm), keys.startup_all(swarm)), answers=(epoch,)))
     members.append(Member(
-        "recorder", (), (keys.alive(swarm, "recorder", 0),),
-        (keys.diag_all(swarm), keys.target(swarm), keys.omega_all(swarm), keys.stats_all(swarm))))
+        "recorder", (), (keys.alive(swarm, "recorder", 0), keys.ready(swarm, "recorder", 0)),
+        (keys.diag_all(swarm), keys.target(swarm), keys.omega_all(swarm), keys.stats_all(swarm), epoch),
+        queries=(epoch,)))
     if mavlink:
+        tokens = [k for i in ids for k in (keys.alive(swarm, "bridge", i), keys.ready(swarm, "vehicle", i),
+                                           f"{keys.prefix(swarm)}/startup/vehicle/{i}/*")]
         members.append(Member(
-            "bridge", tuple(keys.pose(swarm, i) for i in ids),
-            tuple(keys.alive(swarm, "bridge", i) for i in ids),
+            "bridge", tuple(keys.pose(swarm, i) for i in ids), tuple(tokens),
             # the bridge declares one subscriber on cmd/*; egress filtering still limits it to its ids
-            (keys.cmd_all(swarm), *(keys.cmd(swarm, i) for i in ids))))
-    members.append(Member(OBSERVER, (), (), (f"{keys.prefix(swarm)}/**",), (keys.alive_all(swarm),)))
+            (keys.cmd_all(swarm), *(keys.cmd(swarm, i) for i in ids), epoch), queries=(epoch,)))
+    everything = f"{keys.prefix(swarm)}/**"
+    members.append(Member(OBSERVER, (), (), (everything,), (everything,), queries=(epoch,)))
     return members
 
 
@@ -132,6 +146,12 @@ def access_control(swarm: str, members: Sequence[Member]) -> dict[str, object]:
             mine.append(_rule(f"{m.name}/watch", ["declare_liveliness_subscriber", "liveliness_query"],
                               "ingress", m.watches))
             mine.append(_rule(f"{m.name}/seen", ["liveliness_token", "reply"], "egress", m.watches))
+        if m.queries:
+            mine.append(_rule(f"{m.name}/query", ["query"], "ingress", m.queries))
+            mine.append(_rule(f"{m.name}/replies", ["reply"], "egress", m.queries))
+        if m.answers:
+            mine.append(_rule(f"{m.name}/answer", ["declare_queryable", "reply"], "ingress", m.answers))
+            mine.append(_rule(f"{m.name}/asked", ["query"], "egress", m.answers))
         if not mine:
             continue
         rules += mine

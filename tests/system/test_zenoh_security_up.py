@@ -32,7 +32,7 @@ def _cmdline(pid: int) -> str:
 @pytest.mark.slow
 def test_up_admits_only_its_members_and_keeps_credentials_in_private_files(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = start_up(small_scenario(tmp_path, robots=ROBOTS, duration_s=8.0), out)
+    proc = start_up(small_scenario(tmp_path, robots=ROBOTS, duration_s=8.0), out, "--exit-zero")
     try:
         assert _poll(lambda: all_children_running(out, ROBOTS), 60.0)
         launch = json.loads((out / "launch.json").read_text())

@@ -35,8 +35,12 @@ def test_a_robot_may_put_only_under_its_own_keys() -> None:
     own = _allowed(acl, "agent-1", "put", "ingress")
     assert own == {keys.omega(SWARM, 1), keys.estimate(SWARM, 1), keys.diag(SWARM, 1),
                    keys.stats(SWARM, "agent", 1), keys.cmd(SWARM, 1)}
-    assert _allowed(acl, "agent-1", "liveliness_token", "ingress") == {keys.alive(SWARM, "agent", 1)}
-    assert _allowed(acl, "target", "put", "ingress") == {keys.target(SWARM)}
+    assert _allowed(acl, "agent-1", "liveliness_token", "ingress") == {
+        keys.alive(SWARM, "agent", 1), keys.ready(SWARM, "agent", 1)}
+    # only the target announces the epoch (the start barrier) and answers queries for it
+    assert _allowed(acl, "target", "put", "ingress") == {keys.target(SWARM), keys.epoch(SWARM)}
+    assert _allowed(acl, "target", "declare_queryable", "ingress") == {keys.epoch(SWARM)}
+    assert _allowed(acl, "agent-1", "declare_queryable", "ingress") == set()
     assert _allowed(acl, "recorder", "put", "ingress") == set()
     assert _allowed(acl, "bridge", "put", "ingress") == {keys.pose(SWARM, 0), keys.pose(SWARM, 1)}
     assert _allowed(acl, "nobody", "put", "ingress") == set()
