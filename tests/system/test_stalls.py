@@ -66,7 +66,8 @@ def test_a_stalled_process_brings_no_pair_to_r(
         assert _wait(lambda: (out / "launch.json").exists(), 120.0), "no launch.json"
         launch = json.loads((out / "launch.json").read_text())
         epoch, pid = launch["epoch_s"], launch["pids"][victim]
-        with zenoh.open(zenoh_config(mode="client", connect=[launch["connect"]])) as session:
+        observer = launch["zenoh_config"]  # the run admits only its members
+        with zenoh.open(zenoh_config(connect=[launch["connect"]], config_file=observer)) as session:
             subscriber = session.declare_subscriber(keys.diag_all(launch["swarm"]), on_diag)
             assert _wait(lambda: time.time() - epoch >= stop_s, stop_s + 180.0)
             os.kill(pid, signal.SIGSTOP)

@@ -156,7 +156,8 @@ def test_agents_frozen_from_launch_hold_the_epoch_and_the_run_stays_safe(tmp_pat
         for i in FROZEN:
             os.kill(pids[f"agent-{i}"], signal.SIGSTOP)
         launch = json.loads(launch_file.read_text())
-        with zenoh.open(zenoh_config(mode="client", connect=[launch["connect"]])) as session:
+        observer = launch["zenoh_config"]  # the run admits only its members
+        with zenoh.open(zenoh_config(connect=[launch["connect"]], config_file=observer)) as session:
             ready_before = [
                 i for i in FROZEN if list(session.liveliness().get(keys.ready(launch["swarm"], "agent", i)))
             ]
@@ -269,7 +270,8 @@ def test_the_launcher_gives_up_on_a_barrier_never_met_with_one_line(tmp_path: Pa
         os.kill(frozen, signal.SIGSTOP)  # never resumed: the launcher stops it with the rest
         launch = json.loads((out / "launch.json").read_text())
         others = [("agent", 0), ("agent", 2), ("recorder", 0)]
-        config = zenoh_config(mode="client", connect=[launch["connect"]], connect_timeout_s=30.0)
+        observer = launch["zenoh_config"]  # the run admits only its members
+        config = zenoh_config(connect=[launch["connect"]], config_file=observer, connect_timeout_s=30.0)
         with zenoh.open(config) as s:
 
             def the_others_are_ready() -> bool:
