@@ -5,7 +5,9 @@ Order of events, and why:
 1. The scenario is resolved (CLI flags override it) and written to ``DIR/scenario.toml``;
    every child reads that file, so all of them run the same resolved scenario.
 2. The meeting point, ``cgvf router --listen tcp/127.0.0.1:<free port>``, starts first; the
-   launcher waits until the port accepts connections, so no client races it.
+   launcher waits until the port accepts connections, so no client races it. It admits only
+   this run's processes: per-run credentials and access rules are written to ``DIR/zenoh/``
+   (swarm/zenoh_security.py, docs/SECURITY.md) and each child gets the path of its own config.
 3. The recorder, the target, the N agents (and in ``mavlink`` mode the simhost and one bridge
    process for all vehicles, with a fresh signing key) start, each through its console script,
    never imported (docs/ARCHITECTURE.md), with no epoch: the start barrier (``swarm.barrier``)
@@ -51,7 +53,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +93,7 @@ class UpConfig:
     agent_clock_offsets_s: dict[int, float] = field(default_factory=dict)
     """Tests: robot id -> offset of that agent's clock [s] (``cgvf-agent --clock-offset-s``)."""
     view: bool = False
+    zenoh_tls: bool = False
 
 
 @dataclass(frozen=True)
@@ -194,6 +197,27 @@ def plan(
             )
         )
     return specs
+
+
+def prepare_zenoh_security(out_dir: Path, scenario: Any, endpoint: str, tls: bool) -> Any:
+    """Fresh credentials and access rules of this run under ``out_dir/zenoh`` (a RunSecurity).
+
+    An earlier run's ``zenoh/`` in the same directory is removed first: its passwords are retired.
+    """
+    import shutil
+
+    from swarm.zenoh_security import swarm_members, write_run_security
+
+    shutil.rmtree(out_dir / "zenoh", ignore_errors=True)
+    members = swarm_members(scenario.swarm.id, scenario.robots.ids, scenario.swarm.vehicles == "mavlink")
+    return write_run_security(out_dir, scenario.swarm.id, members, [endpoint], tls=tls)
+
+
+def with_zenoh_configs(specs: Sequence[ChildSpec], security: Any) -> list[ChildSpec]:
+    """``specs`` with ``--zenoh-config <its own config>`` added to every child that speaks Zenoh."""
+    configs = security.member_configs
+    return [replace(s, argv=[*s.argv, "--zenoh-config", str(configs[s.name])]) if s.name in configs else s
+            for s in specs]
 
 
 def free_udp_block(count: int, host: str = "127.0.0.1", attempts: int = 50) -> int:
@@ -404,14 +428,19 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     viewer: ProcessGroup | None = None
     try:
         host_endpoints: list[str] = []
+        security = None
         if hostnet is not None:
+            # between hosts the routers authenticate each other by mutual TLS (lab.netns); each
+            # host's clients reach their router on a Unix socket inside the host's namespace
             endpoint, host_endpoints = _start_host_routers(group, hostnet, out)
             if not endpoint:
                 return EXIT_FAILED
         else:
             port = free_tcp_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
-            router = group.start("router", [script("cgvf"), "router", "--listen", endpoint])
+            endpoint = f"{'tls' if cfg.zenoh_tls else 'tcp'}/127.0.0.1:{port}"
+            security = prepare_zenoh_security(out_dir, scenario, endpoint, cfg.zenoh_tls)
+            router = group.start("router", [script("cgvf"), "router", "--listen", endpoint,
+                                            "--zenoh-config", str(security.router_config)])
             if not wait_for_port("127.0.0.1", port, 20.0, alive=lambda: router.poll() is None):
                 out(f"cgvf up: the router did not come up on {endpoint}\n{_tail(router.log_path)}")
                 return EXIT_FAILED
@@ -432,11 +461,14 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         specs = with_clock_offsets(specs, cfg.agent_clock_offsets_s)
         if hostnet is not None and placement is not None:
             specs = place_on_hosts(specs, hostnet.plan, placement, host_endpoints)
+        if security is not None:
+            specs = with_zenoh_configs(specs, security)
         child_env = child_environment(os.environ)  # Zenoh's threads: see swarm.zenoh_session.CHILD_RUNTIME
         for spec in specs:
             group.start(spec.name, spec.argv, env=child_env, expected_exit=spec.finishes, nice=spec.nice)
         hosts_json = _hosts_json(hostnet, placement, host_endpoints)
-        _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json)
+        observer = security.member_configs["observer"] if security is not None else None
+        _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json, observer)
         start = f"epoch in {cfg.start_delay_s:.1f} s" if cfg.start_delay_s is not None else "start barrier"
         if cfg.view:
             viewer = _start_viewer(out_dir, out)
@@ -445,14 +477,18 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             f"router {endpoint}, {start}, {duration_s:g} s run; logs in {out_dir / 'logs'}"
         )
         with gate.deferred():
-            session, progress = _open_progress_session(endpoint, scenario.swarm.id, epoch_s is None)
+            session, progress = _open_progress_session(
+                endpoint, scenario.swarm.id, epoch_s is None, observer
+            )
         if epoch_s is None:
             from swarm.barrier import expected_ready
 
             epoch_s = _await_barrier(cfg, group, progress, expected_ready(scenario), out)
             if epoch_s is None:
                 return EXIT_FAILED
-            _write_launch(out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json)
+            _write_launch(
+                out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json, observer
+            )
         code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
         if code != EXIT_OK:
             return code
@@ -520,11 +556,14 @@ def _write_launch(
     duration_s: float,
     group: ProcessGroup,
     extra: dict[str, Any] | None = None,
+    zenoh_config: Path | None = None,
 ) -> None:
     """``launch.json``; ``epoch_s`` is null until the start barrier fixed it (then rewritten)."""
     text = json.dumps(
         {
             "connect": endpoint,
+            # a path, not a credential: subscribe-only rights for tools that join the run
+            "zenoh_config": None if zenoh_config is None else str(zenoh_config),
             "epoch_s": epoch_s,
             "swarm": swarm,
             "duration_s": duration_s,
@@ -681,7 +720,9 @@ def _start_viewer(out_dir: Path, out: Callable[[str], None], wait_s: float = 10.
     return viewer
 
 
-def _open_progress_session(endpoint: str, swarm: str, barrier: bool = False) -> tuple[Any, _Progress]:
+def _open_progress_session(
+    endpoint: str, swarm: str, barrier: bool = False, config_file: Path | None = None
+) -> tuple[Any, _Progress]:
     import zenoh
 
     from swarm.barrier import EpochFollower, ReadyWatcher
@@ -690,7 +731,7 @@ def _open_progress_session(endpoint: str, swarm: str, barrier: bool = False) -> 
     from swarm.zenoh_session import zenoh_config
 
     progress = _Progress()
-    session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
+    session = zenoh.open(zenoh_config(mode="client", connect=[endpoint], config_file=config_file))
     try:
         session.declare_subscriber(keys.diag_all(swarm), progress.on_diag)
         session.declare_subscriber(keys.stats_all(swarm), progress.on_stats)
@@ -870,6 +911,10 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
                         help="in-app link model delay between hosts [s], with --hosts (no netem here)")
     parser.add_argument("--agent-clock-offset", type=_clock_offset, action="append", default=[],
                         metavar="ID=S", help="tests: offset robot ID's clock by S seconds (repeatable)")
+    parser.add_argument(
+        "--zenoh-tls", action="store_true",
+        help="mutual TLS between the router and every process (per-run CA, made with openssl)",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> UpConfig:
@@ -891,6 +936,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         host_delay_s=args.host_delay,
         agent_clock_offsets_s=dict(args.agent_clock_offset),
         view=getattr(args, "view", False),
+        zenoh_tls=args.zenoh_tls,
     )
 
 

@@ -420,6 +420,8 @@ def _resolve(args: argparse.Namespace) -> dict[str, Any]:
                 launch = json.loads((path / "launch.json").read_text())
                 out["endpoint"] = str(launch["connect"])
                 out["swarm"] = launch.get("swarm")
+                # the run's subscribe-only credentials (a path, 0600), when its router wants them
+                out["zenoh_config"] = launch.get("zenoh_config")
             except (ValueError, KeyError, TypeError) as exc:
                 raise ViewError(
                     f"{path / 'launch.json'}: cannot read its 'connect' endpoint ({exc})"
@@ -508,7 +510,12 @@ def _serve_live(
 
     snapshot = LiveSnapshot(surface)
     swarm = source["swarm"]
-    config = zenoh_config(mode="client", connect=[source["endpoint"]], connect_timeout_s=30.0)
+    config = zenoh_config(
+        mode="client",
+        connect=[source["endpoint"]],
+        connect_timeout_s=30.0,
+        config_file=source.get("zenoh_config"),
+    )
     with zenoh.open(config) as session:
         subscribers = [
             session.declare_subscriber(
