@@ -57,3 +57,10 @@ def test_no_package_holds_more_than_30_percent_of_the_product() -> None:
     total = sum(lines.values())
     for package, count in lines.items():
         assert count <= 0.30 * total, f"{package}/ holds {count} of {total} lines"
+
+
+def test_test_files_have_distinct_basenames() -> None:
+    """tests/ has no __init__.py: pytest imports test modules by basename, and two files of the
+    same name in two rings stop the whole collection."""
+    names = [path.name for path in (ROOT / "tests").rglob("test_*.py")]
+    assert sorted(names) == sorted(set(names)), sorted({n for n in names if names.count(n) > 1})
