@@ -49,6 +49,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "target": ("target.cli:register", "the virtual target"),
     "bridge": ("bridge.cli:register", "Zenoh <-> MAVLink bridge for vehicles"),
     "simhost": ("simhost.cli:register", "kinematic vehicles speaking MAVLink 2 over UDP"),
+    "compose": ("lab.compose:register", "a Docker Compose file: a service for every process of a run"),
 }
 """name -> ("module:register", one-line help). Add a line to add a subcommand."""
 
