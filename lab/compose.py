@@ -7,15 +7,10 @@ real vehicles and there is no simhost), and ``report``, which runs ``cgvf report
 recorder has exited 0 (``depends_on: condition: service_completed_successfully``). Nothing is set
 by hand: the start barrier (``swarm.barrier``) fixes the epoch once every member is ready.
 
-Next to ``FILE`` (paths in the file are relative to its directory, Compose's project directory):
-
-- ``<stem>.d/scenario.toml``: the resolved scenario, which every service reads (a compose
-  ``config``), as every child of ``cgvf up`` reads ``DIR/scenario.toml``;
-- ``<stem>.d/secrets/`` (mode 0700, files 0600, written fresh by every ``cgvf compose``): the
-  run's credentials, given to the services that need them as compose ``secrets`` (in
-  ``/run/secrets/``): the MAVLink signing key now, Zenoh's through :func:`zenoh_credentials`;
-- ``runs/``: the bind-mounted run directories (``runs/<run>``), created here so that Docker does
-  not create it owned by root.
+Next to ``FILE`` (its paths are relative to its directory): ``<stem>.d/scenario.toml``, the
+resolved scenario every service reads (a compose ``config``); ``<stem>.d/secrets/`` (0700, files
+0600, fresh each time): the run's credentials as compose ``secrets``, the MAVLink signing key now,
+Zenoh's through :func:`zenoh_credentials`; ``runs/``, bind-mounted, made here (not by Docker, as root).
 
 Docker Compose bind-mounts a file secret with its owner and mode on the host (it ignores a
 secret's ``uid``/``mode``), and ``swarm.keyfile`` refuses a key file not owned by the reader. So
@@ -316,21 +311,14 @@ def to_yaml(document: dict[str, Any], header: str = "") -> str:
 
 def command_line(cfg: ComposeConfig, out_name: str) -> str:
     """The ``cgvf compose`` command that writes this file (named in its header)."""
-    parts = ["cgvf", "compose", cfg.scenario_path.as_posix()]
-    if cfg.case is not None:
-        parts += ["--case", cfg.case]
-    parts += ["--out", out_name]
-    if cfg.image != DEFAULT_IMAGE:
-        parts += ["--image", cfg.image]
-    if cfg.context is not None:
-        parts += ["--context", cfg.context]
-    if cfg.user is not None:
-        parts += ["--user", cfg.user]
-    if cfg.vehicles_at is not None:
-        parts += ["--vehicles-at", cfg.vehicles_at]
-    if cfg.start_timeout_s != DEFAULT_START_TIMEOUT_S:
-        parts += ["--start-timeout-s", repr(cfg.start_timeout_s)]
-    return shlex.join(parts)
+    timeout = repr(cfg.start_timeout_s) if cfg.start_timeout_s != DEFAULT_START_TIMEOUT_S else None
+    image = cfg.image if cfg.image != DEFAULT_IMAGE else None
+    # fmt: off
+    flags = [("--case", cfg.case), ("--out", out_name), ("--image", image), ("--context", cfg.context),
+             ("--user", cfg.user), ("--vehicles-at", cfg.vehicles_at), ("--start-timeout-s", timeout)]
+    # fmt: on
+    parts = [part for flag, value in flags if value is not None for part in (flag, value)]
+    return shlex.join(["cgvf", "compose", cfg.scenario_path.as_posix(), *parts])
 
 
 HEADER = """\
@@ -420,33 +408,18 @@ def write_compose(cfg: ComposeConfig, out: Any = print) -> ComposePlan:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", type=Path, help="scenario TOML")
-    parser.add_argument("--case", default=None, help="case of the scenario")
-    parser.add_argument("--out", type=Path, required=True, help="compose file to write")
-    parser.add_argument("--image", default=DEFAULT_IMAGE, help=f"image name (default {DEFAULT_IMAGE})")
-    parser.add_argument(
-        "--context",
-        default=None,
-        help="build context relative to the compose file (default: this source tree)",
-    )
-    parser.add_argument(
-        "--user",
-        default=None,
-        metavar="UID:GID",
-        help="user of every service (default: yours, who owns the secrets and runs/)",
-    )
-    parser.add_argument(
-        "--vehicles-at",
-        default=None,
-        metavar="URL",
-        help="real vehicles: the bridge's --mavlink-url, e.g. udpout:drone{id}.lan:14550 (no simhost)",
-    )
-    parser.add_argument(
-        "--start-timeout-s",
-        type=float,
-        default=DEFAULT_START_TIMEOUT_S,
-        help="the start barrier's time limit [s]",
-    )
+    add = parser.add_argument
+    add("scenario", type=Path, help="scenario TOML")
+    add("--case", default=None, help="case of the scenario")
+    add("--out", type=Path, required=True, help="compose file to write")
+    add("--image", default=DEFAULT_IMAGE, help=f"image name (default {DEFAULT_IMAGE})")
+    # fmt: off
+    add("--context", default=None, help="build context relative to the compose file (default: this tree)")
+    add("--user", default=None, metavar="UID:GID", help="every service's user (default: yours; not root)")
+    add("--vehicles-at", default=None, metavar="URL",
+        help="real vehicles: the bridge's --mavlink-url, e.g. udpout:drone{id}.lan:14550 (no simhost)")
+    add("--start-timeout-s", type=float, default=DEFAULT_START_TIMEOUT_S, help="start barrier limit [s]")
+    # fmt: on
 
 
 def config_from_args(args: argparse.Namespace) -> ComposeConfig:
