@@ -232,3 +232,27 @@ def test_the_image_is_pinned_non_root_and_its_context_small() -> None:
     for package in project["scripts"].values():
         top = package.split(".")[0]
         assert f"COPY {top} ./{top}" in dockerfile, top
+
+
+def test_zenoh_credentials_plug_in_as_secrets_of_their_own_service(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The seam issue 8's Zenoh authentication will fill: what it returns reaches the file.
+    def credentials(scenario: Any, services: list[str], endpoint: str) -> compose.ZenohCredentials:
+        assert endpoint == "tcp/router:7447" and "router" in services and "agent-21" in services
+        return compose.ZenohCredentials(
+            files={f"zenoh-{name}.json5": b"{}\n" for name in services},
+            secrets_of={name: [f"zenoh-{name}.json5"] for name in services},
+            argv_of={name: ["--zenoh-config", f"/run/secrets/zenoh-{name}.json5"] for name in services},
+        )
+
+    monkeypatch.setattr(compose, "zenoh_credentials", credentials)
+    out = _write(tmp_path, str(ROOT / "scenarios/paper-torus.toml"))
+    _validate_schema(out)
+    parsed = _parsed(out)
+    for name, body in parsed["services"].items():
+        assert [s["source"] for s in body["secrets"]] == [f"zenoh-{name}.json5"], name
+        assert body["command"][-2:] == ["--zenoh-config", f"/run/secrets/zenoh-{name}.json5"], name
+    path = compose.files_dir(out) / "secrets" / "zenoh-agent-3.json5"
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert set(parsed["secrets"]) == {f"zenoh-{name}.json5" for name in parsed["services"]}
