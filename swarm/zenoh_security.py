@@ -29,6 +29,7 @@ import os
 import secrets
 import shutil
 import subprocess
+import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -241,12 +242,15 @@ def write_run_security(
     router_endpoints: Sequence[str],
     tls: bool = False,
     router_hosts: Sequence[str] = ("127.0.0.1", "localhost"),
+    listen_endpoints: Sequence[str] | None = None,
 ) -> RunSecurity:
     """Write a run's router config, dictionary and member configs under ``run_dir/zenoh``.
 
     ``router_endpoints`` is where the router listens and where members connect (``tcp/...`` on one
-    machine; ``tls/...`` with ``tls=True``). Raises FileExistsError if ``run_dir/zenoh`` exists:
-    credentials of an earlier run are never reused or overwritten in place.
+    machine; ``tls/...`` with ``tls=True``); ``listen_endpoints``, when given, is where the router
+    listens instead (``tls/0.0.0.0:7447`` in a container that members reach as ``router``).
+    Raises FileExistsError if ``run_dir/zenoh`` exists: credentials of an earlier run are never
+    reused or overwritten in place.
     """
     directory = run_dir / "zenoh"
     directory.mkdir(mode=0o700)
@@ -262,7 +266,7 @@ def write_run_security(
     scouting = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
     router: dict[str, object] = {
         "mode": "router",
-        "listen": {"endpoints": list(router_endpoints)},
+        "listen": {"endpoints": list(router_endpoints if listen_endpoints is None else listen_endpoints)},
         "scouting": scouting,
         "transport": {"auth": {"usrpwd": {"user": ROUTER_USER, "password": passwords[ROUTER_USER],
                                           "dictionary_file": dictionary.name}}},
@@ -283,3 +287,30 @@ def write_run_security(
             client["transport"]["link"] = {"tls": _tls_block(name, listen=False)}  # type: ignore[index]
         configs[name] = _write_private(directory / f"{name}.json5", json.dumps(client, indent=2) + "\n")
     return RunSecurity(directory, router_config, dictionary, configs, tls)
+
+
+def files_of(name: str, tls: bool) -> list[str]:
+    """The files of a run's security that process ``name`` needs, by name: its own config (the
+    router's also its dictionary) and, with TLS, the CA and its own certificate and key."""
+    own = ["router.json5", "users.txt"] if name == ROUTER_USER else [f"{name}.json5"]
+    return own + (["ca.pem", f"{name}.pem", f"{name}.key"] if tls else [])
+
+
+def run_security_files(
+    swarm: str,
+    members: Sequence[Member],
+    router_endpoints: Sequence[str],
+    tls: bool = False,
+    router_hosts: Sequence[str] = ("127.0.0.1", "localhost"),
+    listen_endpoints: Sequence[str] | None = None,
+) -> dict[str, bytes]:
+    """What :func:`write_run_security` writes, as file name -> content, with no run directory left.
+
+    For a deployment that places the files itself (``cgvf compose``: one compose secret per file).
+    The names inside the configs stay relative, so the files work from any one directory. They are
+    made in a private temporary directory (0700, files 0600), removed before this returns.
+    """
+    with tempfile.TemporaryDirectory(prefix="cgvf-zenoh-") as tmp:
+        security = write_run_security(Path(tmp), swarm, members, router_endpoints, tls, router_hosts,
+                                      listen_endpoints)
+        return {path.name: path.read_bytes() for path in sorted(security.directory.iterdir())}
