@@ -11,7 +11,7 @@ services:
       context: "."
       dockerfile: "Dockerfile"
     cap_drop: ["ALL"]
-    command: ["cgvf", "router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["cgvf", "router", "--listen", "tls/0.0.0.0:7447", "--zenoh-config", "/run/secrets/router.json5"]
     healthcheck:
       interval: "1s"
       retries: 30
@@ -23,12 +23,13 @@ services:
     ports: ["127.0.0.1:7447:7447"]
     pull_policy: "build"
     restart: "no"
+    secrets: ["ca.pem", "router.json5", "router.key", "router.pem", "users.txt"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   recorder:
     cap_drop: ["ALL"]
-    command: ["cgvf-recorder", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--out", "/runs/paper-torus-case1", "--duration", "60.0"]
+    command: ["cgvf-recorder", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--out", "/runs/paper-torus-case1", "--duration", "60.0", "--zenoh-config", "/run/secrets/recorder.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -38,6 +39,7 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["ca.pem", "recorder.json5", "recorder.key", "recorder.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_grace_period: "30s"
     stop_signal: "SIGINT"
@@ -48,7 +50,7 @@ services:
         type: "bind"
   target:
     cap_drop: ["ALL"]
-    command: ["cgvf-target", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--duration", "60.0"]
+    command: ["cgvf-target", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--duration", "60.0", "--zenoh-config", "/run/secrets/target.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -58,12 +60,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["ca.pem", "target.json5", "target.key", "target.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-0:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "0", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "0", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-0.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -73,12 +76,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-0.json5", "agent-0.key", "agent-0.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-1:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "1", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "1", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-1.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -88,12 +92,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-1.json5", "agent-1.key", "agent-1.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-2:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "2", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "2", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-2.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -103,12 +108,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-2.json5", "agent-2.key", "agent-2.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-3:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "3", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "3", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-3.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -118,12 +124,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-3.json5", "agent-3.key", "agent-3.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-4:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "4", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "4", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-4.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -133,12 +140,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-4.json5", "agent-4.key", "agent-4.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-5:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "5", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "5", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-5.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -148,12 +156,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-5.json5", "agent-5.key", "agent-5.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-6:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "6", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "6", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-6.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -163,12 +172,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-6.json5", "agent-6.key", "agent-6.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-7:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "7", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "7", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-7.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -178,12 +188,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-7.json5", "agent-7.key", "agent-7.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-8:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "8", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "8", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-8.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -193,12 +204,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-8.json5", "agent-8.key", "agent-8.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-9:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "9", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "9", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-9.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -208,12 +220,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-9.json5", "agent-9.key", "agent-9.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-10:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "10", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "10", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-10.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -223,12 +236,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-10.json5", "agent-10.key", "agent-10.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-11:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "11", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "11", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-11.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -238,12 +252,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-11.json5", "agent-11.key", "agent-11.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-12:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "12", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "12", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-12.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -253,12 +268,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-12.json5", "agent-12.key", "agent-12.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-13:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "13", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "13", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-13.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -268,12 +284,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-13.json5", "agent-13.key", "agent-13.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-14:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "14", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "14", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-14.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -283,12 +300,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-14.json5", "agent-14.key", "agent-14.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-15:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "15", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "15", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-15.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -298,12 +316,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-15.json5", "agent-15.key", "agent-15.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-16:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "16", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "16", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-16.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -313,12 +332,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-16.json5", "agent-16.key", "agent-16.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-17:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "17", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "17", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-17.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -328,12 +348,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-17.json5", "agent-17.key", "agent-17.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-18:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "18", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "18", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-18.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -343,12 +364,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-18.json5", "agent-18.key", "agent-18.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-19:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "19", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "19", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-19.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -358,12 +380,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-19.json5", "agent-19.key", "agent-19.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-20:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "20", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "20", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-20.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -373,12 +396,13 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-20.json5", "agent-20.key", "agent-20.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
   agent-21:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tcp/router:7447", "--id", "21", "--duration", "60.0", "--vehicles", "ideal"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "21", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-21.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -388,6 +412,7 @@ services:
     image: "cgvf-swarm"
     pull_policy: "never"
     restart: "no"
+    secrets: ["agent-21.json5", "agent-21.key", "agent-21.pem", "ca.pem"]
     security_opt: ["no-new-privileges:true"]
     stop_signal: "SIGINT"
     user: "1000:1000"
@@ -410,3 +435,158 @@ services:
 configs:
   scenario:
     file: "./docker-compose.d/scenario.toml"
+secrets:
+  agent-0.json5:
+    file: "./docker-compose.d/secrets/agent-0.json5"
+  agent-0.key:
+    file: "./docker-compose.d/secrets/agent-0.key"
+  agent-0.pem:
+    file: "./docker-compose.d/secrets/agent-0.pem"
+  agent-1.json5:
+    file: "./docker-compose.d/secrets/agent-1.json5"
+  agent-1.key:
+    file: "./docker-compose.d/secrets/agent-1.key"
+  agent-1.pem:
+    file: "./docker-compose.d/secrets/agent-1.pem"
+  agent-10.json5:
+    file: "./docker-compose.d/secrets/agent-10.json5"
+  agent-10.key:
+    file: "./docker-compose.d/secrets/agent-10.key"
+  agent-10.pem:
+    file: "./docker-compose.d/secrets/agent-10.pem"
+  agent-11.json5:
+    file: "./docker-compose.d/secrets/agent-11.json5"
+  agent-11.key:
+    file: "./docker-compose.d/secrets/agent-11.key"
+  agent-11.pem:
+    file: "./docker-compose.d/secrets/agent-11.pem"
+  agent-12.json5:
+    file: "./docker-compose.d/secrets/agent-12.json5"
+  agent-12.key:
+    file: "./docker-compose.d/secrets/agent-12.key"
+  agent-12.pem:
+    file: "./docker-compose.d/secrets/agent-12.pem"
+  agent-13.json5:
+    file: "./docker-compose.d/secrets/agent-13.json5"
+  agent-13.key:
+    file: "./docker-compose.d/secrets/agent-13.key"
+  agent-13.pem:
+    file: "./docker-compose.d/secrets/agent-13.pem"
+  agent-14.json5:
+    file: "./docker-compose.d/secrets/agent-14.json5"
+  agent-14.key:
+    file: "./docker-compose.d/secrets/agent-14.key"
+  agent-14.pem:
+    file: "./docker-compose.d/secrets/agent-14.pem"
+  agent-15.json5:
+    file: "./docker-compose.d/secrets/agent-15.json5"
+  agent-15.key:
+    file: "./docker-compose.d/secrets/agent-15.key"
+  agent-15.pem:
+    file: "./docker-compose.d/secrets/agent-15.pem"
+  agent-16.json5:
+    file: "./docker-compose.d/secrets/agent-16.json5"
+  agent-16.key:
+    file: "./docker-compose.d/secrets/agent-16.key"
+  agent-16.pem:
+    file: "./docker-compose.d/secrets/agent-16.pem"
+  agent-17.json5:
+    file: "./docker-compose.d/secrets/agent-17.json5"
+  agent-17.key:
+    file: "./docker-compose.d/secrets/agent-17.key"
+  agent-17.pem:
+    file: "./docker-compose.d/secrets/agent-17.pem"
+  agent-18.json5:
+    file: "./docker-compose.d/secrets/agent-18.json5"
+  agent-18.key:
+    file: "./docker-compose.d/secrets/agent-18.key"
+  agent-18.pem:
+    file: "./docker-compose.d/secrets/agent-18.pem"
+  agent-19.json5:
+    file: "./docker-compose.d/secrets/agent-19.json5"
+  agent-19.key:
+    file: "./docker-compose.d/secrets/agent-19.key"
+  agent-19.pem:
+    file: "./docker-compose.d/secrets/agent-19.pem"
+  agent-2.json5:
+    file: "./docker-compose.d/secrets/agent-2.json5"
+  agent-2.key:
+    file: "./docker-compose.d/secrets/agent-2.key"
+  agent-2.pem:
+    file: "./docker-compose.d/secrets/agent-2.pem"
+  agent-20.json5:
+    file: "./docker-compose.d/secrets/agent-20.json5"
+  agent-20.key:
+    file: "./docker-compose.d/secrets/agent-20.key"
+  agent-20.pem:
+    file: "./docker-compose.d/secrets/agent-20.pem"
+  agent-21.json5:
+    file: "./docker-compose.d/secrets/agent-21.json5"
+  agent-21.key:
+    file: "./docker-compose.d/secrets/agent-21.key"
+  agent-21.pem:
+    file: "./docker-compose.d/secrets/agent-21.pem"
+  agent-3.json5:
+    file: "./docker-compose.d/secrets/agent-3.json5"
+  agent-3.key:
+    file: "./docker-compose.d/secrets/agent-3.key"
+  agent-3.pem:
+    file: "./docker-compose.d/secrets/agent-3.pem"
+  agent-4.json5:
+    file: "./docker-compose.d/secrets/agent-4.json5"
+  agent-4.key:
+    file: "./docker-compose.d/secrets/agent-4.key"
+  agent-4.pem:
+    file: "./docker-compose.d/secrets/agent-4.pem"
+  agent-5.json5:
+    file: "./docker-compose.d/secrets/agent-5.json5"
+  agent-5.key:
+    file: "./docker-compose.d/secrets/agent-5.key"
+  agent-5.pem:
+    file: "./docker-compose.d/secrets/agent-5.pem"
+  agent-6.json5:
+    file: "./docker-compose.d/secrets/agent-6.json5"
+  agent-6.key:
+    file: "./docker-compose.d/secrets/agent-6.key"
+  agent-6.pem:
+    file: "./docker-compose.d/secrets/agent-6.pem"
+  agent-7.json5:
+    file: "./docker-compose.d/secrets/agent-7.json5"
+  agent-7.key:
+    file: "./docker-compose.d/secrets/agent-7.key"
+  agent-7.pem:
+    file: "./docker-compose.d/secrets/agent-7.pem"
+  agent-8.json5:
+    file: "./docker-compose.d/secrets/agent-8.json5"
+  agent-8.key:
+    file: "./docker-compose.d/secrets/agent-8.key"
+  agent-8.pem:
+    file: "./docker-compose.d/secrets/agent-8.pem"
+  agent-9.json5:
+    file: "./docker-compose.d/secrets/agent-9.json5"
+  agent-9.key:
+    file: "./docker-compose.d/secrets/agent-9.key"
+  agent-9.pem:
+    file: "./docker-compose.d/secrets/agent-9.pem"
+  ca.pem:
+    file: "./docker-compose.d/secrets/ca.pem"
+  recorder.json5:
+    file: "./docker-compose.d/secrets/recorder.json5"
+  recorder.key:
+    file: "./docker-compose.d/secrets/recorder.key"
+  recorder.pem:
+    file: "./docker-compose.d/secrets/recorder.pem"
+  router.json5:
+    file: "./docker-compose.d/secrets/router.json5"
+  router.key:
+    file: "./docker-compose.d/secrets/router.key"
+  router.pem:
+    file: "./docker-compose.d/secrets/router.pem"
+  target.json5:
+    file: "./docker-compose.d/secrets/target.json5"
+  target.key:
+    file: "./docker-compose.d/secrets/target.key"
+  target.pem:
+    file: "./docker-compose.d/secrets/target.pem"
+  users.txt:
+    file: "./docker-compose.d/secrets/users.txt"

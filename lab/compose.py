@@ -9,8 +9,9 @@ by hand: the start barrier (``swarm.barrier``) fixes the epoch once every member
 
 Next to ``FILE`` (its paths are relative to its directory): ``<stem>.d/scenario.toml``, the
 resolved scenario every service reads (a compose ``config``); ``<stem>.d/secrets/`` (0700, files
-0600, fresh each time): the run's credentials as compose ``secrets``, the MAVLink signing key now,
-Zenoh's through :func:`zenoh_credentials`; ``runs/``, bind-mounted, made here (not by Docker, as root).
+0600, fresh each time): the run's credentials as compose ``secrets``, the MAVLink signing key and
+Zenoh's (:func:`zenoh_credentials`: mutual TLS and passwords, each service only its own);
+``runs/``, bind-mounted, made here (not by Docker, as root).
 
 Docker Compose bind-mounts a file secret with its owner and mode on the host (it ignores a
 secret's ``uid``/``mode``), and ``swarm.keyfile`` refuses a key file not owned by the reader. So
@@ -43,6 +44,7 @@ from swarm.keyfile import write_signing_key_file
 EXIT_OK, EXIT_USAGE = 0, 2
 DEFAULT_IMAGE = "cgvf-swarm"
 ROUTER_PORT = 7447
+ROUTER_LISTEN = f"tls/0.0.0.0:{ROUTER_PORT}"
 RUNS_IN_CONTAINER = PurePosixPath("/runs")
 SCENARIO_IN_CONTAINER = PurePosixPath("/etc/cgvf/scenario.toml")
 SECRETS_IN_CONTAINER = PurePosixPath("/run/secrets")
@@ -67,15 +69,28 @@ class ZenohCredentials:
 
 
 def zenoh_credentials(scenario: Any, services: Sequence[str], router_endpoint: str) -> ZenohCredentials:
-    """The seam for Zenoh authentication (issue 8, part 1): none yet.
+    """Fresh Zenoh credentials of a compose run (issue 8, part 1), one compose secret per file.
 
-    When ``swarm.zenoh_security`` lands, this writes the router's config and dictionary and one
-    client config per service (with ``router_endpoint`` as its connect endpoint) and returns
-    them, each as a secret for its own service, with ``--zenoh-config`` pointing at it. The
-    router config names its dictionary relative to its directory: both are secrets in
-    ``/run/secrets/``, so the name resolves there. Nothing else in this module changes.
+    On a compose network the router is not on loopback, so besides usrpwd and the access rules
+    (``swarm.zenoh_security``) every link is mutual TLS with a per-run CA; the router's
+    certificate names ``router`` (the members' endpoint) and ``127.0.0.1``/``localhost`` (the
+    published port, for tools of this machine with the ``observer`` files, which no service gets).
+    Each service that speaks Zenoh gets exactly its own files (``files_of``) and
+    ``--zenoh-config /run/secrets/<its config>``; the names inside a config are relative, so they
+    resolve in ``/run/secrets/`` too.
     """
-    return ZenohCredentials()
+    from swarm.zenoh_security import ROUTER_USER, files_of, run_security_files, swarm_members
+
+    members = swarm_members(scenario.swarm.id, scenario.robots.ids, scenario.swarm.vehicles == "mavlink")
+    files = run_security_files(scenario.swarm.id, members, [router_endpoint], tls=True,
+                               router_hosts=(ROUTER_USER, "127.0.0.1", "localhost"),
+                               listen_endpoints=[ROUTER_LISTEN])  # fmt: skip
+    speaking = {ROUTER_USER, *(m.name for m in members)}
+    secrets_of = {name: files_of(name, tls=True) for name in services if name in speaking}
+    argv_of = {
+        name: ["--zenoh-config", str(SECRETS_IN_CONTAINER / own[0])] for name, own in secrets_of.items()
+    }
+    return ZenohCredentials(files, secrets_of, argv_of)
 
 
 @dataclass(frozen=True)
@@ -137,7 +152,7 @@ def _with_flag(argv: list[str], flag: str, value: str) -> list[str]:
 def build_plan(cfg: ComposeConfig, scenario: Any, scenario_toml: str) -> ComposePlan:
     """The compose document of ``scenario`` (pure: no file is written here)."""
     mavlink = scenario.swarm.vehicles == "mavlink"
-    endpoint = f"tcp/router:{ROUTER_PORT}"
+    endpoint = f"tls/router:{ROUTER_PORT}"
     run_dir = RUNS_IN_CONTAINER / run_name(scenario)
     key_file = SECRETS_IN_CONTAINER / MAVLINK_KEY_SECRET if mavlink and scenario.mavlink.signing else None
     specs = plan(
@@ -189,7 +204,7 @@ def build_plan(cfg: ComposeConfig, scenario: Any, scenario_toml: str) -> Compose
         return body
 
     services: dict[str, dict[str, Any]] = {}
-    router = service("router", ["cgvf", "router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"], needs_runs=False)
+    router = service("router", ["cgvf", "router", "--listen", ROUTER_LISTEN], needs_runs=False)
     router.update(
         build={"context": cfg.context if cfg.context is not None else ".", "dockerfile": "Dockerfile"},
         pull_policy="build",
@@ -234,7 +249,7 @@ def build_plan(cfg: ComposeConfig, scenario: Any, scenario_toml: str) -> Compose
     if secret_files:
         document["secrets"] = {
             name: {"file": f"./{files_dir(cfg.out_file).name}/secrets/{name}"}
-            for name in sorted(secret_files)
+            for name in sorted({n for names in secret_names_of.values() for n in names})
         }
     return ComposePlan(document, scenario_toml, secret_files)
 

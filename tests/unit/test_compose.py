@@ -100,9 +100,68 @@ def test_mavlink_file_validates_and_has_the_simhost_and_the_bridge(mavlink_file:
         command = services[name]["command"]
         key_file = command[command.index("--signing-key-file") + 1]
         assert key_file == f"/run/secrets/{compose.MAVLINK_KEY_SECRET}"
-        assert [s["source"] for s in services[name]["secrets"]] == [compose.MAVLINK_KEY_SECRET]
-    assert not any("secrets" in body for name, body in services.items() if name not in ("simhost", "bridge"))
-    assert set(parsed["secrets"]) == {compose.MAVLINK_KEY_SECRET}
+        assert compose.MAVLINK_KEY_SECRET in [s["source"] for s in services[name]["secrets"]]
+    assert not any(
+        compose.MAVLINK_KEY_SECRET in [s["source"] for s in body.get("secrets", [])]
+        for name, body in services.items()
+        if name not in ("simhost", "bridge")
+    )
+    assert compose.MAVLINK_KEY_SECRET in parsed["secrets"]
+
+
+def _own_zenoh_files(name: str) -> set[str]:
+    if name == "router":
+        return {"router.json5", "users.txt", "ca.pem", "router.pem", "router.key"}
+    return {f"{name}.json5", "ca.pem", f"{name}.pem", f"{name}.key"}
+
+
+def test_every_service_gets_exactly_its_own_zenoh_secrets(mavlink_file: Path) -> None:
+    parsed = _parsed(mavlink_file)
+    services = parsed["services"]
+    used: set[str] = set()
+    for name, body in services.items():
+        got = {s["source"] for s in body.get("secrets", [])}
+        assert all(s["target"] == f"/run/secrets/{s['source']}" for s in body.get("secrets", [])), name
+        used |= got
+        command = body["command"]
+        if name in ("simhost", "report"):  # no Zenoh: no Zenoh credential either
+            assert got <= {compose.MAVLINK_KEY_SECRET}, name
+            assert "--zenoh-config" not in command, name
+            continue
+        expected = _own_zenoh_files(name) | ({compose.MAVLINK_KEY_SECRET} if name == "bridge" else set())
+        assert got == expected, name  # a robot never gets another robot's config, key or certificate
+        own_config = "router.json5" if name == "router" else f"{name}.json5"
+        assert command[command.index("--zenoh-config") + 1] == f"/run/secrets/{own_config}", name
+        endpoint = command[command.index("--listen" if name == "router" else "--connect") + 1]
+        assert endpoint == ("tls/0.0.0.0:7447" if name == "router" else "tls/router:7447"), name
+    assert set(parsed["secrets"]) == used  # nothing listed that no service uses (observer's stay beside)
+    secrets_dir = compose.files_dir(mavlink_file) / "secrets"
+    assert {"observer.json5", "observer.pem", "observer.key"} <= {p.name for p in secrets_dir.iterdir()}
+
+
+def test_the_router_config_has_the_access_rules_and_a_mutual_tls_listener(mavlink_file: Path) -> None:
+    secrets_dir = compose.files_dir(mavlink_file) / "secrets"
+    router = json.loads((secrets_dir / "router.json5").read_text())
+    assert router["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
+    tls = router["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] is True and tls["listen_certificate"] == "router.pem"
+    assert router["transport"]["auth"]["usrpwd"]["dictionary_file"] == "users.txt"  # /run/secrets/users.txt
+    rules = router["access_control"]
+    assert rules["enabled"] is True and rules["default_permission"] == "deny"
+    policies = {p["id"] for p in rules["policies"]}
+    assert {f"agent-{i}" for i in range(22)} | {"target", "recorder", "bridge", "router"} <= policies
+    agent = json.loads((secrets_dir / "agent-0.json5").read_text())
+    assert agent["connect"]["endpoints"] == ["tls/router:7447"]
+    assert agent["transport"]["link"]["tls"]["connect_certificate"] == "agent-0.pem"
+    assert agent["transport"]["auth"]["usrpwd"]["user"] == "agent-0"
+    names = subprocess.run(
+        ["openssl", "x509", "-noout", "-ext", "subjectAltName", "-in", str(secrets_dir / "router.pem")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "DNS:router" in names.stdout  # what the members verify on tls/router:7447
+    assert not (secrets_dir / "ca.key").exists()  # nobody can sign another member
 
 
 def _read_key_as(uid: int, path: Path) -> bytes:
@@ -133,8 +192,16 @@ def test_the_signing_key_is_a_fresh_0600_secret_of_the_services_user(tmp_path: P
     assert stat.S_IMODE(key_path.stat().st_mode) == 0o600
     assert (key_path.stat().st_uid, (tmp_path / "runs").stat().st_uid) == (uid, uid)
     key = _read_key_as(uid, key_path)  # what the simhost and the bridge will read
-    assert write().read_text() == text  # deterministic: no key, no time in it
+    password = json.loads((secrets_dir / "agent-0.json5").read_text())["transport"]["auth"]["usrpwd"]
+    assert write().read_text() == text  # deterministic: no key, no password, no time in it
     assert _read_key_as(uid, key_path) != key  # credentials are per run
+    assert json.loads((secrets_dir / "agent-0.json5").read_text())["transport"]["auth"]["usrpwd"] != password
+    assert password["password"] not in text
+    files = list(secrets_dir.iterdir())
+    assert len(files) > 22 * 3  # every member's config, certificate and key
+    for path in files:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path.name
+        assert path.stat().st_uid == uid, path.name
     body = "\n".join(line for line in text.splitlines() if not line.startswith("#"))  # (the command may)
     assert str(ROOT) not in body and str(tmp_path) not in body  # no absolute path: the file can move
 
@@ -239,7 +306,7 @@ def test_zenoh_credentials_plug_in_as_secrets_of_their_own_service(
 ) -> None:
     # The seam issue 8's Zenoh authentication will fill: what it returns reaches the file.
     def credentials(scenario: Any, services: list[str], endpoint: str) -> compose.ZenohCredentials:
-        assert endpoint == "tcp/router:7447" and "router" in services and "agent-21" in services
+        assert endpoint == "tls/router:7447" and "router" in services and "agent-21" in services
         return compose.ZenohCredentials(
             files={f"zenoh-{name}.json5": b"{}\n" for name in services},
             secrets_of={name: [f"zenoh-{name}.json5"] for name in services},
