@@ -63,6 +63,10 @@ def test_the_generated_router_config_admits_a_member_and_refuses_outsiders(tmp_p
         member = _rewritten(secrets_dir, "agent-0.json5", "connect", endpoint)
         with zenoh.open(zenoh_config(connect=[endpoint], config_file=member)) as session:
             assert session.info.routers_zid()
+        # by a DNS name, as members reach tls/router:7447: the certificate's name is verified
+        by_name = endpoint.replace("127.0.0.1", "localhost")
+        with zenoh.open(zenoh_config(connect=[by_name], config_file=member)) as session:
+            assert session.info.routers_zid()
         with pytest.raises(zenoh.ZError):  # no credentials at all
             zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
         stale = _rewritten(other_run, "agent-0.json5", "connect", endpoint)
