@@ -33,7 +33,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from cgvf.types import FloatArray
 from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
 
-from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, saturate_velocity
+from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, origin_from_home, saturate_velocity
 from .signing import SignatureFirstParser
 from .startup import Phase, StartupConfig, StartupSequence
 from .tlog import TlogWriter
@@ -58,6 +58,9 @@ MAX_EXTRAPOLATION_S = 0.2
 MAX_RATE_FACTOR = 4.0
 """New commands are forwarded at once, but never faster than this times the setpoint rate."""
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
+SETUP_SIGNING_INTERVAL_S = 1.0
+HOME_REQUEST_INTERVAL_S = 1.0
+MIN_TAKEOFF_ALT_M = 2.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,16 @@ class LinkConfig:
         a ``udpin`` link hears and answers only the first source of an accepted (signed) message.
     source_system, source_component : int
         Our MAVLink ids (default: a companion computer, 255/191).
+    setup_signing : bool
+        Install ``signing_key`` on the vehicle with SETUP_SIGNING (repeated each second until a
+        signed frame comes back). The key crosses the link in clear: only over a link you trust.
+    swarm_home_geo : (lat deg, lon deg, alt m) or None
+        The swarm's geodetic origin: the vehicle's offset is measured from its HOME_POSITION
+        against it (``transform.origin_enu_m`` is then the swarm origin's offset from this point),
+        and no pose is published and no ready token held before it is known.
+    initial_up_m : float or None
+        With ``swarm_home_geo``: the robot's initial height in the swarm frame; the take-off
+        altitude becomes the measured origin's height plus it (None: keep ``startup``'s).
     """
 
     robot_id: int
@@ -112,6 +125,9 @@ class LinkConfig:
     bind_host: str | None = None
     source_system: int = 255
     source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    setup_signing: bool = False
+    swarm_home_geo: tuple[float, float, float] | None = None
+    initial_up_m: float | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -126,6 +142,8 @@ class LinkConfig:
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError(f"signing_key: must be 32 bytes, got {len(self.signing_key)}")
+        if self.setup_signing and self.signing_key is None:
+            raise ValueError("setup_signing: needs a signing_key to install")
 
 
 @dataclass
@@ -187,6 +205,16 @@ class VehicleLink:
         self._connected_t = 0.0
         self.last_setpoint_ned_m_s = np.zeros(3)
         self.generation = 0
+        self.transform = config.transform
+        """Swarm frame -> this vehicle's local frame; measured from HOME_POSITION when asked."""
+        self.origin_known = config.swarm_home_geo is None
+        self._next_home_request_t = -math.inf
+        self.key_confirmed = config.signing_key is None
+        """A signed frame from the vehicle has passed the signature check."""
+        self._next_setup_signing_t = -math.inf
+        self.problem: str | None = None
+        """Why the vehicle cannot be flown, in a few words (signature failures), or None."""
+        self._reported: set[str] = set()
         self.conn: Any = None
         self.connect()
 
@@ -357,12 +385,33 @@ class VehicleLink:
                 break
             if msg.get_type() == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))
-                self.stats.dropped["bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
+                if "signature" in reason.lower():
+                    self.stats.dropped["bad_signature"] += 1
+                    self._report(
+                        "bad_signature",
+                        "frames fail the signature check: it holds another key",
+                        "clear its key, or install this run's with [mavlink] setup_signing = true",
+                    )
+                else:
+                    self.stats.dropped["bad_data"] += 1
                 continue
             if self.config.signing_key is not None and not msg.get_signed():
                 # Allowed through by the signing callback but never acted on: anyone can send it.
                 self.stats.dropped[f"unsigned:{msg.get_type()}"] += 1
+                if msg.get_type() == "HEARTBEAT" and not self.config.setup_signing:
+                    self._report(
+                        "unsigned",
+                        "sends unsigned frames: it has no key",
+                        "set [mavlink] setup_signing = true, or list it with unsigned = true",
+                    )
                 continue
+            if self.config.signing_key is not None and not self.key_confirmed:
+                self.key_confirmed = True
+                self.problem = None
+                if self.config.setup_signing:
+                    log.info(
+                        "vehicle %d: signing key installed (signed frames received)", self.config.robot_id
+                    )
             if isinstance(self.conn, VehicleUdpIn):
                 self.conn.accept_last_source()
             t = self.clock()
@@ -371,8 +420,10 @@ class VehicleLink:
             self.stats.received += 1
             handled += 1
             self.sequence.on_message(msg, t)
-            if msg.get_type() == "LOCAL_POSITION_NED" and self.publish_pose is not None:
-                pos_enu = self.config.transform.pos_local_ned_to_swarm_enu(np.array([msg.x, msg.y, msg.z]))
+            if msg.get_type() == "HOME_POSITION" and not self.origin_known:
+                self._measure_origin(msg)
+            if msg.get_type() == "LOCAL_POSITION_NED" and self.publish_pose is not None and self.origin_known:
+                pos_enu = self.transform.pos_local_ned_to_swarm_enu(np.array([msg.x, msg.y, msg.z]))
                 vel_enu = VehicleTransform.vel_ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
                 if math.isfinite(float(pos_enu.sum() + vel_enu.sum())):  # any NaN or inf makes it so
                     self.publish_pose(self.config.robot_id, t, pos_enu, vel_enu)
@@ -381,9 +432,52 @@ class VehicleLink:
                     self.stats.dropped["pose_non_finite"] += 1
         return handled
 
+    def _report(self, kind: str, what: str, fix: str) -> None:
+        """One log line per kind of problem per link (never a line per frame), and ``problem`` set."""
+        self.problem = what
+        if kind not in self._reported:
+            self._reported.add(kind)
+            log.error("vehicle %d (%s): %s: %s", self.config.robot_id, self.config.url, what, fix)
+
+    def _measure_origin(self, msg: Any) -> None:
+        """Tie the vehicle's local frame to the swarm's from its HOME_POSITION (see LinkConfig)."""
+        home = self.config.swarm_home_geo
+        assert home is not None
+        vehicle_home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        home_local_ned = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
+        if not (np.all(np.isfinite(vehicle_home)) and np.all(np.isfinite(home_local_ned))):
+            self.stats.dropped["home_non_finite"] += 1
+            return
+        if msg.latitude == 0 and msg.longitude == 0:
+            return  # no home yet (ArduPilot answers zeros before its first fix)
+        origin = origin_from_home(home, vehicle_home, home_local_ned, self.config.transform.origin_enu_m)
+        self.transform = VehicleTransform(origin)
+        self.origin_known = True
+        if self.config.initial_up_m is not None:
+            takeoff = max(MIN_TAKEOFF_ALT_M, origin[2] + self.config.initial_up_m)
+            self.sequence.config = replace(self.sequence.config, takeoff_alt_m=takeoff)
+        log.info(
+            "vehicle %d: home %.7f, %.7f, %.2f m: swarm origin at ENU %.2f, %.2f, %.2f m in its local frame",
+            self.config.robot_id, *vehicle_home, *origin,
+        )  # fmt: skip
+
     def tick(self, t: float) -> float:
         """Do what is due at swarm time ``t``; returns the next time something is due [s]."""
         seq = self.sequence
+        v = seq.vehicle
+        if self.config.setup_signing and not self.key_confirmed and t >= self._next_setup_signing_t:
+            # Broadcast target: the vehicle's system id is not known while its frames are unsigned.
+            stamp = int((self.unix_clock() - SIGNING_EPOCH_UNIX_S) * 100_000)
+            self.send(mavlink.MAVLink_setup_signing_message(0, 0, self.config.signing_key, stamp))
+            self._next_setup_signing_t = t + SETUP_SIGNING_INTERVAL_S
+        if not self.origin_known and v.system_id and t >= self._next_home_request_t:
+            self.send(
+                mavlink.MAVLink_command_long_message(
+                    v.system_id, v.component_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                    float(mavlink.MAVLINK_MSG_ID_HOME_POSITION), 0, 0, 0, 0, 0, 0,
+                )
+            )  # fmt: skip
+            self._next_home_request_t = t + HOME_REQUEST_INTERVAL_S
         silent_since = max(seq.vehicle.last_heartbeat_t, self._connected_t)
         if t - silent_since > self.config.vehicle_timeout_s:
             # A starved process must not blame the vehicle: read what is waiting before judging.
@@ -399,6 +493,10 @@ class VehicleLink:
             )
             if seq.phase != Phase.WAIT_HEARTBEAT:
                 seq.reset(t, "vehicle silent")
+            if self.problem is not None and "silent" not in self._reported:
+                # the reconnects go on (the vehicle may be fixed), but they are not silent about why
+                log.error("vehicle %d: reconnecting, but: %s", self.config.robot_id, self.problem)
+                self._reported.add("silent")
             self.connect()
         if t >= self._next_heartbeat_t:
             # A companion's heartbeat: lets udpout links be heard and GCS-loss failsafes stay quiet.
@@ -408,15 +506,15 @@ class VehicleLink:
                 )
             )
             self._next_heartbeat_t = t + HEARTBEAT_INTERVAL_S
-        for msg in seq.poll(t):
-            self.send(msg)
+        if self.origin_known:  # no take-off before the vehicle's place in the swarm frame is known
+            for msg in seq.poll(t):
+                self.send(msg)
         period = 1.0 / self.config.setpoint_rate_hz
         forward = self.fresh and t - self._last_setpoint_t >= period / MAX_RATE_FACTOR
         if seq.streaming and (t >= self._last_setpoint_t + period or forward):
             self.fresh = False
             vel_ned = self.commanded_ned_m_s(t)
             self.last_setpoint_ned_m_s = vel_ned
-            v = seq.vehicle
             self.send(
                 mavlink.MAVLink_set_position_target_local_ned_message(
                     int(t * 1000) & 0xFFFFFFFF,
@@ -439,6 +537,35 @@ class VehicleLink:
             if self.fresh:
                 next_due = min(next_due, self._last_setpoint_t + period / MAX_RATE_FACTOR)
         return next_due
+
+
+PHASE_REASON_MAX_CHARS = 60
+PHASE_REASON_MAX_AGE_S = 15.0
+
+
+def phase_label(link: VehicleLink) -> str:
+    """The phase token's last key segment: the phase, and why it is stuck when the vehicle said so.
+
+    ``arm (PreArm: Need Position Estimate)``: the last STATUSTEXT of the last 15 s (ArduPilot
+    repeats its pre-arm failures), or the link's own problem (signature failures) or the missing
+    home; nothing once streaming. Key-expression characters (``/*$?#``) are dropped.
+    """
+    phase = link.sequence.phase
+    if phase == Phase.STREAM and link.origin_known:
+        return phase.value
+    reason = link.problem
+    if reason is None:
+        texts = link.sequence.vehicle.statustexts
+        if texts and link.clock() - texts[-1][0] <= PHASE_REASON_MAX_AGE_S:
+            reason = texts[-1][1]
+    if reason is None and not link.origin_known:
+        reason = "waiting for HOME_POSITION"
+    if not reason:
+        return phase.value
+    clean = "".join(ch for ch in reason if ch not in "/*$?#" and ch.isprintable()).strip()[
+        :PHASE_REASON_MAX_CHARS
+    ]
+    return f"{phase.value} ({clean})" if clean else phase.value
 
 
 class Bridge:
@@ -536,13 +663,14 @@ class Bridge:
         liveliness = self.session.liveliness()
         for robot_id, link in self.links.items():
             phase = link.sequence.phase
+            label = phase_label(link)
             held = self._phase_tokens.get(robot_id)
-            if held is None or held[0] != phase.value:
+            if held is None or held[0] != label:
+                token = liveliness.declare_token(keys.startup(self.swarm_id, robot_id, label))
                 if held is not None:
                     held[1].undeclare()
-                token = liveliness.declare_token(keys.startup(self.swarm_id, robot_id, phase.value))
-                self._phase_tokens[robot_id] = (phase.value, token)
-            streaming = phase == Phase.STREAM
+                self._phase_tokens[robot_id] = (label, token)
+            streaming = phase == Phase.STREAM and link.origin_known
             if streaming and robot_id not in self._ready_tokens:
                 self._ready_tokens[robot_id] = liveliness.declare_token(
                     keys.ready(self.swarm_id, "vehicle", robot_id)

@@ -70,7 +70,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ids.add_argument("--id", type=int, help="one vehicle (a companion computer's bridge)")
     ids.add_argument("--ids", help="many vehicles, e.g. 0-21 or 0,3,5")
     p.add_argument(
-        "--mavlink-url", default="udpout:127.0.0.1:{port}", help="pymavlink connection string template"
+        "--mavlink-url",
+        help="pymavlink connection string template, {id} {port} {sitl} substituted"
+        " (default: the scenario's [mavlink] url / per-vehicle urls, else udpout:127.0.0.1:{port})",
     )
     p.add_argument(
         "--base-port", type=int, help=f"{{port}} = base_port + id (default {MAVLINK_DEFAULTS.base_port})"
@@ -114,6 +116,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     max_speed_m_s = MAVLINK_DEFAULTS.max_speed_m_s
     origin = MAVLINK_DEFAULTS.origin_enu_m
     initial_up: dict[int, float] = {}
+    mav = None
     if args.scenario:
         from swarm.scenario import initial_state, load_scenario
 
@@ -143,23 +146,34 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
             raise ValueError(f"--origin-enu-m: expected x,y,z, got {args.origin_enu_m!r}") from None
         if len(origin) != 3:
             raise ValueError(f"--origin-enu-m: expected 3 numbers, got {args.origin_enu_m!r}")
-    transform = VehicleTransform(origin)
     key = read_signing_key_file(args.signing_key_file) if args.signing_key_file else None
+    real = mav is not None and mav.real_vehicles
     links = []
     for robot_id in ids:
+        # A per-vehicle origin from the scenario wins; vehicles named by URL without one are
+        # measured from their HOME_POSITION against [mavlink] home (each SITL has its own home).
+        own_origin = None if (mav is None or args.origin_enu_m) else mav.origin_of(robot_id)
+        vehicle_origin = own_origin if own_origin is not None else origin
+        measure = real and own_origin is None and not args.origin_enu_m
         takeoff = args.takeoff_alt_m
         if takeoff is None:
             # Take off to the robot's scenario start height in the vehicle's frame.
-            takeoff = max(MIN_TAKEOFF_ALT_M, origin[2] + initial_up.get(robot_id, 0.0))
-        try:
-            url = args.mavlink_url.format(id=robot_id, port=base_port + robot_id, sitl=5760 + 10 * robot_id)
-        except (KeyError, IndexError):
-            raise ValueError(f"--mavlink-url: unknown placeholder in {args.mavlink_url!r}") from None
+            takeoff = max(MIN_TAKEOFF_ALT_M, vehicle_origin[2] + initial_up.get(robot_id, 0.0))
+        template = args.mavlink_url
+        if template is None and mav is not None and mav.url_of(robot_id) is not None:
+            url = str(mav.url_of(robot_id))
+        else:
+            template = template or "udpout:127.0.0.1:{port}"
+            try:
+                url = template.format(id=robot_id, port=base_port + robot_id, sitl=5760 + 10 * robot_id)
+            except (KeyError, IndexError, ValueError):
+                raise ValueError(f"--mavlink-url: unknown placeholder in {template!r}") from None
+        signed_key = key if (mav is None or mav.signed(robot_id)) else None
         links.append(
             LinkConfig(
                 robot_id=robot_id,
                 url=url,
-                transform=transform,
+                transform=VehicleTransform(vehicle_origin),
                 startup=StartupConfig(takeoff_alt_m=takeoff, telemetry_rate_hz=telemetry_rate_hz),
                 setpoint_rate_hz=setpoint_rate_hz,
                 max_speed_m_s=max_speed_m_s,
@@ -168,8 +182,11 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
                 vehicle_timeout_s=args.vehicle_timeout_s,
                 latency_compensation=not args.no_latency_compensation,
                 tlog_path=Path(args.tlog_dir) / f"vehicle_{robot_id}.tlog" if args.tlog_dir else None,
-                signing_key=key,
+                signing_key=signed_key,
                 bind_host=args.mavlink_bind,
+                setup_signing=bool(mav is not None and mav.setup_signing and signed_key is not None),
+                swarm_home_geo=mav.home if (measure and mav is not None) else None,
+                initial_up_m=initial_up.get(robot_id, 0.0) if args.takeoff_alt_m is None else None,
             )
         )
     epoch = args.epoch

@@ -107,6 +107,37 @@ class VehicleTransform:
         return enu_ned_swap(vel_ned_m_s)
 
 
+EARTH_RADIUS_M = 6_378_137.0
+"""WGS-84 equatorial radius; a local tangent plane at this radius is within centimetres over
+the few kilometres a swarm spans."""
+
+
+def geodetic_to_enu_m(point: tuple[float, float, float], reference: tuple[float, float, float]) -> FloatArray:
+    """(lat deg, lon deg, alt m) -> ENU [m] about ``reference``, on the local tangent plane (3,)."""
+    lat0 = math.radians(reference[0])
+    north = math.radians(point[0] - reference[0]) * EARTH_RADIUS_M
+    east = math.radians(point[1] - reference[1]) * EARTH_RADIUS_M * math.cos(lat0)
+    return np.array([east, north, point[2] - reference[2]])
+
+
+def origin_from_home(
+    swarm_home_geo: tuple[float, float, float],
+    vehicle_home_geo: tuple[float, float, float],
+    vehicle_home_local_ned_m: FloatArray,
+    swarm_origin_enu_m: tuple[float, float, float],
+) -> tuple[float, float, float]:
+    """Where the swarm frame's origin sits in one vehicle's local ENU frame [m].
+
+    The swarm's origin is ``swarm_origin_enu_m`` from the geodetic point ``swarm_home_geo``
+    (``[mavlink] home`` and ``origin_enu_m``); the vehicle reports its home geodetically and in
+    its local NED frame (HOME_POSITION), so its local origin is its home minus that offset.
+    """
+    home_in_swarm_home_enu = geodetic_to_enu_m(vehicle_home_geo, swarm_home_geo)
+    local_origin_enu = home_in_swarm_home_enu - enu_ned_swap(np.asarray(vehicle_home_local_ned_m))
+    origin = np.asarray(swarm_origin_enu_m, dtype=np.float64) - local_origin_enu
+    return (float(origin[0]), float(origin[1]), float(origin[2]))
+
+
 def saturate_velocity(
     vel_m_s: FloatArray, max_speed_m_s: float, max_climb_m_s: float | None = None
 ) -> FloatArray:

@@ -158,13 +158,21 @@ def plan(
         id_list = ",".join(str(i) for i in ids)
         keyarg = ["--signing-key-file", str(signing_key_file)] if signing_key_file is not None else []
         port = ["--base-port", str(mavlink_base_port)] if mavlink_base_port is not None else []
-        specs.append(
-            ChildSpec(
-                "simhost",
-                [script("cgvf-simhost"), "--scenario", str(scenario_file), "--ids", id_list, *port, *keyarg],
-                finishes=False,
-            )
-        )
+        if scenario.mavlink.real_vehicles:
+            # Vehicles named by URL (SITL or real autopilots): the bridge reads them from the
+            # scenario, and there is no simhost to start or to give a port to.
+            port = []
+        else:
+            specs.append(
+                ChildSpec(
+                    "simhost",
+                    [
+                        script("cgvf-simhost"), "--scenario", str(scenario_file), "--ids", id_list,
+                        *port, *keyarg,
+                    ],
+                    finishes=False,
+                )
+            )  # fmt: skip
         specs.append(
             ChildSpec(
                 "bridge",
@@ -423,7 +431,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             signing_key_file = out_dir / "mavlink-signing.key"
             signing_key_file.unlink(missing_ok=True)
             write_signing_key_file(signing_key_file, secrets.token_bytes(32))
-        base_port = free_udp_block(max(scenario.robots.ids) + 1) if mavlink else None
+        simhost = mavlink and not scenario.mavlink.real_vehicles
+        base_port = free_udp_block(max(scenario.robots.ids) + 1) if simhost else None
         epoch_s = time.time() + cfg.start_delay_s if cfg.start_delay_s is not None else None
         specs = plan(
             scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port,

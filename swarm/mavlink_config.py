@@ -24,6 +24,13 @@ from swarm.fields import (
 )
 
 MAVLINK_PROFILES = ("ardupilot", "px4")
+DYNAMICS = ("autopilot", "ideal-lag")
+"""Simhost vehicle models: "autopilot" flies the profile's GUIDED / OFFBOARD velocity loop with its
+parameters' acceleration and jerk limits, delay and arming / take-off times (as slow as the real
+copter); "ideal-lag" is a first-order lag of ``velocity_lag_s`` at ``max_accel_m_s2``."""
+MAX_COMMAND_LAG_S = 10.0
+"""Real copters on stock parameters lag seconds, not tenths (issue 10: ArduCopter 1.6 s + 3.9 s)."""
+URL_PLACEHOLDERS = ("id", "port", "sitl")
 MIN_BASE_PORT = 1024
 """Below this the ports are privileged; vehicle i listens on base_port + i."""
 
@@ -34,6 +41,13 @@ class MavlinkVehicle:
 
     id: int
     profile: str
+    url: str | None = None
+    """pymavlink connection string of this vehicle (None: ``[mavlink] url`` or the simhost)."""
+    origin_enu_m: tuple[float, float, float] | None = None
+    """Where the swarm frame's origin sits in this vehicle's local ENU frame (None: the shared one,
+    or measured from its home against ``[mavlink] home`` when vehicle URLs are given)."""
+    unsigned: bool = False
+    """Fly this vehicle without MAVLink signing (it has no key and none is installed)."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +67,13 @@ class MavlinkConfig:
     """Latitude [deg], longitude [deg], altitude [m] of the vehicles' local origin."""
     signing: bool = True
     vehicle: tuple[MavlinkVehicle, ...] = ()
+    url: str | None = None
+    """Template of the vehicles' connection strings (``{id}``, ``{port}`` = base_port + id,
+    ``{sitl}`` = 5760 + 10 id); set, or per vehicle in ``[[mavlink.vehicle]] url``, no simhost runs."""
+    setup_signing: bool = False
+    """Install the run's key on each signed vehicle with SETUP_SIGNING before signing (only over a
+    link you trust: the key crosses it in clear)."""
+    dynamics: str = "ideal-lag"
     command_lag_s: float | None = None
     """The velocity lag the agents' command compensates (agent.agent.AgentConfig.vehicle_lag_s)
     [s]; None: ``velocity_lag_s``, the simulated vehicles' own. Set it for real vehicles."""
@@ -61,6 +82,35 @@ class MavlinkConfig:
     def lag_compensated_s(self) -> float:
         """The lag the agents compensate [s]."""
         return self.velocity_lag_s if self.command_lag_s is None else self.command_lag_s
+
+    @property
+    def real_vehicles(self) -> bool:
+        """True when vehicles are named by URL: ``cgvf up`` starts no simhost."""
+        return self.url is not None or any(v.url is not None for v in self.vehicle)
+
+    def _entry(self, robot_id: int) -> MavlinkVehicle | None:
+        for v in self.vehicle:
+            if v.id == robot_id:
+                return v
+        return None
+
+    def url_of(self, robot_id: int) -> str | None:
+        """Connection string of one vehicle, placeholders filled (None: the simhost's layout)."""
+        entry = self._entry(robot_id)
+        template = entry.url if entry is not None and entry.url is not None else self.url
+        if template is None:
+            return None
+        return template.format(id=robot_id, port=self.base_port + robot_id, sitl=5760 + 10 * robot_id)
+
+    def origin_of(self, robot_id: int) -> tuple[float, float, float] | None:
+        """The vehicle's own ``origin_enu_m`` if the scenario gives one, else None."""
+        entry = self._entry(robot_id)
+        return entry.origin_enu_m if entry is not None else None
+
+    def signed(self, robot_id: int) -> bool:
+        """Whether the bridge signs its link to this vehicle."""
+        entry = self._entry(robot_id)
+        return self.signing and not (entry is not None and entry.unsigned)
 
     def profile_of(self, robot_id: int) -> str:
         """The profile of one vehicle: its ``[[mavlink.vehicle]]`` entry or the default."""
@@ -76,6 +126,17 @@ class MavlinkConfig:
             del out["command_lag_s"]  # TOML has no null: absent means "the vehicles' own lag"
         if not self.vehicle:
             del out["vehicle"]
+        else:
+            for entry in out["vehicle"]:
+                for key in ("url", "origin_enu_m"):
+                    if entry[key] is None:
+                        del entry[key]
+                    elif key == "origin_enu_m":
+                        entry[key] = list(entry[key])
+        if self.url is None:
+            del out["url"]
+        out["origin_enu_m"] = list(self.origin_enu_m)
+        out["home"] = list(self.home)
         return out
 
 
@@ -110,7 +171,13 @@ def parse_mavlink_config(raw: Mapping[str, Any] | None, ids: Sequence[int]) -> M
         )
     signing = boolean(get("signing"), "mavlink.signing")
     lag_raw = table.get("command_lag_s", None)
-    command_lag = None if lag_raw is None else number(lag_raw, "mavlink.command_lag_s", ge=0, le=1.0)
+    command_lag = (
+        None if lag_raw is None else number(lag_raw, "mavlink.command_lag_s", ge=0, le=MAX_COMMAND_LAG_S)
+    )
+    url_raw = table.get("url", None)
+    url = None if url_raw is None else _url(url_raw, "mavlink.url")
+    setup_signing = boolean(get("setup_signing"), "mavlink.setup_signing")
+    dynamics = string(get("dynamics"), "mavlink.dynamics", DYNAMICS)
     vehicles: list[MavlinkVehicle] = []
     for v, item in enumerate(array_of_tables(table.get("vehicle", []), "mavlink.vehicle")):
         entry = Table(item, f"mavlink.vehicle[{v}]")
@@ -122,10 +189,18 @@ def parse_mavlink_config(raw: Mapping[str, Any] | None, ids: Sequence[int]) -> M
         if any(x.id == robot for x in vehicles):
             raise ScenarioError(f"{entry.name('id')}: vehicle {robot} listed twice")
         vehicle_profile = string(entry.get("profile", profile), entry.name("profile"), MAVLINK_PROFILES)
+        vehicle_url_raw = entry.get("url", None)
+        vehicle_url = None if vehicle_url_raw is None else _url(vehicle_url_raw, entry.name("url"))
+        origin_raw = entry.get("origin_enu_m", None)
+        vehicle_origin = None
+        if origin_raw is not None:
+            o = vector(origin_raw, entry.name("origin_enu_m"), 3)
+            vehicle_origin = (o[0], o[1], o[2])
+        unsigned = boolean(entry.get("unsigned", False), entry.name("unsigned"))
         entry.finish()
-        vehicles.append(MavlinkVehicle(robot, vehicle_profile))
+        vehicles.append(MavlinkVehicle(robot, vehicle_profile, vehicle_url, vehicle_origin, unsigned))
     table.finish()
-    return MavlinkConfig(
+    config = MavlinkConfig(
         profile=profile,
         base_port=base_port,
         physics_rate_hz=physics,
@@ -138,5 +213,38 @@ def parse_mavlink_config(raw: Mapping[str, Any] | None, ids: Sequence[int]) -> M
         home=(home[0], home[1], home[2]),
         signing=signing,
         vehicle=tuple(vehicles),
+        url=url,
+        setup_signing=setup_signing,
+        dynamics=dynamics,
         command_lag_s=command_lag,
     )
+    if config.real_vehicles:
+        seen: dict[str, int] = {}
+        for robot in ids:
+            vehicle_url = config.url_of(robot)
+            if vehicle_url is None:
+                raise ScenarioError(
+                    f"mavlink.url: robot {robot} has no vehicle URL (give [mavlink] url or one per vehicle)"
+                )
+            if vehicle_url in seen:
+                raise ScenarioError(
+                    f"mavlink.vehicle: robots {seen[vehicle_url]} and {robot} share the URL {vehicle_url!r}"
+                )
+            seen[vehicle_url] = robot
+    return config
+
+
+def _url(value: Any, name: str) -> str:
+    """A pymavlink connection string, or a template of one with only the known placeholders."""
+    text = string(value, name)
+    try:
+        text.format(**{key: 0 for key in URL_PLACEHOLDERS})
+    except (KeyError, IndexError, ValueError):
+        raise ScenarioError(
+            f"{name}: placeholders may be {{id}}, {{port}}, {{sitl}}, got {render(text)}"
+        ) from None
+    if ":" not in text:
+        raise ScenarioError(
+            f"{name}: expected a connection string like tcp:127.0.0.1:{{sitl}}, got {render(text)}"
+        )
+    return text

@@ -114,7 +114,7 @@ def test_defaults_are_the_papers_case() -> None:
         ("[swarm]\nsubstep_s = 0.05\n", "swarm.substep_s: must be < 0.05 s (2 h gap_rate < 1), got 0.05"),
         ("[swarm]\nsubstep_s = 0\n", "swarm.substep_s: must be a number > 0"),
         ("[swarm]\ndiagnostics_rate_hz = 0\n", "swarm.diagnostics_rate_hz: must be a number > 0"),
-        ("[mavlink]\ncommand_lag_s = 2\n", "mavlink.command_lag_s: must be a number >= 0 and <= 1"),
+        ("[mavlink]\ncommand_lag_s = 11\n", "mavlink.command_lag_s: must be a number >= 0 and <= 10"),
         ("[link]\nloss = 1.5\n", "link.loss: must be a number >= 0 and <= 1, got 1.5"),
         ("[link]\nreorder = 1\n", "link.reorder: must be true or false, got 1"),
         ("[link.burst]\np_good_to_bad = 0.1\n", "link.burst.p_bad_to_good: required key is missing"),
