@@ -386,24 +386,30 @@ class VehicleLink:
             if msg.get_type() == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))
                 if "signature" in reason.lower():
-                    self.stats.dropped["bad_signature"] += 1
-                    self._report(
-                        "bad_signature",
-                        "frames fail the signature check: it holds another key",
-                        "clear its key, or install this run's with [mavlink] setup_signing = true",
-                    )
+                    data = bytes(getattr(msg, "data", b""))
+                    # pymavlink gives both cases one reason: the frame's incompat flag tells them apart
+                    signed = len(data) > 2 and data[0] == mavlink.PROTOCOL_MARKER_V2 and bool(data[2] & 0x01)
+                    if signed:
+                        self.stats.dropped["bad_signature"] += 1
+                        self._report(
+                            "bad_signature",
+                            "frames fail the signature check: it holds another key",
+                            "clear its key, or install this run's with [mavlink] setup_signing = true",
+                        )
+                    else:
+                        self.stats.dropped["unsigned"] += 1
+                        if not self.config.setup_signing:
+                            self._report(
+                                "unsigned",
+                                "sends unsigned frames: it has no key",
+                                "set [mavlink] setup_signing = true, or list it with unsigned = true",
+                            )
                 else:
                     self.stats.dropped["bad_data"] += 1
                 continue
             if self.config.signing_key is not None and not msg.get_signed():
                 # Allowed through by the signing callback but never acted on: anyone can send it.
                 self.stats.dropped[f"unsigned:{msg.get_type()}"] += 1
-                if msg.get_type() == "HEARTBEAT" and not self.config.setup_signing:
-                    self._report(
-                        "unsigned",
-                        "sends unsigned frames: it has no key",
-                        "set [mavlink] setup_signing = true, or list it with unsigned = true",
-                    )
                 continue
             if self.config.signing_key is not None and not self.key_confirmed:
                 self.key_confirmed = True

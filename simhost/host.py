@@ -293,6 +293,14 @@ class MavlinkEndpoint:
             self._param_read(msg)
         elif kind == "PARAM_SET":
             self._param_set(msg)
+        elif kind == "SETUP_SIGNING":
+            # ArduPilot's handle_setup_signing: refused while armed, else the key is stored and
+            # in force at once (the caller's frames must be signed with it from now on).
+            if self.profile.armed:
+                self.profile.say(mavlink.MAV_SEVERITY_WARNING, "ERROR: Won't setup signing when armed")
+            else:
+                setup_signing(self.mav, bytes(msg.secret_key), self._unix_clock())
+                self.mav.signing.timestamp = max(self.mav.signing.timestamp, int(msg.initial_timestamp))
         elif kind == "MISSION_REQUEST_LIST":
             self._send(
                 self.mav.mission_count_encode(
