@@ -40,6 +40,7 @@ from .progress import ProgressLine
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "up": ("lab.launcher:register", "run the multi-process swarm on this machine"),
+    "check": ("lab.check:register", "speeds and accelerations a scenario demands vs the vehicles' limits"),
     "sweep": ("lab.sweep:register", "sweep link delay, loss, jitter and bursts, seeds per cell"),
     "router": ("lab.router:register", "the Zenoh router every process meets at"),
     "recorder": ("recorder.cli:register", "record a swarm's messages into a run directory"),

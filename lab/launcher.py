@@ -432,6 +432,12 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             signing_key_file.unlink(missing_ok=True)
             write_signing_key_file(signing_key_file, secrets.token_bytes(32))
         simhost = mavlink and not scenario.mavlink.real_vehicles
+        if mavlink and (scenario.mavlink.real_vehicles or scenario.mavlink.dynamics != "ideal-lag"):
+            from .check import check_lines
+
+            for line in check_lines(scenario):
+                if line.startswith("infeasible"):
+                    out(f"cgvf up: warning: {line} (cgvf check {scenario_file})")
         base_port = free_udp_block(max(scenario.robots.ids) + 1) if simhost else None
         epoch_s = time.time() + cfg.start_delay_s if cfg.start_delay_s is not None else None
         specs = plan(

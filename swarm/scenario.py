@@ -23,7 +23,7 @@ import logging
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +89,10 @@ class LawConfig:
     sensing_radius: float
     safe_radius: float
     m: tuple[float, float]
+    """The target's rates m_(n+1), m_(n+2) the law and the target use: ``[law] m`` times
+    ``[target] time_scale``."""
+    m_unscaled: tuple[float, float] | None = None
+    """``[law] m`` as written when ``[target] time_scale`` != 1 (None: equal to ``m``)."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +102,10 @@ class TargetConfig:
     omega0: tuple[float, float]
     rate_hz: float
     heard_by: str | tuple[int, ...]
+    time_scale: float = 1.0
+    """Multiplies ``[law] m``: a slower target for vehicles that cannot fly the paper's pace. The
+    objectives (on the surface, coordinated, following Omega*) hold for any m; speeds scale by
+    it and the formation's accelerations by its square (``cgvf check``)."""
 
     @property
     def heard_by_all(self) -> bool:
@@ -313,8 +321,9 @@ def _read_target(raw: Any, ids: Sequence[int]) -> TargetConfig:
         heard_by = "all"
     else:
         heard_by = _read_ids(heard, "target.heard_by", ids)
+    time_scale = number(table.get("time_scale", 1.0), "target.time_scale", gt=0, le=10.0)
     table.finish()
-    return TargetConfig((omega0[0], omega0[1]), rate, heard_by)
+    return TargetConfig((omega0[0], omega0[1]), rate, heard_by, time_scale)
 
 
 def _read_estimator(raw: Any, ids: Sequence[int]) -> EstimatorConfig:
@@ -589,6 +598,9 @@ def parse_scenario(
     law = _read_law(top.get("law", {}), n, robots.count)
     _check_assumption_2(robots, law.safe_radius)
     target = _read_target(top.get("target", {}), ids)
+    if target.time_scale != 1.0:
+        scale = target.time_scale
+        law = replace(law, m=(law.m[0] * scale, law.m[1] * scale), m_unscaled=law.m)
     estimator = _read_estimator(top.get("estimator", {}), ids)
     _check_estimator_graph(estimator, target, ids)
     run = _read_run(top.get("run", {}))
@@ -664,13 +676,14 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "c": law.c[0] if len(law.c) == 1 else list(law.c),
         "sensing_radius": law.sensing_radius,
         "safe_radius": law.safe_radius,
-        "m": list(law.m),
+        "m": list(law.m if law.m_unscaled is None else law.m_unscaled),
     }
     heard = scenario.target.heard_by
     out["target"] = {
         "omega0": list(scenario.target.omega0),
         "rate_hz": scenario.target.rate_hz,
         "heard_by": heard if isinstance(heard, str) else list(heard),
+        "time_scale": scenario.target.time_scale,
     }
     graph = scenario.estimator.graph
     out["estimator"] = {
