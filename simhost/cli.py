@@ -28,8 +28,8 @@ from swarm.ids import parse_ids
 from swarm.mavlink_config import DEFAULTS as MAVLINK_DEFAULTS
 
 from .host import EndpointConfig, MavlinkEndpoint, SimHost
-from .profiles import PROFILES, make_profile
-from .vehicle import Fleet, VehicleParams
+from .profiles import ARMING_DELAY_S, PROFILES, autopilot_loop, make_profile
+from .vehicle import AutopilotParams, Fleet, VehicleParams
 
 log = logging.getLogger("simhost")
 
@@ -64,6 +64,8 @@ class SimhostConfig:
     prearm_delay_s: float = 1.0
     udpout: tuple[str, int] | None = None
     udpout_shared: bool = False
+    dynamics: str = MAVLINK_DEFAULTS.dynamics
+    """"autopilot" (the profile's velocity loop, delays and limits) or "ideal-lag"."""
     prearm_delay_by_id_s: tuple[tuple[int, float], ...] = ()
     """(id, delay) pairs overriding ``prearm_delay_s`` for some vehicles: a slow take-off (tests)."""
 
@@ -110,8 +112,6 @@ def parse_udpout(text: str | None) -> tuple[str, int] | None:
     return host, port
 
 
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every numeric flag defaults to None so the scenario's value shows through."""
     p = argparse.ArgumentParser(prog="cgvf-simhost", description=__doc__.split("\n")[0])
@@ -132,6 +132,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--physics-rate-hz", type=float)
     p.add_argument("--telemetry-rate-hz", type=float)
     p.add_argument("--velocity-lag-s", type=float)
+    p.add_argument(
+        "--dynamics",
+        choices=("autopilot", "ideal-lag"),
+        help="vehicle model (default: the scenario's [mavlink] dynamics)",
+    )
     p.add_argument("--max-speed-m-s", type=float)
     p.add_argument("--max-accel-m-s2", type=float)
     p.add_argument("--home", help="lat,lon,alt_m of local origin")
@@ -186,6 +191,7 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
             max_speed_m_s=mav.max_speed_m_s,
             max_accel_m_s2=mav.max_accel_m_s2,
             home=tuple(mav.home),
+            dynamics=mav.dynamics,
         )
         x0, _, _ = initial_state(scenario)
         origin = np.asarray(mav.origin_enu_m, dtype=float)
@@ -198,7 +204,7 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
     if args.profile:
         chosen = args.profile
         profile_of = lambda _i: chosen  # noqa: E731
-    px4_ids = set(parse_ids(args.px4_ids, '--px4-ids')) if args.px4_ids else set()
+    px4_ids = set(parse_ids(args.px4_ids, "--px4-ids")) if args.px4_ids else set()
     profiles = tuple("px4" if i in px4_ids else profile_of(i) for i in ids)
     flag_map = {
         "base_port": args.base_port,
@@ -208,6 +214,7 @@ def config_from_args(args: argparse.Namespace) -> SimhostConfig:
         "max_speed_m_s": args.max_speed_m_s,
         "max_accel_m_s2": args.max_accel_m_s2,
     }
+    flag_map["dynamics"] = args.dynamics
     values.update({k: v for k, v in flag_map.items() if v is not None})
     if args.home:
         try:
@@ -245,8 +252,14 @@ def _parse_delay(text: str) -> tuple[int, float]:
 def build_host(cfg: SimhostConfig) -> SimHost:
     """Bind the sockets and build the fleet and endpoints (not yet serving)."""
     params = VehicleParams.uniform(len(cfg.ids), cfg.velocity_lag_s, cfg.max_speed_m_s, cfg.max_accel_m_s2)
-    fleet = Fleet(np.array(cfg.start_ned_m, dtype=float), params)
     delays = dict(cfg.prearm_delay_by_id_s)
+    realistic = cfg.dynamics == "autopilot"
+
+    def prearm_s(robot_id: int, profile: str) -> float:
+        if robot_id in delays:
+            return delays[robot_id]
+        return max(cfg.prearm_delay_s, ARMING_DELAY_S[profile]) if realistic else cfg.prearm_delay_s
+
     endpoints = [
         MavlinkEndpoint(
             EndpointConfig(
@@ -255,12 +268,12 @@ def build_host(cfg: SimhostConfig) -> SimHost:
                 telemetry_rate_hz=cfg.telemetry_rate_hz,
                 signing_key=cfg.signing_key,
             ),
-            make_profile(
-                profile, delays.get(robot_id, cfg.prearm_delay_s), cfg.max_speed_m_s, cfg.velocity_lag_s
-            ),
+            make_profile(profile, prearm_s(robot_id, profile), cfg.max_speed_m_s, cfg.velocity_lag_s),
         )
         for robot_id, profile in zip(cfg.ids, cfg.profiles, strict=True)
     ]
+    autopilot = AutopilotParams.stack([autopilot_loop(ep.profile) for ep in endpoints]) if realistic else None
+    fleet = Fleet(np.array(cfg.start_ned_m, dtype=float), params, autopilot)
     ports = [cfg.port_of(i) for i in cfg.ids]
     udpout = [cfg.udpout_of(i) for i in cfg.ids]
     return SimHost(fleet, endpoints, ports, cfg.physics_rate_hz, cfg.bind_host, udpout=udpout)

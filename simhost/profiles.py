@@ -602,6 +602,45 @@ class PX4Profile(Profile):
 
 PROFILES: dict[str, type[Profile]] = {"ardupilot": ArduPilotProfile, "px4": PX4Profile}
 
+GRAVITY_M_S2 = 9.80665
+LOOP_DELAY_S = {"ardupilot": 0.2, "px4": 0.15}
+"""Setpoint to action in the ``autopilot`` model [s]: MAVLink parsing at the main loop rate, the
+EKF's output lag and the attitude loop's response before the thrust tilts (a model choice,
+checked against SITL in bench/README.md "SITL")."""
+ARMING_DELAY_S = {"ardupilot": 40.0, "px4": 12.0}
+"""Pre-arm time from boot in the ``autopilot`` model [s]: ArduCopter SITL refused to arm for
+about 40 s from a cold start ("Gyros inconsistent", "AHRS: waiting for home", "Need Position
+Estimate", issue 10); PX4's ekf2 is ready sooner."""
+
+
+def autopilot_loop(profile: Profile) -> dict[str, float]:
+    """The parameters of ``simhost.vehicle.AutopilotParams`` for one vehicle, from its profile's
+    parameter table: ArduPilot WPNAV_ACCEL capped by ANGLE_MAX's tilt (g tan), WPNAV_ACCEL_Z,
+    PSC_JERK_XY / _Z, time constant 1 / PSC_VELXY_P; PX4 MPC_ACC_HOR (capped by MPC_TILTMAX_AIR),
+    MPC_ACC_UP_MAX, MPC_JERK_AUTO, 1 / MPC_XY_VEL_P_ACC."""
+    p = profile.params
+    if profile.name == "px4":
+        tilt = GRAVITY_M_S2 * math.tan(math.radians(p["MPC_TILTMAX_AIR"]))
+        return {
+            "delay_s": LOOP_DELAY_S["px4"],
+            "time_constant_s": 1.0 / p["MPC_XY_VEL_P_ACC"],
+            "max_speed_m_s": min(p["MPC_XY_VEL_MAX"], profile.max_speed_m_s),
+            "max_accel_xy_m_s2": min(p["MPC_ACC_HOR"], tilt),
+            "max_accel_z_m_s2": p["MPC_ACC_UP_MAX"],
+            "max_jerk_xy_m_s3": p["MPC_JERK_AUTO"],
+            "max_jerk_z_m_s3": p["MPC_JERK_AUTO"],
+        }
+    tilt = GRAVITY_M_S2 * math.tan(math.radians(p["ANGLE_MAX"] / 100))
+    return {
+        "delay_s": LOOP_DELAY_S["ardupilot"],
+        "time_constant_s": 1.0 / p["PSC_VELXY_P"],
+        "max_speed_m_s": min(p["WPNAV_SPEED"] / 100, profile.max_speed_m_s),
+        "max_accel_xy_m_s2": min(p["WPNAV_ACCEL"] / 100, tilt),
+        "max_accel_z_m_s2": p["WPNAV_ACCEL_Z"] / 100,
+        "max_jerk_xy_m_s3": p["PSC_JERK_XY"],
+        "max_jerk_z_m_s3": p["PSC_JERK_Z"],
+    }
+
 
 def make_profile(
     name: str, prearm_delay_s: float = 1.0, max_speed_m_s: float = 15.0, velocity_lag_s: float = 0.1
