@@ -186,3 +186,33 @@ def test_each_vehicles_origin_is_measured_from_its_home_and_poses_wait_for_it() 
                 # swarm ENU = local ENU - origin: x = east_local - east, y = north_local - north
                 expected_xy = np.array([start_ned[1] - east, start_ned[0] - north])
                 assert last[i][:2] == pytest.approx(expected_xy, abs=0.3)
+
+
+def test_the_start_barrier_says_why_a_vehicle_will_not_arm_over_zenoh() -> None:
+    import zenoh
+
+    from swarm.barrier import ReadyWatcher
+    from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
+
+    endpoint = tcp_endpoint(free_tcp_port())
+    cfg = SimhostConfig(
+        ids=(0,), profiles=("ardupilot",), start_ned_m=((0.0, 0.0, 0.0),), base_port=0, prearm_delay_s=600.0
+    )
+    with (
+        support.serving(build_host(cfg)) as host,
+        zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as launcher_side,
+        zenoh.open(zenoh_config(mode="peer", connect=[endpoint], listen=[])) as bridge_side,
+    ):
+        watcher = ReadyWatcher(launcher_side, "itest")
+        t0 = time.monotonic()
+        link = LinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{host.ports[0]}", agent_timeout_s=60.0)
+        b = Bridge([link], "itest", lambda: time.monotonic() - t0, bridge_side)
+        try:
+            with support.running(b):
+                expected = {("vehicle", 0)}
+                wanted = "bridge: vehicle 0 in arm (PreArm: EKF3 still initialising)"
+                assert support.wait_for(lambda: watcher.describe(expected) == wanted, DEADLINE_S), (
+                    watcher.describe(expected)
+                )
+        finally:
+            watcher.close()
