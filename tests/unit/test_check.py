@@ -31,9 +31,9 @@ def test_stock_arducopter_cannot_fly_the_papers_pace_and_is_told_what_to_change(
 
 
 def test_the_simhosts_ideal_lag_flies_it_and_ideal_vehicles_have_no_limits() -> None:
-    ideal_lag = loads_scenario(
-        MAVLINK.replace('profile = "ardupilot"', 'profile = "ardupilot"\ndynamics = "ideal-lag"')
-    )
+    ideal_lag = loads_scenario(MAVLINK)  # the shipped scenario: dynamics = "ideal-lag"
+    autopilot = loads_scenario(MAVLINK.replace('dynamics = "ideal-lag"', 'dynamics = "autopilot"'))
+    assert check_lines(autopilot, lambda s: (PAPER_FORMED, PAPER_FORMED))[0].startswith("infeasible")
     assert (
         check_lines(ideal_lag, lambda s: (PAPER_FORMED, PAPER_FORMED))[0]
         == "ok: the simhost's ideal-lag vehicle flies it"

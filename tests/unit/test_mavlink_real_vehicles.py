@@ -21,6 +21,9 @@ def _sitl(mavlink_extra: str, count: int = 3) -> str:
     """The shipped MAVLink scenario with ``count`` robots; ``[[mavlink.vehicle]]`` tables go last."""
     text = SITL.replace("count = 22", f"count = {count}")
     keys, _, tables = mavlink_extra.partition("[[")
+    for line in keys.splitlines():  # a key given here replaces the file's
+        name = line.split("=")[0].strip()
+        text = "\n".join(row for row in text.splitlines() if not row.startswith(f"{name} ")) + "\n"
     text = text.replace('[mavlink]\nprofile = "ardupilot"', '[mavlink]\nprofile = "ardupilot"\n' + keys)
     return text + ("\n[[" + tables if tables else "")
 
