@@ -90,3 +90,25 @@ def test_a_vehicle_homed_east_sees_the_swarm_origin_to_its_west() -> None:
     assert t.pos_local_ned_to_swarm_enu(t.pos_swarm_enu_to_local_ned(np.zeros(3))) == pytest.approx(
         np.zeros(3)
     )
+
+
+def test_the_phase_label_carries_the_vehicles_last_words_without_key_characters() -> None:
+    from types import SimpleNamespace
+
+    from bridge.bridge import phase_label
+    from bridge.startup import Phase
+
+    vehicle = SimpleNamespace(statustexts=[(9.0, "PreArm: Need Position Estimate #1/2 *?$")])
+    link = SimpleNamespace(
+        sequence=SimpleNamespace(phase=Phase.ARM, vehicle=vehicle),
+        problem=None,
+        origin_known=True,
+        clock=lambda: 10.0,
+    )
+    assert phase_label(link) == "arm (PreArm: Need Position Estimate 12)"  # type: ignore[arg-type]
+    link.clock = lambda: 30.0  # an old text is no reason
+    assert phase_label(link) == "arm"  # type: ignore[arg-type]
+    link.origin_known = False
+    assert phase_label(link) == "arm (waiting for HOME_POSITION)"  # type: ignore[arg-type]
+    link.sequence.phase, link.origin_known = Phase.STREAM, True
+    assert phase_label(link) == "stream"  # type: ignore[arg-type]
