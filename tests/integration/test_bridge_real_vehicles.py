@@ -20,7 +20,7 @@ import pytest
 import support
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from bridge.bridge import Bridge, LinkConfig, phase_label
+from bridge.bridge import Bridge, VehicleLinkConfig, phase_label
 from bridge.frames import VehicleTransform
 from bridge.startup import Phase, StartupConfig
 from simhost.cli import SimhostConfig, build_host
@@ -49,7 +49,7 @@ def simhost(count: int, key: bytes | None = None) -> Iterator[SimHost]:
 def bridge(host: SimHost, **link: object) -> Iterator[Bridge]:
     t0 = time.monotonic()
     links = [
-        LinkConfig(
+        VehicleLinkConfig(
             robot_id=i,
             url=f"udpout:127.0.0.1:{port}",
             startup=StartupConfig(takeoff_alt_m=4.0),
@@ -116,7 +116,7 @@ def test_a_vehicle_with_another_key_is_reported_once_not_reconnected_silently(
     caplog.set_level(logging.ERROR, logger="bridge")
     with keyed_vehicle(os.urandom(32)) as port:
         t0 = time.monotonic()
-        cfg = LinkConfig(
+        cfg = VehicleLinkConfig(
             robot_id=0, url=f"udpout:127.0.0.1:{port}", signing_key=os.urandom(32), vehicle_timeout_s=1.0
         )
         with support.running(Bridge([cfg], "itest", lambda: time.monotonic() - t0)) as b:
@@ -157,7 +157,7 @@ def test_each_vehicles_origin_is_measured_from_its_home_and_poses_wait_for_it() 
     with simhost(2) as host:
         t0 = time.monotonic()
         links = [
-            LinkConfig(
+            VehicleLinkConfig(
                 robot_id=i,
                 url=f"udpout:127.0.0.1:{port}",
                 transform=VehicleTransform((0.0, 0.0, 10.0)),
@@ -205,7 +205,7 @@ def test_the_start_barrier_says_why_a_vehicle_will_not_arm_over_zenoh() -> None:
     ):
         watcher = ReadyWatcher(launcher_side, "itest")
         t0 = time.monotonic()
-        link = LinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{host.ports[0]}", agent_timeout_s=60.0)
+        link = VehicleLinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{host.ports[0]}", agent_timeout_s=60.0)
         b = Bridge([link], "itest", lambda: time.monotonic() - t0, bridge_side)
         try:
             with support.running(b):
