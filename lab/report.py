@@ -46,7 +46,7 @@ from cgvf.law import all_pairs, repulsion, target_rate  # noqa: E402
 from cgvf.metrics import OBJECTIVE_NAMES, OBJECTIVES  # noqa: E402
 from cgvf.surfaces import Surface  # noqa: E402
 from cgvf.types import FloatArray  # noqa: E402
-from swarm.rundir import Run, read_metrics, read_run, write_metrics  # noqa: E402
+from swarm.rundir import Run, is_partial, read_metrics, read_run, write_metrics  # noqa: E402
 from swarm.scenario import Scenario, build_law_params, build_surface  # noqa: E402
 
 FIGURES = ("trajectories_3d", "top_view", "phi", "coordination", "formation", "min_distance")
@@ -561,6 +561,11 @@ def make_report(
     figures : write ``figures/*.png|pdf`` too.
     extra : keys to add to metrics.json (e.g. simulator statistics).
     """
+    if is_partial(run_dir):
+        # The recorder died before finishing: rebuild from what it logged (it marks the run partial).
+        from recorder.cli import rebuild_partial
+
+        rebuild_partial(run_dir)
     run = read_run(run_dir)
     previous = read_metrics(run.path)
     metrics: dict[str, Any] = {k: previous[k] for k in previous if k not in _COMPUTED}
@@ -621,6 +626,24 @@ def _fill(template: str, values: Mapping[str, Any]) -> str:
 _FIELDS = re.compile(r"{(\w+)}")
 
 
+def partial_line(metrics: Mapping[str, Any]) -> str | None:
+    """The one line that says a run is partial (up to which swarm time, and why) or has spans no
+    recorder heard (a restarted recorder); None for a complete run recorded throughout."""
+    gaps = (metrics.get("recorder") or {}).get("unrecorded_spans_s") or []
+    unrecorded = ", ".join(f"[{a:.3g}, {b:.3g}] s" for a, b in gaps)
+    if not metrics.get("partial"):
+        if not gaps:
+            return None
+        return f"GAPS IN THE RECORDING: no recorder heard swarm time {unrecorded} (interpolated across)"
+    until, planned = metrics.get("recorded_until_s"), metrics.get("planned_duration_s")
+    line = f"PARTIAL RUN: recorded up to swarm time {_fmt(until, 's')}"
+    if planned is not None:
+        line += f" of {_fmt(planned, 's')}"
+    if gaps:
+        line += f", nothing heard in {unrecorded}"
+    return f"{line} ({metrics.get('partial_reason', 'reason unknown')})"
+
+
 def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = None) -> str:
     """The three objectives of Definition 1 (``cgvf.metrics.OBJECTIVES``) as a table: every check on
     its own row with its own PASS/FAIL, each objective with its overall verdict, and the figures."""
@@ -643,6 +666,9 @@ def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = Non
         for row in [header, *rows]
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    partial = partial_line(metrics)
+    if partial is not None:
+        lines.insert(0, partial)
     when = metrics.get("physical_min_distance_t")
     lines.append(
         f"physical min distance: {_fmt(metrics.get('physical_min_distance_all_time'), 'm')} over the run"

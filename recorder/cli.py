@@ -27,6 +27,7 @@ from swarm.messages import keys
 from swarm.verdicts import run_health
 
 from .recorder import InitialStates, Recording, RecordingError, recorder_metrics, resample
+from .segments import SegmentWriter, mark_closed
 
 EXIT_INCOMPLETE = 4
 
@@ -101,7 +102,8 @@ def run(
     from swarm.barrier import EpochFollower
     from swarm.clock import PendingEpochClock
 
-    recording = Recording(list(cfg.robot_ids))
+    log = SegmentWriter(cfg.out_dir)
+    recording = Recording(list(cfg.robot_ids), log=log)
     swarm = cfg.swarm_id
     pending: PendingEpochClock | None = None
     if cfg.epoch_s is None:
@@ -138,6 +140,7 @@ def run(
             if pending is not None:
                 pending.check_start()
             stop.wait(poll_s)
+            log.flush_if_due()
     finally:
         if follower is not None:
             follower.close()
@@ -145,7 +148,8 @@ def run(
         token.undeclare()
         for subscriber in subscribers:
             subscriber.undeclare()
-    return recording
+        log.close()
+    return Recording.from_log(log.path, list(cfg.robot_ids))
 
 
 def initial_states(scenario: Any) -> InitialStates:
@@ -165,8 +169,15 @@ def initial_states(scenario: Any) -> InitialStates:
     )
 
 
-def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str, Any]:
-    """Resample and write the run directory; returns the metrics written (source, recorder, links)."""
+def write(
+    recording: Recording, scenario: Any, cfg: RecorderConfig, partial_reason: str | None = None
+) -> dict[str, Any]:
+    """Resample and write the run directory; returns the metrics written (source, recorder, links).
+
+    ``partial_reason`` (the run was cut short: the recorder was stopped or killed) marks
+    metrics.json ``"partial": true`` with the reason and ``recorded_until_s``, the swarm time
+    the trajectory ends at.
+    """
     from swarm.rundir import write_run
     from swarm.scenario import build_surface
 
@@ -174,6 +185,11 @@ def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str,
         recording, cfg.sample_dt_s, surface=build_surface(scenario), initial=initial_states(scenario)
     )
     metrics = recorder_metrics(recording)
+    if partial_reason is not None:
+        metrics["partial"] = True
+        metrics["partial_reason"] = partial_reason
+        metrics["recorded_until_s"] = float(arrays["t"][-1])
+        metrics["planned_duration_s"] = float(scenario.run.duration_s)
     metrics["run_health"] = run_health(
         recording.columns(), list(cfg.robot_ids), int(metrics["links"]["missed_deadlines"]),
         scenario.swarm.control_rate_hz, scenario.run.duration_s, scenario.swarm.vehicles == "mavlink",
@@ -182,6 +198,44 @@ def write(recording: Recording, scenario: Any, cfg: RecorderConfig) -> dict[str,
         metrics["source"] = "swarm-mavlink"  # judged on lagging vehicles (lab.report.MAVLINK_THRESHOLDS)
     write_run(cfg.out_dir, scenario, arrays, metrics)
     return metrics
+
+
+PARTIAL_REASON_KILLED = (
+    "the recorder did not finish (it or its launcher was killed); rebuilt from its segment log"
+)
+
+
+def rebuild_partial(run_dir: str | Path) -> dict[str, Any]:
+    """Rebuild trajectory.npz and metrics.json of a partial run from its segment log.
+
+    For ``cgvf report`` on a directory whose recorder died (``swarm.rundir.is_partial``): every
+    record intact on disk is replayed, a torn last one ignored; metrics.json says ``"partial":
+    true``. The directory stays partial (a restarted recorder may still append and finish it).
+
+    Raises
+    ------
+    swarm.rundir.RunDirError
+        When scenario.toml is missing or the log holds too little for a trajectory.
+    """
+    from swarm.rundir import SCENARIO_FILE, RunDirError
+    from swarm.scenario import load_scenario
+
+    from .segments import log_path
+
+    path = Path(run_dir)
+    if not (path / SCENARIO_FILE).exists():
+        raise RunDirError(f"{path / SCENARIO_FILE}: missing (not a run directory?)")
+    scenario = load_scenario(path / SCENARIO_FILE)
+    recording = Recording.from_log(log_path(path), list(scenario.robots.ids))
+    cfg = RecorderConfig(
+        scenario_path=path / SCENARIO_FILE, case=None, swarm_id=scenario.swarm.id, epoch_s=None,
+        out_dir=path, end_s=scenario.run.duration_s, sample_dt_s=scenario.run.sample_dt_s,
+        robot_ids=tuple(scenario.robots.ids),
+    )  # fmt: skip
+    try:
+        return write(recording, scenario, cfg, PARTIAL_REASON_KILLED)
+    except RecordingError as exc:
+        raise RunDirError(f"{log_path(path)}: partial run, no trajectory can be rebuilt: {exc}") from exc
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -222,21 +276,33 @@ def run_from_args(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     from swarm.clock import StartTimeout
+    from swarm.rundir import RunDirError, write_scenario
 
+    try:
+        # first, so that a recorder killed mid-run leaves a directory cgvf report can read
+        write_scenario(cfg.out_dir, scenario)
+    except RunDirError as exc:
+        print(f"cgvf-recorder: --out: {exc}", file=sys.stderr)
+        return 2
     with zenoh.open(config_from_args(args)) as session:
         try:
             recording = run(cfg, session, stop)
         except StartTimeout as exc:
             print(f"cgvf-recorder: {exc}", file=sys.stderr)
             return 1
+    partial_reason = None
+    if stop.is_set():
+        partial_reason = f"the recorder was stopped by a signal before the run's end ({cfg.end_s:g} s)"
     try:
-        metrics = write(recording, scenario, cfg)
+        metrics = write(recording, scenario, cfg, partial_reason)
+        mark_closed(cfg.out_dir)
     except RecordingError as exc:
         from swarm.rundir import write_metrics
 
         # No trajectory, but the counters say why (missed deadlines, gaps, who was heard).
         cfg.out_dir.mkdir(parents=True, exist_ok=True)
         write_metrics(cfg.out_dir, {**recorder_metrics(recording), "recorder_error": str(exc)})
+        mark_closed(cfg.out_dir)  # judged: cgvf report would fail the same way again
         print(f"cgvf-recorder: no trajectory written: {exc}; counters in {cfg.out_dir}/metrics.json",
               file=sys.stderr)
         return 1

@@ -26,9 +26,19 @@ Two minimum pair distances are kept, because neither alone is the truth:
 - ``min_pair_distance[k]``, the array ``cgvf report`` judges the barrier on, is the smaller of
   the two: a breach seen by either counts.
 
-Zenoh callbacks only queue the raw payload (~5 us); decoding and validation (~0.1 ms per
-Diagnostics in Python) run in :meth:`Recording.drain`, after the run, so the recorder does not
-take CPU from the agents it is measuring.
+Zenoh callbacks only store the raw payload; decoding and validation (~0.1 ms per Diagnostics in
+Python) happen after the run, so the recorder does not take CPU from the agents it is measuring.
+A recorder process gives its :class:`Recording` a :class:`recorder.segments.SegmentWriter`: the
+payloads then go to the run directory's segment log as they arrive (bounded memory, on disk
+within a second, readable after ``kill -9``) and :meth:`Recording.from_log` replays the log into
+a fresh Recording at the end (or in ``cgvf report`` for a partial run). Without a writer (tests)
+the payloads queue in memory until :meth:`Recording.drain`.
+
+A log written by several recorder lives (a restarted recorder appends) is replayed life by life:
+sequence checks start afresh in each life, and the swarm time between one life's last
+Diagnostics and the next life's first is an unrecorded span: ``recorded`` (T,) in the arrays is
+0 there, ``heard`` is 0 for every robot, and metrics.json's ``recorder.unrecorded_spans_s`` lists
+the spans. Values there are interpolated across the gap and must not be read as measurements.
 
 Sequence gaps are counted per robot and per stream (a Diagnostics seq jumping from 7 to 10
 is 2 lost); on loopback with no link model there must be none. This assumes each stream's
@@ -57,6 +67,8 @@ from swarm.messages import (
     TargetState,
     decode_or_count,
 )
+
+from .segments import LIFE, SegmentReader, SegmentWriter
 
 DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "eta", "u", "phi")
 """Diagnostics fields resampled into trajectory.npz (phi is recomputed by the report)."""
@@ -104,10 +116,18 @@ class Recording:
     ----------
     expected_ids : robot ids the run should contain; robots never heard are reported and make
         :func:`resample` fail, since the run directory needs every robot.
+    log : where the callbacks write each payload (a recorder process); None keeps them in
+        memory until :meth:`drain`.
     """
 
-    def __init__(self, expected_ids: list[int]) -> None:
+    def __init__(self, expected_ids: list[int], log: SegmentWriter | None = None) -> None:
         self.expected_ids = sorted(expected_ids)
+        self._log = log
+        self._life = 0
+        self.life_spans: dict[int, list[float]] = {}
+        """Per recorder life: [first, last] Diagnostics t_s accepted in it [s]."""
+        self.torn_bytes = 0
+        """Bytes at the end of a replayed log that were no intact record (a write cut short)."""
         self.rejects = RejectCounter()
         self._guards = {name: SequenceGuard() for name in ("diag", "target", "omega", "stats")}
         self._streams = {name: _Stream() for name in ("diag", "target", "omega")}
@@ -145,7 +165,43 @@ class Recording:
                     self._ingest_stats(payload, key)
         return len(pending)
 
+    @classmethod
+    def from_log(cls, path: Any, expected_ids: list[int]) -> Recording:
+        """A Recording of everything in the segment log at ``path``, life by life."""
+        recording = cls(expected_ids)
+        reader = SegmentReader(path)
+        for record in reader:
+            if record.stream == LIFE:
+                recording._start_life(record.life)
+            else:
+                recording._queue(record.stream, record.payload, record.key, record.t_receive_s)
+                if len(recording._pending) >= 4096:  # bounded batches of decoding
+                    recording.drain()
+        recording.drain()
+        recording.torn_bytes = reader.torn_bytes
+        return recording
+
+    def _start_life(self, life: int) -> None:
+        """A new recorder process: its sequence checks start afresh, as that process's did."""
+        self.drain()
+        with self._lock:
+            self._life = life
+            self._guards = {name: SequenceGuard() for name in self._guards}
+            for stream in self._streams.values():
+                stream.last_seq.clear()
+
+    def unrecorded_spans(self) -> list[tuple[float, float]]:
+        """Swarm-time spans [s] between one recorder life's last Diagnostics and the next's first."""
+        self.drain()
+        with self._lock:
+            spans = sorted(tuple(span) for span in self.life_spans.values())
+        return [(end, start) for (_, end), (start, _) in zip(spans, spans[1:], strict=False) if start > end]
+
     def _queue(self, stream: str, payload: bytes, key: object, t_receive_s: float = 0.0) -> None:
+        if self._log is not None:
+            # straight to the log's buffer: nothing kept in memory per sample
+            self._log.append(stream, str(key), bytes(payload), t_receive_s)
+            return
         with self._lock:
             # keys repeat (one per robot and stream): interning stores each once
             self._pending.append((stream, bytes(payload), sys.intern(str(key)), t_receive_s))
@@ -184,6 +240,8 @@ class Recording:
                 self.rejects.count("range")  # a robot on another surface is not this run's
                 return
             self._streams["diag"].note(msg.robot_id, msg.seq)
+            span = self.life_spans.setdefault(self._life, [msg.t_s, msg.t_s])
+            span[0], span[1] = min(span[0], msg.t_s), max(span[1], msg.t_s)
             rows = self._rows.setdefault(msg.robot_id, array("d"))
             rows.append(msg.t_s)
             for name in DIAG_VECTORS:
@@ -464,7 +522,12 @@ def resample(
         slot = np.clip(np.searchsorted(t_grid, times[i], side="left"), 0, len(t_grid) - 1)
         inside = times[i] <= t_grid[-1]
         np.minimum.at(reported, slot[inside], distances[inside])
-    arrays["heard"] = np.stack([t_grid >= first_heard[i] - 1e-9 for i in ids], axis=1).astype(np.uint8)
+    recorded = np.ones(len(t_grid), dtype=bool)
+    for gap_start_s, gap_end_s in recording.unrecorded_spans():
+        recorded &= ~((t_grid > gap_start_s) & (t_grid < gap_end_s))
+    heard = np.stack([t_grid >= first_heard[i] - 1e-9 for i in ids], axis=1) & recorded[:, None]
+    arrays["heard"] = heard.astype(np.uint8)
+    arrays["recorded"] = recorded.astype(np.uint8)
     arrays["min_pair_distance_interpolated"] = interpolated
     arrays["min_reported_neighbour_distance"] = reported
     arrays["min_pair_distance"] = np.minimum(interpolated, reported)
@@ -481,4 +544,7 @@ def recorder_metrics(recording: Recording) -> dict[str, Any]:
     }
     summary["robots_lost"] = lost_robots(recording)
     summary["robots_unrecorded"] = unrecordable(recording)
+    summary["lives"] = max(1, len(recording.life_spans))
+    summary["unrecorded_spans_s"] = [list(span) for span in recording.unrecorded_spans()]
+    summary["torn_bytes"] = recording.torn_bytes
     return {"source": "swarm", "recorder": summary, "links": recording.link_summary()}

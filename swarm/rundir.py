@@ -6,6 +6,9 @@ Layout (docs/ARCHITECTURE.md, "Run directory")::
     DIR/trajectory.npz     columnar arrays, readable with numpy alone (np.load)
     DIR/metrics.json       objectives and statistics
     DIR/figures/           written by the report
+    DIR/segments/          the swarm recorder's log of everything it heard, written as it goes
+                           (recorder.segments); without segments/closed.json the run is partial
+                           and cgvf report rebuilds trajectory.npz and metrics.json from it
 
 Arrays (T samples, N robots, surface in R^n)::
 
@@ -39,6 +42,9 @@ SCENARIO_FILE = "scenario.toml"
 TRAJECTORY_FILE = "trajectory.npz"
 METRICS_FILE = "metrics.json"
 FIGURES_DIR = "figures"
+SEGMENTS_DIR = "segments"
+SEGMENT_LOG_FILE = "record.seg"
+SEGMENTS_CLOSED_FILE = "closed.json"
 
 REQUIRED_ARRAYS = ("t", "robot_ids", "x", "omega", "omega_target")
 OPTIONAL_ARRAYS = ("omega_hat", "omega_rate", "eta", "u", "min_pair_distance")
@@ -162,6 +168,25 @@ def write_metrics(directory: str | Path, metrics: Mapping[str, Any]) -> Path:
     text = json.dumps(_json_ready(metrics), indent=2, sort_keys=False, allow_nan=False) + "\n"
     _replace_atomically(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     return path
+
+
+def write_scenario(directory: str | Path, scenario: Scenario) -> Path:
+    """Write ``DIR/scenario.toml`` alone (a recorder does at its start), creating DIR, atomically."""
+    path = Path(directory)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunDirError(f"{path}: cannot create run directory: {exc}") from exc
+    text = scenario_to_toml(scenario)
+    _replace_atomically(path / SCENARIO_FILE, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    return path / SCENARIO_FILE
+
+
+def is_partial(directory: str | Path) -> bool:
+    """A run directory whose recorder log no recorder finished (it, or its launcher, was killed):
+    its trajectory.npz and metrics.json, if any, are stale and must be rebuilt from the log."""
+    segments = Path(directory) / SEGMENTS_DIR
+    return (segments / SEGMENT_LOG_FILE).exists() and not (segments / SEGMENTS_CLOSED_FILE).exists()
 
 
 def read_metrics(directory: str | Path) -> dict[str, Any]:
