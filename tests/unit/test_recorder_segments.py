@@ -96,7 +96,8 @@ def test_replayed_log_resamples_exactly_like_the_in_memory_recording(tmp_path: P
     assert sorted(a) == sorted(b)
     for name in a:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
-    assert recorder_metrics(replayed)["recorder"]["samples"] == recorder_metrics(direct)["recorder"]["samples"]
+    samples = recorder_metrics(direct)["recorder"]["samples"]
+    assert recorder_metrics(replayed)["recorder"]["samples"] == samples
 
 
 def test_two_recorder_lives_cover_both_and_the_gap_between_them_is_flagged(tmp_path: Path) -> None:
