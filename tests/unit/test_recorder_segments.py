@@ -148,3 +148,31 @@ def test_memory_does_not_grow_with_the_number_of_samples(tmp_path: Path) -> None
     rec._log.close()
     assert rec.sample_count() == 0  # nothing was kept: it is all in the log
     assert len(_payloads(log_path(tmp_path))) == 3 * 20_500
+
+
+def test_report_rebuilds_a_partial_directory_from_its_log_and_says_so(tmp_path: Path) -> None:
+    from lab.report import format_objectives, make_report
+    from swarm.rundir import write_scenario
+    from swarm.scenario import load_scenario
+
+    source = tmp_path / "in.toml"
+    source.write_text(
+        'name = "partial"\n[robots]\ncount = 2\n[run]\nduration_s = 10.0\nmetrics_window_s = 1.0\n'
+    )
+    out = tmp_path / "run"
+    write_scenario(out, load_scenario(source))
+    rec = Recording([0, 1], log=SegmentWriter(out))
+    _feed(rec, np.arange(0.0, 3.0, 0.02))
+    assert rec._log is not None
+    rec._log.flush()
+    with log_path(out).open("ab") as handle:  # killed mid-write: half a record at the end
+        handle.write(encode(Record("diag", 0, 3.0, keys.diag(SWARM, 0), _diag(0, 150, 3.0)))[:30])
+    rec._log._file.close()
+    metrics = make_report(out, figures=False)
+    assert metrics["partial"] is True and metrics["recorded_until_s"] == pytest.approx(2.95)
+    assert metrics["recorder"]["torn_bytes"] == 30
+    first = format_objectives(metrics).splitlines()[0]
+    assert first.startswith(
+        "PARTIAL RUN: recorded up to swarm time 2.95 s of 10 s (the recorder did not finish"
+    )
+    assert is_partial(out)  # still partial: a restarted recorder may append and finish it
