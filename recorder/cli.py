@@ -203,6 +203,7 @@ def write(
 PARTIAL_REASON_KILLED = (
     "the recorder did not finish (it or its launcher was killed); rebuilt from its segment log"
 )
+PARTIAL_REASON_LIVE = "the recorder is still recording; rebuilt from its segment log so far"
 
 
 def rebuild_partial(run_dir: str | Path) -> dict[str, Any]:
@@ -232,8 +233,11 @@ def rebuild_partial(run_dir: str | Path) -> dict[str, Any]:
         out_dir=path, end_s=scenario.run.duration_s, sample_dt_s=scenario.run.sample_dt_s,
         robot_ids=tuple(scenario.robots.ids),
     )  # fmt: skip
+    from .segments import writer_alive
+
+    reason = PARTIAL_REASON_LIVE if writer_alive(path) else PARTIAL_REASON_KILLED
     try:
-        return write(recording, scenario, cfg, PARTIAL_REASON_KILLED)
+        return write(recording, scenario, cfg, reason)
     except RecordingError as exc:
         raise RunDirError(f"{log_path(path)}: partial run, no trajectory can be rebuilt: {exc}") from exc
 
@@ -284,12 +288,17 @@ def run_from_args(args: argparse.Namespace) -> int:
     except RunDirError as exc:
         print(f"cgvf-recorder: --out: {exc}", file=sys.stderr)
         return 2
+    from .segments import SegmentLogBusy
+
     with zenoh.open(config_from_args(args)) as session:
         try:
             recording = run(cfg, session, stop)
         except StartTimeout as exc:
             print(f"cgvf-recorder: {exc}", file=sys.stderr)
             return 1
+        except SegmentLogBusy as exc:
+            print(f"cgvf-recorder: --out: {exc}", file=sys.stderr)
+            return 2
     partial_reason = None
     if stop.is_set():
         partial_reason = f"the recorder was stopped by a signal before the run's end ({cfg.end_s:g} s)"

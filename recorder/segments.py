@@ -23,6 +23,7 @@ machine losing power is not covered (no fsync per flush).
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import struct
@@ -119,6 +120,25 @@ class SegmentReader:
         return Record(_NAMES[code], life, t_receive_s, key, body[start + key_length :])
 
 
+class SegmentLogBusy(RuntimeError):
+    """Another live process holds the segment log of this run directory."""
+
+
+def writer_alive(run_dir: str | Path) -> bool:
+    """Whether a live recorder holds the log of ``run_dir`` (the directory is being recorded)."""
+    path = log_path(run_dir)
+    try:
+        with path.open("rb") as handle:
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+    except FileNotFoundError:
+        return False
+    return False
+
+
 class SegmentWriter:
     """Append records to ``directory/segments/record.seg``, thread-safe, buffered in a fixed buffer.
 
@@ -130,15 +150,21 @@ class SegmentWriter:
         self.directory = Path(run_dir) / SEGMENTS_DIR
         self.directory.mkdir(parents=True, exist_ok=True)
         self.path = self.directory / LOG_FILE
+        self._file = self.path.open("ab")
+        try:
+            # Two writers would interleave their records. The kernel drops the lock with the
+            # process, however it dies, so a killed recorder never blocks its restart.
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._file.close()
+            raise SegmentLogBusy(f"{self.path}: another recorder is writing this run directory") from None
         reader = SegmentReader(self.path)
         lives = [record.life for record in reader if record.stream == LIFE]
         self.truncated_bytes = reader.torn_bytes
         self.life = max(lives) + 1 if lives else 0
         (self.directory / CLOSED_FILE).unlink(missing_ok=True)
-        if self.path.exists():
-            os.truncate(self.path, reader.valid_bytes)
+        os.truncate(self.path, reader.valid_bytes)  # appends (O_APPEND) then follow the intact prefix
         self._lock = threading.Lock()
-        self._file = self.path.open("ab")
         self._last_flush_s = time.monotonic()
         started = {"pid": os.getpid(), "unix_s": time.time(), "truncated_bytes": self.truncated_bytes}
         self.append(LIFE, "", json.dumps(started).encode("utf-8"), 0.0)

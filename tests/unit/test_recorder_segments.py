@@ -176,3 +176,17 @@ def test_report_rebuilds_a_partial_directory_from_its_log_and_says_so(tmp_path: 
         "PARTIAL RUN: recorded up to swarm time 2.95 s of 10 s (the recorder did not finish"
     )
     assert is_partial(out)  # still partial: a restarted recorder may append and finish it
+
+
+def test_a_second_writer_on_a_live_log_is_refused_and_the_first_ones_death_frees_it(tmp_path: Path) -> None:
+    from recorder.segments import SegmentLogBusy, writer_alive
+
+    first = SegmentWriter(tmp_path)
+    assert writer_alive(tmp_path)
+    with pytest.raises(SegmentLogBusy, match="another recorder is writing"):
+        SegmentWriter(tmp_path)
+    first.close()
+    assert not writer_alive(tmp_path)
+    second = SegmentWriter(tmp_path)
+    assert second.life == 1
+    second.close()
