@@ -8,7 +8,13 @@ so everything from the robots' initial announcements on is heard; records until 
 ``--duration`` plus ``--linger`` or until SIGINT/SIGTERM, then resamples (``recorder.recorder``)
 and writes DIR through ``swarm.rundir.write_run``. Exit 0 when the run directory was
 written, 1 when the recording cannot make one (the message says why), 4 when it was written
-but some expected robot was heard fewer than twice and is missing from it.
+but some expected robot was heard fewer than twice and is missing from it, 2 for bad input
+(including a DIR another live recorder is writing).
+
+DIR/scenario.toml is written first and every payload goes to DIR/segments as it arrives
+(``recorder.segments``), so a recorder killed mid-run leaves a directory ``cgvf report`` rebuilds
+(:func:`rebuild_partial`); a recorder started again on the same DIR appends to the log. Stopped by a
+signal before the run's end, the recorder writes DIR marked ``"partial": true``.
 """
 
 from __future__ import annotations
