@@ -11,66 +11,66 @@ from collections.abc import Sequence
 from typing import Any
 
 from cgvf.networked import SafetyConfig
+from swarm.cli_common import (
+    OneLineParser,
+    add_common_arguments,
+    add_epoch_arguments,
+    add_flag,
+    add_scenario_arguments,
+    setup_logging,
+)
 from swarm.clock import PendingEpochClock, StartTimeout, SwarmClock
 from swarm.scenario import ScenarioError, load_scenario
-from swarm.zenoh_session import add_zenoh_arguments
-from swarm.zenoh_session import config_from_args as zenoh_config_from_args
+from swarm.zenoh_session import add_zenoh_arguments, zenoh_config_from_args
 
 from .agent import AgentConfig, run
 
+DESCRIPTION = "One CGVF robot as its own process."
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cgvf-agent", description="One CGVF robot as its own process.")
+    parser = OneLineParser(prog="cgvf-agent", description=DESCRIPTION)
     return _add_arguments(parser)
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     """``cgvf agent``: the same process as ``cgvf-agent``."""
-    parser: argparse.ArgumentParser = subparsers.add_parser(
-        "agent", description="One CGVF robot as its own process."
-    )
+    parser: argparse.ArgumentParser = subparsers.add_parser("agent", description=DESCRIPTION)
     _add_arguments(parser)
     parser.set_defaults(func=run_args)
     return parser
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    parser.add_argument(
-        "--scenario", required=True, help="scenario TOML (the launcher passes the resolved one)"
-    )
-    parser.add_argument("--case", default=None, help="case of the scenario")
+    add_scenario_arguments(parser, scenario_help="scenario TOML (the launcher passes the resolved one)")
     parser.add_argument("--id", type=int, required=True, help="this robot's id")
-    parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
+    add_epoch_arguments(parser)
+    add_flag(parser, "--duration-s", aliases=("--duration",), type=float, default=None, metavar="S",
+             help="stop at this swarm time [s] (default: the scenario's run.duration_s)")
+    parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None,
+                        help="ideal: integrate the command itself; mavlink: command a vehicle through "
+                             "the bridge (default: the scenario's swarm.vehicles)")
+    add_flag(parser, "--control-rate-hz", aliases=("--control-rate",), type=float, default=None, metavar="HZ",
+             help="control loop rate [Hz] (default: the scenario's swarm.control_rate_hz)")
+    add_flag(parser, "--publish-rate-hz", aliases=("--publish-rate",), type=float, default=None, metavar="HZ",
+             help="state publication rate [Hz] (default: the scenario's swarm.publish_rate_hz)")
+    add_flag(parser, "--neighbour-timeout-s", aliases=("--neighbour-timeout",), type=float, default=None,
+             metavar="S", help="drop silent neighbours after this long [s] "
+                               "(default: the scenario's swarm.neighbour_timeout_s)")
+    add_flag(parser, "--pose-timeout-s", aliases=("--pose-timeout",), type=float, default=None, metavar="S",
+             help="mavlink: a vehicle pose older than this zeroes the command [s]")
+    add_flag(parser, "--join-listen-s", aliases=("--join-listen",), type=float, default=None, metavar="S",
+             help="a robot starting late listens this long before it joins [s] "
+                  "(default: 2 x neighbour timeout)")
+    add_flag(parser, "--substep-s", aliases=("--substep",), type=float, default=None, metavar="S",
+             help="inner integration step [s] (default: the scenario's swarm.substep_s)")
+    parser.add_argument("--gap-rate", type=float, default=None, metavar="PER_S",
+                        help="gain of the safety rule on the pair gap [1/s]")
     parser.add_argument(
-        "--epoch",
-        type=float,
-        default=None,
-        help="time.time() of swarm time 0; skips the start barrier (default: the target announces it)",
-    )
-    parser.add_argument(
-        "--start-timeout", type=float, default=300.0, help="give up when no epoch is announced in [s]"
-    )
-    parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
-    parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None)
-    parser.add_argument("--control-rate", type=float, default=None, help="control loop rate [Hz]")
-    parser.add_argument("--publish-rate", type=float, default=None, help="state publication rate [Hz]")
-    parser.add_argument(
-        "--neighbour-timeout", type=float, default=None, help="drop silent neighbours after [s]"
-    )
-    parser.add_argument(
-        "--pose-timeout", type=float, default=None, help="mavlink: pose age that zeroes the command [s]"
-    )
-    parser.add_argument(
-        "--join-listen", type=float, default=None,
-        help="a robot starting late listens this long before it joins [s] (default: 2 x neighbour timeout)",
-    )  # fmt: skip
-    parser.add_argument("--substep", type=float, default=None, help="inner integration step [s]")
-    parser.add_argument("--gap-rate", type=float, default=None, help="safety rule gain [1/s]")
-    parser.add_argument(
-        "--clock-offset-s", type=float, default=0.0,
+        "--clock-offset-s", type=float, default=0.0, metavar="S",
         help="for tests: add this to every clock reading [s], as if this machine's clock were off",
-    )
-    parser.add_argument("--log-level", default="INFO")
+    )  # fmt: skip
+    add_common_arguments(parser)
     add_zenoh_arguments(parser)
     return parser
 
@@ -83,9 +83,9 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
     scenario = load_scenario(args.scenario, case=args.case, overrides=overrides or None)
     swarm = scenario.swarm
     defaults = SafetyConfig()
-    timeout = args.neighbour_timeout or swarm.neighbour_timeout_s
+    timeout = args.neighbour_timeout_s or swarm.neighbour_timeout_s
     safety = SafetyConfig(
-        substep_s=args.substep if args.substep is not None else swarm.substep_s,
+        substep_s=args.substep_s if args.substep_s is not None else swarm.substep_s,
         gap_rate=args.gap_rate if args.gap_rate is not None else defaults.gap_rate,
         promise_window_s=timeout,
     )
@@ -93,16 +93,16 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
     return AgentConfig(
         robot_id=args.id,
         scenario=scenario,
-        duration_s=args.duration if args.duration is not None else scenario.run.duration_s,
+        duration_s=args.duration_s if args.duration_s is not None else scenario.run.duration_s,
         vehicles=vehicles,
-        control_rate_hz=args.control_rate or swarm.control_rate_hz,
-        publish_rate_hz=args.publish_rate or swarm.publish_rate_hz,
+        control_rate_hz=args.control_rate_hz or swarm.control_rate_hz,
+        publish_rate_hz=args.publish_rate_hz or swarm.publish_rate_hz,
         neighbour_timeout_s=timeout,
         safety=safety,
         diagnostics_rate_hz=swarm.diagnostics_rate_hz,
         vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
-        **({"pose_timeout_s": args.pose_timeout} if args.pose_timeout is not None else {}),
-        **({"join_listen_s": args.join_listen} if args.join_listen is not None else {}),
+        **({"pose_timeout_s": args.pose_timeout_s} if args.pose_timeout_s is not None else {}),
+        **({"join_listen_s": args.join_listen_s} if args.join_listen_s is not None else {}),
     )
 
 
@@ -117,9 +117,7 @@ def run_args(args: argparse.Namespace) -> int:
     """Run the agent for parsed arguments; returns the exit status."""
     import zenoh
 
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s agent-%(process)d %(levelname)s %(message)s"
-    )
+    setup_logging(args, "agent-%(process)d")
     try:
         cfg = agent_config_from_args(args)
         zconf = zenoh_config_from_args(args)
@@ -139,9 +137,9 @@ def run_args(args: argparse.Namespace) -> int:
         if args.epoch is not None:
             clock = SwarmClock(args.epoch, offset_s=args.clock_offset_s)
         else:
-            clock = PendingEpochClock(args.start_timeout, offset_s=args.clock_offset_s)
+            clock = PendingEpochClock(args.start_timeout_s, offset_s=args.clock_offset_s)
     except ValueError as error:
-        print(f"cgvf-agent: --epoch/--start-timeout/--clock-offset-s: {error}", file=sys.stderr)
+        print(f"cgvf-agent: --epoch/--start-timeout-s/--clock-offset-s: {error}", file=sys.stderr)
         return 2
     with zenoh.open(zconf) as session:
         try:

@@ -46,59 +46,69 @@ class BridgeConfig:
 
 def build_parser() -> argparse.ArgumentParser:
     """Command line; numeric flags default to None so the scenario's values show through."""
-    p = argparse.ArgumentParser(prog="cgvf-bridge", description=__doc__.split("\n")[0])
+    from swarm.cli_common import OneLineParser
+
+    p = OneLineParser(prog="cgvf-bridge", description=__doc__.split("\n")[0])
     add_arguments(p)
     return p
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags, shared by ``cgvf-bridge`` and ``cgvf bridge``."""
+    from swarm.cli_common import add_common_arguments, add_epoch_arguments, add_flag, add_scenario_arguments
     from swarm.zenoh_session import add_zenoh_arguments
 
-    p.add_argument("--scenario", help="scenario TOML ([mavlink], [swarm], robots' initial positions)")
-    p.add_argument("--case", help="scenario case name")
-    p.add_argument("--swarm", help="swarm id (default: the scenario's, else 'demo')")
-    p.add_argument(
-        "--epoch",
-        type=float,
-        help="swarm time zero as time.time(); skips the start barrier (default: the target announces it)",
+    add_scenario_arguments(
+        p, required=False, scenario_help="scenario TOML ([mavlink], [swarm], robots' initial positions)"
     )
-    p.add_argument(
-        "--start-timeout", type=float, default=300.0, help="give up when no epoch is announced in [s]"
-    )
+    add_epoch_arguments(p)
     ids = p.add_mutually_exclusive_group()
     ids.add_argument("--id", type=int, help="one vehicle (a companion computer's bridge)")
     ids.add_argument("--ids", help="many vehicles, e.g. 0-21 or 0,3,5")
     p.add_argument(
-        "--mavlink-url", default="udpout:127.0.0.1:{port}", help="pymavlink connection string template"
-    )
+        "--mavlink-url", default="udpout:127.0.0.1:{port}", metavar="URL",
+        help="pymavlink connection string template, with {port}, {id} and {sitl} "
+        "(default udpout:127.0.0.1:{port})",
+    )  # fmt: skip
     p.add_argument(
         "--base-port", type=int, help=f"{{port}} = base_port + id (default {MAVLINK_DEFAULTS.base_port})"
     )
-    p.add_argument("--setpoint-rate-hz", type=float)
-    p.add_argument("--telemetry-rate-hz", type=float)
-    p.add_argument("--max-speed-m-s", type=float)
-    p.add_argument("--max-climb-m-s", type=float, default=5.0)
+    p.add_argument("--setpoint-rate-hz", type=float, metavar="HZ",
+                   help="velocity setpoints sent per second [Hz] "
+                        f"(default {MAVLINK_DEFAULTS.setpoint_rate_hz:g})")
+    p.add_argument("--telemetry-rate-hz", type=float, metavar="HZ",
+                   help="pose and velocity asked of each vehicle per second [Hz] "
+                        f"(default {MAVLINK_DEFAULTS.telemetry_rate_hz:g})")
+    p.add_argument("--max-speed-m-s", type=float, metavar="M_S",
+                   help="horizontal speed limit of a setpoint [m/s] "
+                        f"(default {MAVLINK_DEFAULTS.max_speed_m_s:g})")
+    p.add_argument("--max-climb-m-s", type=float, default=5.0, metavar="M_S",
+                   help="vertical speed limit of a setpoint [m/s] (default 5)")
     p.add_argument(
-        "--origin-enu-m", help="x,y,z: swarm origin in the vehicles' local ENU frame (default 0,0,10)"
-    )
-    p.add_argument("--takeoff-alt-m", type=float, help="take-off height (default: origin z + initial z)")
-    p.add_argument("--agent-timeout-s", type=float, default=0.5)
-    p.add_argument("--vehicle-timeout-s", type=float, default=5.0)
+        "--origin-enu-m", metavar="X,Y,Z",
+        help="swarm origin in the vehicles' local ENU frame [m] (default 0,0,10)",
+    )  # fmt: skip
+    p.add_argument("--takeoff-alt-m", type=float, metavar="M",
+                   help="take-off height [m] (default: origin z + initial z)")
+    add_flag(p, "--agent-timeout-s", type=float, default=0.5, metavar="S",
+             help="an agent command older than this is replaced by zero velocity [s] (default 0.5)")
+    add_flag(p, "--vehicle-timeout-s", type=float, default=5.0, metavar="S",
+             help="a vehicle silent this long is reported lost [s] (default 5)")
     p.add_argument(
         "--no-latency-compensation", action="store_true",
         help="stream the agent's command as received (default: extrapolated over its age)",
     )  # fmt: skip
-    p.add_argument("--tlog-dir", help="write vehicle_<id>.tlog here")
+    p.add_argument("--tlog-dir", metavar="DIR", help="write vehicle_<id>.tlog here")
     p.add_argument(
-        "--signing-key-file", help="file (mode 0600) holding the MAVLink 2 signing key as 64 hex digits"
-    )
+        "--signing-key-file", metavar="FILE",
+        help="file (mode 0600) holding the MAVLink 2 signing key as 64 hex digits",
+    )  # fmt: skip
     p.add_argument(
-        "--mavlink-bind",
+        "--mavlink-bind", metavar="HOST",
         help="local address for udpout links (default: the one that routes to each vehicle, never 0.0.0.0)",
-    )
+    )  # fmt: skip
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")
-    p.add_argument("--log-level", default="INFO")
+    add_common_arguments(p)
     add_zenoh_arguments(p)
 
 
@@ -175,10 +185,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     epoch = args.epoch
     if epoch is None and args.no_zenoh:
         epoch = time.time()  # no swarm to meet: swarm time starts now
-    if not args.start_timeout > 0:
-        raise ValueError(f"--start-timeout: must be > 0, got {args.start_timeout}")
     return BridgeConfig(
-        swarm_id=swarm_id, epoch=epoch, links=tuple(links), start_timeout_s=args.start_timeout
+        swarm_id=swarm_id, epoch=epoch, links=tuple(links), start_timeout_s=args.start_timeout_s
     )
 
 
@@ -224,7 +232,9 @@ def register(subparsers: Any) -> None:
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Wire signals and run from parsed arguments; returns the exit status."""
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from swarm.cli_common import setup_logging
+
+    setup_logging(args, "%(name)s")
     try:
         cfg = config_from_args(args)
     except ValueError as exc:
@@ -244,7 +254,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     else:
         import zenoh
 
-        from swarm.zenoh_session import config_from_args as zenoh_config_from_args
+        from swarm.zenoh_session import zenoh_config_from_args
 
         with zenoh.open(zenoh_config_from_args(args)) as session:
             bridge = run(cfg, session, stop)

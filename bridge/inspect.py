@@ -333,7 +333,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("paths", nargs="+", help="tlog files, a tlog directory or a run directory")
     parser.add_argument("--csv", action="store_true", help="CSV on stdout (numeric columns)")
     parser.add_argument("--wide", action="store_true", help="every column in full, however wide the terminal")
-    parser.add_argument("--rate-hz", type=float, help="expected setpoint rate (gaps > 2 periods are counted)")
+    parser.add_argument("--rate-hz", type=float, metavar="HZ",
+                        help="expected setpoint rate [Hz] (gaps longer than 2 periods are counted)")
     parser.add_argument(
         "--follow", type=float, metavar="S",
         help="re-read every S seconds (live swarm): redraws in place on a terminal, and stops when the "
@@ -343,6 +344,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--idle-s", type=float, default=10.0,
         help="with --follow: stop after the tlogs have not grown for this long [s] (default 10)",
     )  # fmt: skip
+    from swarm.cli_common import add_common_arguments
+
+    add_common_arguments(parser)
 
 
 CLEAR_HOME = "\x1b[H\x1b[2J"
@@ -406,6 +410,9 @@ def follow(
 
 def run_from_args(args: argparse.Namespace, out: Any = None) -> int:
     """Handler of ``cgvf inspect``; returns the exit status (2 and one line on stderr for a user error)."""
+    from swarm.cli_common import setup_logging
+
+    setup_logging(args, "cgvf-inspect")
     out = out or sys.stdout
     try:
         if args.follow is not None and not (args.follow > 0):
@@ -424,7 +431,9 @@ def run_from_args(args: argparse.Namespace, out: Any = None) -> int:
 def register(subparsers: Any) -> None:
     """Add ``cgvf inspect`` to the ``cgvf`` CLI."""
     parser = subparsers.add_parser(
-        "inspect", help="MAVLink setpoints, acks and rejections per vehicle (from the bridge's tlogs)"
+        "inspect", help="MAVLink setpoints, acks and rejections per vehicle (from the bridge's tlogs)",
+        description="Read the bridge's MAVLink tlogs (files, a tlog directory or a run directory) and show, "
+        "per vehicle, the setpoints sent, their rate and gaps, the acks and the rejections.",
     )
     add_arguments(parser)
     parser.set_defaults(func=run_from_args)
@@ -432,6 +441,8 @@ def register(subparsers: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Standalone entry (same as ``cgvf inspect``)."""
-    parser = argparse.ArgumentParser(prog="cgvf inspect")
+    from swarm.cli_common import OneLineParser
+
+    parser = OneLineParser(prog="cgvf inspect")
     add_arguments(parser)
     return run_from_args(parser.parse_args(argv))

@@ -25,6 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from swarm.cli_common import (
+    OneLineParser,
+    add_common_arguments,
+    add_flag,
+    add_scenario_arguments,
+    add_version_argument,
+    setup_logging,
+)
 from swarm.rundir import RunDirError, write_run
 from swarm.scenario import (
     Scenario,
@@ -56,12 +64,8 @@ USER_ERRORS: tuple[type[Exception], ...] = (ScenarioError, RunDirError)
 """Errors caused by the user's input: reported in one line, exit status 2."""
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line naming the argument (and exit status 2)."""
-
-    def error(self, message: str) -> Any:  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        sys.exit(2)
+_OneLineParser = OneLineParser
+"""The parser of every ``cgvf`` subcommand (swarm.cli_common): a usage error is one line, exit 2."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -184,9 +188,10 @@ def run_sim(
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
+    setup_logging(args, "cgvf-sim")
     overrides: dict[str, Any] = {}
-    if args.duration is not None:
-        overrides["run.duration_s"] = args.duration
+    if args.duration_s is not None:
+        overrides["run.duration_s"] = args.duration_s
     if args.seed is not None:
         overrides["robots.seed"] = args.seed
     if args.method is not None:
@@ -203,6 +208,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     from .report import format_objectives, make_report, write_case_comparison
 
+    setup_logging(args, "cgvf-report")
     dirs = [Path(d) for d in args.dir]
     if args.out is not None and len(dirs) < 2:
         raise RunDirError("--out: only with two or more run directories (where their comparison goes)")
@@ -260,21 +266,24 @@ def _add_sim(subparsers: Any) -> None:
         description="Run the reference simulator (exact neighbour knowledge) and write a "
         "run directory: scenario.toml, trajectory.npz, metrics.json, figures/.",
     )
-    p.add_argument("scenario", type=Path, help="scenario TOML file (docs/SCENARIO.md)")
-    p.add_argument("--out", required=True, type=Path, help="run directory to write")
-    p.add_argument("--case", help="[cases.NAME] variant (default: the file's case key, else its first case)")
-    p.add_argument("--duration", type=_positive_float, help="override run.duration_s [s]")
+    add_scenario_arguments(p, positional=True, swarm=False)
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory to write")
+    add_flag(p, "--duration-s", aliases=("--duration",), type=_positive_float, metavar="S",
+             help="override run.duration_s [s]")
     p.add_argument("--seed", type=_seed, help="override robots.seed")
     p.add_argument(
         "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
     )
-    p.add_argument("--method", choices=("BDF", "RK45", "Radau", "LSODA", "fixed"), help="override run.method")
+    p.add_argument("--method", choices=("BDF", "RK45", "Radau", "LSODA", "fixed"),
+                   help="override run.method: BDF, RK45, Radau, LSODA (scipy's solve_ivp) "
+                        "or fixed (a fixed step)")
     p.add_argument("--no-report", action="store_true", help="write metrics.json but no figures")
     p.add_argument(
         "--exit-zero",
         action="store_true",
         help="exit 0 whenever the run completed, even if an objective failed",
     )
+    add_common_arguments(p)
     p.set_defaults(func=_cmd_sim)
 
 
@@ -297,6 +306,7 @@ def _add_report(subparsers: Any) -> None:
     p.add_argument(
         "--speed", type=_positive_float, default=4.0, help="swarm seconds per video second (default 4)"
     )
+    add_common_arguments(p)
     p.set_defaults(func=_cmd_report)
 
 
@@ -328,6 +338,7 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     parser = _OneLineParser(
         prog="cgvf", description="Coordinated guiding vector fields for robot swarms on surfaces."
     )
+    add_version_argument(parser)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_OneLineParser)
     subparsers.required = True
     _add_sim(subparsers)

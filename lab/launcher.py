@@ -144,17 +144,19 @@ def plan(
     timing = (
         ["--epoch", repr(epoch_s)]
         if epoch_s is not None
-        else ["--start-timeout", repr(start_timeout_s + CHILD_TIMEOUT_MARGIN_S)]
+        else ["--start-timeout-s", repr(start_timeout_s + CHILD_TIMEOUT_MARGIN_S)]
     )
     common = ["--scenario", str(scenario_file), "--swarm", swarm, *timing, "--connect", connect]
     vehicles = scenario.swarm.vehicles
     specs = [
         ChildSpec(
             "recorder",
-            [script("cgvf-recorder"), *common, "--out", str(out_dir), "--duration", repr(duration_s)],
+            [script("cgvf-recorder"), *common, "--out", str(out_dir), "--duration-s", repr(duration_s)],
             finishes=True,
         ),
-        ChildSpec("target", [script("cgvf-target"), *common, "--duration", repr(duration_s)], finishes=True),
+        ChildSpec(
+            "target", [script("cgvf-target"), *common, "--duration-s", repr(duration_s)], finishes=True
+        ),
     ]
     ids = list(scenario.robots.ids)
     if vehicles == "mavlink":
@@ -187,7 +189,7 @@ def plan(
                     *common,
                     "--id",
                     str(i),
-                    "--duration",
+                    "--duration-s",
                     repr(duration_s),
                     "--vehicles",
                     vehicles,
@@ -863,18 +865,27 @@ def _parse_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cgvf up`` (shared with the sweep, which passes them through)."""
-    parser.add_argument("scenario", type=Path, help="scenario TOML")
-    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
-    parser.add_argument("--case", default=None, help="case of the scenario")
-    parser.add_argument("--duration", type=float, default=None, help="swarm time to run [s]")
-    parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None)
-    parser.add_argument("--link-loss", type=float, default=None, help="loss probability on every link")
-    parser.add_argument("--link-delay", type=float, default=None, help="delay on every link [s]")
-    parser.add_argument("--link-jitter", type=float, default=None, help="jitter on every link [s]")
-    parser.add_argument("--link-seed", type=int, default=None, help="seed of the link model")
+    from swarm.cli_common import add_common_arguments, add_flag, add_scenario_arguments
+
+    add_scenario_arguments(parser, positional=True, swarm=False)
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="run directory to write")
+    add_flag(parser, "--duration-s", aliases=("--duration",), dest="duration", type=float, default=None,
+             metavar="S", help="swarm time to run [s] (default: the scenario's run.duration_s)")
+    parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default=None,
+                        help="ideal: agents integrate their own commands; mavlink: a simhost and a bridge "
+                             "fly them as vehicles (default: the scenario's swarm.vehicles)")
+    parser.add_argument("--link-loss", type=float, default=None, metavar="P",
+                        help="loss probability on every link")
+    add_flag(parser, "--link-delay-s", aliases=("--link-delay",), dest="link_delay", type=float, default=None,
+             metavar="S", help="delay on every link [s]")
+    add_flag(parser, "--link-jitter-s", aliases=("--link-jitter",), dest="link_jitter", type=float,
+             default=None, metavar="S", help="jitter on every link [s]")
+    parser.add_argument("--link-seed", type=int, default=None, metavar="N", help="seed of the link model")
     parser.add_argument("--link-reorder", action="store_true", help="late messages may overtake")
-    parser.add_argument("--control-rate", type=float, default=None, help="agents' control rate [Hz]")
-    parser.add_argument("--publish-rate", type=float, default=None, help="agents' publish rate [Hz]")
+    add_flag(parser, "--control-rate-hz", aliases=("--control-rate",), dest="control_rate", type=float,
+             default=None, metavar="HZ", help="agents' control rate [Hz]")
+    add_flag(parser, "--publish-rate-hz", aliases=("--publish-rate",), dest="publish_rate", type=float,
+             default=None, metavar="HZ", help="agents' publish rate [Hz]")
     parser.add_argument(
         "--tolerate-deaths", action="store_true", help="an agent dying is reported, not fatal (fault tests)"
     )
@@ -883,22 +894,17 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="exit 0 whenever the run completed, even when an objective failed",
     )
-    parser.add_argument(
-        "--start-delay",
-        type=float,
-        default=None,
-        help="fix the epoch this long after launch [s] instead of holding the start barrier",
-    )
-    parser.add_argument(
-        "--start-timeout-s",
-        type=float,
-        default=DEFAULT_START_TIMEOUT_S,
-        help="give up when the start barrier is not met within this long [s]",
-    )
+    add_flag(parser, "--start-delay-s", aliases=("--start-delay",), dest="start_delay", type=float,
+             default=None, metavar="S",
+             help="fix the epoch this long after launch [s] instead of holding the start barrier")
+    add_flag(parser, "--start-timeout-s", aliases=("--start-timeout",), type=float,
+             default=DEFAULT_START_TIMEOUT_S, metavar="S",
+             help=f"give up when the start barrier is not met within this long [s] "
+                  f"(default {DEFAULT_START_TIMEOUT_S:g})")
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
     parser.add_argument(
-        "--view", action="store_true", help="also start `cgvf view` (3-D in a browser; the view extra)"
+        "--view", action="store_true", help="also start cgvf view (3-D in a browser; the view extra)"
     )
     parser.add_argument(
         "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
@@ -907,14 +913,15 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
                         help="split the run over K network namespaces with peered routers (root)")
     parser.add_argument("--host-loss", type=float, default=0.0, metavar="P",
                         help="kernel (nftables) loss between hosts, with --hosts")
-    parser.add_argument("--host-delay", type=float, default=0.0, metavar="S",
-                        help="in-app link model delay between hosts [s], with --hosts (no netem here)")
+    add_flag(parser, "--host-delay-s", aliases=("--host-delay",), dest="host_delay", type=float, default=0.0,
+             metavar="S", help="in-app link model delay between hosts [s], with --hosts (no netem here)")
     parser.add_argument("--agent-clock-offset", type=_clock_offset, action="append", default=[],
                         metavar="ID=S", help="tests: offset robot ID's clock by S seconds (repeatable)")
     parser.add_argument(
         "--zenoh-tls", action="store_true",
         help="mutual TLS between the router and every process (per-run CA, made with openssl)",
     )
+    add_common_arguments(parser)
 
 
 def config_from_args(args: argparse.Namespace) -> UpConfig:
@@ -941,6 +948,9 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
 
 
 def _run_from_args(args: argparse.Namespace) -> int:
+    from swarm.cli_common import setup_logging
+
+    setup_logging(args, "cgvf-up")
     return up(config_from_args(args), out=lambda text: print(text, flush=True))
 
 
@@ -954,7 +964,9 @@ def register(subparsers: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="cgvf up")
+    from swarm.cli_common import OneLineParser
+
+    parser = OneLineParser(prog="cgvf up")
     add_up_arguments(parser)
     return _run_from_args(parser.parse_args(argv))
 

@@ -3,7 +3,7 @@
 On one machine the launcher starts ``cgvf router`` and every other process connects to it as a
 client; no separate ``zenohd`` binary is needed. The router only forwards: it decodes nothing.
 
-With a run's security config (``--zenoh-config DIR/zenoh/router.json5``, written by ``cgvf up``
+With a run's security config (``-c DIR/zenoh/router.json5``, written by ``cgvf up``
 or by ``cgvf router --write-security``) it admits only the run's members and enforces their
 access rules (swarm/zenoh_security.py, docs/SECURITY.md). Such a router refuses a plaintext
 endpoint off loopback: a password and the swarm's traffic cross other machines' links only
@@ -81,7 +81,7 @@ def run_router(
         check_secured_endpoints(json.loads(config.get_json("connect/endpoints")), "router connect")
     else:
         print("cgvf router: no credentials configured: any client that reaches this router is admitted "
-              "(pass a run's --zenoh-config router.json5)", file=sys.stderr, flush=True)
+              "(pass a run's -c/--config router.json5)", file=sys.stderr, flush=True)
     with zenoh.open(config):
         if on_ready is not None:
             on_ready()
@@ -93,12 +93,12 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = subparsers.add_parser(
         "router", help="run the swarm's Zenoh meeting point (router mode, no separate binary)",
         description="Run a Zenoh router in this process until SIGINT/SIGTERM.")
-    parser.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
-                        help=f"endpoint to listen on, repeatable (default {DEFAULT_ROUTER_ENDPOINT})")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
-                        help="another router to connect to, repeatable")
-    parser.add_argument("--zenoh-config", metavar="FILE", default=None,
-                        help="Zenoh JSON5 config file, e.g. a run's zenoh/router.json5 (credentials, rules)")
+    from swarm.cli_common import add_common_arguments
+    from swarm.zenoh_session import add_zenoh_arguments
+
+    # -e/--connect: other routers (several machines); -c/--config: e.g. a run's zenoh/router.json5
+    add_zenoh_arguments(parser, default_mode="router", mode_flag=False, timeout_flag=False)
+    add_common_arguments(parser)
     writer = parser.add_argument_group(
         "writing a swarm's security files (several machines), then exiting",
         "e.g. cgvf router --write-security DIR --swarm ID --ids 0-21 --host 10.0.0.1 --host 10.0.0.2")
@@ -139,6 +139,9 @@ def write_security_from_args(args: argparse.Namespace) -> int:
 
 def main_from_args(args: argparse.Namespace) -> int:
     """Run the router for parsed ``cgvf router`` arguments; returns the exit status."""
+    from swarm.cli_common import setup_logging
+
+    setup_logging(args, "router")
     if args.write_security is not None:
         return write_security_from_args(args)
     stop = threading.Event()
@@ -165,8 +168,10 @@ def main_from_args(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m lab.router`` (for when the top-level CLI is not at hand)."""
-    parser = argparse.ArgumentParser(prog="cgvf")
-    register(parser.add_subparsers(dest="command", required=True))
+    from swarm.cli_common import OneLineParser
+
+    parser = OneLineParser(prog="cgvf")
+    register(parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser))
     args = parser.parse_args(["router", *(sys.argv[1:] if argv is None else argv)])
     return int(args.func(args))
 

@@ -910,15 +910,15 @@ def _config_from_args(args: argparse.Namespace) -> SweepConfig:
     if not (math.isfinite(args.burst_length) and args.burst_length >= 1):
         raise SweepError(f"--burst-length: must be a number of messages >= 1, got {args.burst_length}")
     if not (math.isfinite(args.start_window) and args.start_window >= 0):
-        raise SweepError(f"--start-window: must be a finite number >= 0 [s], got {args.start_window}")
+        raise SweepError(f"--start-window-s: must be a finite number >= 0 [s], got {args.start_window}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise SweepError(f"--duration: must be a finite number > 0 [s], got {args.duration}")
+        raise SweepError(f"--duration-s: must be a finite number > 0 [s], got {args.duration}")
     return SweepConfig(
         scenario_path=args.scenario,
         out_dir=args.out,
-        delays_s=tuple(parse_grid(args.delay, "--delay")),
+        delays_s=tuple(parse_grid(args.delay, "--delay-s")),
         losses=tuple(parse_grid(args.loss, "--loss", upper=1.0)),
-        jitters_s=tuple(parse_grid(args.jitter, "--jitter")),
+        jitters_s=tuple(parse_grid(args.jitter, "--jitter-s")),
         bursts=tuple(parse_grid(args.burst, "--burst", upper=1.0, below=True)),
         burst_length=float(args.burst_length),
         seeds=int(args.seeds),
@@ -931,8 +931,10 @@ def _config_from_args(args: argparse.Namespace) -> SweepConfig:
 
 
 def _run_from_args(args: argparse.Namespace) -> int:
+    from swarm.cli_common import setup_logging
     from swarm.scenario import ScenarioError
 
+    setup_logging(args, "cgvf-sweep")
     try:
         cfg = _config_from_args(args)
     except SweepError as exc:
@@ -957,25 +959,35 @@ def register(subparsers: Any) -> None:
         "sweep", help="sweep link delay, loss, jitter and burst loss, seeds per cell",
         description=__doc__.split("\n\n")[0],
     )  # fmt: skip
-    parser.add_argument("scenario", type=Path, nargs="?", help="scenario TOML")
-    parser.add_argument("--out", type=Path, default=None, help="sweep directory to write")
+    from swarm.cli_common import add_common_arguments, add_flag, add_scenario_arguments
+
+    add_scenario_arguments(parser, positional=True, required=False, swarm=False)
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="sweep directory to write")
     parser.add_argument("--resume", type=Path, default=None, metavar="DIR",
                         help="finish the sweep recorded in DIR/sweep.json (runs already done are kept)")
-    parser.add_argument("--delay", default="0,0.05,0.1,0.2", help="link delays [s], comma-separated")
-    parser.add_argument("--loss", default="0,0.1,0.3", help="Bernoulli loss probabilities, comma-separated")
-    parser.add_argument("--jitter", default="0",
-                        help="link jitters [s] (uniform on [0, jitter]), comma-separated")
-    parser.add_argument("--burst", default="0",
-                        help="Gilbert-Elliott burst loss (stationary loss in [0, 1)), comma-separated")
-    parser.add_argument("--burst-length", type=float, default=4.0,
+    add_flag(parser, "--delay-s", aliases=("--delay",), dest="delay", default="0,0.05,0.1,0.2",
+             metavar="LIST",
+             help="link delays [s], comma-separated (default 0,0.05,0.1,0.2)")
+    parser.add_argument("--loss", default="0,0.1,0.3", metavar="LIST",
+                        help="Bernoulli loss probabilities, comma-separated (default 0,0.1,0.3)")
+    add_flag(parser, "--jitter-s", aliases=("--jitter",), dest="jitter", default="0", metavar="LIST",
+             help="link jitters [s] (uniform on [0, jitter]), comma-separated (default 0)")
+    parser.add_argument("--burst", default="0", metavar="LIST",
+                        help="Gilbert-Elliott burst loss (stationary loss in [0, 1)), comma-separated "
+                             "(default 0)")
+    parser.add_argument("--burst-length", type=float, default=4.0, metavar="MESSAGES",
                         help="mean length of a loss burst [messages] (default 4)")
-    parser.add_argument("--seeds", type=int, default=1, help="runs per cell, seeds 0..N-1 (default 1)")
-    parser.add_argument("--jobs", type=int, default=None,
+    parser.add_argument("--seeds", type=int, default=1, metavar="N",
+                        help="runs per cell, seeds 0..N-1 (default 1)")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
                         help="runs at once (default: every core for --engine sim, 1 for the swarm)")
     parser.add_argument("--engine", choices=("swarm", "sim", "both"), default="swarm",
-                        help="the multi-process swarm, the networked simulator, or both compared")
-    parser.add_argument("--case", default=None, help="case of the scenario")
-    parser.add_argument("--duration", type=float, default=None, help="run length per cell [s]")
-    parser.add_argument("--start-window", type=float, default=START_WINDOW_S,
-                        help=f"the closest approach is taken over t > this [s] (default {START_WINDOW_S:g})")
+                        help="the multi-process swarm, the networked simulator, or both compared "
+                             "(default swarm)")
+    add_flag(parser, "--duration-s", aliases=("--duration",), dest="duration", type=float, default=None,
+             metavar="S", help="run length per cell [s] (default: the scenario's run.duration_s)")
+    add_flag(parser, "--start-window-s", aliases=("--start-window",), dest="start_window", type=float,
+             default=START_WINDOW_S, metavar="S",
+             help=f"the closest approach is taken over t > this [s] (default {START_WINDOW_S:g})")
+    add_common_arguments(parser)
     parser.set_defaults(func=_run_from_args)

@@ -381,9 +381,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="a Zenoh router endpoint (tcp/HOST:PORT, needs --scenario), or a run directory: "
         "replayed if it has trajectory.npz, else followed live through its launch.json",
     )
-    parser.add_argument("--scenario", type=Path, default=None, help="scenario TOML (live from an endpoint)")
-    parser.add_argument("--case", default=None, help="case of the scenario")
-    parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's swarm.id)")
+    from swarm.cli_common import add_common_arguments, add_scenario_arguments
+
+    add_scenario_arguments(
+        parser, required=False,
+        scenario_help="scenario TOML (needed live from an endpoint; default: the run directory's)",
+    )  # fmt: skip
     parser.add_argument(
         "--rate-hz",
         type=_rate,
@@ -401,6 +404,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="512MiB",
         help="data kept for late browsers; the oldest goes first (default 512MiB)",
     )
+    add_common_arguments(parser)
 
 
 def _resolve(args: argparse.Namespace) -> dict[str, Any]:
@@ -453,8 +457,10 @@ def _resolve(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Handler of ``cgvf view``: serve until SIGINT/SIGTERM (exit 0), 2 on a user error."""
+    from swarm.cli_common import setup_logging
     from swarm.zenoh_session import free_tcp_port
 
+    setup_logging(args, "cgvf-view")
     try:
         source = _resolve(args)
         scenario = source["scenario"]
@@ -550,7 +556,9 @@ def register(subparsers: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Standalone entry (same as ``cgvf view``)."""
-    parser = argparse.ArgumentParser(prog="cgvf view")
+    """Standalone entry ``cgvf-view`` (same as ``cgvf view``)."""
+    from swarm.cli_common import OneLineParser
+
+    parser = OneLineParser(prog="cgvf-view")
     add_arguments(parser)
     return run_from_args(parser.parse_args(argv))

@@ -5,7 +5,7 @@ Subscribes to ``cgvf/<swarm>/diag/*``, ``.../target``, ``.../omega/*`` and
 ``cgvf/<swarm>/ready/recorder/0`` once subscribed (the start barrier waits for the latter; the
 epoch is then learnt from the target's announcement unless ``--epoch`` is given, ``swarm.barrier``),
 so everything from the robots' initial announcements on is heard; records until swarm time reaches
-``--duration`` plus ``--linger`` or until SIGINT/SIGTERM, then resamples (``recorder.recorder``)
+``--duration-s`` plus ``--linger-s`` or until SIGINT/SIGTERM, then resamples (``recorder.recorder``)
 and writes DIR through ``swarm.rundir.write_run``. Exit 0 when the run directory was
 written, 1 when the recording cannot make one (the message says why), 4 when it was written
 but some expected robot was heard fewer than twice and is missing from it.
@@ -49,27 +49,24 @@ class RecorderConfig:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``cgvf-recorder`` (and of ``cgvf recorder``)."""
+    from swarm.cli_common import add_common_arguments, add_epoch_arguments, add_flag, add_scenario_arguments
     from swarm.zenoh_session import add_zenoh_arguments
 
-    parser.add_argument("--scenario", type=Path, required=True, help="resolved scenario TOML")
-    parser.add_argument("--case", default=None, help="case of the scenario (default: its own choice)")
-    parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's swarm.id)")
-    parser.add_argument(
-        "--epoch", type=float, default=None, help="Unix time of swarm time 0 [s]; skips the start barrier"
-    )
-    parser.add_argument(
-        "--start-timeout", type=float, default=300.0, help="give up when no epoch is announced in [s]"
-    )
-    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
-    parser.add_argument("--duration", type=float, default=None, help="swarm time to stop at [s]")
-    parser.add_argument(
-        "--linger", type=float, default=1.0, help="keep listening this long after --duration [s]"
-    )
+    add_scenario_arguments(parser, scenario_help="resolved scenario TOML (the launcher passes it)")
+    add_epoch_arguments(parser)
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="run directory to write")
+    add_flag(parser, "--duration-s", aliases=("--duration",), type=float, default=None, metavar="S",
+             help="swarm time to stop at [s] (default: the scenario's run.duration_s)")
+    add_flag(parser, "--linger-s", aliases=("--linger",), type=float, default=1.0, metavar="S",
+             help="keep listening this long after --duration-s [s] (default 1)")
+    add_common_arguments(parser)
     add_zenoh_arguments(parser, default_mode="client")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cgvf-recorder", description=__doc__.splitlines()[0])
+    from swarm.cli_common import OneLineParser
+
+    parser = OneLineParser(prog="cgvf-recorder", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return parser
 
@@ -195,28 +192,27 @@ def run_from_args(args: argparse.Namespace) -> int:
     """Record with parsed arguments; returns the exit status."""
     import zenoh
 
+    from swarm.cli_common import setup_logging
     from swarm.scenario import ScenarioError, load_scenario
     from swarm.zenoh_session import config_from_args
 
+    setup_logging(args, "recorder")
     try:
         scenario = load_scenario(args.scenario, case=args.case)
     except ScenarioError as exc:
         print(f"cgvf-recorder: {exc}", file=sys.stderr)
         return 2
-    if not args.start_timeout > 0:
-        print(f"cgvf-recorder: --start-timeout: must be > 0, got {args.start_timeout}", file=sys.stderr)
-        return 2
-    duration = scenario.run.duration_s if args.duration is None else args.duration
+    duration = scenario.run.duration_s if args.duration_s is None else args.duration_s
     cfg = RecorderConfig(
         scenario_path=args.scenario,
         case=args.case,
         swarm_id=args.swarm or scenario.swarm.id,
         epoch_s=args.epoch,
         out_dir=args.out,
-        end_s=duration + args.linger,
+        end_s=duration + args.linger_s,
         sample_dt_s=scenario.run.sample_dt_s,
         robot_ids=tuple(scenario.robots.ids),
-        start_timeout_s=args.start_timeout,
+        start_timeout_s=args.start_timeout_s,
     )
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -114,32 +114,46 @@ def parse_udpout(text: str | None) -> tuple[str, int] | None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every numeric flag defaults to None so the scenario's value shows through."""
-    p = argparse.ArgumentParser(prog="cgvf-simhost", description=__doc__.split("\n")[0])
+    from swarm.cli_common import OneLineParser
+
+    p = OneLineParser(prog="cgvf-simhost", description=__doc__.split("\n")[0])
     add_arguments(p)
     return p
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags, shared by ``cgvf-simhost`` and ``cgvf simhost``."""
-    p.add_argument("--scenario", help="scenario TOML; its [mavlink] section and robots' initial positions")
-    p.add_argument("--case", help="scenario case name")
+    from swarm.cli_common import add_common_arguments, add_scenario_arguments
+
+    add_scenario_arguments(
+        p, required=False, swarm=False,
+        scenario_help="scenario TOML; its [mavlink] section and robots' initial positions",
+    )  # fmt: skip
     p.add_argument("--ids", help="robot ids hosted, e.g. 0-21 or 0,2,5 (default: the scenario's, or 0)")
     p.add_argument("--profile", choices=sorted(PROFILES), help="autopilot profile for every vehicle")
-    p.add_argument("--px4-ids", help="ids that use the px4 profile (the others use --profile)")
+    p.add_argument("--px4-ids", metavar="IDS", help="ids that use the px4 profile (the others use --profile)")
     p.add_argument("--sysid-base", type=int, default=1, help="MAVLink system id = sysid_base + robot id")
     p.add_argument("--base-port", type=int, help="vehicle i listens on UDP base_port + i (0: ephemeral)")
-    p.add_argument("--bind", default="127.0.0.1", help="address to bind the UDP sockets to")
-    p.add_argument("--physics-rate-hz", type=float)
-    p.add_argument("--telemetry-rate-hz", type=float)
-    p.add_argument("--velocity-lag-s", type=float)
-    p.add_argument("--max-speed-m-s", type=float)
-    p.add_argument("--max-accel-m-s2", type=float)
-    p.add_argument("--home", help="lat,lon,alt_m of local origin")
+    p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address to bind the UDP sockets to")
+    d = MAVLINK_DEFAULTS
+    p.add_argument("--physics-rate-hz", type=float, metavar="HZ",
+                   help=f"vehicle integration steps per second [Hz] (default {d.physics_rate_hz:g})")
+    p.add_argument("--telemetry-rate-hz", type=float, metavar="HZ",
+                   help=f"default telemetry stream rate [Hz] (default {d.telemetry_rate_hz:g})")
+    p.add_argument("--velocity-lag-s", type=float, metavar="S",
+                   help=f"first-order lag of the velocity response [s] (default {d.velocity_lag_s:g})")
+    p.add_argument("--max-speed-m-s", type=float, metavar="M_S",
+                   help=f"speed limit of every vehicle [m/s] (default {d.max_speed_m_s:g})")
+    p.add_argument("--max-accel-m-s2", type=float, metavar="M_S2",
+                   help=f"acceleration limit of every vehicle [m/s^2] (default {d.max_accel_m_s2:g})")
+    p.add_argument("--home", metavar="LAT,LON,ALT_M", help="latitude, longitude [deg] and altitude [m] of "
+                                                           "the local origin")
     p.add_argument(
-        "--prearm-delay-s", type=float, default=1.0, help="arming refused until this long after boot"
-    )
+        "--prearm-delay-s", type=float, default=1.0, metavar="S",
+        help="arming refused until this long after boot [s] (default 1)",
+    )  # fmt: skip
     p.add_argument(
-        "--signing-key-file",
+        "--signing-key-file", metavar="FILE",
         help="file (mode 0600) with the MAVLink 2 signing key, 64 hex digits; unsigned input is rejected",
     )
     p.add_argument(
@@ -160,7 +174,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="ID=S",
         help="vehicle ID refuses arming for S seconds after boot (a slow take-off; repeatable)",
     )
-    p.add_argument("--log-level", default="INFO")
+    add_common_arguments(p)
 
 
 def config_from_args(args: argparse.Namespace) -> SimhostConfig:
@@ -289,7 +303,9 @@ def register(subparsers: Any) -> None:
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Wire signals and run from parsed arguments; returns the exit status."""
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from swarm.cli_common import setup_logging
+
+    setup_logging(args, "%(name)s")
     try:
         cfg = config_from_args(args)
     except ValueError as exc:
@@ -308,14 +324,26 @@ def run_from_args(args: argparse.Namespace) -> int:
         address = cfg.udpout_of(robot_id)
         return "" if address is None else f"->{address[0]}:{address[1]}"
 
+    bound = threading.Event()
+
     def ready(host: SimHost) -> None:
+        bound.set()
         listing = " ".join(
             f"{i}:sys{cfg.sysid_base + i}:{prof}:udp/{cfg.bind_host}:{port}{sends_to(i)}"
             for i, prof, port in zip(cfg.ids, cfg.profiles, host.ports, strict=True)
         )
         print(f"simhost ready: {len(cfg.ids)} vehicles {listing}", flush=True)
 
-    host = run(cfg, stop, ready)
+    try:
+        host = run(cfg, stop, ready)
+    except OSError as exc:
+        if bound.is_set():
+            raise  # not a user error: the sockets were bound
+        # a port in use, an address this machine does not have
+        ports = f"{cfg.port_of(min(cfg.ids))}..{cfg.port_of(max(cfg.ids))}"
+        print(f"cgvf-simhost: --base-port/--bind: cannot bind UDP ports {ports} on {cfg.bind_host}: "
+              f"{exc.strerror or exc}", file=sys.stderr)
+        return 2
     log.info("stopped: %s", host.stats)
     return 0
 

@@ -77,7 +77,7 @@ def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
     return endpoint
 
 
-def read_config_file(path: str | Path, flag: str = "zenoh config file (--zenoh-config)") -> zenoh.Config:
+def read_config_file(path: str | Path, flag: str = "zenoh config file (-c/--config)") -> zenoh.Config:
     """The Zenoh config in ``path``, with the files it names resolved against its directory.
 
     Raises
@@ -175,31 +175,52 @@ def zenoh_config(
     return config
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
-    """Add ``--connect``, ``--listen``, ``--zenoh-config`` and ``--zenoh-mode`` to a process's parser."""
+def add_zenoh_arguments(
+    parser: argparse.ArgumentParser, default_mode: str = "client", *, mode_flag: bool = True,
+    timeout_flag: bool = True,
+) -> None:
+    """Add Zenoh's own flags (its tools' short forms) to a process's parser.
+
+    ``-e/--connect``, ``-l/--listen``, ``-c/--config``, ``-m/--mode`` (``mode_flag``) and
+    ``--connect-timeout-s`` (``timeout_flag``; a router, which has the mode fixed and only accepts,
+    takes neither); the older ``--zenoh-config``, ``--zenoh-mode`` and
+    ``--zenoh-connect-timeout`` stay accepted (hidden). :func:`zenoh_config_from_args` reads them.
+    """
+    from swarm.cli_common import add_flag
+
     group = parser.add_argument_group("zenoh")
-    group.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
-                       help=f"endpoint to connect to, repeatable (client default: {DEFAULT_ROUTER_ENDPOINT})")
-    group.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
-                       help="endpoint to listen on, repeatable (router default: "
-                            f"{DEFAULT_ROUTER_ENDPOINT}; loopback only)")
-    group.add_argument("--zenoh-config", metavar="FILE", default=None,
-                       help="Zenoh JSON5 config file to start from, e.g. the credentials cgvf up writes "
-                            "(mode 0600 if it holds any); the flags above override it")
-    group.add_argument("--zenoh-mode", choices=MODES, default=None,
-                       help=f"session mode (default: {default_mode}, or the config file's)")
-    group.add_argument("--zenoh-connect-timeout", type=float, metavar="SECONDS", default=None,
-                       help="keep retrying the connect endpoints this long at start-up")
+    connect_default = f"default: {DEFAULT_ROUTER_ENDPOINT}" if default_mode == "client" else "default: none"
+    group.add_argument("-e", "--connect", action="append", metavar="ENDPOINT", default=None,
+                       help=f"endpoint to connect to, repeatable ({connect_default})")
+    listen_defaults = {"router": DEFAULT_ROUTER_ENDPOINT, "peer": _DEFAULT_PEER_LISTEN}
+    listen_default = listen_defaults.get(default_mode, "none")
+    group.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", default=None,
+                       help=f"endpoint to listen on, repeatable (default: {listen_default})")
+    add_flag(group, "-c", "--config", aliases=("--zenoh-config",), dest="zenoh_config", metavar="FILE",
+             default=None,
+             help="Zenoh JSON5 config file to start from, e.g. the credentials cgvf up writes "
+                  "(mode 0600 if it holds any); the other zenoh flags override it")
+    if mode_flag:
+        add_flag(group, "-m", "--mode", aliases=("--zenoh-mode",), dest="zenoh_mode", choices=MODES,
+                 default=None, help=f"session mode (default: {default_mode}, or the config file's)")
+    if timeout_flag:
+        add_flag(group, "--connect-timeout-s", aliases=("--zenoh-connect-timeout",),
+                 dest="zenoh_connect_timeout", type=float, metavar="S", default=None,
+                 help="keep retrying the connect endpoints this long at start-up [s] (default: fail at once)")
     parser.set_defaults(_zenoh_default_mode=default_mode)
 
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     """The Zenoh config for a namespace parsed by a parser given :func:`add_zenoh_arguments`."""
-    mode = args.zenoh_mode
+    mode = getattr(args, "zenoh_mode", None)
     if mode is None and args.zenoh_config is None:
         mode = getattr(args, "_zenoh_default_mode", "client")
     return zenoh_config(mode=mode, connect=args.connect, listen=args.listen, config_file=args.zenoh_config,
-                        connect_timeout_s=args.zenoh_connect_timeout)
+                        connect_timeout_s=getattr(args, "zenoh_connect_timeout", None))
+
+
+zenoh_config_from_args = config_from_args
+"""The name every entry point imports (the pair of :func:`add_zenoh_arguments`)."""
 
 
 def child_environment(base: Mapping[str, str]) -> dict[str, str]:

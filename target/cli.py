@@ -19,57 +19,51 @@ from swarm.barrier import (
     expected_ready,
     wait_ready,
 )
+from swarm.cli_common import (
+    OneLineParser,
+    add_common_arguments,
+    add_epoch_arguments,
+    add_flag,
+    add_scenario_arguments,
+    setup_logging,
+)
 from swarm.clock import SwarmClock
 from swarm.scenario import ScenarioError, load_scenario
-from swarm.zenoh_session import add_zenoh_arguments
-from swarm.zenoh_session import config_from_args as zenoh_config_from_args
+from swarm.zenoh_session import add_zenoh_arguments, zenoh_config_from_args
 
 from .target import TargetProcessConfig, run
 
+DESCRIPTION = "Broadcast the virtual target Omega*(t)."
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="cgvf-target", description="Broadcast the virtual target Omega*(t)."
-    )
+    parser = OneLineParser(prog="cgvf-target", description=DESCRIPTION)
     return _add_arguments(parser)
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     """``cgvf target``: the same process as ``cgvf-target``."""
-    parser: argparse.ArgumentParser = subparsers.add_parser(
-        "target", description="Broadcast the virtual target."
-    )
+    parser: argparse.ArgumentParser = subparsers.add_parser("target", description=DESCRIPTION)
     _add_arguments(parser)
     parser.set_defaults(func=run_args)
     return parser
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    parser.add_argument("--scenario", required=True)
-    parser.add_argument("--case", default=None)
-    parser.add_argument("--swarm", default=None, help="swarm id (default: the scenario's)")
-    parser.add_argument(
-        "--epoch",
-        type=float,
-        default=None,
-        help="time.time() of swarm time 0; skips the start barrier (default: fix it at the barrier)",
-    )
-    parser.add_argument(
-        "--start-timeout",
-        type=float,
-        default=300.0,
-        help="give up when the barrier is not met after this long [s]",
-    )
+    add_scenario_arguments(parser, scenario_help="scenario TOML (the launcher passes the resolved one)")
+    add_epoch_arguments(parser)
     parser.add_argument(
         "--barrier-roles",
         default=None,
+        metavar="ROLES",
         help="comma-separated roles the barrier waits for (default: agent,recorder and in mavlink "
         "mode vehicle)",
     )
-    parser.add_argument("--duration", type=float, default=None, help="stop at this swarm time [s]")
-    parser.add_argument(
-        "--rate", type=float, default=None, help="broadcast rate [Hz] (default: target.rate_hz)"
-    )
+    add_flag(parser, "--duration-s", aliases=("--duration",), type=float, default=None, metavar="S",
+             help="stop at this swarm time [s] (default: the scenario's run.duration_s)")
+    add_flag(parser, "--rate-hz", aliases=("--rate",), type=float, default=None, metavar="HZ",
+             help="broadcast rate [Hz] (default: the scenario's target.rate_hz)")
+    add_common_arguments(parser)
     add_zenoh_arguments(parser)
     return parser
 
@@ -85,14 +79,14 @@ def run_args(args: argparse.Namespace) -> int:
     """Run the target for parsed arguments; returns the exit status."""
     import zenoh
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s target %(levelname)s %(message)s")
+    setup_logging(args, "target")
     try:
         overrides = {"swarm.id": args.swarm} if args.swarm else None
         scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
         cfg = TargetProcessConfig(
             scenario=scenario,
-            rate_hz=args.rate if args.rate is not None else scenario.target.rate_hz,
-            duration_s=args.duration if args.duration is not None else scenario.run.duration_s,
+            rate_hz=args.rate_hz if args.rate_hz is not None else scenario.target.rate_hz,
+            duration_s=args.duration_s if args.duration_s is not None else scenario.run.duration_s,
         )
         zconf = zenoh_config_from_args(args)
     except (ScenarioError, ValueError, OSError) as error:
@@ -105,8 +99,6 @@ def run_args(args: argparse.Namespace) -> int:
     try:
         roles = None if args.barrier_roles is None else [r for r in args.barrier_roles.split(",") if r]
         expected = expected_ready(scenario, roles)
-        if not args.start_timeout > 0:
-            raise ValueError(f"--start-timeout: must be > 0, got {args.start_timeout}")
     except ValueError as error:
         print(f"cgvf-target: {error}", file=sys.stderr)
         return 2
@@ -114,7 +106,7 @@ def run_args(args: argparse.Namespace) -> int:
         if args.epoch is not None:
             epoch = args.epoch
         else:
-            epoch_or_none = _barrier(session, scenario.swarm.id, expected, args.start_timeout, stop, log)
+            epoch_or_none = _barrier(session, scenario.swarm.id, expected, args.start_timeout_s, stop, log)
             if epoch_or_none is None:
                 return 0 if stop.is_set() else 1
             epoch = epoch_or_none

@@ -79,10 +79,10 @@ def test_without_an_epoch_the_children_meet_at_the_barrier() -> None:
     zenoh_children = [s for s in specs if s.name != "simhost"]
     assert all("--epoch" not in s.argv for s in specs)
     for spec in zenoh_children:
-        timeout = float(spec.argv[spec.argv.index("--start-timeout") + 1])
+        timeout = float(spec.argv[spec.argv.index("--start-timeout-s") + 1])
         assert timeout > 60.0, spec.name  # after the launcher, whose message says what was missing
     explicit = plan(load_scenario(path), path, Path("/tmp/out"), "tcp/127.0.0.1:1", 5.0, 10.0, None, 20000)
-    assert all("--start-timeout" not in s.argv for s in explicit)
+    assert all("--start-timeout-s" not in s.argv for s in explicit)
     assert all(s.argv[s.argv.index("--epoch") + 1] == "5.0" for s in explicit if s.name != "simhost")
 
 
