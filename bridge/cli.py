@@ -46,9 +46,9 @@ class BridgeConfig:
 
 def build_parser() -> argparse.ArgumentParser:
     """Command line; numeric flags default to None so the scenario's values show through."""
-    from swarm.cli_common import OneLineParser
+    from swarm.cli_common import OneLineParser, plain_text
 
-    p = OneLineParser(prog="cgvf-bridge", description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="cgvf-bridge", description=plain_text(__doc__.split("\n")[0]))
     add_arguments(p)
     return p
 

@@ -956,8 +956,10 @@ def _run_from_args(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add ``cgvf up`` to the ``cgvf`` command line (lab/cli.py's SUBCOMMANDS table)."""
+    from swarm.cli_common import plain_text
+
     parser = subparsers.add_parser(
-        "up", help="run the whole swarm on this machine", description=__doc__.split("\n\n")[0]
+        "up", help="run the whole swarm on this machine", description=plain_text(__doc__.split("\n\n")[0])
     )
     add_up_arguments(parser)
     parser.set_defaults(func=_run_from_args)

@@ -955,12 +955,12 @@ def _run_from_args(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add ``cgvf sweep`` to the ``cgvf`` command line."""
+    from swarm.cli_common import add_common_arguments, add_flag, add_scenario_arguments, plain_text
+
     parser = subparsers.add_parser(
         "sweep", help="sweep link delay, loss, jitter and burst loss, seeds per cell",
-        description=__doc__.split("\n\n")[0],
+        description=plain_text(__doc__.split("\n\n")[0]),
     )  # fmt: skip
-    from swarm.cli_common import add_common_arguments, add_flag, add_scenario_arguments
-
     add_scenario_arguments(parser, positional=True, required=False, swarm=False)
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="sweep directory to write")
     parser.add_argument("--resume", type=Path, default=None, metavar="DIR",

@@ -64,9 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from swarm.cli_common import OneLineParser
+    from swarm.cli_common import OneLineParser, plain_text
 
-    parser = OneLineParser(prog="cgvf-recorder", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="cgvf-recorder", description=plain_text(__doc__.splitlines()[0]))
     add_arguments(parser)
     return parser
 

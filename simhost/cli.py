@@ -114,9 +114,9 @@ def parse_udpout(text: str | None) -> tuple[str, int] | None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every numeric flag defaults to None so the scenario's value shows through."""
-    from swarm.cli_common import OneLineParser
+    from swarm.cli_common import OneLineParser, plain_text
 
-    p = OneLineParser(prog="cgvf-simhost", description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="cgvf-simhost", description=plain_text(__doc__.split("\n")[0]))
     add_arguments(p)
     return p
 

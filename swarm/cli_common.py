@@ -44,6 +44,11 @@ class OneLineParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def plain_text(docstring: str | None) -> str:
+    """A module docstring's text for ``--help``: RST's double backticks dropped, lines joined."""
+    return " ".join((docstring or "").replace("``", "").split())
+
+
 def package_version() -> str:
     """The installed version of the cgvf-swarm distribution ("unknown" when it is not installed)."""
     try:
