@@ -340,8 +340,9 @@ def run_from_args(args: argparse.Namespace) -> int:
         if bound.is_set():
             raise  # not a user error: the sockets were bound
         # a port in use, an address this machine does not have
-        ports = f"{cfg.port_of(min(cfg.ids))}..{cfg.port_of(max(cfg.ids))}"
-        print(f"cgvf-simhost: --base-port/--bind: cannot bind UDP ports {ports} on {cfg.bind_host}: "
+        first, last = cfg.port_of(min(cfg.ids)), cfg.port_of(max(cfg.ids))
+        ports = f"port {first}" if first == last else f"ports {first}..{last}"
+        print(f"cgvf-simhost: --base-port/--bind: cannot bind UDP {ports} on {cfg.bind_host}: "
               f"{exc.strerror or exc}", file=sys.stderr)
         return 2
     log.info("stopped: %s", host.stats)

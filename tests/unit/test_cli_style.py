@@ -112,7 +112,8 @@ def test_zenoh_short_forms(name: str) -> None:
     flags = {o for a in parser._actions for o in a.option_strings}
     assert {"-e", "--connect", "-l", "--listen", "-c", "--config", "--zenoh-config"} <= flags
     args = parser.parse_args([*required, "-e", "tcp/127.0.0.1:1", "-l", "tcp/127.0.0.1:2", "-c", "f.json5"])
-    assert (args.connect, args.listen, args.zenoh_config) == (["tcp/127.0.0.1:1"], ["tcp/127.0.0.1:2"], "f.json5")
+    assert args.connect == ["tcp/127.0.0.1:1"]
+    assert (args.listen, args.zenoh_config) == (["tcp/127.0.0.1:2"], "f.json5")
     old = parser.parse_args([*required, "--zenoh-config", "g.json5"])
     assert old.zenoh_config == "g.json5"
     assert "--zenoh-config" not in parser.format_help()
@@ -129,7 +130,8 @@ def test_old_spellings_still_parse_and_are_hidden() -> None:
                              "--neighbour-timeout-s", "0.3", "--start-timeout-s", "9", "-m", "peer"])
     assert vars(old) == vars(new)
     text = parser.format_help()
-    for spelling in ("--duration ", "--control-rate ", "--neighbour-timeout ", "--start-timeout ", "--zenoh-mode"):
+    hidden = ("--duration ", "--control-rate ", "--neighbour-timeout ", "--start-timeout ", "--zenoh-mode")
+    for spelling in hidden:
         assert spelling not in text
 
 
