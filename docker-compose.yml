@@ -25,22 +25,22 @@ services:
   target:
     <<: *common
     command: ["cgvf-target", "--scenario", "scenarios/paper-torus.toml", "--epoch", "${EPOCH}",
-              "--connect", "tcp/router:7447", "--zenoh-connect-timeout", "10"]
+              "--connect", "tcp/router:7447", "--connect-timeout-s", "10"]
 
   recorder:
     <<: *common
     command: ["cgvf-recorder", "--scenario", "scenarios/paper-torus.toml", "--epoch", "${EPOCH}",
-              "--connect", "tcp/router:7447", "--zenoh-connect-timeout", "10", "--out", "runs/compose"]
+              "--connect", "tcp/router:7447", "--connect-timeout-s", "10", "--out", "runs/compose"]
 
   agent-0:
     <<: *common
     command: ["cgvf-agent", "--scenario", "scenarios/paper-torus.toml", "--id", "0", "--epoch", "${EPOCH}",
-              "--connect", "tcp/router:7447", "--zenoh-connect-timeout", "10"]
+              "--connect", "tcp/router:7447", "--connect-timeout-s", "10"]
   agent-1:
     <<: *common
     command: ["cgvf-agent", "--scenario", "scenarios/paper-torus.toml", "--id", "1", "--epoch", "${EPOCH}",
-              "--connect", "tcp/router:7447", "--zenoh-connect-timeout", "10"]
+              "--connect", "tcp/router:7447", "--connect-timeout-s", "10"]
   agent-2:
     <<: *common
     command: ["cgvf-agent", "--scenario", "scenarios/paper-torus.toml", "--id", "2", "--epoch", "${EPOCH}",
-              "--connect", "tcp/router:7447", "--zenoh-connect-timeout", "10"]
+              "--connect", "tcp/router:7447", "--connect-timeout-s", "10"]

@@ -35,6 +35,7 @@ from swarm.cli_common import (
 )
 from swarm.rundir import RunDirError, write_run
 from swarm.scenario import (
+    SIM_METHODS,
     Scenario,
     ScenarioError,
     build_law_params,
@@ -274,9 +275,9 @@ def _add_sim(subparsers: Any) -> None:
     p.add_argument(
         "--allow-hooks", action="store_true", help="run a surface.hook (Python code named by the scenario)"
     )
-    p.add_argument("--method", choices=("BDF", "RK45", "Radau", "LSODA", "fixed"),
-                   help="override run.method: BDF, RK45, Radau, LSODA (scipy's solve_ivp) "
-                        "or fixed (a fixed step)")
+    p.add_argument("--method", choices=SIM_METHODS,
+                   help="override run.method (the scenario's default: BDF): one of scipy's solve_ivp "
+                        "methods, or fixed (a fixed step)")
     p.add_argument("--no-report", action="store_true", help="write metrics.json but no figures")
     p.add_argument(
         "--exit-zero",
