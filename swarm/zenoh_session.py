@@ -77,7 +77,9 @@ def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
     return endpoint
 
 
-def read_config_file(path: str | Path, flag: str = "zenoh config file (-c/--config/--zenoh-config)") -> zenoh.Config:
+def read_config_file(
+    path: str | Path, flag: str = "zenoh config file (-c/--config/--zenoh-config)"
+) -> zenoh.Config:
     """The Zenoh config in ``path``, with the files it names resolved against its directory.
 
     Raises
