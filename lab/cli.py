@@ -200,6 +200,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.allow_hooks:
         overrides["surface.allow_hook"] = True
     scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
+    try:  # before the simulation, not after it: a bad --out must not cost a run
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunDirError(f"--out: cannot create run directory {str(args.out)!r}: {exc.strerror}") from exc
     metrics = run_sim(scenario, Path(args.out), report=not args.no_report, progress=ProgressLine())
     return run_exit_code(metrics, exit_zero=args.exit_zero)
 

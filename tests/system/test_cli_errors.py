@@ -63,6 +63,7 @@ def _cases() -> Iterator[tuple[str, list[str]]]:
         yield f"cgvf {name} unknown flag", ["cgvf", name, *required, "--no-such-flag"]
     yield "cgvf sim bad number", ["cgvf", "sim", *SUBCOMMAND_REQUIRED["sim"], "--duration-s", "-3"]
     yield "cgvf sim missing scenario", ["cgvf", "sim", NOTHERE, "--out", "{tmp}/sim"]
+    yield "cgvf sim unwritable out", ["cgvf", "sim", SCENARIO, "--out", "/proc/no/run"]
     yield "cgvf sweep bad number", ["cgvf", "sweep", *SUBCOMMAND_REQUIRED["sweep"], "--seeds", "some"]
     yield "cgvf sweep missing scenario", ["cgvf", "sweep", NOTHERE, "--out", "{tmp}/sweep"]
     yield "cgvf up bad number", ["cgvf", "up", *SUBCOMMAND_REQUIRED["up"], "--link-delay-s", "x"]

@@ -162,3 +162,18 @@ def test_the_launcher_starts_its_children_with_the_new_names() -> None:
             assert not old & set(spec.argv), f"{spec.name}: {spec.argv}"
             if spec.name == "target":
                 assert "--duration-s" in spec.argv
+
+
+@pytest.mark.parametrize("flag", ["--epoch", "--start-timeout-s", "--case", "--swarm", "--log-level"])
+def test_a_shared_flag_means_the_same_everywhere(flag: str) -> None:
+    # cgvf up's --start-timeout-s is the launcher's own (its children get a margin more);
+    # cgvf router's --swarm names the swarm to write security files for, with no scenario to default to
+    differs = {"cgvf up", "cgvf router"}
+    seen = {
+        name: (action.help, action.default, action.type)
+        for name, parser in PARSERS.items()
+        for action in parser._actions
+        if flag in action.option_strings and name not in differs
+    }
+    assert len(seen) >= 2, seen
+    assert len(set(seen.values())) == 1, seen
