@@ -864,7 +864,11 @@ def _parse_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def add_up_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags of ``cgvf up`` (shared with the sweep, which passes them through)."""
+    """Flags of ``cgvf up`` (shared with the sweep, which passes them through).
+
+    A renamed flag keeps its old destination (``duration``, ``link_delay``, ...), which
+    :func:`config_from_args` and :func:`_parse_overrides` read.
+    """
     from swarm.cli_common import add_common_arguments, add_flag, add_scenario_arguments
 
     add_scenario_arguments(parser, positional=True, swarm=False)
