@@ -29,7 +29,7 @@ services:
     user: "1000:1000"
   recorder:
     cap_drop: ["ALL"]
-    command: ["cgvf-recorder", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--out", "/runs/paper-torus-case1", "--duration", "60.0", "--zenoh-config", "/run/secrets/recorder.json5"]
+    command: ["cgvf-recorder", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--out", "/runs/paper-torus-case1", "--duration-s", "60.0", "--zenoh-config", "/run/secrets/recorder.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -50,7 +50,7 @@ services:
         type: "bind"
   target:
     cap_drop: ["ALL"]
-    command: ["cgvf-target", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--duration", "60.0", "--zenoh-config", "/run/secrets/target.json5"]
+    command: ["cgvf-target", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--duration-s", "60.0", "--zenoh-config", "/run/secrets/target.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -66,7 +66,7 @@ services:
     user: "1000:1000"
   agent-0:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "0", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-0.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "0", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-0.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -82,7 +82,7 @@ services:
     user: "1000:1000"
   agent-1:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "1", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-1.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "1", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-1.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -98,7 +98,7 @@ services:
     user: "1000:1000"
   agent-2:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "2", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-2.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "2", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-2.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -114,7 +114,7 @@ services:
     user: "1000:1000"
   agent-3:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "3", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-3.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "3", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-3.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -130,7 +130,7 @@ services:
     user: "1000:1000"
   agent-4:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "4", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-4.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "4", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-4.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -146,7 +146,7 @@ services:
     user: "1000:1000"
   agent-5:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "5", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-5.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "5", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-5.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -162,7 +162,7 @@ services:
     user: "1000:1000"
   agent-6:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "6", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-6.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "6", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-6.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -178,7 +178,7 @@ services:
     user: "1000:1000"
   agent-7:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "7", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-7.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "7", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-7.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -194,7 +194,7 @@ services:
     user: "1000:1000"
   agent-8:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "8", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-8.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "8", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-8.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -210,7 +210,7 @@ services:
     user: "1000:1000"
   agent-9:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "9", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-9.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "9", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-9.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -226,7 +226,7 @@ services:
     user: "1000:1000"
   agent-10:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "10", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-10.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "10", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-10.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -242,7 +242,7 @@ services:
     user: "1000:1000"
   agent-11:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "11", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-11.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "11", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-11.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -258,7 +258,7 @@ services:
     user: "1000:1000"
   agent-12:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "12", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-12.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "12", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-12.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -274,7 +274,7 @@ services:
     user: "1000:1000"
   agent-13:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "13", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-13.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "13", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-13.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -290,7 +290,7 @@ services:
     user: "1000:1000"
   agent-14:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "14", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-14.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "14", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-14.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -306,7 +306,7 @@ services:
     user: "1000:1000"
   agent-15:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "15", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-15.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "15", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-15.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -322,7 +322,7 @@ services:
     user: "1000:1000"
   agent-16:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "16", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-16.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "16", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-16.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -338,7 +338,7 @@ services:
     user: "1000:1000"
   agent-17:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "17", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-17.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "17", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-17.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -354,7 +354,7 @@ services:
     user: "1000:1000"
   agent-18:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "18", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-18.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "18", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-18.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -370,7 +370,7 @@ services:
     user: "1000:1000"
   agent-19:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "19", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-19.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "19", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-19.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -386,7 +386,7 @@ services:
     user: "1000:1000"
   agent-20:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "20", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-20.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "20", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-20.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"
@@ -402,7 +402,7 @@ services:
     user: "1000:1000"
   agent-21:
     cap_drop: ["ALL"]
-    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout", "150.0", "--connect", "tls/router:7447", "--id", "21", "--duration", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-21.json5"]
+    command: ["cgvf-agent", "--scenario", "/etc/cgvf/scenario.toml", "--swarm", "demo", "--start-timeout-s", "150.0", "--connect", "tls/router:7447", "--id", "21", "--duration-s", "60.0", "--vehicles", "ideal", "--zenoh-config", "/run/secrets/agent-21.json5"]
     configs:
       - source: "scenario"
         target: "/etc/cgvf/scenario.toml"

@@ -191,12 +191,15 @@ def verify_time_scale(scenario: Any, scale: float) -> Demands:
 
 def register(subparsers: Any) -> None:
     """Add ``cgvf check`` to the ``cgvf`` CLI."""
+    from swarm.cli_common import CASE_HELP, add_common_arguments
+
     parser = subparsers.add_parser(
         "check", help="speeds and accelerations the scenario demands vs the vehicles"
     )
     parser.add_argument("scenario", help="scenario TOML")
-    parser.add_argument("--case", help="scenario case name")
+    parser.add_argument("--case", default=None, metavar="NAME", help=CASE_HELP)
     parser.add_argument("--no-verify", action="store_true", help="do not simulate the suggested time scale")
+    add_common_arguments(parser)
     parser.set_defaults(func=run_from_args)
 
 

@@ -39,6 +39,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from lab.launcher import DEFAULT_START_TIMEOUT_S, ChildSpec, plan
+from swarm.cli_common import CASE_HELP, OneLineParser, add_common_arguments, plain_text
 from swarm.keyfile import write_signing_key_file
 
 EXIT_OK, EXIT_USAGE = 0, 2
@@ -425,8 +426,9 @@ def write_compose(cfg: ComposeConfig, out: Any = print) -> ComposePlan:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add = parser.add_argument
     add("scenario", type=Path, help="scenario TOML")
-    add("--case", default=None, help="case of the scenario")
+    add("--case", default=None, metavar="NAME", help=CASE_HELP)
     add("--out", type=Path, required=True, help="compose file to write")
+    add_common_arguments(parser)
     add("--image", default=DEFAULT_IMAGE, help=f"image name (default {DEFAULT_IMAGE})")
     # fmt: off
     add("--context", default=None, help="build context relative to the compose file (default: this tree)")
@@ -463,15 +465,16 @@ def _run_from_args(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add ``cgvf compose`` to the ``cgvf`` command line (lab/cli.py's SUBCOMMANDS table)."""
+    description = plain_text(__doc__.split("\n\n")[0])
     parser = subparsers.add_parser(
-        "compose", help="write a Docker Compose file for a run", description=__doc__.split("\n\n")[0]
+        "compose", help="write a Docker Compose file for a run", description=description
     )
     add_arguments(parser)
     parser.set_defaults(func=_run_from_args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="cgvf compose")
+    parser = OneLineParser(prog="cgvf compose", description=plain_text(__doc__.split("\n\n")[0]))
     add_arguments(parser)
     return _run_from_args(parser.parse_args(argv))
 
