@@ -48,6 +48,12 @@ _FILE_KEYS = (
 )
 """Config entries that name a file: a relative name is relative to the config file's directory."""
 _SECRET_MARKERS = ("password", "private_key")
+CLIENT_RETRY = "{period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2}"
+"""``connect/retry`` of a client: how soon it tries its router again once the link is lost. A client
+session of zenoh 1.x reconnects by itself and declares its subscribers, publishers and liveliness
+tokens again (tests/integration/test_zenoh_reconnect.py); Zenoh's default backs off to 4 s between
+attempts, so a restarted router would leave the swarm deaf for up to 4 s after it is back. Here a
+client retries within a second at most (a few SYNs a second to loopback while the router is down)."""
 CHILD_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 """``ZENOH_RUNTIME`` for the swarm's processes: the receive, accept and network runtimes hand
 their work to the application runtime, so a client has one pool of worker threads instead of
@@ -166,6 +172,8 @@ def zenoh_config(
     if listen is not None:
         endpoints = [check_endpoint(e, "zenoh listen") for e in listen]
         config.insert_json5("listen/endpoints", json.dumps(endpoints))
+    if mode == "client":
+        config.insert_json5("connect/retry", CLIENT_RETRY)
     if multicast_scouting is not None:
         config.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
     if connect_timeout_s is not None:
