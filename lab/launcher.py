@@ -19,8 +19,13 @@ Order of events, and why:
    its own Zenoh session: the preexec hook of ``swarm.procs`` then forks a process without
    Zenoh's threads.
 4. During the run the launcher subscribes to Diagnostics (it keeps only the latest payload per
-   robot in the callback) and prints the live progress line; a child that dies unexpectedly
-   ends the run with exit 1 naming it, unless ``--tolerate-deaths`` (fault tests).
+   robot in the callback) and prints the live progress line. A child that dies mid-run is
+   started again with the run's epoch, at most ``--restart-limit`` times each: an agent (it
+   rejoins, Agent._join), the router (same endpoint and security file; the clients reconnect),
+   the target (it announces the same epoch) and the bridge (the vehicles hold meanwhile). Every
+   death is named in the end-of-run summary and in ``metrics.json`` (``launcher.deaths``). The
+   simhost dying ends the run (exit 1, what the recorder got is kept); so does a child beyond its
+   limit, unless it is an agent and ``--tolerate-deaths`` (fault tests). docs/FAULTS.md.
 5. At the end (agents and target stop themselves at ``--duration``) the recorder writes the
    run directory, everything else is stopped (SIGINT, SIGTERM, SIGKILL by escalation), and
    ``cgvf report DIR`` runs; its table is printed.
@@ -64,6 +69,10 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_OBJECTIVES = EXIT_FAILED
 """An objective failed: the same code as ``cgvf sim`` (swarm.verdicts)."""
 DEFAULT_START_TIMEOUT_S = 120.0
+DEFAULT_RESTART_LIMIT = 3
+RESTARTABLE = ("router", "target", "bridge")
+"""Besides every agent: the processes restarted when they die mid-run. The recorder is not (it
+holds the run's data), nor the simhost (it is the vehicles' world: the run ends, docs/FAULTS.md)."""
 RECORDER_INCOMPLETE = 4
 """cgvf-recorder's exit status for a run directory written without some robot (recorder.cli)."""
 
@@ -94,6 +103,8 @@ class UpConfig:
     """Tests: robot id -> offset of that agent's clock [s] (``cgvf-agent --clock-offset-s``)."""
     view: bool = False
     zenoh_tls: bool = False
+    restart_limit: int = DEFAULT_RESTART_LIMIT
+    """Restarts per process after an unexpected death mid-run (``--restart-limit``); 0: none."""
 
 
 @dataclass(frozen=True)
@@ -489,7 +500,10 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             _write_launch(
                 out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json, observer
             )
-        code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out)
+        died: list[Death] = []
+        launch_args = (out_dir, endpoint, epoch_s, scenario.swarm.id, duration_s, group, hosts_json, observer)
+        code, deaths = _supervise(cfg, group, specs, progress, epoch_s, duration_s, out, died,
+                                  on_restart=lambda: _write_launch(*launch_args))
         if code != EXIT_OK:
             return code
         recorder = group.processes["recorder"]
@@ -507,6 +521,12 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         out(
             f"cgvf up: run directory {out_dir}" + (f"; processes lost: {', '.join(deaths)}" if deaths else "")
         )
+        if died:
+            _record_deaths(out_dir, died, cfg.restart_limit)
+            out("cgvf up: deaths: " + "; ".join(
+                f"{d.name} at t {d.t_s:.1f} s (exit {d.exit_code}, "
+                + (f"restarted as pid {d.restarted_pid})" if d.restarted_pid else "not restarted)")
+                for d in died))
         if not cfg.report:
             return EXIT_OK
         report = subprocess.run(
@@ -546,6 +566,19 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             hostnet.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _record_deaths(out_dir: Path, died: Sequence[Death], restart_limit: int) -> None:
+    """``launcher.deaths`` of metrics.json (kept by ``cgvf report``, lab/report.py KEPT_KEYS)."""
+    from swarm.rundir import read_metrics, write_metrics
+
+    path = out_dir / "metrics.json"
+    try:
+        metrics = read_metrics(out_dir) if path.exists() else {}
+    except (OSError, ValueError):
+        return  # the recorder's verdict on its own file stands; the summary line still names them
+    metrics["launcher"] = {"restart_limit": restart_limit, "deaths": [d.as_dict() for d in died]}
+    write_metrics(out_dir, metrics)
 
 
 def _write_launch(
@@ -672,6 +705,16 @@ def with_clock_offsets(specs: Sequence[ChildSpec], offsets_s: dict[int, float]) 
     ]
 
 
+def _restart_limit(text: str) -> int:
+    try:
+        value = int(text)
+        if value < 0:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--restart-limit: must be an integer >= 0, got {text!r}") from None
+    return value
+
+
 def _clock_offset(text: str) -> tuple[int, float]:
     robot, sep, offset = text.partition("=")
     try:
@@ -789,6 +832,44 @@ def _await_barrier(
     return clock.epoch
 
 
+def restart_argv(argv: Sequence[str], epoch_s: float) -> list[str]:
+    """``argv`` of a child started again mid-run: ``--epoch`` of the run instead of the start
+    barrier's ``--start-timeout`` (the barrier is over; a restarted target must announce the run's
+    epoch, not a new one, and an agent started late joins, Agent._join)."""
+    argv = list(argv)
+    if "--start-timeout" in argv:
+        at = argv.index("--start-timeout")
+        argv[at: at + 2] = ["--epoch", repr(epoch_s)]
+    elif "--epoch" in argv:
+        argv[argv.index("--epoch") + 1] = repr(epoch_s)
+    return argv
+
+
+@dataclass
+class Death:
+    """A child that died mid-run, as metrics.json's ``launcher.deaths`` records it."""
+
+    name: str
+    pid: int
+    exit_code: int | None
+    t_s: float
+    """Swarm time of the death as the launcher saw it [s] (within its 0.2 s polling period)."""
+    restarted_pid: int | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "pid": self.pid, "exit_code": self.exit_code,
+                "t_s": round(self.t_s, 3), "restarted_pid": self.restarted_pid}
+
+
+def _restart(group: ProcessGroup, proc: Any, argv: list[str], env: dict[str, str], restarts: int,
+             nice: int) -> Any:
+    """Start ``proc``'s command again under its name; its old log is kept as ``<name>.log.<n>``."""
+    with contextlib.suppress(OSError):
+        proc.log_path.replace(proc.log_path.with_name(f"{proc.log_path.name}.{restarts}"))
+    del group.processes[proc.name]
+    return group.start(proc.name, argv, env=env, expected_exit=proc.expected_exit, nice=nice)
+
+
 def _supervise(
     cfg: UpConfig,
     group: ProcessGroup,
@@ -797,27 +878,58 @@ def _supervise(
     epoch_s: float,
     duration_s: float,
     out: Callable[[str], None],
+    deaths: list[Death] | None = None,
+    on_restart: Callable[[], None] = lambda: None,
 ) -> tuple[int, list[str]]:
-    """Watch the run until the finishing children are done; (exit code, names of tolerated deaths)."""
+    """Watch the run until the finishing children are done; (exit code, names of processes lost).
+
+    A child that dies mid-run is started again with the run's epoch (:func:`restart_argv`) while
+    it has restarts left (``cfg.restart_limit`` each): every agent, the router (same endpoint, same
+    security file: the clients reconnect by themselves, swarm.zenoh_session.CLIENT_RETRY), the
+    target and the bridge. The simhost ends the run. Every death is appended to ``deaths``.
+    """
+    from swarm.zenoh_session import child_environment
+
     from .progress import ProgressLine
 
+    deaths = [] if deaths is None else deaths
+    env = child_environment(os.environ)
+    nice = {s.name: s.nice for s in specs}
     finishing = [s.name for s in specs if s.finishes and s.name != "recorder"]
     deadline = epoch_s + duration_s + 30.0 + 0.2 * len(specs)
     line = ProgressLine(stream=None if cfg.progress else io.StringIO(), log_interval_s=2.0)
     reported: set[str] = set()
+    restarts: dict[str, int] = {}
     last_count, last_wall = 0, time.monotonic()
     rate_hz = 0.0
     while True:
         for proc in group.unexpected_deaths():
             if proc.name in reported:
                 continue
-            reported.add(proc.name)
+            death = Death(proc.name, proc.pid, proc.poll(), time.time() - epoch_s)
+            deaths.append(death)
             why = f"{proc.name} (pid {proc.pid}) died unexpectedly with exit {proc.poll()}"
+            restartable = proc.name.startswith("agent-") or proc.name in RESTARTABLE
+            in_run = time.time() < epoch_s + duration_s
+            if restartable and in_run and restarts.get(proc.name, 0) < cfg.restart_limit:
+                restarts[proc.name] = restarts.get(proc.name, 0) + 1
+                line.finish()
+                new = _restart(group, proc, restart_argv(proc.argv, epoch_s), env, restarts[proc.name],
+                               nice.get(proc.name, 0))
+                death.restarted_pid = new.pid
+                out(f"cgvf up: {why} at t {death.t_s:.1f} s; restarted as pid {new.pid} "
+                    f"(restart {restarts[proc.name]} of {cfg.restart_limit})")
+                on_restart()
+                continue
+            reported.add(proc.name)
+            line.finish()
             if cfg.tolerate_deaths and proc.name.startswith("agent-"):
-                line.finish()
                 out(f"cgvf up: {why}; tolerated, the run goes on")
+            elif proc.name == "simhost":
+                out(f"cgvf up: {why}: the simhost is the vehicles' world, the run cannot go on; "
+                    f"ending it and keeping what was recorded; see {proc.log_path}\n{_tail(proc.log_path)}")
+                return EXIT_FAILED, sorted(reported)
             else:
-                line.finish()
                 out(f"cgvf up: {why}; see {proc.log_path}\n{_tail(proc.log_path)}")
                 return EXIT_FAILED, sorted(reported)
         if all(group.processes[n].poll() is not None for n in finishing):
@@ -879,6 +991,11 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
         "--tolerate-deaths", action="store_true", help="an agent dying is reported, not fatal (fault tests)"
     )
     parser.add_argument(
+        "--restart-limit", type=_restart_limit, default=DEFAULT_RESTART_LIMIT, metavar="N",
+        help=f"restart a process (an agent, the router, the target, the bridge) that dies mid-run at most "
+             f"N times (default {DEFAULT_RESTART_LIMIT}; 0: never)",
+    )
+    parser.add_argument(
         "--exit-zero",
         action="store_true",
         help="exit 0 whenever the run completed, even when an objective failed",
@@ -937,6 +1054,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         agent_clock_offsets_s=dict(args.agent_clock_offset),
         view=getattr(args, "view", False),
         zenoh_tls=args.zenoh_tls,
+        restart_limit=args.restart_limit,
     )
 
 

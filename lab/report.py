@@ -50,8 +50,8 @@ from swarm.rundir import Run, read_metrics, read_run, write_metrics  # noqa: E40
 from swarm.scenario import Scenario, build_law_params, build_surface  # noqa: E402
 
 FIGURES = ("trajectories_3d", "top_view", "phi", "coordination", "formation", "min_distance")
-KEPT_KEYS = ("source", "links", "recorder", "simulator")
-"""metrics.json keys written by others (the simulator, the recorder) that a report keeps."""
+KEPT_KEYS = ("source", "links", "recorder", "simulator", "launcher")
+"""metrics.json keys written by others (the simulator, the recorder, the launcher) that a report keeps."""
 
 _STYLE = {
     "font.size": 9,

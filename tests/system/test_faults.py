@@ -1,6 +1,9 @@
-"""Faults through ``cgvf up --tolerate-deaths``: ``kill -9`` of one agent mid-run. The others
-drop it within the neighbour timeout (observed on the wire: no Diagnostics lists it as a
-neighbour afterwards) and go on; the launcher reports it, the run directory names it lost."""
+"""Faults: ``kill -9`` of one process mid-run (issue 8, part 4; docs/FAULTS.md).
+
+With ``--restart-limit 0 --tolerate-deaths`` a dead agent is dropped by the others within the
+neighbour timeout (observed on the wire: no Diagnostics lists it as a neighbour afterwards) and
+the run goes on without it. By default the launcher restarts it (it rejoins, no pair reaching r),
+and restarts the router, the target and the bridge; the simhost ends the run."""
 
 from __future__ import annotations
 
@@ -11,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 from test_launcher_up import ROBOTS, _poll, all_children_running, finish, small_scenario, start_up
@@ -30,7 +34,7 @@ def test_kill_9_of_one_agent_is_survived_and_reported(tmp_path: Path) -> None:
     scenario = small_scenario(tmp_path, duration_s=14.0)
     text = scenario.read_text().replace("[swarm]\n", f"[swarm]\nneighbour_timeout_s = {TIMEOUT_S}\n")
     scenario.write_text(text)
-    proc = start_up(scenario, out, "--tolerate-deaths", "--exit-zero")
+    proc = start_up(scenario, out, "--tolerate-deaths", "--exit-zero", "--restart-limit", "0")
     heard: list[tuple[int, float, tuple[int, ...]]] = []
     lock = threading.Lock()
 
@@ -76,3 +80,64 @@ def test_kill_9_of_one_agent_is_survived_and_reported(tmp_path: Path) -> None:
             finish(proc, 60.0)
         for pid in pids_with_tag(str(out)):
             os.kill(pid, signal.SIGKILL)
+
+
+def _launch_when_moving(out: Path, robots: int, t_s: float) -> dict:
+    """launch.json once every child runs and the epoch is ``t_s`` in the past."""
+    assert _poll(lambda: all_children_running(out, robots), 60.0)
+    assert _poll(lambda: json.loads((out / "launch.json").read_text())["epoch_s"] is not None, 60.0)
+    launch = json.loads((out / "launch.json").read_text())
+    assert _poll(lambda: time.time() - launch["epoch_s"] > t_s, 30.0)
+    return launch
+
+
+def _kill_and_finish(tmp_path: Path, victim: str, duration_s: float = 20.0) -> tuple[Path, str, int]:
+    """``cgvf up`` of the small swarm, ``kill -9`` of ``victim`` at t = 5 s; (run dir, output, exit)."""
+    out = tmp_path / "run"
+    proc = start_up(small_scenario(tmp_path, duration_s=duration_s), out)
+    try:
+        launch = _launch_when_moving(out, ROBOTS, 5.0)
+        os.kill(launch["pids"][victim], signal.SIGKILL)
+        output = finish(proc, duration_s + 120.0)
+        assert _poll(lambda: pids_with_tag(str(out)) == [], 20.0)
+        return out, output, proc.returncode
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            finish(proc, 60.0)
+        for pid in pids_with_tag(str(out)):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _assert_restarted(out: Path, output: str, victim: str) -> dict:
+    metrics = json.loads((out / "metrics.json").read_text())
+    deaths = metrics["launcher"]["deaths"]
+    assert [d["name"] for d in deaths] == [victim], deaths
+    assert deaths[0]["exit_code"] == -signal.SIGKILL and deaths[0]["restarted_pid"], deaths
+    assert f"{victim} (pid" in output and "restarted as pid" in output, output
+    assert "deaths: " + victim in output, output
+    return metrics
+
+
+@pytest.mark.slow
+def test_kill_9_of_an_agent_restarts_it_and_it_rejoins_without_any_pair_reaching_r(tmp_path: Path) -> None:
+    out, output, code = _kill_and_finish(tmp_path, f"agent-{VICTIM}")
+    assert code == 0, output  # every objective, "no pair ever <= r" among them (swarm.verdicts)
+    metrics = _assert_restarted(out, output, f"agent-{VICTIM}")
+    closest = float(np.nanmin(np.load(out / "trajectory.npz")["min_pair_distance"]))
+    assert closest > metrics["thresholds"]["safe_radius"], closest
+    assert VICTIM in metrics["recorder"]["robots_heard"]
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_router_restarts_it_and_the_run_meets_its_objectives(tmp_path: Path) -> None:
+    out, output, code = _kill_and_finish(tmp_path, "router")
+    assert code == 0, output
+    _assert_restarted(out, output, "router")
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_target_restarts_it_with_the_same_epoch(tmp_path: Path) -> None:
+    out, output, code = _kill_and_finish(tmp_path, "target")
+    assert code == 0, output
+    _assert_restarted(out, output, "target")
