@@ -717,12 +717,21 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     if cfg.vehicles == "mavlink":
         subscriptions.append(subscriber(keys.pose(swarm, cfg.robot_id), agent.on_pose))
 
+    # A client whose router dies hears every token vanish at once: that is its own link lost, not
+    # the robots gone. It keeps them (long silent, token alive: still avoided, docs/NETWORKED.md
+    # section 4) until the router is back (cgvf up restarts it, docs/FAULTS.md).
+    via_router = bool(list(session.info.routers_zid()))
+
     def on_token(sample: Any) -> None:
         try:
             robot_id = wire.parse_robot_id(str(sample.key_expr))
         except ValueError:
             return
-        agent.on_liveliness(robot_id, str(sample.kind).endswith("PUT"))
+        alive = str(sample.kind).endswith("PUT")
+        if not alive and via_router and not list(session.info.routers_zid()):
+            log.warning("robot %d: robot %d's token lost with the router: kept", cfg.robot_id, robot_id)
+            return
+        agent.on_liveliness(robot_id, alive)
 
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
