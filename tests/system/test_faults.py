@@ -91,9 +91,12 @@ def _launch_when_moving(out: Path, robots: int, t_s: float) -> dict:
     return launch
 
 
-def _kill_and_finish(tmp_path: Path, victim: str, *flags: str, duration_s: float = 20.0
+def _kill_and_finish(tmp_path: Path, victim: str, *flags: str, duration_s: float = 30.0
                      ) -> tuple[Path, str, int]:
-    """``cgvf up`` of the small swarm, ``kill -9`` of ``victim`` at t = 5 s; (run dir, output, exit)."""
+    """``cgvf up`` of the small swarm, ``kill -9`` of ``victim`` at t = 5 s; (run dir, output, exit).
+
+    30 s: long enough for the objectives after the outage (a router restart leaves the robots deaf
+    for a few seconds and their uncertainty balls grow meanwhile: they wait, then converge)."""
     out = tmp_path / "run"
     proc = start_up(small_scenario(tmp_path, duration_s=duration_s), out, *flags)
     try:
@@ -162,3 +165,68 @@ def test_kill_9_of_the_target_restarts_it_with_the_same_epoch(tmp_path: Path) ->
     out, output, code = _kill_and_finish(tmp_path, "target")
     assert code == 0, output
     _assert_restarted(out, output, "target")
+
+
+MAVLINK_ROBOTS = 3
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_bridge_restarts_it_and_every_vehicle_streams_again(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = start_up(small_scenario(tmp_path, robots=MAVLINK_ROBOTS, duration_s=25.0), out,
+                    "--vehicles", "mavlink", "--exit-zero")
+    poses: list[tuple[str, float]] = []
+    lock = threading.Lock()
+
+    def on_pose(sample: zenoh.Sample) -> None:
+        with lock:
+            poses.append((str(sample.key_expr), time.monotonic()))
+
+    try:
+        assert _poll(lambda: all_children_running(out, MAVLINK_ROBOTS + 2), 90.0)  # + simhost, bridge
+        assert _poll(lambda: json.loads((out / "launch.json").read_text())["epoch_s"] is not None, 90.0)
+        launch = json.loads((out / "launch.json").read_text())
+        assert _poll(lambda: time.time() - launch["epoch_s"] > 5.0, 30.0)
+        observer = zenoh_config(connect=[launch["connect"]], config_file=launch["zenoh_config"])
+        with zenoh.open(observer) as session:
+            session.declare_subscriber(keys.pose_all(launch["swarm"]), on_pose)
+            os.kill(launch["pids"]["bridge"], signal.SIGKILL)
+            t_kill = time.monotonic()
+
+            def every_vehicle_streams_again() -> bool:
+                with lock:
+                    return len({k for k, t in poses if t > t_kill + 1.0}) == MAVLINK_ROBOTS
+
+            assert _poll(every_vehicle_streams_again, 40.0), "the vehicles did not stream again"
+        output = finish(proc, 150.0)
+        assert proc.returncode == 0, output
+        _assert_restarted(out, output, "bridge")
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            finish(proc, 60.0)
+        for pid in pids_with_tag(str(out)):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_kill_9_of_the_simhost_ends_the_run_saying_why_and_keeps_what_was_recorded(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = start_up(small_scenario(tmp_path, robots=MAVLINK_ROBOTS, duration_s=25.0), out,
+                    "--vehicles", "mavlink", "--exit-zero")
+    try:
+        launch = _launch_when_moving(out, MAVLINK_ROBOTS + 2, 5.0)
+        os.kill(launch["pids"]["simhost"], signal.SIGKILL)
+        output = finish(proc, 120.0)
+        assert proc.returncode == 1, output  # not a completed run, whatever --exit-zero says
+        assert "simhost (pid" in output and "the simhost is the vehicles' world" in output, output
+        assert "restarted" not in output
+        assert (out / "trajectory.npz").exists(), output  # the recorder wrote what it got
+        assert len(np.load(out / "trajectory.npz")["t"]) > 0
+        assert _poll(lambda: pids_with_tag(str(out)) == [], 20.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            finish(proc, 60.0)
+        for pid in pids_with_tag(str(out)):
+            os.kill(pid, signal.SIGKILL)
