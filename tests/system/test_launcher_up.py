@@ -115,7 +115,8 @@ def test_stopping_the_launcher_leaves_no_process_behind(tmp_path: Path, sig: sig
 
 def test_a_child_dying_is_fatal_and_named(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = start_up(small_scenario(tmp_path, duration_s=60.0), out)
+    # no restarts: before the start or past its limit a death ends the run (restarts: test_faults.py)
+    proc = start_up(small_scenario(tmp_path, duration_s=60.0), out, "--restart-limit", "0")
     try:
         assert _poll(lambda: all_children_running(out, ROBOTS), 60.0)
         pid = json.loads((out / "launch.json").read_text())["pids"]["agent-2"]
