@@ -51,6 +51,8 @@ from swarm.link import TARGET, DelayLine, LinkModel
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
 log = logging.getLogger("cgvf.agent")
+TOKEN_LOSS_GRACE_S = 0.25
+"""How long a lost token waits for the session to notice that the router is gone (see run())."""
 
 MAX_CATCH_UP_PERIODS = 3
 """A tick integrates at most this many control periods; time missed beyond is coasted."""
@@ -719,19 +721,45 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
 
     # A client whose router dies hears every token vanish at once: that is its own link lost, not
     # the robots gone. It keeps them (long silent, token alive: still avoided, docs/NETWORKED.md
-    # section 4) until the router is back (cgvf up restarts it, docs/FAULTS.md).
+    # section 4) until the router is back (cgvf up restarts it, docs/FAULTS.md). The session may
+    # report the dead link a little after the first tokens vanish, so a loss is acted on only if
+    # the router is still there TOKEN_LOSS_GRACE_S later and no newer event came for that robot.
     via_router = bool(list(session.info.routers_zid()))
+    token_events: dict[int, int] = {}
+    token_lock = threading.Lock()
+
+    def lost_with_router(robot_id: int) -> bool:
+        try:
+            connected = bool(list(session.info.routers_zid()))
+        except Exception:  # the session closed at the end of the run: nothing to decide any more
+            return True
+        if not connected:
+            log.warning("robot %d: robot %d's token lost with the router: kept", cfg.robot_id, robot_id)
+        return not connected
+
+    def confirm_loss(robot_id: int, event: int) -> None:
+        with token_lock:
+            if token_events.get(robot_id) != event:
+                return  # the token came back (or went again) meanwhile
+        if not lost_with_router(robot_id):
+            agent.on_liveliness(robot_id, False)
 
     def on_token(sample: Any) -> None:
         try:
             robot_id = wire.parse_robot_id(str(sample.key_expr))
         except ValueError:
             return
-        alive = str(sample.kind).endswith("PUT")
-        if not alive and via_router and not list(session.info.routers_zid()):
-            log.warning("robot %d: robot %d's token lost with the router: kept", cfg.robot_id, robot_id)
+        if robot_id == cfg.robot_id:
             return
-        agent.on_liveliness(robot_id, alive)
+        alive = str(sample.kind).endswith("PUT")
+        with token_lock:
+            event = token_events[robot_id] = token_events.get(robot_id, 0) + 1
+        if alive or not via_router:
+            agent.on_liveliness(robot_id, alive)
+        elif not lost_with_router(robot_id):
+            timer = threading.Timer(TOKEN_LOSS_GRACE_S, confirm_loss, (robot_id, event))
+            timer.daemon = True
+            timer.start()
 
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
