@@ -44,7 +44,8 @@ def test_clients_reconnect_to_a_router_restarted_on_the_same_endpoint() -> None:
         ):
             subscriber_session.declare_subscriber("reconnect/**", on_sample)
             subscriber_session.liveliness().declare_subscriber("alive/**", on_token, history=True)
-            token = publisher_session.liveliness().declare_token("alive/publisher")  # kept: dropped = undeclared
+            # kept in a name: a token dropped is undeclared
+            token = publisher_session.liveliness().declare_token("alive/publisher")
             publisher = publisher_session.declare_publisher("reconnect/data")
 
             def heard_since(t: float) -> bool:
@@ -64,6 +65,7 @@ def test_clients_reconnect_to_a_router_restarted_on_the_same_endpoint() -> None:
             assert wait_for(lambda: heard_since(t_dead)), "no sample after the router came back"
             # the token is declared again (possibly before the ready line is read: the client retries)
             assert wait_for(lambda: list(tokens)[-1][1] == "put" and len(tokens) >= 3), tokens
+            token.undeclare()
     finally:
         stop(router)
 
