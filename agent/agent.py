@@ -482,9 +482,16 @@ class Agent:
         )  # fmt: skip
         return True
 
-    def step(self, t: float) -> None:
-        """One control tick at swarm time ``t``."""
+    def step(self, t: float, t_tick: float | None = None) -> None:
+        """One control tick at swarm time ``t``, scheduled for ``t_tick`` (default ``t``).
+
+        ``t`` is when the loop actually woke up and what the state is integrated to; the
+        publication and diagnostics rates are kept on ``t_tick``, the schedule: a wake-up a little
+        earlier in its period than the previous one must not skip a publication (at publish rate
+        = control rate, comparing wake-up times dropped about a third of the states).
+        """
         started = time.perf_counter()
+        t_tick = t if t_tick is None else t_tick
         self._take_inbox(t)
         self._drop_stale(t)
         if self.t_last is None:
@@ -529,7 +536,7 @@ class Agent:
         cap = self.promises.cap(t0)
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
         # command); otherwise the sub-step's, 20 ms older, serves the promise
-        final = self._diagnostics_due(t) or self.cfg.vehicles == "mavlink"
+        final = self._diagnostics_due(t_tick) or self.cfg.vehicles == "mavlink"
         result = advance(
             t0, t, x, self.omega, self.omega_hat[None, :], hat_rate[None, :], self._view(),
             self.surface, self.params, self.cfg.safety, x_velocity=x_velocity, speed_cap=np.array([cap]),
@@ -549,10 +556,10 @@ class Agent:
         self.wanted_speed = float(np.linalg.norm(result.law.omega_rate[0] - self.drift))
         self.t_last = t
         self.counters.ticks += 1
-        self._publish(t, time.perf_counter() - started)
+        self._publish(t, t_tick, time.perf_counter() - started)
 
-    def _diagnostics_due(self, t: float) -> bool:
-        return t - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or self.final_tick
+    def _diagnostics_due(self, t_tick: float) -> bool:
+        return t_tick - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or self.final_tick
 
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
@@ -578,11 +585,12 @@ class Agent:
         self.publish(msg.key(self.swarm), msg.to_bytes())
         self.counters.messages_tx += 1
 
-    def _publish(self, t: float, compute_s: float) -> None:
+    def _publish(self, t: float, t_tick: float, compute_s: float) -> None:
+        """Publish what is due at the tick scheduled for ``t_tick``, stamped with ``t``."""
         law = self.law
         assert law is not None
         rid = self.cfg.robot_id
-        published_state = t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
+        published_state = t_tick - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
             self._send(
@@ -592,7 +600,7 @@ class Agent:
             )
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
-            self.last_publish = t
+            self.last_publish = t_tick
         # A vehicle flies the command: every tick. An ideal vehicle is integrated here, the
         # command is for inspection only: at the state's rate.
         if self.cfg.vehicles == "mavlink" or published_state:
@@ -601,9 +609,9 @@ class Agent:
             if self.cfg.vehicles == "mavlink" and (self.pose is None or self.pose_stale):
                 velocity[:] = 0.0
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
-        if not self._diagnostics_due(t):
+        if not self._diagnostics_due(t_tick):
             return
-        self.last_diagnostics = t
+        self.last_diagnostics = t_tick
         pairs_ids: list[int] = []
         nearest = math.inf
         in_law = sorted(self.in_law)
@@ -755,7 +763,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             last = t + 1.5 * period > cfg.duration_s
             agent.final_tick = last
             drain_states()
-            agent.step(t)
+            agent.step(t, tick)
             if t >= next_stats:
                 stats = agent.stats(t)
                 publish(stats.key(swarm, "agent"), stats.to_bytes())

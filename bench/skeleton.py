@@ -76,7 +76,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         if args.role == "target":
             drop = zenoh.CongestionControl.DROP
             publisher = session.declare_publisher(keys.target(swarm), congestion_control=drop)
-            ticks = _loop(args, stop, 1.0 / args.target_rate, lambda t: publisher.put(data["target"]))
+            ticks = _loop(args, stop, 1.0 / args.target_rate, lambda t, t_tick: publisher.put(data["target"]))
             publisher.undeclare()
             return {"role": "target", "ticks": ticks[0], "missed": ticks[1]}
 
@@ -118,20 +118,21 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         diag_period = 1.0 / args.diagnostics_rate
         due = {"state": -math.inf, "diag": -math.inf, "stats": 1.0}
 
-        def tick(t: float) -> None:
+        def tick(t: float, t_tick: float) -> None:
+            # rates on the scheduled tick time, as the agent keeps them (Agent.step)
             nonlocal received
             for ring in rings:
                 while (sample := ring.try_recv()) is not None:
                     sample.payload.to_bytes()
                     str(sample.key_expr)
                     received += 1
-            if t - due["state"] >= publish_period - 1e-6:
+            if t_tick - due["state"] >= publish_period - 1e-6:
                 state_pub.put(data["omega"])
                 cmd_pub.put(data["cmd"])
-                due["state"] = t
-            if t - due["diag"] >= diag_period - 1e-6:
+                due["state"] = t_tick
+            if t_tick - due["diag"] >= diag_period - 1e-6:
                 outbox.put_nowait((diag_pub, data["diag"]))
-                due["diag"] = t
+                due["diag"] = t_tick
             if t >= due["stats"]:
                 outbox.put_nowait((stats_pub, data["stats"]))
                 due["stats"] += 1.0
@@ -158,7 +159,7 @@ def _loop(args: argparse.Namespace, stop: threading.Event, period: float, work: 
         t = time.time() - epoch
         if t >= args.duration:
             break
-        work(t)
+        work(t, tick)
         ticks += 1
         tick += period
         late = time.time() - epoch - tick
