@@ -68,7 +68,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .law import LawOutput, LawParams, Pairs, cgvf, target_rate
-from .surfaces import Surface
+from .surfaces import PointFloats, Surface, SurfacePoint, evaluate_point
 from .types import BoolArray, FloatArray, IntArray
 
 BARRIER_FLOOR = 0.01
@@ -402,129 +402,188 @@ def _advance_one(
 ) -> StepResult:
     """``advance`` for one robot, what every agent process runs 50 times a second.
 
-    The same steps as the vectorized path (the tests hold the two to the same result), with
-    the per-neighbour work -- predictions, uncertainty, the safety constraints, the 2x2 own
-    Jacobian -- in plain floats: an agent has a handful of relevant neighbours, for which
-    numpy's per-call overhead costs more than the arithmetic. The law itself is still
-    ``cgvf.law.cgvf``, the one implementation of (desired_law).
+    The same steps as the vectorized path (the tests hold the two to the same result over
+    random states), in plain floats throughout: which neighbours are relevant, their
+    predictions and uncertainty, the safety constraints, the 2x2 own Jacobian and its solve,
+    the law (desired_law) with its repulsion (de_eta), the surface at one point
+    (``evaluate_point``) and the phi step. For one robot and a handful of neighbours numpy's
+    per-call overhead costs more than the arithmetic; arrays are built once, for the result.
     """
-    drift = target_rate(surface.n, params.m)
-    dx, dy = float(drift[0]), float(drift[1])
+    n = surface.n
+    sign = (-1.0) ** n
+    m_n1, m_n2 = params.m
+    dx, dy = sign * m_n2, -sign * m_n1  # target_rate, eq. (dynamic_virtual_target)
+    k = np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)).tolist()
     c = float(np.asarray(params.c, dtype=float).reshape(-1)[0])
-    k_gain = np.array(np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (surface.n,)))
-    if np.shape(params.k) != (1, surface.n) or np.shape(params.c) != (1,):
-        # the same gains shaped as one robot's rows, so the law does not re-broadcast them per
-        # call (an agent passes them so shaped already: ``one_robot_params``)
-        params = one_robot_params(params, surface.n)
     R, r = params.sensing_radius, params.safe_radius
     floor = r + BARRIER_FLOOR * (R - r)
     window = safety.promise_window_s
     vmax, kappa = safety.max_relative_speed, safety.gap_rate
     span = max(t1_s - t0_s, 0.0)
-    steps = max(1, int(np.ceil(span / safety.substep_s - 1e-9)))
+    steps = max(1, math.ceil(span / safety.substep_s - 1e-9))
     h = span / steps
-    wx, wy = float(omega[0, 0]), float(omega[0, 1])
-    x_row = np.array(x[0], dtype=float)
-    hat0 = omega_hat[0]
-    hat_rate = omega_hat_rate[0]
+    w = np.asarray(omega, dtype=float).reshape(-1)
+    wx, wy = float(w[0]), float(w[1])
+    x_row = np.asarray(x, dtype=float).reshape(-1).tolist()
+    hat0x, hat0y = np.asarray(omega_hat, dtype=float).reshape(-1).tolist()
+    hat_rate_x, hat_rate_y = np.asarray(omega_hat_rate, dtype=float).reshape(-1).tolist()
+    vel = None if x_velocity is None else np.asarray(x_velocity, dtype=float).reshape(-1).tolist()
     assert view.speed_bound_before is not None
-    neighbours = list(
+    everyone = list(
         zip(
             view.omega_sent[:, 0].tolist(),
             view.omega_sent[:, 1].tolist(),
             view.t_sent.tolist(),
             view.speed_bound.tolist(),
-            view.ids.tolist(),
             view.speed_bound_before.tolist(),
             strict=True,
         )
     )
-    min_seen = math.inf
-    limited = 0
-    point = None
+
+    def uncertainty_at(t: float, t_sent: float, bound: float, bound_before: float) -> float:
+        age = t - t_sent  # NeighbourView.uncertainty
+        if age >= 0.0:
+            return bound * min(age, window) + vmax * max(age - window, 0.0)
+        return bound_before * -age
+
+    # _relevant: the neighbours that may come within R or whose constraint may bind over [t0, t1]
+    reach = cap * span
+    neighbours = []
+    for ox, oy, t_sent, bound, bound_before in everyone:
+        age = t0_s - t_sent
+        ex, ey = wx - (ox + age * dx), wy - (oy + age * dy)
+        s = math.sqrt(ex * ex + ey * ey)
+        unc1 = max(
+            uncertainty_at(t0_s, t_sent, bound, bound_before),
+            uncertainty_at(t1_s, t_sent, bound, bound_before),
+        )
+        if s < R + reach + unc1 or s - unc1 - reach - r < 3.0 * cap / kappa + 2.0 * reach:
+            neighbours.append((ox, oy, t_sent, bound, bound_before))
 
     def believe(
-        t: float, wx: float, wy: float
-    ) -> tuple[Pairs, float, list[tuple[float, ...]], float, float, float]:
-        """Pairs for the law, the nearest lower bound, constraints, and the own Jacobian terms."""
-        law_rows: list[tuple[float, float]] = []
-        law_ids: list[int] = []
+        t: float, wx: float, wy: float, heard: list[tuple[float, float, float, float, float]]
+    ) -> tuple[list[tuple[float, float, float]], float, list[tuple[float, ...]], float, float, float]:
+        """``_believed_pairs`` and ``_own_jacobian``: the law's pairs as (ex, ey, distance), the
+        nearest lower bound, the constraints, and the own Jacobian (j11, j12, j22)."""
+        law_pairs: list[tuple[float, float, float]] = []
         constraints: list[tuple[float, ...]] = []
         nearest = math.inf
-        j11 = j12 = j22 = 0.0
-        for ox, oy, t_sent, bound, ident, bound_before in neighbours:
+        j11 = j22 = -c
+        j12 = 0.0
+        for ox, oy, t_sent, bound, bound_before in heard:
             age = t - t_sent  # negative for a message newer than the sub-step: move it back
             px, py = ox + age * dx, oy + age * dy
             ex, ey = wx - px, wy - py
-            dist = math.hypot(ex, ey)
-            if age >= 0.0:
-                uncertainty = bound * min(age, window) + vmax * max(age - window, 0.0)
-            else:
-                uncertainty = -age * bound_before
-            age = abs(age)
+            dist = math.sqrt(ex * ex + ey * ey)
+            uncertainty = uncertainty_at(t, t_sent, bound, bound_before)
             lower = dist - uncertainty
             nearest = min(nearest, lower)
             safe = dist if dist > 1e-12 else 1e-12
-            ux, uy = ex / safe, ey / safe
             ratio = uncertainty / safe
-            constraints.append((ux, uy, 2.0 * ratio if ratio < 1.0 else 2.0, kappa * max(lower - r, 0.0)))
-            if dist < R and age <= window:
+            constraints.append(
+                (ex / safe, ey / safe, 2.0 * ratio if ratio < 1.0 else 2.0, kappa * max(lower - r, 0.0))
+            )
+            if dist < R and abs(age) <= window:
                 if dist < floor:  # the law is undefined at <= r: evaluate it just outside
-                    px, py, ex, ey, dist = wx - ux * floor, wy - uy * floor, ux * floor, uy * floor, floor
-                law_rows.append((px, py))
-                law_ids.append(int(ident))
+                    ux, uy = (ex / dist, ey / dist) if dist > 0 else (1.0, 0.0)
+                    px, py = wx - ux * floor, wy - uy * floor
+                    ex, ey = wx - px, wy - py
+                    dist = math.sqrt(ex * ex + ey * ey)
+                law_pairs.append((ex, ey, dist))
                 a = (dist - R) ** 2 / (dist - r) ** 2
                 da = 2.0 * (dist - R) * (R - r) / (dist - r) ** 3
                 beta = a / dist
-                dbeta = (da / dist - a / dist**2) / dist
-                j11 += beta + dbeta * ex * ex
-                j12 += dbeta * ex * ey
-                j22 += beta + dbeta * ey * ey
-        count = len(law_rows)
-        pairs = Pairs(
-            np.zeros(count, dtype=np.intp),
-            np.array(law_rows, dtype=float).reshape(count, 2),
-            np.array(law_ids, dtype=np.intp),
-        )
-        return pairs, nearest, constraints, j11 - c, j12, j22 - c
+                dbeta_s = (da / dist - a / dist**2) / dist
+                j11 += beta + dbeta_s * (ex * ex)
+                j12 += dbeta_s * (ex * ey)
+                j22 += beta + dbeta_s * (ey * ey)
+        return law_pairs, nearest, constraints, j11, j12, j22
 
+    def law_at(
+        wx: float,
+        wy: float,
+        hx: float,
+        hy: float,
+        point: PointFloats,
+        law_pairs: list[tuple[float, float, float]],
+    ) -> tuple[list[float], float, float, list[float], float, float, float, float]:
+        """(desired_law) for this robot: u, dOmega/dt, phi, eta and the coordination term."""
+        f, f1, f2 = point
+        phi = [x_row[j] - f[j] for j in range(n)]
+        k_phi = [k[j] * phi[j] for j in range(n)]
+        u = [sign * (m_n2 * f1[j] - m_n1 * f2[j]) - k_phi[j] for j in range(n)]
+        eta_x = eta_y = 0.0
+        for ex, ey, dist in law_pairs:  # (de_eta): alpha(s)/s written out, as in ``repulsion``
+            weight = (dist - R) ** 2 / ((dist - r) ** 2 * dist)
+            eta_x += ex * weight
+            eta_y += ey * weight
+        coordination_x = -c * (wx - hx) + eta_x
+        coordination_y = -c * (wy - hy) + eta_y
+        convergence_x = convergence_y = 0.0
+        for j in range(n):
+            convergence_x += k_phi[j] * f1[j]
+            convergence_y += k_phi[j] * f2[j]
+        rate_x = dx + convergence_x + coordination_x
+        rate_y = dy + convergence_y + coordination_y
+        return u, rate_x, rate_y, phi, eta_x, eta_y, coordination_x, coordination_y
+
+    min_seen = math.inf
+    limited = 0
+    point: PointFloats | None = None
+    law = None
     t = t0_s
     for _ in range(steps if h > 0 else 0):
-        pairs, nearest, constraints, j11, j12, j22 = believe(t, wx, wy)
+        law_pairs, nearest, constraints, j11, j12, j22 = believe(t, wx, wy, neighbours)
         min_seen = min(min_seen, nearest)
-        hat = hat0 + (t - t0_s) * hat_rate
-        law = cgvf(x_row[None], np.array([[wx, wy]]), hat[None], surface, params, pairs, point)
-        gx = float(law.omega_rate[0, 0]) - dx
-        gy = float(law.omega_rate[0, 1]) - dy
-        # linearly implicit Euler in the drift frame: (I - h J) v = g, solved by hand (2x2)
+        if point is None:
+            point = evaluate_point(surface, wx, wy)
+        law = law_at(
+            wx, wy, hat0x + (t - t0_s) * hat_rate_x, hat0y + (t - t0_s) * hat_rate_y, point, law_pairs
+        )
+        law_point = point
+        gx, gy = h * (law[1] - dx), h * (law[2] - dy)
+        # linearly implicit Euler in the drift frame: (I - h J) dz = h g, solved by hand (2x2)
         a11, a12, a22 = 1.0 - h * j11, -h * j12, 1.0 - h * j22
         det = a11 * a22 - a12 * a12
-        vx, vy = (a22 * gx - a12 * gy) / det, (a11 * gy - a12 * gx) / det
+        vx, vy = (a22 * gx - a12 * gy) / det / h, (a11 * gy - a12 * gx) / det / h
         vx, vy, was_limited = _filter_one(vx, vy, constraints, cap)
         limited += was_limited
-        nx, ny = wx + h * (dx + vx), wy + h * (dy + vy)
-        if x_velocity is None:
-            point_next = surface.evaluate(np.array([[nx, ny]]))
-            f1 = 0.5 * (law.point.f1[0] + point_next.f1[0])
-            f2 = 0.5 * (law.point.f2[0] + point_next.f2[0])
-            decay = np.exp(-k_gain * h)
-            phi = decay * law.phi[0] - (f1 * (h * vx) + f2 * (h * vy)) * (1 - decay) / (k_gain * h)
-            x_row = point_next.f[0] + phi
+        rel_x, rel_y = vx * h, vy * h
+        nx, ny = wx + h * dx + rel_x, wy + h * dy + rel_y
+        if vel is None:
+            # the phi step of ``advance`` (exact decay, midpoint coupling), x = f(Omega) + phi
+            f_next, f1_next, f2_next = point_next = evaluate_point(surface, nx, ny)
+            f1, f2, phi = point[1], point[2], law[3]
+            for j in range(n):
+                decay = math.exp(-k[j] * h)
+                coupling = 0.5 * (f1[j] + f1_next[j]) * rel_x + 0.5 * (f2[j] + f2_next[j]) * rel_y
+                x_row[j] = f_next[j] + (decay * phi[j] - coupling * (1 - decay) / (k[j] * h))
             point = point_next
         else:
-            x_row = x_row + h * np.asarray(x_velocity, dtype=float)[0]
+            x_row = [x_row[j] + h * vel[j] for j in range(n)]
             point = None
         wx, wy = nx, ny
         t += h
-    omega_out = np.array([[wx, wy]])
-    if final_law or h == 0:
-        pairs, nearest, _, _, _, _ = believe(t1_s, wx, wy)
+    if final_law or law is None:
+        law_pairs, nearest, _, _, _, _ = believe(t1_s, wx, wy, everyone)
         min_seen = min(min_seen, nearest)
-        hat = hat0 + span * hat_rate
-        law = cgvf(x_row[None], omega_out, hat[None], surface, params, pairs, point)
-    return StepResult(
-        x_row[None], omega_out, law, np.array([min_seen]), steps, np.array([limited], dtype=np.intp)
+        if point is None:
+            point = evaluate_point(surface, wx, wy)
+        law = law_at(wx, wy, hat0x + span * hat_rate_x, hat0y + span * hat_rate_y, point, law_pairs)
+        law_point = point
+    u, rate_x, rate_y, phi, eta_x, eta_y, coordination_x, coordination_y = law
+    output = LawOutput(
+        np.array([u]),
+        np.array([[rate_x, rate_y]]),
+        np.array([phi]),
+        np.array([[eta_x, eta_y]]),
+        np.array([[coordination_x, coordination_y]]),
+        SurfacePoint(np.array([law_point[0]]), np.array([law_point[1]]), np.array([law_point[2]])),
     )
+    return StepResult(
+        np.array([x_row]), np.array([[wx, wy]]), output, np.array([min_seen]), steps,
+        np.array([limited], dtype=np.intp),
+    )  # fmt: skip
 
 
 def one_robot_params(params: LawParams, n: int) -> LawParams:
@@ -613,34 +672,19 @@ def advance(
     -------
     StepResult
     """
-    x = np.array(x, dtype=float)
-    omega = np.array(omega, dtype=float)
-    m = len(omega)
-    if m == 1 and not vectorized:
+    if len(omega) == 1 and not vectorized:
         cap_one = (
             safety.max_relative_speed
             if speed_cap is None
             else min(float(np.asarray(speed_cap, dtype=float).reshape(-1)[0]), safety.max_relative_speed)
         )
-        speed_cap_arr = np.array([cap_one])
-        view = _relevant(
-            view, omega, t0_s, t1_s, target_rate(surface.n, params.m), speed_cap_arr, safety, params
-        )
         return _advance_one(
-            t0_s,
-            t1_s,
-            x,
-            omega,
-            np.asarray(omega_hat, dtype=float).reshape(1, 2),
-            np.asarray(omega_hat_rate, dtype=float).reshape(1, 2),
-            view,
-            surface,
-            params,
-            safety,
-            x_velocity,
-            cap_one,
-            final_law,
-        )
+            t0_s, t1_s, x, omega, omega_hat, omega_hat_rate, view, surface, params, safety, x_velocity,
+            cap_one, final_law,
+        )  # fmt: skip
+    x = np.array(x, dtype=float)
+    omega = np.array(omega, dtype=float)
+    m = len(omega)
     drift = target_rate(surface.n, params.m)
     c = np.broadcast_to(np.asarray(params.c, dtype=float), (m,))
     k_gain = np.broadcast_to(np.asarray(params.k, dtype=float), x.shape)

@@ -8,6 +8,10 @@ values are (N, n).
 Built in: the paper's ``Torus``, ``Sphere``, ``Ellipsoid``, ``Cylinder``, ``Plane`` (any n >= 2),
 ``GraphSurface`` (z = g(x, y)) and ``ExpressionSurface`` (sympy strings, exact derivatives);
 ``surface_from_hook`` for anything else; ``make_surface`` is the scenario loader's factory.
+
+``evaluate_point`` is the one-point form an agent calls for its own robot hundreds of times a
+second: plain floats, through a surface's ``evaluate_one`` where it has one (the built-in closed
+forms), else through ``evaluate`` on a (1, 2) array.
 """
 
 from __future__ import annotations
@@ -59,6 +63,24 @@ class Surface(Protocol):
         ...
 
 
+PointFloats = tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
+"""f, df/dw1, df/dw2 at one point, each a tuple of n floats."""
+
+
+def evaluate_point(surface: Surface, w1: float, w2: float) -> PointFloats:
+    """f, F1, F2 at the one point (w1, w2) [rad], as float tuples (``Surface.evaluate`` of one row).
+
+    A surface with an ``evaluate_one(w1, w2)`` method (the built-in closed forms) is evaluated
+    in floats: for one point numpy's per-call overhead costs more than the trigonometry.
+    """
+    one = getattr(surface, "evaluate_one", None)
+    if one is not None:
+        result: PointFloats = one(w1, w2)
+        return result
+    point = surface.evaluate(np.array([[w1, w2]]))
+    return tuple(point.f[0].tolist()), tuple(point.f1[0].tolist()), tuple(point.f2[0].tolist())
+
+
 def as_omega(omega: FloatArray) -> FloatArray:
     """Return omega as a float (N, 2) array, accepting a single (2,) point."""
     arr = np.asarray(omega, dtype=float)
@@ -98,6 +120,13 @@ class Torus:
         out[2, 0], out[2, 1], out[2, 2] = -rho * s2, rho * c2, 0.0
         f, f1, f2 = out.transpose(0, 2, 1)
         return SurfacePoint(f, f1, f2)
+
+    def evaluate_one(self, w1: float, w2: float) -> PointFloats:
+        """``evaluate`` at one point, in floats (``evaluate_point``)."""
+        a, b = self.major_radius, self.minor_radius
+        c1, c2, s1, s2 = math.cos(w1), math.cos(w2), math.sin(w1), math.sin(w2)
+        rho = a + b * c1
+        return (rho * c2, rho * s2, b * s1), (-b * s1 * c2, -b * s1 * s2, b * c1), (-rho * s2, rho * c2, 0.0)
 
     def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
         w = as_omega(omega)
@@ -167,6 +196,16 @@ class Ellipsoid:
         scale = self._scale
         return SurfacePoint(f * scale, f1 * scale, f2 * scale)
 
+    def evaluate_one(self, w1: float, w2: float) -> PointFloats:
+        """``evaluate`` at one point, in floats (``evaluate_point``)."""
+        a, b, c = self.a, self.b, self.c
+        c1, c2, s1, s2 = math.cos(w1), math.cos(w2), math.sin(w1), math.sin(w2)
+        return (
+            (c1 * c2 * a, c1 * s2 * b, s1 * c),
+            (-s1 * c2 * a, -s1 * s2 * b, c1 * c),
+            (-c1 * s2 * a, c1 * c2 * b, 0.0 * c),
+        )
+
     def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
         w = as_omega(omega)
         c1, s1 = np.cos(w[:, 0]), np.sin(w[:, 0])
@@ -218,6 +257,11 @@ class Cylinder:
         f1 = np.stack([zero, zero, one], axis=1)
         f2 = np.stack([-rad * s2, rad * c2, zero], axis=1)
         return SurfacePoint(f, f1, f2)
+
+    def evaluate_one(self, w1: float, w2: float) -> PointFloats:
+        """``evaluate`` at one point, in floats (``evaluate_point``)."""
+        rad, c2, s2 = self.radius, math.cos(w2), math.sin(w2)
+        return (rad * c2, rad * s2, float(w1)), (0.0, 0.0, 1.0), (-rad * s2, rad * c2, 0.0)
 
     def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
         w = as_omega(omega)

@@ -1,0 +1,85 @@
+"""The agent's float path for one robot (``cgvf.networked._advance_one``) against the arrays.
+
+Every agent integrates its robot through the float path; the networked simulator and the
+proofs' tests through the vectorized one. Over random states -- neighbours inside the barrier
+floor, stale and fresh messages, several sub-steps, both vehicle modes, every built-in closed
+form surface -- the two must agree to 1e-12 (relative to the value where it exceeds 1: next to
+the barrier floor the law's rate reaches 1e4 rad/s, and one ulp of a distance 0.002 above r
+moves it by 1e-13 of itself).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cgvf.law import LawParams, target_rate
+from cgvf.networked import NeighbourView, SafetyConfig, advance
+from cgvf.surfaces import Cylinder, Ellipsoid, Plane, Sphere, Surface, Torus, evaluate_point
+
+PARAMS = LawParams(k=[0.6, 0.8, 1.1], c=3.0, sensing_radius=0.6, safe_radius=0.4)
+TOL = 1e-12
+
+
+def _assert_close(actual: np.ndarray, desired: np.ndarray, what: str) -> None:
+    actual, desired = np.asarray(actual, dtype=float), np.asarray(desired, dtype=float)
+    assert actual.shape == desired.shape, what
+    both_inf = np.isinf(actual) & np.isinf(desired) & (np.sign(actual) == np.sign(desired))
+    with np.errstate(invalid="ignore"):  # inf - inf where both are +inf (no neighbour at all)
+        error = np.where(both_inf, 0.0, np.abs(actual - desired))
+    allowed = TOL * np.maximum(1.0, np.where(both_inf, 1.0, np.abs(desired)))
+    assert np.all(error <= allowed), f"{what}: {actual} != {desired} (error {error.max():.3g})"
+
+
+def _random_case(rng: np.random.Generator, surface: Surface) -> tuple[tuple[object, ...], dict[str, object]]:
+    count = int(rng.integers(0, 12))
+    omega = rng.uniform(-1.0, 1.0, (1, 2))
+    others = omega + rng.uniform(-1.2, 1.2, (count, 2))
+    # some neighbours predicted inside the barrier floor (the law clips them, the rule freezes)
+    close = rng.random(count) < 0.2
+    angle = rng.uniform(0, 2 * np.pi, count)
+    others[close] = omega + 0.401 * np.column_stack([np.cos(angle), np.sin(angle)])[close]
+    t_sent = rng.uniform(-0.9, 0.03, count)  # stale beyond the window, and newer than t0
+    bound = rng.uniform(0.05, 3.0, count)
+    view = NeighbourView(
+        np.zeros(count, dtype=np.intp), others, t_sent, np.arange(count), bound,
+        bound * rng.uniform(1.0, 2.0, count),
+    )  # fmt: skip
+    x = surface.evaluate(omega).f + rng.normal(0, 0.3, (1, surface.n))
+    hat = omega + rng.normal(0, 0.5, (1, 2))
+    hat_rate = target_rate(surface.n)[None] + rng.normal(0, 0.1, (1, 2))
+    span = float(rng.choice([0.0, 0.013, 0.02, 0.047, 0.06]))
+    kwargs: dict[str, object] = {"speed_cap": np.array([rng.uniform(0.05, 25.0)])}
+    if rng.random() < 0.3:
+        kwargs["x_velocity"] = rng.normal(0, 2.0, (1, surface.n))
+    return (0.0, span, x, omega, hat, hat_rate, view, surface, PARAMS, SafetyConfig()), kwargs
+
+
+@pytest.mark.parametrize("surface", [Torus(), Ellipsoid(1.5, 2.0, 0.7), Sphere(2.0), Cylinder(1.3), Plane()])
+def test_the_float_path_equals_the_arrays_over_random_states(surface: Surface) -> None:
+    rng = np.random.default_rng(13)
+    limited = 0
+    for _ in range(300):
+        args, kwargs = _random_case(rng, surface)
+        fast = advance(*args, **kwargs)  # type: ignore[arg-type]
+        arrays = advance(*args, **kwargs, vectorized=True)  # type: ignore[arg-type]
+        for name in ("x", "omega", "min_distance_bound"):
+            _assert_close(getattr(fast, name), getattr(arrays, name), name)
+        for name in ("u", "omega_rate", "phi", "eta", "coordination"):
+            _assert_close(getattr(fast.law, name), getattr(arrays.law, name), name)
+        for name in ("f", "f1", "f2"):
+            _assert_close(getattr(fast.law.point, name), getattr(arrays.law.point, name), name)
+        assert fast.substeps == arrays.substeps
+        assert fast.limited[0] == arrays.limited[0]
+        limited += int(fast.limited[0] > 0)
+    assert limited > 20  # the safety rule acted in enough of the cases to be compared
+
+
+@pytest.mark.parametrize("surface", [Torus(), Ellipsoid(1.5, 2.0, 0.7), Cylinder(1.3)])
+def test_one_point_in_floats_is_the_surface_evaluated_on_arrays(surface: Surface) -> None:
+    for w1, w2 in np.random.default_rng(2).uniform(-4, 4, (50, 2)):
+        point = surface.evaluate(np.array([[w1, w2]]))
+        f, f1, f2 = evaluate_point(surface, float(w1), float(w2))
+        _assert_close(np.array(f), point.f[0], "f")
+        _assert_close(np.array(f1), point.f1[0], "f1")
+        _assert_close(np.array(f2), point.f2[0], "f2")
