@@ -36,9 +36,10 @@ from cgvf.networked import (
     NeighbourView,
     SafetyConfig,
     SpeedPromises,
-    advance,
+    advance_one,
     coast,
     join_point,
+    one_robot_gains,
     one_robot_params,
     unheard_view,
 )
@@ -135,7 +136,9 @@ class AgentConfig:
 
 @dataclass
 class _Neighbour:
-    omega: FloatArray
+    """What is known of one neighbour; updated in place as its states arrive."""
+
+    omega: tuple[float, float]
     t_sent: float
     speed_bound: float
     speed_bound_before: float
@@ -179,6 +182,7 @@ class Agent:
         self.x = np.array(x0[self.index : self.index + 1], dtype=float)
         self.omega = np.array(omega0[self.index : self.index + 1], dtype=float)
         self.drift = target_rate(self.n, self.params.m)
+        self.drift_floats: tuple[float, float] = (float(self.drift[0]), float(self.drift[1]))
         # law parameters of this robot alone (per-robot gains select the row)
         k = np.asarray(self.params.k, dtype=float)
         c = np.asarray(self.params.c, dtype=float)
@@ -192,6 +196,7 @@ class Agent:
             ),
             self.n,
         )
+        self.gains = one_robot_gains(self.params, self.n)
         # target: heard directly, or estimated (Remark 2) over the estimator graph
         heard_by = scenario.target.heard_by
         self.hears_target = heard_by == "all" or cfg.robot_id in heard_by
@@ -245,7 +250,8 @@ class Agent:
     def _unheard(self, robot_id: int) -> _Neighbour:
         """The late-start convention's entry for a robot not heard (``unheard_view``)."""
         floor = self.cfg.safety.promise_floor
-        return _Neighbour(self.omega0_of[robot_id].copy(), 0.0, floor, floor)
+        w1, w2 = self.omega0_of[robot_id].tolist()
+        return _Neighbour((w1, w2), 0.0, floor, floor)
 
     # ------------------------------------------------------------------ receiving (Zenoh threads)
 
@@ -328,13 +334,12 @@ class Agent:
                     continue
                 self.heard.add(msg.robot_id)
                 old = self.neighbours.get(msg.robot_id)
-                if old is None or msg.t_send >= old.t_sent:
-                    before = (
-                        msg.speed_bound_rad_s if old is None else max(old.speed_bound, msg.speed_bound_rad_s)
-                    )
-                    self.neighbours[msg.robot_id] = _Neighbour(
-                        np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, before
-                    )
+                bound = msg.speed_bound_rad_s
+                if old is None:
+                    self.neighbours[msg.robot_id] = _Neighbour(msg.omega_rad, msg.t_send, bound, bound)
+                elif msg.t_send >= old.t_sent:  # in place: no object per message
+                    old.speed_bound_before = old.speed_bound if old.speed_bound > bound else bound
+                    old.omega, old.t_sent, old.speed_bound = msg.omega_rad, msg.t_send, bound
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
                     self.target = (np.array(msg.omega_rad), msg.t_send, np.array(msg.omega_rate_rad_s))
@@ -533,19 +538,25 @@ class Agent:
                     x = pose[0][None, :]
                     self.counters.stale_pose_ticks += 1
                 x_velocity = np.zeros((1, self.n))
-        cap = self.promises.cap(t0)
+        cap = min(self.promises.cap(t0), self.cfg.safety.max_relative_speed)
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
         # command); otherwise the sub-step's, 20 ms older, serves the promise
         final = self._diagnostics_due(t_tick) or self.cfg.vehicles == "mavlink"
-        result = advance(
-            t0, t, x, self.omega, self.omega_hat[None, :], hat_rate[None, :], self._view(),
-            self.surface, self.params, self.cfg.safety, x_velocity=x_velocity, speed_cap=np.array([cap]),
-            final_law=final,
+        neighbours = [
+            (v.omega[0], v.omega[1], v.t_sent, v.speed_bound, v.speed_bound_before)
+            for v in self.neighbours.values()
+        ]
+        result = advance_one(
+            t0, t, x, self.omega, self.omega_hat, hat_rate, neighbours, self.surface, self.params,
+            self.cfg.safety, x_velocity, cap, final, self.gains,
         )  # fmt: skip
         span = t - t0
+        drift_x, drift_y = self.drift_floats
         if span >= 0.5 / self.cfg.control_rate_hz:  # a sliver of a tick (the last one) would amplify noise
-            self.actual_rate = (result.omega[0] - self.omega[0]) / span
-            self.actual_speed = float(np.linalg.norm(self.actual_rate - self.drift))
+            (w1, w2), (v1, v2) = result.omega[0].tolist(), self.omega[0].tolist()
+            rate_x, rate_y = (w1 - v1) / span, (w2 - v2) / span
+            self.actual_rate = np.array([rate_x, rate_y])
+            self.actual_speed = math.hypot(rate_x - drift_x, rate_y - drift_y)
         self.omega = result.omega
         self.x = result.x
         self.omega_hat = self.omega_hat + (t - t0) * hat_rate
@@ -553,7 +564,8 @@ class Agent:
             self.omega_hat = self._target_now(t)
         self.law = result.law
         self.counters.limited_substeps += int(result.limited[0])
-        self.wanted_speed = float(np.linalg.norm(result.law.omega_rate[0] - self.drift))
+        law_x, law_y = result.law.omega_rate[0].tolist()
+        self.wanted_speed = math.hypot(law_x - drift_x, law_y - drift_y)
         self.t_last = t
         self.counters.ticks += 1
         self._publish(t, t_tick, time.perf_counter() - started)

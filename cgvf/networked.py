@@ -63,6 +63,7 @@ of the others (``Pairs`` whose ``others`` differ per receiver).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -385,6 +386,17 @@ def _relevant(
     return view.subset(keep)
 
 
+Neighbour = tuple[float, float, float, float, float]
+"""One neighbour as the float path takes it: (omega_sent w1, w2 [rad], t_sent [s], speed_bound,
+speed_bound_before [rad/s]), the fields of one ``NeighbourView`` row."""
+
+
+def one_robot_gains(params: LawParams, n: int) -> tuple[list[float], float]:
+    """(k_1..k_n, c) of one robot's row of ``params``, as floats (``advance_one``'s ``gains``)."""
+    k = np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)).tolist()
+    return k, float(np.asarray(params.c, dtype=float).reshape(-1)[0])
+
+
 def _advance_one(
     t0_s: float,
     t1_s: float,
@@ -400,6 +412,40 @@ def _advance_one(
     cap: float,
     final_law: bool = True,
 ) -> StepResult:
+    """``advance_one`` on a ``NeighbourView`` (what ``advance`` does for M = 1)."""
+    assert view.speed_bound_before is not None
+    neighbours = list(
+        zip(
+            view.omega_sent[:, 0].tolist(),
+            view.omega_sent[:, 1].tolist(),
+            view.t_sent.tolist(),
+            view.speed_bound.tolist(),
+            view.speed_bound_before.tolist(),
+            strict=True,
+        )
+    )
+    return advance_one(
+        t0_s, t1_s, x, omega, omega_hat, omega_hat_rate, neighbours, surface, params, safety, x_velocity,
+        cap, final_law,
+    )  # fmt: skip
+
+
+def advance_one(
+    t0_s: float,
+    t1_s: float,
+    x: FloatArray,
+    omega: FloatArray,
+    omega_hat: FloatArray,
+    omega_hat_rate: FloatArray,
+    neighbours: list[Neighbour],
+    surface: Surface,
+    params: LawParams,
+    safety: SafetyConfig,
+    x_velocity: FloatArray | None,
+    cap: float,
+    final_law: bool = True,
+    gains: tuple[list[float], float] | None = None,
+) -> StepResult:
     """``advance`` for one robot, what every agent process runs 50 times a second.
 
     The same steps as the vectorized path (the tests hold the two to the same result over
@@ -408,13 +454,16 @@ def _advance_one(
     the law (desired_law) with its repulsion (de_eta), the surface at one point
     (``evaluate_point``) and the phi step. For one robot and a handful of neighbours numpy's
     per-call overhead costs more than the arithmetic; arrays are built once, for the result.
+
+    ``neighbours`` are the rows of the view as ``Neighbour`` tuples; ``cap`` the speed cap
+    (already at most ``safety.max_relative_speed``); ``gains`` ``one_robot_gains(params, n)``
+    when the caller keeps them; the rest as in ``advance``.
     """
     n = surface.n
     sign = (-1.0) ** n
     m_n1, m_n2 = params.m
     dx, dy = sign * m_n2, -sign * m_n1  # target_rate, eq. (dynamic_virtual_target)
-    k = np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)).tolist()
-    c = float(np.asarray(params.c, dtype=float).reshape(-1)[0])
+    k, c = one_robot_gains(params, n) if gains is None else gains
     R, r = params.sensing_radius, params.safe_radius
     floor = r + BARRIER_FLOOR * (R - r)
     window = safety.promise_window_s
@@ -428,37 +477,34 @@ def _advance_one(
     hat0x, hat0y = np.asarray(omega_hat, dtype=float).reshape(-1).tolist()
     hat_rate_x, hat_rate_y = np.asarray(omega_hat_rate, dtype=float).reshape(-1).tolist()
     vel = None if x_velocity is None else np.asarray(x_velocity, dtype=float).reshape(-1).tolist()
-    assert view.speed_bound_before is not None
-    everyone = list(
-        zip(
-            view.omega_sent[:, 0].tolist(),
-            view.omega_sent[:, 1].tolist(),
-            view.t_sent.tolist(),
-            view.speed_bound.tolist(),
-            view.speed_bound_before.tolist(),
-            strict=True,
-        )
-    )
+    everyone = neighbours
 
-    def uncertainty_at(t: float, t_sent: float, bound: float, bound_before: float) -> float:
-        age = t - t_sent  # NeighbourView.uncertainty
-        if age >= 0.0:
-            return bound * min(age, window) + vmax * max(age - window, 0.0)
-        return bound_before * -age
+    # NeighbourView.uncertainty is written out where it is needed (inline, per neighbour):
+    # age >= 0: bound * min(age, window) + vmax * max(age - window, 0); else bound_before * -age.
 
     # _relevant: the neighbours that may come within R or whose constraint may bind over [t0, t1]
     reach = cap * span
-    neighbours = []
-    for ox, oy, t_sent, bound, bound_before in everyone:
+    near_limit = R + reach
+    binding_limit = 3.0 * cap / kappa + 2.0 * reach + reach + r
+    neighbours = []  # the relevant ones
+    for item in everyone:
+        ox, oy, t_sent, bound, bound_before = item
         age = t0_s - t_sent
         ex, ey = wx - (ox + age * dx), wy - (oy + age * dy)
         s = math.sqrt(ex * ex + ey * ey)
-        unc1 = max(
-            uncertainty_at(t0_s, t_sent, bound, bound_before),
-            uncertainty_at(t1_s, t_sent, bound, bound_before),
-        )
-        if s < R + reach + unc1 or s - unc1 - reach - r < 3.0 * cap / kappa + 2.0 * reach:
-            neighbours.append((ox, oy, t_sent, bound, bound_before))
+        if age >= 0.0:
+            unc0 = bound * age if age <= window else bound * window + vmax * (age - window)
+        else:
+            unc0 = bound_before * -age
+        age = t1_s - t_sent
+        if age >= 0.0:
+            unc1 = bound * age if age <= window else bound * window + vmax * (age - window)
+        else:
+            unc1 = bound_before * -age
+        if unc0 > unc1:
+            unc1 = unc0
+        if s < near_limit + unc1 or s - unc1 < binding_limit:
+            neighbours.append(item)
 
     def believe(
         t: float, wx: float, wy: float, heard: list[tuple[float, float, float, float, float]]
@@ -475,15 +521,24 @@ def _advance_one(
             px, py = ox + age * dx, oy + age * dy
             ex, ey = wx - px, wy - py
             dist = math.sqrt(ex * ex + ey * ey)
-            uncertainty = uncertainty_at(t, t_sent, bound, bound_before)
+            if age >= 0.0:
+                uncertainty = bound * age if age <= window else bound * window + vmax * (age - window)
+            else:
+                uncertainty = bound_before * -age
             lower = dist - uncertainty
-            nearest = min(nearest, lower)
+            if lower < nearest:
+                nearest = lower
             safe = dist if dist > 1e-12 else 1e-12
             ratio = uncertainty / safe
             constraints.append(
-                (ex / safe, ey / safe, 2.0 * ratio if ratio < 1.0 else 2.0, kappa * max(lower - r, 0.0))
+                (
+                    ex / safe,
+                    ey / safe,
+                    2.0 * ratio if ratio < 1.0 else 2.0,
+                    kappa * (lower - r if lower > r else 0.0),
+                )
             )
-            if dist < R and abs(age) <= window:
+            if dist < R and -window <= age <= window:
                 if dist < floor:  # the law is undefined at <= r: evaluate it just outside
                     ux, uy = (ex / dist, ey / dist) if dist > 0 else (1.0, 0.0)
                     px, py = wx - ux * floor, wy - uy * floor
@@ -769,7 +824,7 @@ class SpeedPromises:
         self.floor = floor
         self.ceiling = ceiling
         self.headroom = headroom
-        self._made: list[tuple[float, float]] = []
+        self._made: deque[tuple[float, float]] = deque()
 
     def promise(self, t_s: float, wanted_speed: float, actual_speed: float) -> float:
         """Record and return the promise to publish with the state stamped ``t_s``.
@@ -780,7 +835,7 @@ class SpeedPromises:
         is and can make room, instead of freezing around a large uncertainty.
         """
         value = min(self.headroom * wanted_speed, self.headroom * max(actual_speed, self.floor))
-        value = float(np.clip(value, self.floor, self.ceiling))
+        value = float(min(max(value, self.floor), self.ceiling))
         self._made.append((t_s, value))
         return value
 
@@ -789,9 +844,12 @@ class SpeedPromises:
         and the last promise in any case (a robot that could not publish for a while, e.g. a
         stalled process, is still bound by what it said last)."""
         horizon = t_s - self.timeout_s
-        last = self._made[-1] if self._made else None
-        self._made = [(t, p) for t, p in self._made if t >= horizon] or ([last] if last else [])
-        return min((p for _, p in self._made), default=self.floor)
+        made = self._made
+        # promises are made in time order: the expired ones are at the front (were one made out
+        # of order, an expired promise behind a live one is kept a little longer: a lower cap)
+        while len(made) > 1 and made[0][0] < horizon:
+            made.popleft()
+        return min((p for _, p in made), default=self.floor)
 
 
 def coast(
