@@ -251,6 +251,12 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
             tail = log_path.read_text(errors="replace").strip().splitlines()[-3:]
             raise RuntimeError(f"N = {n}: cgvf up exited {proc.returncode} before starting: {tail}")
         launch = json.loads((out / "launch.json").read_text())
+        # epoch_s is null until the start barrier has fixed it; launch.json is rewritten then
+        while launch.get("epoch_s") is None and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            launch = json.loads((out / "launch.json").read_text())
+        if launch.get("epoch_s") is None:
+            raise RuntimeError(f"N = {n}: cgvf up gave no epoch (start barrier) within 180 s")
         pids = dict(launch["pids"])
         pids["launcher"] = proc.pid
         robots = [k for k in pids if k.startswith("agent-")]
