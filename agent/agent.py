@@ -36,9 +36,10 @@ from cgvf.networked import (
     NeighbourView,
     SafetyConfig,
     SpeedPromises,
-    advance,
+    advance_one,
     coast,
     join_point,
+    one_robot_gains,
     one_robot_params,
     unheard_view,
 )
@@ -137,7 +138,9 @@ class AgentConfig:
 
 @dataclass
 class _Neighbour:
-    omega: FloatArray
+    """What is known of one neighbour; updated in place as its states arrive."""
+
+    omega: tuple[float, float]
     t_sent: float
     speed_bound: float
     speed_bound_before: float
@@ -181,6 +184,7 @@ class Agent:
         self.x = np.array(x0[self.index : self.index + 1], dtype=float)
         self.omega = np.array(omega0[self.index : self.index + 1], dtype=float)
         self.drift = target_rate(self.n, self.params.m)
+        self.drift_floats: tuple[float, float] = (float(self.drift[0]), float(self.drift[1]))
         # law parameters of this robot alone (per-robot gains select the row)
         k = np.asarray(self.params.k, dtype=float)
         c = np.asarray(self.params.c, dtype=float)
@@ -194,6 +198,7 @@ class Agent:
             ),
             self.n,
         )
+        self.gains = one_robot_gains(self.params, self.n)
         # target: heard directly, or estimated (Remark 2) over the estimator graph
         heard_by = scenario.target.heard_by
         self.hears_target = heard_by == "all" or cfg.robot_id in heard_by
@@ -247,7 +252,8 @@ class Agent:
     def _unheard(self, robot_id: int) -> _Neighbour:
         """The late-start convention's entry for a robot not heard (``unheard_view``)."""
         floor = self.cfg.safety.promise_floor
-        return _Neighbour(self.omega0_of[robot_id].copy(), 0.0, floor, floor)
+        w1, w2 = self.omega0_of[robot_id].tolist()
+        return _Neighbour((w1, w2), 0.0, floor, floor)
 
     # ------------------------------------------------------------------ receiving (Zenoh threads)
 
@@ -330,13 +336,12 @@ class Agent:
                     continue
                 self.heard.add(msg.robot_id)
                 old = self.neighbours.get(msg.robot_id)
-                if old is None or msg.t_send >= old.t_sent:
-                    before = (
-                        msg.speed_bound_rad_s if old is None else max(old.speed_bound, msg.speed_bound_rad_s)
-                    )
-                    self.neighbours[msg.robot_id] = _Neighbour(
-                        np.array(msg.omega_rad), msg.t_send, msg.speed_bound_rad_s, before
-                    )
+                bound = msg.speed_bound_rad_s
+                if old is None:
+                    self.neighbours[msg.robot_id] = _Neighbour(msg.omega_rad, msg.t_send, bound, bound)
+                elif msg.t_send >= old.t_sent:  # in place: no object per message
+                    old.speed_bound_before = old.speed_bound if old.speed_bound > bound else bound
+                    old.omega, old.t_sent, old.speed_bound = msg.omega_rad, msg.t_send, bound
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
                     self.target = (np.array(msg.omega_rad), msg.t_send, np.array(msg.omega_rate_rad_s))
@@ -484,9 +489,16 @@ class Agent:
         )  # fmt: skip
         return True
 
-    def step(self, t: float) -> None:
-        """One control tick at swarm time ``t``."""
+    def step(self, t: float, t_tick: float | None = None) -> None:
+        """One control tick at swarm time ``t``, scheduled for ``t_tick`` (default ``t``).
+
+        ``t`` is when the loop actually woke up and what the state is integrated to; the
+        publication and diagnostics rates are kept on ``t_tick``, the schedule: a wake-up a little
+        earlier in its period than the previous one must not skip a publication (at publish rate
+        = control rate, comparing wake-up times dropped about a third of the states).
+        """
         started = time.perf_counter()
+        t_tick = t if t_tick is None else t_tick
         self._take_inbox(t)
         self._drop_stale(t)
         if self.t_last is None:
@@ -528,19 +540,25 @@ class Agent:
                     x = pose[0][None, :]
                     self.counters.stale_pose_ticks += 1
                 x_velocity = np.zeros((1, self.n))
-        cap = self.promises.cap(t0)
+        cap = min(self.promises.cap(t0), self.cfg.safety.max_relative_speed)
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
         # command); otherwise the sub-step's, 20 ms older, serves the promise
-        final = self._diagnostics_due(t) or self.cfg.vehicles == "mavlink"
-        result = advance(
-            t0, t, x, self.omega, self.omega_hat[None, :], hat_rate[None, :], self._view(),
-            self.surface, self.params, self.cfg.safety, x_velocity=x_velocity, speed_cap=np.array([cap]),
-            final_law=final,
+        final = self._diagnostics_due(t_tick) or self.cfg.vehicles == "mavlink"
+        neighbours = [
+            (v.omega[0], v.omega[1], v.t_sent, v.speed_bound, v.speed_bound_before)
+            for v in self.neighbours.values()
+        ]
+        result = advance_one(
+            t0, t, x, self.omega, self.omega_hat, hat_rate, neighbours, self.surface, self.params,
+            self.cfg.safety, x_velocity, cap, final, self.gains,
         )  # fmt: skip
         span = t - t0
+        drift_x, drift_y = self.drift_floats
         if span >= 0.5 / self.cfg.control_rate_hz:  # a sliver of a tick (the last one) would amplify noise
-            self.actual_rate = (result.omega[0] - self.omega[0]) / span
-            self.actual_speed = float(np.linalg.norm(self.actual_rate - self.drift))
+            (w1, w2), (v1, v2) = result.omega[0].tolist(), self.omega[0].tolist()
+            rate_x, rate_y = (w1 - v1) / span, (w2 - v2) / span
+            self.actual_rate = np.array([rate_x, rate_y])
+            self.actual_speed = math.hypot(rate_x - drift_x, rate_y - drift_y)
         self.omega = result.omega
         self.x = result.x
         self.omega_hat = self.omega_hat + (t - t0) * hat_rate
@@ -548,13 +566,14 @@ class Agent:
             self.omega_hat = self._target_now(t)
         self.law = result.law
         self.counters.limited_substeps += int(result.limited[0])
-        self.wanted_speed = float(np.linalg.norm(result.law.omega_rate[0] - self.drift))
+        law_x, law_y = result.law.omega_rate[0].tolist()
+        self.wanted_speed = math.hypot(law_x - drift_x, law_y - drift_y)
         self.t_last = t
         self.counters.ticks += 1
-        self._publish(t, time.perf_counter() - started)
+        self._publish(t, t_tick, time.perf_counter() - started)
 
-    def _diagnostics_due(self, t: float) -> bool:
-        return t - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or self.final_tick
+    def _diagnostics_due(self, t_tick: float) -> bool:
+        return t_tick - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or self.final_tick
 
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
@@ -580,11 +599,12 @@ class Agent:
         self.publish(msg.key(self.swarm), msg.to_bytes())
         self.counters.messages_tx += 1
 
-    def _publish(self, t: float, compute_s: float) -> None:
+    def _publish(self, t: float, t_tick: float, compute_s: float) -> None:
+        """Publish what is due at the tick scheduled for ``t_tick``, stamped with ``t``."""
         law = self.law
         assert law is not None
         rid = self.cfg.robot_id
-        published_state = t - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
+        published_state = t_tick - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
             self._send(
@@ -594,7 +614,7 @@ class Agent:
             )
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
-            self.last_publish = t
+            self.last_publish = t_tick
         # A vehicle flies the command: every tick. An ideal vehicle is integrated here, the
         # command is for inspection only: at the state's rate.
         if self.cfg.vehicles == "mavlink" or published_state:
@@ -603,9 +623,9 @@ class Agent:
             if self.cfg.vehicles == "mavlink" and (self.pose is None or self.pose_stale):
                 velocity[:] = 0.0
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
-        if not self._diagnostics_due(t):
+        if not self._diagnostics_due(t_tick):
             return
-        self.last_diagnostics = t
+        self.last_diagnostics = t_tick
         pairs_ids: list[int] = []
         nearest = math.inf
         in_law = sorted(self.in_law)
@@ -792,7 +812,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             last = t + 1.5 * period > cfg.duration_s
             agent.final_tick = last
             drain_states()
-            agent.step(t)
+            agent.step(t, tick)
             if t >= next_stats:
                 stats = agent.stats(t)
                 publish(stats.key(swarm, "agent"), stats.to_bytes())
