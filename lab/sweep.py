@@ -662,7 +662,7 @@ def run_sim(cfg: SweepConfig, run_dir: Path, cell: Cell, seed: int, key: str) ->
 
     started = time.monotonic()
     scenario = _load_scenario(cfg)
-    base_seed = int(dict(scenario.link).get("seed", 0))
+    base_seed = int(scenario.link.seed)
     try:
         arrays, raw = simulate_networked(
             scenario, delay_s=cell.delay_s, loss=cell.loss, jitter_s=cell.jitter_s,

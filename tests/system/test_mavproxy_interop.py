@@ -280,7 +280,7 @@ def test_bridge_tlog_read_by_mavlogdump_and_inspect(tmp_path: Path) -> None:
     ).stdout
     (row,) = list(csv.DictReader(io.StringIO(out)))
     assert row["vehicle"] == "0" and row["autopilot"] == "px4" and row["mode"] == "OFFBOARD"
-    assert row["frame"] == "MAV_FRAME_LOCAL_NED" and row["type_mask"].startswith("0x0DC7 velocity-only")
+    assert row["frame"] == "MAV_FRAME_LOCAL_NED" and row["type_mask"] == "0x0DC7"  # velocity-only
     assert 15.0 <= float(row["rate_hz"]) <= 25.0
     assert "DO_SET_MODE:ACCEPTED" in row["acks"] and "COMPONENT_ARM_DISARM:ACCEPTED" in row["acks"]
 
