@@ -74,11 +74,22 @@ def diagnostics(draw: st.DrawFn) -> Diagnostics:
         return draw(st.tuples(*([finite] * count)))
 
     return Diagnostics(
-        robot_id=draw(robot_ids), seq=draw(u32), t_s=draw(finite), x=vec(n), omega=vec(2), omega_hat=vec(2),
-        omega_rate=vec(2), phi=vec(n), eta=vec(2), u=vec(n),
+        robot_id=draw(robot_ids),
+        seq=draw(u32),
+        t_s=draw(finite),
+        x=vec(n),
+        omega=vec(2),
+        omega_hat=vec(2),
+        omega_rate=vec(2),
+        phi=vec(n),
+        eta=vec(2),
+        u=vec(n),
         min_neighbour_distance=draw(finite.map(abs)),
         neighbour_ids=tuple(draw(st.lists(robot_ids, min_size=k, max_size=k))),
-        missed_deadlines=draw(u32), link_dropped=draw(u32), link_delayed=draw(u32), rx_rejected=draw(u32),
+        missed_deadlines=draw(u32),
+        link_dropped=draw(u32),
+        link_delayed=draw(u32),
+        rx_rejected=draw(u32),
         t_compute_s=draw(finite.map(abs)),
     )
 
@@ -122,9 +133,11 @@ random_keys = st.one_of(
     st.none(),
     st.text(max_size=40),
     st.sampled_from(CLASSES).flatmap(lambda cls: valid(cls).map(key_of)),
-    st.builds(lambda kind, last: f"cgvf/fuzz/{kind}/{last}",
-              st.sampled_from(("omega", "target", "estimate", "cmd", "pose", "diag", "stats", "epoch", "x")),
-              st.one_of(st.integers(-5, 2**40).map(str), st.text(max_size=12))),
+    st.builds(
+        lambda kind, last: f"cgvf/fuzz/{kind}/{last}",
+        st.sampled_from(("omega", "target", "estimate", "cmd", "pose", "diag", "stats", "epoch", "x")),
+        st.one_of(st.integers(-5, 2**40).map(str), st.text(max_size=12)),
+    ),
 )
 
 
@@ -244,7 +257,8 @@ def test_decode_raises_only_message_error(buf: bytes, key: object) -> None:
     inputs=st.lists(
         st.tuples(
             st.sampled_from(CLASSES),
-            st.binary(max_size=300) | st.sampled_from(CLASSES).flatmap(mutated)
+            st.binary(max_size=300)
+            | st.sampled_from(CLASSES).flatmap(mutated)
             | st.sampled_from(CLASSES).flatmap(lambda c: valid(c).map(lambda msg: msg.to_bytes())),
             random_keys,
             st.none() | finite,
@@ -279,8 +293,14 @@ def test_decode_or_count_rejects_the_future_before_the_guard_sees_it(
     seq: int, t_send: float, now: float
 ) -> None:
     rejects, guard = RejectCounter(), SequenceGuard()
-    msg = m.RobotState(robot_id=0, seq=seq, t_send=t_send, omega_rad=(0.0, 0.0), omega_rate_rad_s=(0.0, 0.0),
-                       speed_bound_rad_s=1.0)
+    msg = m.RobotState(
+        robot_id=0,
+        seq=seq,
+        t_send=t_send,
+        omega_rad=(0.0, 0.0),
+        omega_rate_rad_s=(0.0, 0.0),
+        speed_bound_rad_s=1.0,
+    )
     got = decode_or_count(m.RobotState, msg.to_bytes(), "cgvf/fuzz/omega/0", rejects, guard, now)
     if t_send > now + m.FUTURE_TOLERANCE_S:
         assert got is None and rejects.as_dict() == {"from_future": 1}
