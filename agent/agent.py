@@ -100,7 +100,7 @@ class AgentConfig:
         v(s) = F(Omega + s dOmega*/dt) dOmega*/dt. That inverts a first-order lag exactly for the
         surface-following part of u, without differentiating noisy measurements. Without it the
         paper's torus at ~8 m/s leaves ~0.8 m of |phi| for tau = 0.1 s (docs/NETWORKED.md,
-        "Vehicles that lag"). The bridge compensates the transport (bridge.bridge.LinkConfig).
+        "Vehicles that lag"). The bridge compensates the transport (bridge.bridge.VehicleLinkConfig).
     """
 
     robot_id: int

@@ -21,7 +21,7 @@ import pytest
 import support
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from bridge.bridge import LinkConfig, VehicleLink
+from bridge.bridge import VehicleLink, VehicleLinkConfig
 
 DEADLINE_S = 20.0  # generous: the machine's 2 cores are shared
 SIGNING_EPOCH_UNIX_S = 1_420_070_400
@@ -78,7 +78,7 @@ def udpout_link(key: bytes) -> Iterator[tuple[VehicleLink, socket.socket, tuple[
     vehicle = udp()
     t0 = time.monotonic()
     link = VehicleLink(
-        LinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", signing_key=key),
+        VehicleLinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", signing_key=key),
         lambda: time.monotonic() - t0,
     )
     try:
@@ -134,7 +134,7 @@ def test_a_one_byte_datagram_before_each_frame_does_not_keep_a_udpin_vehicle_out
     key = os.urandom(32)
     t0 = time.monotonic()
     link = VehicleLink(
-        LinkConfig(robot_id=0, url="udpin:127.0.0.1:0", signing_key=key), lambda: time.monotonic() - t0
+        VehicleLinkConfig(robot_id=0, url="udpin:127.0.0.1:0", signing_key=key), lambda: time.monotonic() - t0
     )
     address = link.conn.port.getsockname()
     autopilot = signer(key)
