@@ -11,14 +11,48 @@ pymavlink's ``udpin`` socket sends to every address that ever sent it a datagram
 link accepts a message -- with signing on, only a correctly signed one -- and then takes that
 message's source as the vehicle's, dropping every other source as ``foreign_source``. A
 reconnect (the vehicle silent for ``vehicle_timeout_s``) opens a fresh socket that learns again.
+
+pymavlink's parser keeps the bytes a datagram left over for the next one, as if UDP were a byte
+stream, so one stray byte in front of every frame kept a vehicle out for good. A datagram holds
+whole frames: both sockets let the parser finish what the last datagram held (whole frames left
+in its buffer come out in order), then drop a remaining partial frame, counted
+``partial_frame``, before reading the next datagram.
 """
 
 from __future__ import annotations
 
 import socket
 from collections import Counter
+from typing import Any
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+
+class _WholeDatagrams:
+    """Mixin for a pymavlink UDP connection: a datagram's leftover partial frame never joins the next."""
+
+    mav: Any
+    dropped: Counter[str]
+    _drain_mark: int | None = None
+
+    def _parse_leftovers_first(self) -> bool:
+        """True when ``recv`` should return nothing yet: the parser still holds bytes that the
+        previous empty read turned into a message (there may be more whole frames behind them)."""
+        mav = self.mav
+        if mav.buf_len() <= 0:
+            self._drain_mark = None
+            return False
+        if self._drain_mark != mav.total_packets_received:
+            self._drain_mark = mav.total_packets_received
+            return True
+        self.dropped["partial_frame"] += 1
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+        self._drain_mark = None
+        return False
 
 
 def route_source_address(host: str, port: int) -> str:
@@ -31,7 +65,7 @@ def route_source_address(host: str, port: int) -> str:
         probe.close()
 
 
-class VehicleUdp(mavutil.mavudp):  # type: ignore[misc]
+class VehicleUdp(_WholeDatagrams, mavutil.mavudp):  # type: ignore[misc]
     """A pymavlink ``udpout`` connection bound to ``bind_host`` that hears only the vehicle.
 
     Parameters
@@ -70,6 +104,8 @@ class VehicleUdp(mavutil.mavudp):  # type: ignore[misc]
             raise
 
     def recv(self, n: int | None = None) -> bytes:
+        if self._parse_leftovers_first():
+            return b""
         for _ in range(256):  # bounded: a flood from elsewhere must not hold the loop
             try:
                 data, source = self.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
@@ -82,7 +118,7 @@ class VehicleUdp(mavutil.mavudp):  # type: ignore[misc]
         return b""
 
 
-class VehicleUdpIn(mavutil.mavudp):  # type: ignore[misc]
+class VehicleUdpIn(_WholeDatagrams, mavutil.mavudp):  # type: ignore[misc]
     """A pymavlink ``udpin`` connection that talks only to the source it was told to accept.
 
     Parameters
@@ -107,6 +143,8 @@ class VehicleUdpIn(mavutil.mavudp):  # type: ignore[misc]
             self.vehicle_addr = self._last_source
 
     def recv(self, n: int | None = None) -> bytes:
+        if self._parse_leftovers_first():
+            return b""
         for _ in range(256):  # bounded: a flood from elsewhere must not hold the loop
             try:
                 data, source = self.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)

@@ -17,7 +17,6 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-import pytest
 import support
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -129,7 +128,6 @@ def test_junk_from_strangers_and_from_the_vehicle_address_never_breaks_the_link(
         assert pumped_until(link, lambda: link.stats.received >= before + 20), link.stats.dropped
 
 
-@pytest.mark.xfail(strict=True, reason="the bridge's link keeps a partial frame across datagrams")
 def test_a_one_byte_datagram_before_each_frame_does_not_keep_a_udpin_vehicle_out() -> None:
     key = os.urandom(32)
     t0 = time.monotonic()
