@@ -18,6 +18,9 @@ import pytest
 
 from swarm.cli_common import package_version
 
+# ~70 process starts: minutes on 2 cores, so with the long system tests
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 SCENARIO = "scenarios/paper-torus.toml"
