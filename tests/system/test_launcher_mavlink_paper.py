@@ -70,7 +70,7 @@ def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Pat
         assert float(row["rate_hz"]) >= 0.95 * SETPOINT_RATE_HZ, row
         assert float(row["max_gap_ms"]) < 1000.0, row  # PX4 would leave OFFBOARD after 1 s
         assert row["frame"] == "MAV_FRAME_LOCAL_NED", row
-        assert row["type_mask"].startswith("0x0DC7 velocity-only"), row
+        assert row["type_mask"] == "0x0DC7", row  # velocity-only
         for ack in ("DO_SET_MODE:ACCEPTED", "COMPONENT_ARM_DISARM:ACCEPTED", "NAV_TAKEOFF:ACCEPTED"):
             assert ack in row["acks"], row
         assert row["rejected"] == "-", row
