@@ -218,6 +218,9 @@ def test_the_epoch_waits_for_a_vehicle_whose_take_off_is_slow(tmp_path: Path) ->
 
     start("router", [str(BIN / "cgvf"), "router", "--listen", endpoint])
     try:
+        # every process connects at once: the router must listen first (a client that finds
+        # nobody gives up at start)
+        assert wait_for_port("127.0.0.1", int(endpoint.rsplit(":", 1)[1]), 30.0), log_text("router")
         t_simhost = time.time()
         slow = f"{SLOW_VEHICLE}={SLOW_BY_S}"
         simhost = [str(BIN / "cgvf-simhost"), "--scenario", str(scenario_file), "--ids", ids]
