@@ -24,6 +24,7 @@ from swarm.zenoh_session import free_tcp_port, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[2]
 DEADLINE_S = 15.0
+pytestmark = pytest.mark.slow  # a cgvf compose call makes ~80 certificates with openssl
 
 
 def _write_compose(directory: Path) -> Path:

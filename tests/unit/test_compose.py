@@ -23,6 +23,10 @@ import pytest
 from lab import compose
 from swarm.keyfile import read_signing_key_file
 
+# every cgvf compose call makes a per-run CA and ~80 certificates with openssl: tens of
+# seconds on two cores, so these run with the long tests
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "docker-compose.yml"
 DOCKER_COMPOSE = Path(compose_go.__file__).with_name("docker-compose")
