@@ -73,4 +73,4 @@ def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Pat
         assert row["type_mask"] == "0x0DC7", row  # velocity-only
         for ack in ("DO_SET_MODE:ACCEPTED", "COMPONENT_ARM_DISARM:ACCEPTED", "NAV_TAKEOFF:ACCEPTED"):
             assert ack in row["acks"], row
-        assert row["rejected"] == "-", row
+        assert row["rejected"] == "", row  # nothing refused (an empty CSV field)
