@@ -306,10 +306,11 @@ def test_one_host_with_a_wrong_clock_keeps_every_pair_apart(tmp_path: Path, offs
     its neighbours misjudge the age of its messages by that much, the rule must stay safe."""
     out = tmp_path / "clocks"
     odd = [f"--agent-clock-offset={i}={offset_s}" for i in range(1, 22, 2)]  # host 1 of 2: the odd ids
-    proc = _up(out, "--hosts", "2", "--duration", "20", *odd)
+    # --exit-zero: the objectives are reported, not judged (a 20 s run cannot converge); safety is
+    proc = _up(out, "--hosts", "2", "--duration-s", "20", "--exit-zero", *odd)
     output, _ = proc.communicate(timeout=400)
     assert proc.returncode == 0, output
-    print(output)  # the objectives: reported, not asserted (a 20 s run, clocks off)
+    print(output)
     launch = json.loads((out / "launch.json").read_text())
     assert {launch["hosts"]["agents"][str(i)] for i in range(1, 22, 2)} == {1}
     agent_log = (out / "logs" / "agent-1.log").read_text()
