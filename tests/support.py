@@ -41,3 +41,28 @@ def serving(host: Any) -> Iterator[Any]:
             yield host
     finally:
         host.close()
+
+
+# --- MAVLink 2 frames signed as an autopilot or a ground station signs them ---------------
+
+SIGNING_EPOCH_UNIX_S = 1_420_070_400
+"""MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00 UTC."""
+
+
+def signer(key: bytes | None, system: int = 1, component: int = 1) -> Any:
+    """A pymavlink encoder for ``system``/``component``, signing with ``key`` (None: unsigned)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
+    return mav
+
+
+def pack(mav: Any, msg: Any) -> bytes:
+    """One frame of ``msg`` from ``mav``, advancing its sequence number as a sender does."""
+    frame = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    return frame

@@ -19,27 +19,14 @@ from contextlib import contextmanager
 
 import support
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from support import pack, signer
 
 from bridge.bridge import VehicleLink, VehicleLinkConfig
 
 DEADLINE_S = 20.0  # generous: the machine's 2 cores are shared
-SIGNING_EPOCH_UNIX_S = 1_420_070_400
 JUNK_DATAGRAMS = 3000
 
 
-def signer(key: bytes | None, system: int = 1, component: int = 1) -> mavlink.MAVLink:
-    mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
-    if key is not None:
-        mav.signing.secret_key = key
-        mav.signing.sign_outgoing = True
-        mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
-    return mav
-
-
-def pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
-    frame = bytes(msg.pack(mav))
-    mav.seq = (mav.seq + 1) % 256
-    return frame
 
 
 def heartbeat() -> mavlink.MAVLink_message:

@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 import support
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from support import pack, signer
 
 from bridge.bridge import VehicleLink, VehicleLinkConfig
 from simhost.cli import SimhostConfig, build_host
@@ -24,26 +25,12 @@ from simhost.host import MAX_PEERS, SimHost
 
 DEADLINE_S = 20.0  # generous: the test machine's 2 cores are shared
 QUIET_S = 1.0  # telemetry streams at 20 Hz: this long without a datagram means none is coming
-SIGNING_EPOCH_UNIX_S = 1_420_070_400
 MAX_TIMESTAMP = 2**48 - 1
 PLAIN_PYMAVLINK = pytest.mark.xfail(
     strict=True, reason="pymavlink records the timestamp before the signature"
 )
 
 
-def signer(key: bytes | None, system: int, component: int) -> mavlink.MAVLink:
-    mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
-    if key is not None:
-        mav.signing.secret_key = key
-        mav.signing.sign_outgoing = True
-        mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
-    return mav
-
-
-def pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
-    frame = bytes(msg.pack(mav))
-    mav.seq = (mav.seq + 1) % 256
-    return frame
 
 
 def poisoned(frame: bytes) -> bytes:
