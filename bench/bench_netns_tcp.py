@@ -1,14 +1,22 @@
-"""Kernel loss under TCP between two peered routers, against the in-app link model's loss.
+"""Kernel loss between two peered routers, per transport, against the in-app link model's loss.
 
-Two host namespaces (lab/netns.py), a ``cgvf router`` in each, peered over TCP; a publisher
-client in host 0 sends stamped probes at 50 Hz to its router, a subscriber client in host 1
-receives them from its router. The bridge namespace drops a fraction P of the frames between
-the hosts (nftables). For the in-app link model the same P is applied on receive
-(``swarm.link.LinkModel``) to the probes of the loss-0 run, which is what an agent does.
+Two host namespaces (lab/netns.py), a ``cgvf router`` in each, peered as ``cgvf up --hosts``
+peers them (``lab.launcher._start_host_routers``: mutual TLS with the run's certificates,
+clients on each host's Unix socket); a publisher client in host 0 sends stamped probes at 50 Hz
+to its router, a subscriber client in host 1 receives them from its router. The bridge namespace
+drops a fraction P of the frames between the hosts (nftables). Transports between the routers:
 
-Printed per P: delivered fraction, latency p50/p90/p99/max, the fraction later than 100 ms,
-and the longest gap between consecutive arrivals (what bounds the age of the freshest state a
-receiver holds). Needs root; numbers go in bench/README.md and docs/NETWORKED.md.
+- ``tls`` with Linux's TCP defaults (``tcp_tuned=False``: ``rto_min`` 200 ms, delayed ACKs);
+- ``tls`` on the tuned route (``rto_min`` 5 ms, ``quickack``, linear thin-stream timeouts), the default;
+- ``quic`` (TLS 1.3 over UDP, QUIC's own loss recovery).
+
+For the in-app link model the same P is applied on receive (``swarm.link.LinkModel``) to the
+probes of the first loss-0 run, which is what an agent does.
+
+Printed per row: delivered fraction, latency p50/p90/p99/max, the fraction later than 100 ms,
+the longest gap between consecutive arrivals (what bounds the age of the freshest state a
+receiver holds) and the gaps longer than 0.2 s and 0.5 s (the neighbour timeout). Needs root;
+numbers go in bench/README.md and docs/NETWORKED.md.
 """
 
 from __future__ import annotations
@@ -122,6 +130,8 @@ def summary(rx: Sequence[tuple[int, float, float]], count: int) -> dict[str, flo
         "max_ms": float(np.max(lat_ms)),
         "late_100ms": float(np.mean(lat_ms > 100.0)),
         "max_gap_ms": gap_ms,
+        "gaps_200ms": int(np.sum(np.diff(arrivals) > 0.2)),
+        "gaps_500ms": int(np.sum(np.diff(arrivals) > 0.5)),
     }
 
 
@@ -140,36 +150,64 @@ def in_app(
     return kept
 
 
-def main(losses: Sequence[float] = (0.0, 0.05, 0.2), seconds: float = 60.0) -> None:
+@contextlib.contextmanager
+def run_routers(net, log_dir: Path) -> Iterator[list[str]]:  # noqa: ANN001
+    """The routers ``cgvf up --hosts`` starts (over ``net.transport``, mutual TLS); yields each
+    host's client endpoint (its Unix socket). Stopped at the end."""
+    sys.path.insert(0, str(ROOT))
+    from lab.launcher import _start_host_routers
+    from swarm.procs import ProcessGroup
+
+    group = ProcessGroup(log_dir, run_tag=str(log_dir))
+    try:
+        local, clients = _start_host_routers(group, net, print)
+        if not local:
+            raise RuntimeError("a router did not come up")
+        yield clients
+    finally:
+        group.stop()
+
+
+VARIANTS = (("tls, Linux defaults", "tls", False), ("tls, tuned route", "tls", True), ("quic", "quic", True))
+"""(row label, transport between the routers, tcp_tuned)."""
+
+
+def main(losses: Sequence[float] = (0.0, 0.05, 0.2), seconds: float = 60.0,
+         variants: Sequence[tuple[str, str, bool]] = VARIANTS) -> None:
     if os.geteuid() != 0:
         print("bench_netns_tcp: needs root (network namespaces); skipped")
         return
     netns = _load_netns()
     count = int(seconds * RATE_HZ)
     rows: list[tuple[str, float, dict[str, float]]] = []
-    with (
-        netns.HostNetwork(2) as net,
-        peered_routers(net, Path(f"/tmp/cgvf-bench-netns-{os.getpid()}")) as eps,
-    ):
-        base: list[tuple[int, float, float]] = []
-        for loss in losses:
-            net.set_loss(loss)
-            rx = probe_across(net, eps, count)
-            rows.append(("kernel+TCP", loss, summary(rx, count)))
-            if loss == 0.0:
-                base = rx
-        for loss in losses:
-            rows.append(("in-app model", loss, summary(in_app(base, loss), count)))
+    base: list[tuple[int, float, float]] = []
+    for label, transport, tuned in variants:
+        with (
+            netns.HostNetwork(2, tcp_tuned=tuned, transport=transport) as net,
+            run_routers(net, Path(f"/tmp/cgvf-bench-netns-{os.getpid()}-{transport}-{tuned}")) as eps,
+        ):
+            for loss in losses:
+                net.set_loss(loss)
+                rx = probe_across(net, eps, count)
+                rows.append((label, loss, summary(rx, count)))
+                print(label, loss, rows[-1][2], flush=True)
+                if loss == 0.0 and not base:
+                    base = rx
+    for loss in losses:
+        rows.append(("in-app model", loss, summary(in_app(base, loss), count)))
     print(f"{count} probes at {RATE_HZ:g} Hz, host 0 -> host 1 through two peered routers")
-    header = ("path", "P", "delivered", "p50 ms", "p90 ms", "p99 ms", "max ms", ">100 ms", "max gap ms")
+    header = ("path", "P", "delivered", "p50 ms", "p90 ms", "p99 ms", "max ms", ">100 ms", "max gap ms",
+              "gaps > 0.2 s", "gaps > 0.5 s")
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for path, loss, s in rows:
         print(
             f"| {path} | {loss:g} | {s['delivered']:.3f} | {s['p50_ms']:.2f} | {s['p90_ms']:.2f} | "
-            f"{s['p99_ms']:.1f} | {s['max_ms']:.0f} | {100 * s['late_100ms']:.1f} % | {s['max_gap_ms']:.0f} |"
+            f"{s['p99_ms']:.1f} | {s['max_ms']:.0f} | {100 * s['late_100ms']:.1f} % | "
+            f"{s['max_gap_ms']:.0f} | {s['gaps_200ms']} | {s['gaps_500ms']} |"
         )
 
 
 if __name__ == "__main__":
-    main(seconds=float(sys.argv[1]) if len(sys.argv) > 1 else 60.0)
+    main(seconds=float(sys.argv[1]) if len(sys.argv) > 1 else 60.0,
+         losses=[float(x) for x in sys.argv[2].split(",")] if len(sys.argv) > 2 else (0.0, 0.05, 0.2))

@@ -99,6 +99,10 @@ class UpConfig:
     """Kernel loss on the links between hosts (nftables), a probability."""
     host_delay_s: float = 0.0
     """The in-app link model's delay on links between hosts [s] (the kernel here has no netem)."""
+    host_transport: str = "tls"
+    """What the routers peer over between hosts: ``tls`` (over TCP) or ``quic``; mutual TLS either way."""
+    host_tcp_tuned: bool = True
+    """Tune TCP on the routes between hosts (``rto_min``, ``quickack``; lab/netns.py); False: Linux's."""
     agent_clock_offsets_s: dict[int, float] = field(default_factory=dict)
     """Tests: robot id -> offset of that agent's clock [s] (``cgvf-agent --clock-offset-s``)."""
     view: bool = False
@@ -651,10 +655,13 @@ def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenari
         with_delay = dict(overrides, **{"link.override": rules + extra})
         scenario = load_scenario(cfg.scenario_path, case=cfg.case, overrides=with_delay)
         scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
-    hostnet = netns.HostNetwork(cfg.hosts, loss=cfg.host_loss)
+    hostnet = netns.HostNetwork(cfg.hosts, loss=cfg.host_loss, tcp_tuned=cfg.host_tcp_tuned,
+                                transport=cfg.host_transport)
     hostnet.open()
-    out(f"cgvf up: {cfg.hosts} host namespaces (run {hostnet.run_id}), kernel loss {cfg.host_loss:g} between "
-        f"hosts, in-app delay {cfg.host_delay_s:g} s between hosts")
+    tcp = "tuned TCP route" if cfg.host_tcp_tuned else "Linux's TCP defaults"
+    out(f"cgvf up: {cfg.hosts} host namespaces (run {hostnet.run_id}), routers over {cfg.host_transport} "
+        f"({tcp}), kernel loss {cfg.host_loss:g} between hosts, in-app delay {cfg.host_delay_s:g} s "
+        "between hosts")
     return hostnet, placement, scenario
 
 
@@ -753,6 +760,8 @@ def _hosts_json(hostnet: Any, placement: Any, host_endpoints: Sequence[str]) -> 
             "routers": [hostnet.router_endpoint(k, HOST_ROUTER_PORT) for k in range(hostnet.hosts)],
             "clients": list(host_endpoints),
             "loss": hostnet.loss,
+            "transport": hostnet.transport,
+            "tcp_tuned": hostnet.plan.tcp_tuned,
             "agents": {str(i): k for i, k in placement.agents.items()},
             "target": placement.target,
             "recorder": placement.recorder,
@@ -1052,6 +1061,11 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
                         help="kernel (nftables) loss between hosts, with --hosts")
     add_flag(parser, "--host-delay-s", aliases=("--host-delay",), dest="host_delay", type=float, default=0.0,
              metavar="S", help="in-app link model delay between hosts [s], with --hosts (no netem here)")
+    parser.add_argument("--host-transport", choices=("tls", "quic"), default="tls",
+                        help="what the routers peer over between hosts, mutual TLS either way (default tls)")
+    parser.add_argument("--host-tcp-defaults", action="store_true",
+                        help="keep Linux's TCP defaults on the routes between hosts (rto_min 200 ms, "
+                             "delayed ACKs) instead of the tuned route (docs/NETWORKED.md)")
     parser.add_argument("--agent-clock-offset", type=_clock_offset, action="append", default=[],
                         metavar="ID=S", help="tests: offset robot ID's clock by S seconds (repeatable)")
     parser.add_argument(
@@ -1078,6 +1092,8 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         hosts=args.hosts,
         host_loss=args.host_loss,
         host_delay_s=args.host_delay,
+        host_transport=args.host_transport,
+        host_tcp_tuned=not args.host_tcp_defaults,
         agent_clock_offsets_s=dict(args.agent_clock_offset),
         view=getattr(args, "view", False),
         zenoh_tls=args.zenoh_tls,

@@ -58,6 +58,11 @@ _RUN_ID_RE = re.compile(r"^[0-9a-f]{6}$")
 _NS_RE = re.compile(rf"^{PREFIX}-([0-9a-f]{{6}})-(h\d+|br)$")
 MAX_HOSTS = 64
 _COMMAND_TIMEOUT_S = 20.0
+TUNED_RTO_MIN_MS = 5
+"""``rto_min`` of the tuned route between hosts [ms] (Linux's default minimum is 200 ms)."""
+LINK_TRANSPORTS = ("tls", "quic")
+"""Transports the routers can peer over between hosts; both are mutually authenticated with the
+run's CA (``transport/link/tls`` configures the TLS of either)."""
 
 
 class NetnsError(RuntimeError):
@@ -82,6 +87,9 @@ class HostPlan:
 
     run_id: str
     hosts: int
+    tcp_tuned: bool = True
+    """Tune TCP on the route between hosts as a deployment over a lossy LAN would
+    (:meth:`tuning_commands`); False keeps Linux's defaults (for measuring the difference)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.run_id, str) or not _RUN_ID_RE.match(self.run_id):
@@ -162,6 +170,32 @@ class HostPlan:
                 ["ip", "-n", ns, "link", "set", "lo", "up"],
                 ["ip", "-n", ns, "addr", "add", f"{self.address(k)}/24", "dev", veth],
                 ["ip", "-n", ns, "link", "set", veth, "up"],
+            ]  # fmt: skip
+        if self.tcp_tuned:
+            cmds += self.tuning_commands()
+        return cmds
+
+    def tuning_commands(self) -> list[list[str]]:
+        """Per host: the route to the other hosts with ``rto_min`` :data:`TUNED_RTO_MIN_MS` and
+        ``quickack``, and linear retransmission timeouts for thin streams.
+
+        Why: a lost segment of TCP between routers holds every later message on the connection
+        (head-of-line blocking) until its retransmission arrives, and Linux waits at least
+        ``rto_min`` (200 ms by default, whatever the round trip) before retransmitting when too few
+        segments follow it for fast retransmit, as with a 25 Hz state stream; ``quickack`` stops the
+        receiver delaying its ACKs (up to 40 ms), which the sender's loss detection waits on. Both
+        are per-route attributes, so only traffic between hosts changes. ``tcp_thin_linear_timeouts``
+        keeps the timeout from doubling on the first losses of the same segment of a stream with few
+        packets in flight. The sysctl is per namespace, like the route: nothing outside the run changes.
+        """
+        cmds: list[list[str]] = []
+        for k in range(self.hosts):
+            ns, veth = self.host_ns(k), self.host_veth(k)
+            cmds += [
+                ["ip", "-n", ns, "route", "replace", f"127.{self.octet}.0.0/24", "dev", veth,
+                 "proto", "kernel", "scope", "link", "src", self.address(k),
+                 "rto_min", f"{TUNED_RTO_MIN_MS}ms", "quickack", "1"],
+                ["ip", "netns", "exec", ns, "sysctl", "-q", "-w", "net.ipv4.tcp_thin_linear_timeouts=1"],
             ]  # fmt: skip
         return cmds
 
@@ -374,6 +408,12 @@ class HostNetwork:
         Six hex digits; random by default.
     reaper : bool
         Start the reaper process that tears the run down if this process dies (default True).
+    tcp_tuned : bool
+        Tune TCP on the routes between hosts (:meth:`HostPlan.tuning_commands`; default True).
+    transport : str
+        What the routers peer over, one of :data:`LINK_TRANSPORTS`: ``"tls"`` (TLS over TCP,
+        default) or ``"quic"`` (TLS 1.3 over UDP, with QUIC's own loss recovery); mutual TLS with
+        the run's CA either way.
 
     Examples
     --------
@@ -381,8 +421,14 @@ class HostNetwork:
     ...     subprocess.run([*net.exec_prefix(0), "python", "server.py", net.address(0)])
     """
 
-    def __init__(self, hosts: int, loss: float = 0.0, run_id: str | None = None, reaper: bool = True) -> None:
-        self.plan = HostPlan(run_id or secrets.token_hex(3), hosts)
+    def __init__(self, hosts: int, loss: float = 0.0, run_id: str | None = None, reaper: bool = True,
+                 tcp_tuned: bool = True, transport: str = "tls") -> None:
+        if transport not in LINK_TRANSPORTS:
+            raise ValueError(
+                f"host_transport: must be one of {', '.join(LINK_TRANSPORTS)}, got {transport!r}"
+            )
+        self.transport = transport
+        self.plan = HostPlan(run_id or secrets.token_hex(3), hosts, tcp_tuned=tcp_tuned)
         self.loss = loss
         loss_per_mille(loss)  # validates
         self._reaper_enabled = reaper
@@ -417,8 +463,8 @@ class HostNetwork:
         return STATE_DIR / f"{self.run_id}-h{self.plan._check(k)}.sock"
 
     def router_endpoint(self, k: int, port: int = 7447) -> str:
-        """Where host k's router listens for the other hosts' routers (mutual TLS)."""
-        return f"tls/{self.address(k)}:{port}"
+        """Where host k's router listens for the other hosts' routers (mutual TLS, over TCP or QUIC)."""
+        return f"{self.transport}/{self.address(k)}:{port}"
 
     def router_config_file(self, k: int) -> Path:
         """Host k's router's Zenoh config (its TLS identity and the run's CA), written by :meth:`open`."""

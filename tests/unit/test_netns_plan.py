@@ -137,3 +137,33 @@ def test_not_root_is_a_one_line_error(monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(netns.NetnsError, match=r"^cgvf up --hosts: needs root") as info:
         netns.HostNetwork(2).open()
     assert "\n" not in str(info.value)
+
+
+def test_routes_between_hosts_are_tuned_and_only_when_asked() -> None:
+    from lab.netns import TUNED_RTO_MIN_MS
+
+    plan = HostPlan("a1b2c3", 3)
+    flat = [" ".join(argv) for argv in plan.setup_commands()]
+    for k in range(3):
+        route = [c for c in flat if c.startswith(f"ip -n {plan.host_ns(k)} route replace")]
+        assert len(route) == 1, flat
+        assert f"127.{plan.octet}.0.0/24 dev {plan.host_veth(k)} " in route[0]
+        assert f"src {plan.address(k)} " in route[0]
+        assert route[0].endswith(f"rto_min {TUNED_RTO_MIN_MS}ms quickack 1")
+        assert f"ip netns exec {plan.host_ns(k)} sysctl -q -w net.ipv4.tcp_thin_linear_timeouts=1" in flat
+    # the route is replaced after the address that creates it exists
+    assert flat.index(f"ip -n {plan.host_ns(0)} addr add {plan.address(0)}/24 dev {plan.host_veth(0)}") < min(
+        i for i, c in enumerate(flat) if " route replace " in c
+    )
+    untuned = [" ".join(argv) for argv in HostPlan("a1b2c3", 3, tcp_tuned=False).setup_commands()]
+    assert not any("rto_min" in c or "thin_linear" in c for c in untuned)
+
+
+def test_host_transport_is_checked_and_names_the_routers_endpoints() -> None:
+    from lab.netns import HostNetwork
+
+    address = HostPlan("a1b2c3", 2).address(1)
+    assert HostNetwork(2, run_id="a1b2c3").router_endpoint(1) == f"tls/{address}:7447"
+    assert HostNetwork(2, run_id="a1b2c3", transport="quic").router_endpoint(0).startswith("quic/127.")
+    with pytest.raises(ValueError, match=r"^host_transport: must be one of tls, quic, got 'udp'$"):
+        HostNetwork(2, transport="udp")
