@@ -272,10 +272,18 @@ def test_paper_case_over_three_hosts_with_kernel_loss(tmp_path: Path) -> None:
     assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
     assert _leftovers(run_id) == []
     assert wait_for(lambda: pids_with_tag(str(out)) == [], 10.0), pids_with_tag(str(out))
-    if not metrics["surface_maneuvering"]["ok"]:
-        # issue 9 stays open on this: TCP between the routers turns 5 % kernel loss into
-        # retransmission gaps longer than the 0.5 s neighbour timeout (docs/NETWORKED.md, "Across hosts")
-        pytest.xfail(f"surface maneuvering over hosts: {metrics['surface_maneuvering']}")
+    assert launch["hosts"]["transport"] == "tls" and launch["hosts"]["tcp_tuned"]
+    health = metrics["run_health"]
+    if not metrics["surface_maneuvering"]["ok"] and health["warnings"]:
+        # The links no longer explain a miss (the tuned route keeps TCP's retransmissions under
+        # 5 % loss well inside the 0.5 s neighbour timeout: bench/bench_netns_tcp.py), but a starved
+        # agent does: its own ticks run late and it stops hearing neighbours on its own host too,
+        # and the objective takes the maximum over every robot and sample of the final window. So
+        # a miss is an expected failure only when the run's health names missed deadlines or
+        # stalls (docs/NETWORKED.md, "Across hosts"); a miss in a healthy run fails the test.
+        pytest.xfail(f"surface maneuvering on a starved machine: {metrics['surface_maneuvering']}, "
+                     f"run health {health['warnings']}")
+    assert metrics["surface_maneuvering"]["ok"], (metrics["surface_maneuvering"], health)
     assert proc.returncode == 0, output
 
 
@@ -342,12 +350,13 @@ except Exception as exc:  # zenoh raises ZError: the refusal is the outcome unde
 """
 
 
-def test_routers_peer_over_mutual_tls_and_an_outsider_cannot_join(tmp_path: Path) -> None:
+@pytest.mark.parametrize("transport", ["tls", "quic"])
+def test_routers_peer_over_mutual_tls_and_an_outsider_cannot_join(tmp_path: Path, transport: str) -> None:
     from lab.launcher import _start_host_routers
     from swarm.procs import ProcessGroup
 
     group = ProcessGroup(tmp_path / "logs", run_tag=str(tmp_path))
-    with HostNetwork(2) as net:
+    with HostNetwork(2, transport=transport) as net:
         try:
             local, clients = _start_host_routers(group, net, print)
             assert local and clients[1].startswith("unixsock-stream/")
@@ -372,12 +381,12 @@ def test_routers_peer_over_mutual_tls_and_an_outsider_cannot_join(tmp_path: Path
             ):  # fmt: skip
                 subprocess.run(argv, check=True, capture_output=True)
             # it can reach the router's port (the network is open to it) ...
-            connect = (
-                f"import socket; socket.create_connection(('{net.address(0)}', 7447), 3); print('reached')"
-            )
-            reach = subprocess.run(["ip", "netns", "exec", outsider, sys.executable, "-c", connect],
-                                   capture_output=True, text=True, timeout=30)  # fmt: skip
-            assert reach.stdout.strip() == "reached", reach.stderr
+            if transport == "tls":
+                address = net.address(0)
+                connect = f"import socket; socket.create_connection(('{address}', 7447), 3); print('ok')"
+                reach = subprocess.run(["ip", "netns", "exec", outsider, sys.executable, "-c", connect],
+                                       capture_output=True, text=True, timeout=30)  # fmt: skip
+                assert reach.stdout.strip() == "ok", reach.stderr
             # ... but without a certificate of the run's CA it is refused, with TLS or plain TCP
             other = tmp_path / "other"
             other.mkdir()
@@ -410,6 +419,14 @@ def test_routers_peer_over_mutual_tls_and_an_outsider_cannot_join(tmp_path: Path
             joined = subprocess.run([*net.exec_prefix(1), sys.executable, "-c", _JOIN, *member],
                                     capture_output=True, text=True, timeout=60)  # fmt: skip
             assert joined.stdout.startswith("joined"), (joined.stdout, joined.stderr)
+            if transport == "quic":
+                # ... and over UDP (no port to probe with a connect): the outsider's namespace holding a
+                # member's certificate joins, so the refusals above were the certificates', not the network's
+                stolen = subprocess.run(
+                    ["ip", "netns", "exec", outsider, sys.executable, "-c", _JOIN, *member],
+                    capture_output=True, text=True, timeout=60,
+                )  # fmt: skip
+                assert stolen.stdout.startswith("joined"), (stolen.stdout, stolen.stderr)
         finally:
             group.stop()
     assert _leftovers(net.run_id) == []
