@@ -167,3 +167,17 @@ def test_host_transport_is_checked_and_names_the_routers_endpoints() -> None:
     assert HostNetwork(2, run_id="a1b2c3", transport="quic").router_endpoint(0).startswith("quic/127.")
     with pytest.raises(ValueError, match=r"^host_transport: must be one of tls, quic, got 'udp'$"):
         HostNetwork(2, transport="udp")
+
+
+def test_up_flags_choose_the_routers_transport_and_tcp_tuning() -> None:
+    import argparse
+
+    from lab.launcher import add_up_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_up_arguments(parser)
+    default = config_from_args(parser.parse_args(["s.toml", "--out", "o", "--hosts", "3"]))
+    assert (default.host_transport, default.host_tcp_tuned) == ("tls", True)
+    flags = ["--hosts", "3", "--host-transport", "quic", "--host-tcp-defaults"]
+    chosen = config_from_args(parser.parse_args(["s.toml", "--out", "o", *flags]))
+    assert (chosen.host_transport, chosen.host_tcp_tuned) == ("quic", False)
