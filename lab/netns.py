@@ -13,6 +13,11 @@ it exactly once, TCP's ACKs and retransmissions included. Traffic inside one hos
 its own router) never reaches the bridge and is never dropped. This kernel has no netem, so
 delay between hosts is the in-app link model's (``--host-delay``), not the kernel's.
 
+TCP between hosts is tuned per route by default (:meth:`HostPlan.tuning_commands`: ``rto_min``,
+``quickack``, linear thin-stream timeouts), since with Linux's defaults a lost segment stalls
+every later message between two routers for at least 200 ms; ``transport="quic"`` peers the
+routers over QUIC instead (docs/NETWORKED.md, "Across hosts").
+
 Security between hosts (issue 8): :meth:`HostNetwork.open` makes a CA for the run alone and one
 certificate per host's router (its address as IP SAN); routers listen and connect only with
 mutual TLS, so a namespace on the bridge without the run's certificates cannot join. Clients
