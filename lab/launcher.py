@@ -633,6 +633,9 @@ def _write_launch(
 
 HOST_ROUTER_PORT = 7447
 """Every host namespace has its own port space: each host's router listens on this port."""
+ROUTER_UP_TIMEOUT_S = 60.0
+"""How long a host's router may take to print that it is ready: a Python process importing Zenoh
+inside a namespace, on a machine that may be heavily loaded; a router that dies is noticed at once."""
 
 
 def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenario_file: Path,
@@ -683,7 +686,8 @@ def _start_host_routers(
         for j in range(k):
             argv += ["--connect", tls[j]]
         router = group.start(f"router-{k}", argv)
-        up = _wait_for_line(router.log_path, "router ready on", 20.0, alive=lambda p=router: p.poll() is None)
+        up = _wait_for_line(router.log_path, "router ready on", ROUTER_UP_TIMEOUT_S,
+                            alive=lambda p=router: p.poll() is None)
         if not up:
             out(f"cgvf up: the router of host {k} did not come up on {tls[k]}\n"
                 f"{_tail(router.log_path)}")
