@@ -644,6 +644,33 @@ def partial_line(metrics: Mapping[str, Any]) -> str | None:
     return f"{line} ({metrics.get('partial_reason', 'reason unknown')})"
 
 
+def judged_line(metrics: Mapping[str, Any]) -> str | None:
+    """The line saying which span and robots a swarm run's verdicts were computed on, when the
+    recorder judged less than every robot over the whole run (``recorder.judged``); else None."""
+    judged = (metrics.get("recorder") or {}).get("judged")
+    if not judged:
+        return None
+    parts = []
+    if judged.get("robots_left_out"):
+        parts.append(f"robots {judged['robots_left_out']} left out")
+    if judged.get("restarted_not_judged_s"):
+        dead = "; ".join(
+            f"{i} in " + ", ".join(f"[{a:.3g}, {b:.3g}] s" for a, b in spans)
+            for i, spans in judged["restarted_not_judged_s"].items()
+        )
+        parts.append(f"not judged while restarting: {dead}")
+    if judged.get("held_until_first_record_s"):
+        held = len(judged["held_until_first_record_s"])
+        parts.append(f"{held} robots held at their start until first heard")
+    if judged.get("target_filled_s"):
+        parts.append("Omega* filled in from its closed form in " + ", ".join(
+            f"[{a:.3g}, {b:.3g}] s" for a, b in judged["target_filled_s"]))
+    if not parts:
+        return None
+    t0, t1 = judged["span_s"]
+    return f"JUDGED: {judged['robots']} robots over [{t0:.3g}, {t1:.3g}] s; " + "; ".join(parts)
+
+
 def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = None) -> str:
     """The three objectives of Definition 1 (``cgvf.metrics.OBJECTIVES``) as a table: every check on
     its own row with its own PASS/FAIL, each objective with its overall verdict, and the figures."""
@@ -669,6 +696,9 @@ def format_objectives(metrics: Mapping[str, Any], figures_dir: Path | None = Non
     partial = partial_line(metrics)
     if partial is not None:
         lines.insert(0, partial)
+    judged = judged_line(metrics)
+    if judged is not None:
+        lines.insert(0 if partial is None else 1, judged)
     when = metrics.get("physical_min_distance_t")
     lines.append(
         f"physical min distance: {_fmt(metrics.get('physical_min_distance_all_time'), 'm')} over the run"

@@ -187,7 +187,7 @@ def write(
     arrays = resample(
         recording, cfg.sample_dt_s, surface=build_surface(scenario), initial=initial_states(scenario)
     )
-    metrics = recorder_metrics(recording)
+    metrics = recorder_metrics(recording, arrays)
     if partial_reason is not None:
         metrics["partial"] = True
         metrics["partial_reason"] = partial_reason

@@ -14,7 +14,27 @@ first Diagnostics where the late-start convention of the agents puts it -- its O
 moving with the target's drift, its position x0 (a vehicle that has not started does not move).
 Its Omega at t = 0 is the one it announced before the epoch (a RobotState stamped t = 0) when
 heard, else the scenario's; ``heard`` (T, N) in the arrays is 0 while a robot is held, and
-metrics.json's ``recorder.initial_source`` says which initial state each robot was held at.
+metrics.json's ``recorder.initial_source`` says which initial state each robot was held at. Only an
+announcement that arrives before the robot's first Diagnostics is a starting point: a RobotState
+stamped t = 0 later (a restarted agent announcing again) says nothing about t = 0 of this run.
+The target's Omega*(t) = Omega*(0) + t dOmega*/dt is known in closed form (``target/target.py``),
+so the grid is not cut short by a target heard late or stopping early: outside the span of its
+TargetState samples Omega* is filled in from the scenario (``recorder.judged.target_filled_s``).
+
+Which span and which robots are judged (metrics.json ``recorder.judged``; the report prints it):
+
+- a robot whose records stop more than ``lost_after_s`` before most robots' (the median of
+  their last Diagnostics) is lost: left out of the arrays and named (``robots_lost``), so a robot
+  that died, or starved agents that stopped reporting, do not cut everyone's span short;
+- the grid runs from 0 (without initial states: from the latest first record) to the earliest
+  last record of the robots kept: the common span of the acting robots, so a dead robot kept
+  (it stopped within ``lost_after_s`` of the others) is judged only up to its last record;
+- between the last record of a process and the first of its restarted successor (a robot's
+  Diagnostics' sequence numbers start again) the robot is not judged: a dead process avoids
+  nobody, and nobody avoids it once its token is gone. Its rows there are interpolated across,
+  ``heard`` is 0, and the interpolated pair distances of the barrier verdict leave it out. A
+  robot that is merely slow to report (a starved agent coasting) stays judged: the others still
+  believed it and avoided it.
 
 Two minimum pair distances are kept, because neither alone is the truth:
 
@@ -142,6 +162,11 @@ class Recording:
         self.stats: dict[int, ProcessStats] = {}
         self.announced_omega0: dict[int, tuple[float, float]] = {}
         """Each robot's Omega at t = 0 as it announced it before the epoch."""
+        self.late_announcements = 0
+        """RobotStates stamped t = 0 that came after their robot's first Diagnostics (ignored)."""
+        self.restarts: dict[int, list[tuple[float, float]]] = {}
+        """Per robot: (last t_s of a process, first t_s of its restarted successor) [s]."""
+        self._last_diag_t: dict[int, float] = {}
         # Callbacks only append (payload, key, receive time); decoding and validating a
         # Diagnostics costs ~0.1 ms in Python, which at 100 robots x 50 Hz would take half a
         # core from the agents during the run. It happens in drain(), after the run or when
@@ -239,6 +264,12 @@ class Recording:
             elif msg.n != self._n:
                 self.rejects.count("range")  # a robot on another surface is not this run's
                 return
+            last_seq = self._streams["diag"].last_seq.get(msg.robot_id)
+            if last_seq is not None and msg.seq < last_seq:
+                # the guard accepted a fresh run of numbers: a restarted process (swarm.messages)
+                previous_t = self._last_diag_t.get(msg.robot_id, msg.t_s)
+                self.restarts.setdefault(msg.robot_id, []).append((previous_t, msg.t_s))
+            self._last_diag_t[msg.robot_id] = msg.t_s
             self._streams["diag"].note(msg.robot_id, msg.seq)
             span = self.life_spans.setdefault(self._life, [msg.t_s, msg.t_s])
             span[0], span[1] = min(span[0], msg.t_s), max(span[1], msg.t_s)
@@ -266,7 +297,10 @@ class Recording:
             if msg.t_send > 0.0:  # announcements before the epoch are stamped t = 0 in advance
                 self.latencies_s.append(t_receive_s - msg.t_send)
             elif msg.t_send == 0.0:
-                self.announced_omega0[msg.robot_id] = msg.omega_rad
+                if msg.robot_id in self._rows:  # after its first Diagnostics: not this run's start
+                    self.late_announcements += 1
+                else:
+                    self.announced_omega0[msg.robot_id] = msg.omega_rad
 
     def _ingest_stats(self, payload: bytes, key: object) -> None:
         if "/stats/agent/" not in str(key):
@@ -442,8 +476,9 @@ def resample(
     Parameters
     ----------
     recording : what was heard.
-    sample_dt_s : grid step [s]; grid instants are multiples of it within the span in which
-        every robot and the target were heard.
+    sample_dt_s : grid step [s]; grid instants are multiples of it within the judged span (module
+        docstring): the span every robot kept was acting in (from 0 with ``initial``) and,
+        without ``initial``, the target was heard in.
     lost_after_s : robots that fell silent this long before the others (see :func:`lost_robots`)
         are left out, so one dead robot does not truncate everyone's trajectory.
     surface : the scenario's surface. When given, positions between an agent's reports are
@@ -451,13 +486,16 @@ def resample(
         than interpolated straight: a robot flying a 7 m circle at 8 m/s leaves a straight-line
         interpolation of x 0.01 m off the curve at 10 Hz reports, which would read as phi.
     initial : the robots' initial states; when given, every robot is held from t = 0 until it
-        was first heard (module docstring) and the grid starts at 0 if the target was heard then.
+        was first heard, Omega* is filled in where the target was not heard (module docstring),
+        and the grid starts at 0.
 
     Returns
     -------
     dict with t (T,), robot_ids (N,), x (T, N, n), omega, omega_hat, omega_rate, eta (T, N, 2),
     u (T, N, n), omega_target (T, 2), min_pair_distance, min_pair_distance_interpolated,
-    min_reported_neighbour_distance (T,).
+    min_reported_neighbour_distance (T,), heard (T, N) (1 where a robot's value is a measurement
+    of an acting robot), recorded (T,). The interpolated pair distance is taken over the robots
+    acting at each instant only.
 
     Robots heard fewer than twice (see :func:`unrecordable`) are left out too: the arrays hold
     what can be interpolated, and metrics.json names the rest.
@@ -465,22 +503,24 @@ def resample(
     Raises
     ------
     RecordingError
-        When no robot or the target was heard twice, or the common span holds fewer than two
-        grid instants.
+        When no robot was heard twice, the target was heard fewer than twice without
+        ``initial``, or the judged span holds fewer than two grid instants.
     """
     if not sample_dt_s > 0:
         raise ValueError(f"sample_dt_s: must be > 0, got {sample_dt_s}")
     columns = recording.columns()
     with recording._lock:
         targets = sorted(recording.targets, key=lambda m: m.t_send)
+        restarts = {i: list(spans) for i, spans in recording.restarts.items()}
     lost = set(lost_robots(recording, lost_after_s))
     ids = sorted((set(recording.expected_ids) | set(columns)) - lost)
     ids = [i for i in ids if i not in unrecordable(recording)]
     if not ids:
         raise RecordingError("no robot was heard twice; cannot build a trajectory")
-    if len(targets) < 2:
+    if len(targets) < 2 and initial is None:
         raise RecordingError("the target was heard fewer than twice; cannot build omega_target")
     first_heard = {i: float(columns[i]["t"][0]) for i in ids}
+    last_heard = {i: float(columns[i]["t"][-1]) for i in ids}
     if initial is not None:
         index = {robot_id: k for k, robot_id in enumerate(initial.robot_ids)}
         for i in ids:
@@ -491,8 +531,11 @@ def resample(
                 columns[i] = {name: np.concatenate([held[name], columns[i][name]]) for name in columns[i]}
     times = {i: columns[i]["t"] for i in ids}
     t_target = np.array([m.t_send for m in targets])
-    start = max(max(t[0] for t in times.values()), t_target[0])
-    end = min(min(t[-1] for t in times.values()), t_target[-1])
+    omega_target = np.array([m.omega_rad for m in targets]).reshape(-1, 2)
+    start = max(t[0] for t in times.values())
+    end = min(last_heard.values())
+    if initial is None:
+        start, end = max(start, t_target[0]), min(end, t_target[-1])
     k0, k1 = int(np.ceil(start / sample_dt_s - 1e-9)), int(np.floor(end / sample_dt_s + 1e-9))
     if k1 - k0 + 1 < 2:
         raise RecordingError(f"common recorded span [{start:.3f}, {end:.3f}] s holds < 2 grid instants")
@@ -509,9 +552,17 @@ def resample(
     if surface is not None:
         flat = arrays["omega"].reshape(-1, 2)
         arrays["x"] = surface.evaluate(flat).f.reshape(arrays["phi"].shape) + arrays["phi"]
-    arrays["omega_target"] = _interp_rows(t_grid, t_target, np.array([m.omega_rad for m in targets]))
+    arrays["omega_target"] = _target_rows(t_grid, t_target, omega_target, initial)
+    # acting (T, N): held before its first record, or between its records, but not dead
+    acting = np.ones((len(t_grid), len(ids)), dtype=bool)
+    for k, i in enumerate(ids):
+        for dead_from_s, back_at_s in restarts.get(i, []):
+            acting[:, k] &= ~((t_grid > dead_from_s + 1e-9) & (t_grid < back_at_s - 1e-9))
     if len(ids) >= 2:
-        interpolated = np.array([pdist(w).min() for w in arrays["omega"]])
+        interpolated = np.full(len(t_grid), np.inf)
+        for row, (omega, judged) in enumerate(zip(arrays["omega"], acting, strict=True)):
+            if judged.sum() >= 2:
+                interpolated[row] = pdist(omega[judged]).min()
     else:
         interpolated = np.full(len(t_grid), np.inf)
     # Each report belongs to the grid interval (t_{k-1}, t_k] it falls in; reports before
@@ -525,7 +576,7 @@ def resample(
     recorded = np.ones(len(t_grid), dtype=bool)
     for gap_start_s, gap_end_s in recording.unrecorded_spans():
         recorded &= ~((t_grid > gap_start_s) & (t_grid < gap_end_s))
-    heard = np.stack([t_grid >= first_heard[i] - 1e-9 for i in ids], axis=1) & recorded[:, None]
+    heard = np.stack([t_grid >= first_heard[i] - 1e-9 for i in ids], axis=1) & acting & recorded[:, None]
     arrays["heard"] = heard.astype(np.uint8)
     arrays["recorded"] = recorded.astype(np.uint8)
     arrays["min_pair_distance_interpolated"] = interpolated
@@ -534,8 +585,56 @@ def resample(
     return arrays
 
 
-def recorder_metrics(recording: Recording) -> dict[str, Any]:
-    """What the recorder contributes to metrics.json: source, "recorder" and "links"."""
+def _target_rows(
+    t_grid: FloatArray, t_target: FloatArray, omega_target: FloatArray, initial: InitialStates | None
+) -> FloatArray:
+    """Omega* (T, 2) on the grid: interpolated inside the span of its samples; outside it, with
+    initial states, the closed form Omega*(0) + t dOmega*/dt (module docstring)."""
+    if initial is None:
+        return _interp_rows(t_grid, t_target, omega_target)
+    closed = initial.target_omega0 + t_grid[:, None] * np.asarray(initial.drift_rad_s, dtype=float)
+    if len(t_target) < 2:
+        return closed
+    inside = (t_grid >= t_target[0]) & (t_grid <= t_target[-1])
+    rows = closed.copy()
+    rows[inside] = _interp_rows(t_grid[inside], t_target, omega_target)
+    return rows
+
+
+def judged_span(recording: Recording, arrays: dict[str, FloatArray]) -> dict[str, Any]:
+    """metrics.json's ``recorder.judged``: the span and robots the verdicts are computed on, and
+    where each robot was not judged (module docstring)."""
+    t = arrays["t"]
+    ids = [int(i) for i in arrays["robot_ids"]]
+    with recording._lock:
+        targets = sorted(m.t_send for m in recording.targets)
+        restarts = {i: list(spans) for i, spans in recording.restarts.items()}
+    columns = recording.columns()
+    t0, t1 = float(t[0]), float(t[-1])
+    filled = []
+    if not targets:
+        filled = [[t0, t1]]
+    else:
+        if targets[0] > t0 + 1e-9:
+            filled.append([t0, min(targets[0], t1)])
+        if targets[-1] < t1 - 1e-9:
+            filled.append([max(targets[-1], t0), t1])
+    late = {str(i): float(columns[i]["t"][0]) for i in ids if float(columns[i]["t"][0]) > t0 + 1e-9}
+    return {
+        "span_s": [t0, t1],
+        "robots": len(ids),
+        "robots_left_out": sorted(set(recording.expected_ids) - set(ids)),
+        "held_until_first_record_s": late,
+        "restarted_not_judged_s": {
+            str(i): [list(span) for span in spans] for i, spans in sorted(restarts.items()) if i in ids
+        },
+        "target_filled_s": filled,
+    }
+
+
+def recorder_metrics(recording: Recording, arrays: dict[str, FloatArray] | None = None) -> dict[str, Any]:
+    """What the recorder contributes to metrics.json: source, "recorder" and "links"; with the
+    resampled ``arrays``, ``recorder.judged`` too (:func:`judged_span`)."""
     summary = recording.summary()
     with recording._lock:
         announced = set(recording.announced_omega0)
@@ -547,4 +646,7 @@ def recorder_metrics(recording: Recording) -> dict[str, Any]:
     summary["lives"] = max(1, len(recording.life_spans))
     summary["unrecorded_spans_s"] = [list(span) for span in recording.unrecorded_spans()]
     summary["torn_bytes"] = recording.torn_bytes
+    summary["late_announcements_ignored"] = recording.late_announcements
+    if arrays is not None:
+        summary["judged"] = judged_span(recording, arrays)
     return {"source": "swarm", "recorder": summary, "links": recording.link_summary()}
