@@ -69,6 +69,10 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_OBJECTIVES = EXIT_FAILED
 """An objective failed: the same code as ``cgvf sim`` (swarm.verdicts)."""
 DEFAULT_START_TIMEOUT_S = 120.0
+START_TIMEOUT_PER_PROCESS_S = 2.0
+"""Without ``--start-timeout-s`` the barrier waits max(DEFAULT_START_TIMEOUT_S, this x the number of
+children): N Pythons importing and opening their sessions at once on a few cores take time in
+proportion to N (bench/README.md "Scale" has launch -> epoch measured)."""
 DEFAULT_RESTART_LIMIT = 3
 RESTARTABLE = ("router", "target", "bridge")
 """Besides every agent: the processes restarted when they die mid-run. The recorder is not (it
@@ -90,7 +94,8 @@ class UpConfig:
     tolerate_deaths: bool = False
     exit_zero: bool = False
     start_delay_s: float | None = None
-    start_timeout_s: float = DEFAULT_START_TIMEOUT_S
+    start_timeout_s: float | None = None
+    """None: scaled with the number of children (:func:`start_timeout_for`)."""
     report: bool = True
     progress: bool = True
     hosts: int = 0
@@ -130,6 +135,14 @@ AGENT_NICE_WITH_VEHICLES = 10
 the vehicles' companion computers: on one machine they must not queue behind 22 controllers.
 At nice 10 an agent's CPU weight is a ninth of theirs (Linux CFS), so a saturated machine slows
 the controllers -- which miss deadlines, counted, and coast -- not the simulated world."""
+
+
+def start_timeout_for(children: int, given_s: float | None = None) -> float:
+    """How long the start barrier is waited for [s]: ``given_s`` (``--start-timeout-s``) when given,
+    else ``max(DEFAULT_START_TIMEOUT_S, START_TIMEOUT_PER_PROCESS_S * children)``."""
+    if given_s is not None:
+        return float(given_s)
+    return max(DEFAULT_START_TIMEOUT_S, START_TIMEOUT_PER_PROCESS_S * children)
 
 
 def plan(
@@ -482,9 +495,11 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
                     out(f"cgvf up: warning: {line} (cgvf check {scenario_file})")
         base_port = free_udp_block(max(scenario.robots.ids) + 1) if simhost else None
         epoch_s = time.time() + cfg.start_delay_s if cfg.start_delay_s is not None else None
+        # children besides the router: recorder, target, agents (simhost, bridge)
+        start_timeout_s = start_timeout_for(len(scenario.robots.ids) + 4, cfg.start_timeout_s)
         specs = plan(
             scenario, scenario_file, out_dir, endpoint, epoch_s, duration_s, signing_key_file, base_port,
-            start_timeout_s=cfg.start_timeout_s,
+            start_timeout_s=start_timeout_s,
         )  # fmt: skip
         specs = with_clock_offsets(specs, cfg.agent_clock_offsets_s)
         if hostnet is not None and placement is not None:
@@ -492,6 +507,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if security is not None:
             specs = with_zenoh_configs(specs, security)
         child_env = child_environment(os.environ)  # Zenoh's threads: see swarm.zenoh_session.CHILD_RUNTIME
+        launched = time.monotonic()
         for spec in specs:
             group.start(spec.name, spec.argv, env=child_env, expected_exit=spec.finishes, nice=spec.nice)
         hosts_json = _hosts_json(hostnet, placement, host_endpoints)
@@ -511,7 +527,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         if epoch_s is None:
             from swarm.barrier import expected_ready
 
-            epoch_s = _await_barrier(cfg, group, progress, expected_ready(scenario), out)
+            epoch_s = _await_barrier(cfg, group, progress, expected_ready(scenario), out,
+                                     start_timeout_s, launched)  # fmt: skip
             if epoch_s is None:
                 return EXIT_FAILED
             _write_launch(
@@ -812,8 +829,12 @@ def _await_barrier(
     progress: _Progress,
     expected: set[tuple[str, int]],
     out: Callable[[str], None],
+    start_timeout_s: float | None = None,
+    launched: float | None = None,
 ) -> float | None:
-    """Show what the start barrier waits for until the target announces the epoch.
+    """Show what the start barrier waits for (how many of the expected are ready, who is missing)
+    until the target announces the epoch; ``launched`` (time.monotonic() when the children were
+    started) is the origin of the times the closing line gives.
 
     Returns the epoch, or None (after saying why) when a child died or ``start_timeout_s`` passed.
     """
@@ -823,6 +844,9 @@ def _await_barrier(
     clock = progress.epoch.clock
     line = ProgressLine(stream=None if cfg.progress else io.StringIO(), log_interval_s=2.0)
     started = time.monotonic()
+    origin = started if launched is None else launched
+    timeout_s = start_timeout_for(len(expected), start_timeout_s if start_timeout_s is not None
+                                  else cfg.start_timeout_s)  # fmt: skip
     while not clock.known:
         for proc in group.unexpected_deaths():
             line.finish()
@@ -833,20 +857,33 @@ def _await_barrier(
             return None
         waited = time.monotonic() - started
         missing = progress.ready.describe(expected)
-        if waited > cfg.start_timeout_s:
+        if waited > timeout_s:
             line.finish()
-            out(f"cgvf up: start barrier not met after {cfg.start_timeout_s:g} s: waiting for {missing}")
+            out(f"cgvf up: start barrier not met after {timeout_s:g} s: waiting for {missing}")
             return None
         waiting = missing if missing != "nothing" else "the epoch"
-        line.update(f"waiting for {waiting} ({waited:.0f} s)")
+        ready = len(expected) - len(progress.ready.missing(expected))
+        line.update(f"{ready}/{len(expected)} ready, waiting for {waiting} ({waited:.0f} s)")
         time.sleep(0.1)
     line.finish()
     assert clock.epoch is not None
     out(
-        f"cgvf up: start barrier met after {time.monotonic() - started:.1f} s; "
+        f"cgvf up: start barrier met after {time.monotonic() - started:.1f} s"
+        f" ({startup_text(progress.ready.ready_times(expected), origin, len(expected))}); "
         f"epoch in {clock.epoch - time.time():.1f} s"
     )
     return clock.epoch
+
+
+def startup_text(ready_at: Sequence[float], origin: float, expected: int) -> str:
+    """``launch -> ready: first 3.1 s, half 9.0 s, all 101 14.2 s`` from the times
+    (time.monotonic()) the ready tokens were first seen; ``origin``: when the children started."""
+    times = sorted(t - origin for t in ready_at)
+    if not times:
+        return "launch -> ready: none seen"
+    half = times[(len(times) - 1) // 2]
+    last = f"all {expected}" if len(times) == expected else f"{len(times)} of {expected}"
+    return f"launch -> ready: first {times[0]:.1f} s, half {half:.1f} s, {last} {times[-1]:.1f} s"
 
 
 def restart_argv(argv: Sequence[str], epoch_s: float) -> list[str]:
@@ -1035,9 +1072,10 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
              default=None, metavar="S",
              help="fix the epoch this long after launch [s] instead of holding the start barrier")
     add_flag(parser, "--start-timeout-s", aliases=("--start-timeout",), type=float,
-             default=DEFAULT_START_TIMEOUT_S, metavar="S",
+             default=None, metavar="S",
              help=f"give up when the start barrier is not met within this long [s] "
-                  f"(default {DEFAULT_START_TIMEOUT_S:g})")
+                  f"(default {DEFAULT_START_TIMEOUT_S:g}, or {START_TIMEOUT_PER_PROCESS_S:g} s per "
+                  "process when that is more)")
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
     parser.add_argument(

@@ -37,6 +37,9 @@ follower and for the agents to announce their initial state at least once more."
 QUERY_PERIOD_S = 0.5
 """How often a follower that has not heard the epoch yet asks the announcer for it."""
 
+MAX_IDS_SHOWN = 12
+"""A wait for 100 agents names the first few (and how many more): the line stays one line."""
+
 ROLE_ORDER = ("agent", "recorder", "vehicle")
 """The roles that declare ready tokens, in the order a wait lists them."""
 
@@ -73,7 +76,9 @@ def describe_missing(missing: Iterable[tuple[str, int]], phases: dict[int, str] 
             texts = [f"vehicle {i} in {known[i]}" if i in known else f"vehicle {i} (no bridge)" for i in ids]
             parts.append("bridge: " + ", ".join(texts))
         elif role == "agent":
-            parts.append(("agent " if len(ids) == 1 else "agents ") + ", ".join(map(str, ids)))
+            shown = ", ".join(map(str, ids[:MAX_IDS_SHOWN]))
+            more = f" and {len(ids) - MAX_IDS_SHOWN} more" if len(ids) > MAX_IDS_SHOWN else ""
+            parts.append(("agent " if len(ids) == 1 else "agents ") + shown + more)
         else:
             parts.append(role if ids == [0] else f"{role} " + ", ".join(map(str, ids)))
     return "; ".join(parts) if parts else "nothing"
@@ -88,6 +93,8 @@ class ReadyWatcher:
     def __init__(self, session: Any, swarm: str) -> None:
         self._lock = threading.Lock()
         self.ready: set[tuple[str, int]] = set()
+        self._first_ready: dict[tuple[str, int], float] = {}
+        """When (time.monotonic()) each token was first seen: start-up times of the processes."""
         self.phases: dict[int, str] = {}
         liveliness = session.liveliness()
         self._subs = [
@@ -107,6 +114,7 @@ class ReadyWatcher:
         with self._lock:
             if self._is_put(sample):
                 self.ready.add(role_id)
+                self._first_ready.setdefault(role_id, time.monotonic())
             else:
                 self.ready.discard(role_id)
 
@@ -124,6 +132,11 @@ class ReadyWatcher:
     def missing(self, expected: set[tuple[str, int]]) -> set[tuple[str, int]]:
         with self._lock:
             return expected - self.ready
+
+    def ready_times(self, expected: set[tuple[str, int]]) -> list[float]:
+        """time.monotonic() at which each expected token was first seen (those seen so far)."""
+        with self._lock:
+            return [t for role_id, t in self._first_ready.items() if role_id in expected]
 
     def describe(self, expected: set[tuple[str, int]]) -> str:
         with self._lock:
