@@ -23,8 +23,14 @@ Measured:
 - delivery latency of RobotState (publish -> recorder receive, one clock), p50 and p99;
 - whether the three objectives are met (``cgvf report`` on the recorded run).
 
+A row is ``N@rate_hz`` (the paper's torus made for N, above) or a scenario file
+(``scenarios/scale-100.toml``: its robots, rates and duration, unless ``--duration`` is given);
+agent rows also give start-up: launch -> epoch (the start barrier met, ``swarm.barrier``) and
+launch -> ready of the last process, from ``cgvf up``'s closing barrier line.
+
 Run: ``.venv/bin/python -m bench.bench_scale [--rows 22@50,50@50,100@20] [--duration 30]
-[--before /tmp/before] [--hear 4] [--zenoh-runtime one=(rx: (worker_threads: 1))]``.
+[--before /tmp/before] [--hear 4] [--zenoh-runtime one=(rx: (worker_threads: 1))]``, or
+``--rows scenarios/scale-50.toml,scenarios/scale-100.toml --variants agent``.
 """
 
 from __future__ import annotations
@@ -224,25 +230,31 @@ def measure_floor(
         **_summary(robots, sample),
         "objectives": [None, None, None],
         "min_pair": None,
+        "epoch_after_launch_s": None,
+        "all_ready_after_launch_s": None,
     }
 
 
 def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str],
-            variant: str = "agent") -> dict[str, Any]:
-    """One ``cgvf up`` with n agents; returns the row of the table."""
+            variant: str = "agent", scenario: Path | None = None) -> dict[str, Any]:
+    """One ``cgvf up`` with n agents (of ``scenario``, else the paper's made for n); the table's row."""
     label = f"{variant}-{n}-{rate_hz:g}-{env.get('ZENOH_RUNTIME', 'default')}"
     label = re.sub(r"[^A-Za-z0-9.-]+", "_", label)
     out = work / f"run-{label}"
-    scenario = scenario_for(n, duration_s, work, rate_hz)
+    duration = ["--duration", str(duration_s)]
+    if scenario is None:
+        scenario = scenario_for(n, duration_s, work, rate_hz)
+        duration = []
     log_path = work / f"up-{label}.log"
     log = log_path.open("w")
     started = time.monotonic()
+    launched_s = time.time()
     proc = subprocess.Popen(
-        [str(CGVF), "up", str(scenario), "--out", str(out), "--no-progress"],
+        [str(CGVF), "up", str(scenario), "--out", str(out), "--no-progress", *duration],
         stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 180
+        deadline = time.monotonic() + 60 + 3.0 * n  # the launcher's own barrier timeout is 2 s per process
         while not (out / "launch.json").exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
         if not (out / "launch.json").exists():
@@ -256,7 +268,7 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
             time.sleep(0.2)
             launch = json.loads((out / "launch.json").read_text())
         if launch.get("epoch_s") is None:
-            raise RuntimeError(f"N = {n}: cgvf up gave no epoch (start barrier) within 180 s")
+            raise RuntimeError(f"N = {n}: cgvf up gave no epoch (start barrier) in time")
         pids = dict(launch["pids"])
         pids["launcher"] = proc.pid
         robots = [k for k in pids if k.startswith("agent-")]
@@ -276,11 +288,18 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
     complete = bool(ticks) and None not in ticks
     objectives = [metrics.get(k, {}).get("ok") for k in ("surface_convergence", "surface_maneuvering",
                                                          "ordering_flexible")]  # fmt: skip
+    up_log = log_path.read_text(errors="replace")
+    ready_line = r"launch -> ready: first [0-9.]+ s, half [0-9.]+ s, (?:all \d+|\d+ of \d+) ([0-9.]+) s"
+    all_ready = re.findall(ready_line, up_log)
     return {
         "variant": variant,
         "n": n,
         "rate_hz": rate_hz,
         "exit": code,
+        "epoch_after_launch_s": launch["epoch_s"] - launched_s,
+        "all_ready_after_launch_s": float(all_ready[-1]) if all_ready else None,
+        "judged": metrics.get("recorder", {}).get("judged"),
+        "recorder_error": metrics.get("recorder_error"),
         "wall_s": time.monotonic() - started,
         "ticks_pct": 100.0 * sum(t for t in ticks if t is not None) / steps if complete else None,
         "missed": links.get("missed_deadlines"),
@@ -306,8 +325,8 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
     lines = [
         "| N @ rate | variant | runtime | exit | steps done | missed deadlines | CPU per robot mean / max "
         "[% core] | x floor | RSS [MiB] | samples in /s | router [% core] | machine busy | min pair [rad] | "
-        "objectives met |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "objectives met | launch -> all ready / epoch [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     floors = {
         (r["n"], r["rate_hz"], r["runtime"]): r["cpu_pct_mean"] for r in rows if r["variant"] == "floor"
@@ -327,15 +346,18 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
             f"{_f(r['cpu_pct_mean'], '.1f')} / {_f(r['cpu_pct_max'], '.1f')} | {_f(ratio, '.2f')} | "
             f"{_f(r['rss_mib_mean'], '.0f')} | {_f(r['received_per_s'], '.0f')} | "
             f"{_f(r['infra_cpu_pct'].get('router'), '.0f')} | {r['machine_busy_pct']:.0f} % | "
-            f"{_f(r['min_pair'], '.3f')} | {met} |"
+            f"{_f(r['min_pair'], '.3f')} | {met} | "
+            f"{_f(r.get('all_ready_after_launch_s'), '.1f')} / {_f(r.get('epoch_after_launch_s'), '.1f')} |"
         )
     return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="bench_scale", description=__doc__.splitlines()[0])
-    parser.add_argument("--rows", default="22@50,50@50,100@20", help="N@rate_hz, comma-separated")
-    parser.add_argument("--duration", type=float, default=30.0)
+    parser.add_argument("--rows", default="22@50,50@50,100@20",
+                        help="N@rate_hz or a scenario file, comma-separated")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="swarm time per run [s] (default 30, or a scenario row's own)")
     parser.add_argument("--variants", default="floor,agent", help="of floor, agent, before (needs --before)")
     parser.add_argument("--before", type=Path, default=None, help="source tree of the 'before' agent")
     parser.add_argument("--hear", type=int, default=None, help="add a floor row hearing this many others")
@@ -356,8 +378,18 @@ def main(argv: Sequence[str] | None = None) -> None:
         work = args.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         for spec in args.rows.split(","):
-            n_text, rate_text = spec.split("@")
-            n, rate = int(n_text), float(rate_text)
+            scenario_file: Path | None = None
+            duration_s = 30.0 if args.duration is None else args.duration
+            if spec.endswith(".toml"):
+                from swarm.scenario import load_scenario
+
+                scenario_file = Path(spec).resolve()
+                loaded = load_scenario(scenario_file)
+                n, rate = loaded.robots.count, loaded.swarm.control_rate_hz
+                duration_s = loaded.run.duration_s if args.duration is None else args.duration
+            else:
+                n_text, rate_text = spec.split("@")
+                n, rate = int(n_text), float(rate_text)
             for label, ron in runtimes:
                 env = dict(os.environ)
                 if label != "env":
@@ -365,20 +397,21 @@ def main(argv: Sequence[str] | None = None) -> None:
                 runs: list[tuple[str, Any]] = []
                 for variant in variants:
                     if variant == "floor":
-                        runs.append(("floor", partial(measure_floor, n, rate, args.duration, work, env)))
+                        runs.append(("floor", partial(measure_floor, n, rate, duration_s, work, env)))
                         if args.hear is not None:
                             runs.append(("floor-hear", partial(
-                                measure_floor, n, rate, args.duration, work, env, args.hear)))  # fmt: skip
+                                measure_floor, n, rate, duration_s, work, env, args.hear)))  # fmt: skip
                         for settings in args.floor_session:
                             runs.append(("floor-session", partial(
-                                measure_floor, n, rate, args.duration, work, env,
+                                measure_floor, n, rate, duration_s, work, env,
                                 session=settings.split(";"))))  # fmt: skip
                     elif variant == "agent":
-                        runs.append(("agent", partial(measure, n, rate, args.duration, work, env)))
+                        runs.append(("agent", partial(measure, n, rate, duration_s, work, env,
+                                                       scenario=scenario_file)))  # fmt: skip
                     elif variant == "before":
                         before_env = {**env, "PYTHONPATH": str(args.before.resolve())}
-                        runs.append(("before", partial(
-                            measure, n, rate, args.duration, work, before_env, "before")))  # fmt: skip
+                        runs.append(("before", partial(measure, n, rate, duration_s, work, before_env,
+                                                       "before", scenario_file)))  # fmt: skip
                 for name, run in runs:
                     print(f"bench_scale: N = {n} @ {rate:g} Hz, {name}, runtime {label} ...", flush=True)
                     try:
@@ -389,8 +422,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                     row["runtime"] = label
                     rows.append(row)
                     print(table(rows[-1:]).splitlines()[2], flush=True)
+                    if row.get("recorder_error"):
+                        print(f"bench_scale: recorder: {row['recorder_error']}", flush=True)
+                    elif row.get("judged"):
+                        print(f"bench_scale: judged {json.dumps(row['judged'])}", flush=True)
     load = Path("/proc/loadavg").read_text().strip()
-    print(f"\n(each run {args.duration:g} s of swarm time; load after: {load})")
+    print(f"\n(load after: {load})")
     print(table(rows))
     if args.keep:
         (args.keep / "rows.json").write_text(json.dumps(rows, indent=1))
