@@ -868,7 +868,8 @@ def _await_barrier(
     line.finish()
     assert clock.epoch is not None
     out(
-        f"cgvf up: start barrier met after {time.monotonic() - started:.1f} s"
+        f"cgvf up: start barrier met after {time.monotonic() - started:.1f} s, "
+        f"{time.monotonic() - origin:.1f} s after launch"
         f" ({startup_text(progress.ready.ready_times(expected), origin, len(expected))}); "
         f"epoch in {clock.epoch - time.time():.1f} s"
     )
@@ -877,7 +878,8 @@ def _await_barrier(
 
 def startup_text(ready_at: Sequence[float], origin: float, expected: int) -> str:
     """``launch -> ready: first 3.1 s, half 9.0 s, all 101 14.2 s`` from the times
-    (time.monotonic()) the ready tokens were first seen; ``origin``: when the children started."""
+    (time.monotonic()) the launcher first saw the ready tokens; ``origin``: when the children
+    started. Tokens already there when the launcher's own session came up count from then."""
     times = sorted(t - origin for t in ready_at)
     if not times:
         return "launch -> ready: none seen"
