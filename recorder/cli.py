@@ -1,15 +1,15 @@
 """``cgvf-recorder``: record a running swarm and write its run directory.
 
-Subscribes to ``cgvf/<swarm>/diag/*``, ``.../target``, ``.../omega/*`` and
-``.../stats/agent/*``; declares the liveliness tokens ``cgvf/<swarm>/alive/recorder/0`` and
-``cgvf/<swarm>/ready/recorder/0`` once subscribed (the start barrier waits for the latter; the
-epoch is then learnt from the target's announcement unless ``--epoch`` is given, ``swarm.barrier``),
-so everything from the robots' initial announcements on is heard; records until swarm time reaches
-``--duration-s`` plus ``--linger-s`` or until SIGINT/SIGTERM, then resamples (``recorder.recorder``)
-and writes DIR through ``swarm.rundir.write_run``. Exit 0 when the run directory was
-written, 1 when the recording cannot make one (the message says why), 4 when it was written
-but some expected robot was heard fewer than twice and is missing from it, 2 for bad input
-(including a DIR another live recorder is writing).
+Subscribes to ``cgvf/<swarm>/diag/*``, ``.../target``, ``.../stats/agent/*`` and, until swarm time
+``ROBOT_STATE_UNTIL_S``, ``.../omega/*``; declares the liveliness tokens
+``cgvf/<swarm>/alive/recorder/0`` and ``cgvf/<swarm>/ready/recorder/0`` once subscribed (the start
+barrier waits for the latter; the epoch is then learnt from the target's announcement unless
+``--epoch`` is given, ``swarm.barrier``), so everything from the robots' initial announcements on is
+heard; records until swarm time reaches ``--duration-s`` plus ``--linger-s`` or until
+SIGINT/SIGTERM, then resamples (``recorder.recorder``) and writes DIR through
+``swarm.rundir.write_run``. Exit 0 when the run directory was written, 1 when the recording cannot
+make one (the message says why), 4 when it was written but some expected robot was heard fewer than
+twice and is missing from it, 2 for bad input (including a DIR another live recorder is writing).
 
 DIR/scenario.toml is written first and every payload goes to DIR/segments as it arrives
 (``recorder.segments``), so a recorder killed mid-run leaves a directory ``cgvf report`` rebuilds
@@ -37,6 +37,13 @@ from .segments import SegmentWriter, mark_closed
 
 EXIT_INCOMPLETE = 4
 
+ROBOT_STATE_UNTIL_S = 5.0
+"""The recorder hears RobotState (N x publish rate samples/s, the largest stream) for the
+initial announcements and a latency and gap sample over the first seconds only: the trajectory
+comes from Diagnostics. A recorder that could not keep up with every robot's state (N = 50 and 100
+on two loaded cores) fell behind, and the router then dropped Diagnostics and TargetState to it
+and held back the agents' blocking Diagnostics (bench/README.md "Scale")."""
+
 
 @dataclass(frozen=True)
 class RecorderConfig:
@@ -52,6 +59,8 @@ class RecorderConfig:
     sample_dt_s: float
     robot_ids: tuple[int, ...]
     start_timeout_s: float = 300.0
+    robot_state_until_s: float = ROBOT_STATE_UNTIL_S
+    """Swarm time [s] after which RobotState is no longer subscribed to (:data:`ROBOT_STATE_UNTIL_S`)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -128,13 +137,12 @@ def run(
         ),
         session.declare_subscriber(keys.target(swarm), lambda s: recording.on_target(payload(s), s.key_expr)),
         session.declare_subscriber(
-            keys.omega_all(swarm),
-            lambda s: recording.on_robot_state(payload(s), s.key_expr, swarm_now()),
-        ),
-        session.declare_subscriber(
             keys.stats_all(swarm), lambda s: recording.on_stats(payload(s), s.key_expr)
         ),
     ]
+    states: Any = session.declare_subscriber(
+        keys.omega_all(swarm), lambda s: recording.on_robot_state(payload(s), s.key_expr, swarm_now())
+    )
     token = session.liveliness().declare_token(keys.alive(swarm, "recorder", 0))
     follower = EpochFollower(session, swarm, pending) if pending is not None else None
     ready = session.liveliness().declare_token(keys.ready(swarm, "recorder", 0))
@@ -142,6 +150,9 @@ def run(
         while not stop.is_set() and swarm_now() < cfg.end_s:
             if pending is not None:
                 pending.check_start()
+            if states is not None and swarm_now() >= cfg.robot_state_until_s:
+                states.undeclare()  # ROBOT_STATE_UNTIL_S: the announcements and a sample are in
+                states = None
             stop.wait(poll_s)
             log.flush_if_due()
     finally:
@@ -149,7 +160,7 @@ def run(
             follower.close()
         ready.undeclare()
         token.undeclare()
-        for subscriber in subscribers:
+        for subscriber in subscribers if states is None else [*subscribers, states]:
             subscriber.undeclare()
         log.close()
     return Recording.from_log(log.path, list(cfg.robot_ids))
@@ -188,6 +199,7 @@ def write(
         recording, cfg.sample_dt_s, surface=build_surface(scenario), initial=initial_states(scenario)
     )
     metrics = recorder_metrics(recording, arrays)
+    metrics["recorder"]["robot_state_heard_until_s"] = cfg.robot_state_until_s
     if partial_reason is not None:
         metrics["partial"] = True
         metrics["partial_reason"] = partial_reason
