@@ -38,11 +38,10 @@ from .segments import SegmentWriter, mark_closed
 EXIT_INCOMPLETE = 4
 
 ROBOT_STATE_UNTIL_S = 5.0
-"""The recorder hears RobotState (N x publish rate samples/s, the largest stream) for the
-initial announcements and a latency and gap sample over the first seconds only: the trajectory
-comes from Diagnostics. A recorder that could not keep up with every robot's state (N = 50 and 100
-on two loaded cores) fell behind, and the router then dropped Diagnostics and TargetState to it
-and held back the agents' blocking Diagnostics (bench/README.md "Scale")."""
+"""The recorder hears RobotState (N x publish rate samples/s, its largest input) for the initial
+announcements and a latency and gap sample over the first seconds only: the trajectory comes from
+Diagnostics, so the rest of that stream was work for nothing at N = 50 and 100 (bench/README.md
+"Scale": it did not by itself stop the recorder's input from collapsing on a loaded machine)."""
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
-"""The recorder hears RobotState only until ROBOT_STATE_UNTIL_S (issue 13): the largest stream, which
-a recorder of 100 robots on two loaded cores could not keep up with. A fake session records what
-is declared and undeclared; the clock is injected."""
+"""The recorder hears RobotState only until ROBOT_STATE_UNTIL_S (issue 13): its largest input, of which
+the trajectory needs nothing after the start. A fake session records what is declared and
+undeclared; the clock is injected."""
 
 from __future__ import annotations
 
