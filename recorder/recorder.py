@@ -619,7 +619,9 @@ def judged_span(recording: Recording, arrays: dict[str, FloatArray]) -> dict[str
             filled.append([t0, min(targets[0], t1)])
         if targets[-1] < t1 - 1e-9:
             filled.append([max(targets[-1], t0), t1])
-    late = {str(i): float(columns[i]["t"][0]) for i in ids if float(columns[i]["t"][0]) > t0 + 1e-9}
+    # held for more than one grid step: a first record a few ms after t = 0 is every robot's
+    step = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    late = {str(i): float(columns[i]["t"][0]) for i in ids if float(columns[i]["t"][0]) > t0 + step + 1e-9}
     return {
         "span_s": [t0, t1],
         "robots": len(ids),

@@ -64,7 +64,7 @@ def test_a_robot_state_stamped_zero_after_the_first_diagnostics_is_not_a_startin
     rec = Recording([0, 1])
     announce = RobotState(1, 1, 0.0, (0.5, 0.5), (0.0, 0.0)).to_bytes()
     rec.on_robot_state(announce, keys.omega(SWARM, 1), -0.5)
-    _feed(rec, 0, np.arange(0.0, 3.0, 0.02), lambda t: (t, 2.0))
+    _feed(rec, 0, np.arange(0.013, 3.0, 0.02), lambda t: (t, 2.0))  # within a grid step of 0: not "held"
     _feed(rec, 1, np.arange(1.0, 3.0, 0.02), lambda t: (t, 0.0), seq0=1)  # starts late: held until 1 s
     late = RobotState(1, 2, 0.0, (9.0, 9.0), (0.0, 0.0)).to_bytes()  # a restart announcing again
     rec.on_robot_state(late, keys.omega(SWARM, 1), 2.0)
