@@ -12,23 +12,48 @@ packed and sent by UDP to a sink) timed flat out for N vehicles, against a bare 
 that only packs and sends the same telemetry (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT at
 20 Hz, HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE at 1 Hz) in the same run. Vehicles per process =
 simulated seconds per CPU second x N.
+
+CPU (``--cpu``): the same bridge and simhost processes as in the paper run (signed MAVLink 2, physics
+100 Hz, telemetry and setpoints 20 Hz, commands at 20 Hz per vehicle), their CPU read from
+/proc/PID/stat over a window once every vehicle streams. ``--before TREE`` (a checkout of an
+earlier commit, e.g. ``git archive main | tar -x -C /tmp/before``) runs the same measurement with
+the children importing bridge/ and simhost/ from that tree, in the same run, side by side.
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import socket
+import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 CODE_STEP = 1e-3  # m/s per code: command k flies north at k mm/s, far below saturation
+BENCH_KEY = bytes(range(32))  # the CPU rows sign, as the paper run does
 
 
-def _simhost_child(count: int, ports_out: Any, results: Any, stop: Any) -> None:
+def _use_tree(tree: str | None) -> None:
+    """Make a spawned child import the project from ``tree`` (spawn copies the parent's sys.path)."""
+    if tree is not None:
+        sys.path.insert(0, tree)
+
+
+def _simhost_child(
+    count: int,
+    ports_out: Any,
+    results: Any,
+    stop: Any,
+    tree: str | None = None,
+    physics_rate_hz: float = 200.0,
+    signing_key: bytes | None = None,
+) -> None:
+    _use_tree(tree)
     from simhost.cli import SimhostConfig, build_host
     from simhost.profiles import Profile
 
@@ -39,6 +64,9 @@ def _simhost_child(count: int, ports_out: Any, results: Any, stop: Any) -> None:
             start_ned_m=tuple((0.0, 3.0 * i, 0.0) for i in range(count)),
             base_port=0,
             prearm_delay_s=0.0,
+            physics_rate_hz=physics_rate_hz,
+            signing_key=signing_key,
+            dynamics="ideal-lag",
         )
     )
     applied: dict[tuple[int, int], float] = {}
@@ -67,7 +95,16 @@ def _simhost_child(count: int, ports_out: Any, results: Any, stop: Any) -> None:
     host.close()
 
 
-def _bridge_child(ports: list[int], endpoint: str, rate_hz: float, ready: Any, stop: Any) -> None:
+def _bridge_child(
+    ports: list[int],
+    endpoint: str,
+    rate_hz: float,
+    ready: Any,
+    stop: Any,
+    tree: str | None = None,
+    signing_key: bytes | None = None,
+) -> None:
+    _use_tree(tree)
     import zenoh
 
     from bridge.bridge import Bridge, VehicleLinkConfig
@@ -83,6 +120,7 @@ def _bridge_child(ports: list[int], endpoint: str, rate_hz: float, ready: Any, s
             startup=StartupConfig(takeoff_alt_m=2.0),
             setpoint_rate_hz=rate_hz,
             agent_timeout_s=5.0,
+            signing_key=signing_key,
         )
         for i, port in enumerate(ports)
     ]
@@ -145,6 +183,71 @@ def latency(count: int, rate_hz: float, commands: int) -> dict[str, float]:
         "p99_ms": float(np.percentile(lat, 99)),
         # Commands overtaken by a newer one before the next setpoint are never flown: expected.
         "applied_fraction": len(lat) / len(sent),
+        "overrun_fraction": overruns / max(1, ticks),
+    }
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (/proc/PID/stat, all its threads)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu(count: int, seconds: float, tree: str | None = None) -> dict[str, float]:
+    """% of a core used by the bridge and by the simhost process for ``count`` signed vehicles
+    flown as in the paper run (physics 100 Hz, telemetry, setpoints and commands 20 Hz), with the
+    children importing the project from ``tree`` (None: this checkout)."""
+    import zenoh
+
+    from swarm.messages import VelocityCommand, keys
+    from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
+
+    ctx = mp.get_context("spawn")
+    endpoint = tcp_endpoint(free_tcp_port())
+    stop = ctx.Event()
+    ready = ctx.Event()
+    ports_rx, ports_tx = ctx.Pipe(duplex=False)
+    results_rx, results_tx = ctx.Pipe(duplex=False)
+    rate_hz = 20.0
+    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as session:
+        sim = ctx.Process(
+            target=_simhost_child, args=(count, ports_tx, results_tx, stop, tree, 100.0, BENCH_KEY)
+        )
+        sim.start()
+        ports = ports_rx.recv()
+        bridge = ctx.Process(
+            target=_bridge_child, args=(ports, endpoint, rate_hz, ready, stop, tree, BENCH_KEY)
+        )
+        bridge.start()
+        if not ready.wait(120):
+            stop.set()
+            raise RuntimeError("bench_mavlink: vehicles did not reach the streaming phase in 120 s")
+        publishers = [session.declare_publisher(keys.cmd("bench", i)) for i in range(count)]
+        period = 1.0 / rate_hz
+        warmup = int(2.0 * rate_hz)
+        total = warmup + int(seconds * rate_hz)
+        marks: dict[str, tuple[float, float, float]] = {}
+        t_next = time.perf_counter()
+        for k in range(1, total + 1):
+            if k == warmup + 1:
+                marks["start"] = (time.perf_counter(), _cpu_s(bridge.pid), _cpu_s(sim.pid))  # type: ignore[arg-type]
+            for i, pub in enumerate(publishers):
+                pub.put(VelocityCommand(i, k, 0.0, (0.0, k * CODE_STEP, 0.0)).to_bytes())
+            t_next += period
+            time.sleep(max(0.0, t_next - time.perf_counter()))
+        marks["end"] = (time.perf_counter(), _cpu_s(bridge.pid), _cpu_s(sim.pid))  # type: ignore[arg-type]
+        stop.set()
+        _, overruns, ticks = results_rx.recv()
+        sim.join(20)
+        bridge.join(20)
+        for pub in publishers:
+            pub.undeclare()
+    (w0, b0, s0), (w1, b1, s1) = marks["start"], marks["end"]
+    wall = w1 - w0
+    return {
+        "bridge_pct": 100.0 * (b1 - b0) / wall,
+        "simhost_pct": 100.0 * (s1 - s0) / wall,
         "overrun_fraction": overruns / max(1, ticks),
     }
 
@@ -220,7 +323,35 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--commands", type=int, default=200, help="commands per vehicle (50 Hz)")
     parser.add_argument("--rates", default="20,50", help="bridge setpoint rates to measure [Hz]")
     parser.add_argument("--sim-seconds", type=float, default=5.0, help="simulated time for the capacity run")
+    parser.add_argument("--cpu", action="store_true", help="print only the bridge / simhost CPU rows")
+    parser.add_argument("--cpu-seconds", type=float, default=10.0, help="CPU measurement window [s]")
+    parser.add_argument("--before", metavar="TREE", help="an earlier checkout to measure beside this one")
+    parser.add_argument("--repeats", type=int, default=2, help="CPU runs per tree, interleaved")
     args = parser.parse_args(argv)
+    if args.cpu:
+        trees: list[tuple[str, str | None]] = [("this checkout", None)]
+        if args.before:
+            trees.insert(0, (f"before ({args.before})", str(Path(args.before).resolve())))
+        n = args.vehicles
+        print(
+            f"MAVLink CPU, N = {n} signed vehicles, physics 100 Hz, telemetry/setpoints/commands 20 Hz,"
+            f" {args.cpu_seconds:g} s window, load average {os.getloadavg()[0]:.1f} at start"
+        )
+        print(
+            "| code | run | bridge % of a core | per vehicle | simhost % of a core | per vehicle "
+            "| simhost ticks overrun |"
+        )
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for run in range(args.repeats):  # interleaved, so a change of load hits both alike
+            for label, tree in trees:
+                row = cpu(n, args.cpu_seconds, tree)
+                print(
+                    f"| {label} | {run + 1} | {row['bridge_pct']:.1f} | {row['bridge_pct'] / n:.2f} "
+                    f"| {row['simhost_pct']:.1f} | {row['simhost_pct'] / n:.2f} "
+                    f"| {row['overrun_fraction']:.1%} |",
+                    flush=True,
+                )
+        return 0
     print(f"MAVLink, N = {args.vehicles}, physics 200 Hz, telemetry 20 Hz")
     print("| setpoint rate Hz | p50 ms | p99 ms | commands flown | simhost ticks overrun |")
     print("|---:|---:|---:|---:|---:|")

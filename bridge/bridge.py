@@ -45,6 +45,12 @@ from cgvf.types import FloatArray
 from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
 
 from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, origin_from_home, saturate_velocity
+from .packing import (
+    SET_POSITION_TARGET_LOCAL_NED,
+    SET_POSITION_TARGET_LOCAL_NED_CRC_EXTRA,
+    SET_POSITION_TARGET_LOCAL_NED_ID,
+    pack_frame,
+)
 from .signing import SignatureFirstParser
 from .startup import Phase, StartupConfig, StartupSequence
 from .tlog import TlogWriter
@@ -60,7 +66,18 @@ MAX_RATE_FACTOR = 4.0
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 SETUP_SIGNING_INTERVAL_S = 1.0
 HOME_REQUEST_INTERVAL_S = 1.0
+TOKEN_UPDATE_INTERVAL_S = 0.05
+"""The start-up phase and ready tokens follow the links' phases at most this late [s]."""
 MIN_TAKEOFF_ALT_M = 2.0
+RECORD_ONLY_IDS = frozenset(
+    (
+        mavlink.MAVLINK_MSG_ID_ATTITUDE,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    )
+)
+"""Telemetry the link writes to its tlog but never reads (neither here nor in :mod:`bridge.startup`):
+checked (CRC, signature) and recorded without being decoded -- two thirds of a vehicle's stream."""
 
 
 @dataclass(frozen=True)
@@ -272,6 +289,8 @@ class VehicleLink:
             conn, srcSystem=self.config.source_system, srcComponent=self.config.source_component
         )
         conn.mav.robust_parsing = True
+        if isinstance(conn, VehicleUdp | VehicleUdpIn):
+            conn.record_only_ids = RECORD_ONLY_IDS
         conn.first_byte = False
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         if self.config.signing_key is not None:
@@ -302,12 +321,45 @@ class VehicleLink:
         """Pack (and sign), send, and record one message."""
         if self.conn is None:
             return
+        self._advance_signing_timestamp()
+        self._write(msg.pack(self.conn.mav))
+
+    def _advance_signing_timestamp(self) -> None:
         if self.conn.mav.signing.sign_outgoing:
             # pymavlink only adds 1 per message; a peer that reconnects later would reject a
             # timestamp left behind the wall clock as over a minute old.
             stamp = int((self.unix_clock() - SIGNING_EPOCH_UNIX_S) * 100_000)
             self.conn.mav.signing.timestamp = max(self.conn.mav.signing.timestamp, stamp)
-        buf = msg.pack(self.conn.mav)
+
+    def send_setpoint(self, t: float, vel_ned_m_s: FloatArray) -> None:
+        """Stream one velocity-only SET_POSITION_TARGET_LOCAL_NED [m/s, NED], packed by
+        :mod:`bridge.packing` (the same bytes as pymavlink's ``pack``, without its objects)."""
+        if self.conn is None:
+            return
+        v = self.sequence.vehicle
+        vx, vy, vz = vel_ned_m_s.tolist()
+        payload = SET_POSITION_TARGET_LOCAL_NED.pack(
+            int(t * 1000) & 0xFFFFFFFF,
+            0.0, 0.0, 0.0,
+            vx, vy, vz,
+            0.0, 0.0, 0.0,
+            0.0, 0.0,
+            TYPE_MASK_VELOCITY_ONLY,
+            v.system_id,
+            v.component_id,
+            mavlink.MAV_FRAME_LOCAL_NED,
+        )  # fmt: skip
+        self._advance_signing_timestamp()
+        self._write(
+            pack_frame(
+                self.conn.mav,
+                SET_POSITION_TARGET_LOCAL_NED_ID,
+                SET_POSITION_TARGET_LOCAL_NED_CRC_EXTRA,
+                payload,
+            )
+        )
+
+    def _write(self, buf: bytes) -> None:
         self.conn.mav.seq = (self.conn.mav.seq + 1) % 256
         self.conn.mav.total_packets_sent += 1
         try:
@@ -375,68 +427,87 @@ class VehicleLink:
         handled = 0
         if self.conn is None:
             return 0
-        for _ in range(1000):  # bounded: a flood on one link must not starve the others
+        read_frames = getattr(self.conn, "recv_frames", None)  # our UDP links: a datagram at a time
+        seen = 0
+        while seen < 1000:  # bounded: a flood on one link must not starve the others
             try:
-                msg = self.conn.recv_msg()
+                if read_frames is not None:
+                    items = read_frames()
+                else:
+                    msg = self.conn.recv_msg()
+                    items = None if msg is None else (msg,)
             except (OSError, ConnectionError) as exc:
                 self.stats.dropped[f"recv:{type(exc).__name__}"] += 1
                 break
-            if msg is None:
+            if items is None:
                 break
-            if msg.get_type() == "BAD_DATA":
-                reason = str(getattr(msg, "reason", ""))
-                if "signature" in reason.lower():
-                    data = bytes(getattr(msg, "data", b""))
-                    # pymavlink gives both cases one reason: the frame's incompat flag tells them apart
-                    signed = len(data) > 2 and data[0] == mavlink.PROTOCOL_MARKER_V2 and bool(data[2] & 0x01)
-                    if signed:
-                        self.stats.dropped["bad_signature"] += 1
-                        self._report(
-                            "bad_signature",
-                            "frames fail the signature check: it holds another key",
-                            "clear its key, or install this run's with [mavlink] setup_signing = true",
-                        )
-                    else:
-                        self.stats.dropped["unsigned"] += 1
-                        if not self.config.setup_signing:
-                            self._report(
-                                "unsigned",
-                                "sends unsigned frames: it has no key",
-                                "set [mavlink] setup_signing = true, or list it with unsigned = true",
-                            )
-                else:
-                    self.stats.dropped["bad_data"] += 1
-                continue
-            if self.config.signing_key is not None and not msg.get_signed():
-                # Allowed through by the signing callback but never acted on: anyone can send it.
-                self.stats.dropped[f"unsigned:{msg.get_type()}"] += 1
-                continue
-            if self.config.signing_key is not None and not self.key_confirmed:
-                self.key_confirmed = True
-                self.problem = None
-                if self.config.setup_signing:
-                    log.info(
-                        "vehicle %d: signing key installed (signed frames received)", self.config.robot_id
-                    )
-            if isinstance(self.conn, VehicleUdpIn):
-                self.conn.accept_last_source()
-            t = self.clock()
-            if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf(), self.unix_clock())
-            self.stats.received += 1
-            handled += 1
-            self.sequence.on_message(msg, t)
-            if msg.get_type() == "HOME_POSITION" and not self.origin_known:
-                self._measure_origin(msg)
-            if msg.get_type() == "LOCAL_POSITION_NED" and self.publish_pose is not None and self.origin_known:
-                pos_enu = self.transform.pos_local_ned_to_swarm_enu(np.array([msg.x, msg.y, msg.z]))
-                vel_enu = VehicleTransform.vel_ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
-                if math.isfinite(float(pos_enu.sum() + vel_enu.sum())):  # any NaN or inf makes it so
-                    self.publish_pose(self.config.robot_id, t, pos_enu, vel_enu)
-                    self.stats.poses_published += 1
-                else:
-                    self.stats.dropped["pose_non_finite"] += 1
+            seen += max(1, len(items))
+            for item in items:
+                if isinstance(item, bytes):
+                    self._accept(item)  # a checked frame the link only records
+                    handled += 1
+                elif self._handle_message(item):
+                    handled += 1
         return handled
+
+    def _accept(self, frame: bytes) -> None:
+        """What every accepted frame does: key confirmed, source learnt, tlog, count."""
+        if self.config.signing_key is not None and not self.key_confirmed:
+            self.key_confirmed = True
+            self.problem = None
+            if self.config.setup_signing:
+                log.info("vehicle %d: signing key installed (signed frames received)", self.config.robot_id)
+        if isinstance(self.conn, VehicleUdpIn):
+            self.conn.accept_last_source()
+        if self.tlog is not None:
+            self.tlog.write(frame, self.unix_clock())
+        self.stats.received += 1
+
+    def _handle_message(self, msg: Any) -> bool:
+        """Act on one parsed message; False when it was dropped (counted)."""
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "signature" in reason.lower():
+                data = bytes(getattr(msg, "data", b""))
+                # pymavlink gives both cases one reason: the frame's incompat flag tells them apart
+                signed = len(data) > 2 and data[0] == mavlink.PROTOCOL_MARKER_V2 and bool(data[2] & 0x01)
+                if signed:
+                    self.stats.dropped["bad_signature"] += 1
+                    self._report(
+                        "bad_signature",
+                        "frames fail the signature check: it holds another key",
+                        "clear its key, or install this run's with [mavlink] setup_signing = true",
+                    )
+                else:
+                    self.stats.dropped["unsigned"] += 1
+                    if not self.config.setup_signing:
+                        self._report(
+                            "unsigned",
+                            "sends unsigned frames: it has no key",
+                            "set [mavlink] setup_signing = true, or list it with unsigned = true",
+                        )
+            else:
+                self.stats.dropped["bad_data"] += 1
+            return False
+        if self.config.signing_key is not None and not msg.get_signed():
+            # Allowed through by the signing callback but never acted on: anyone can send it.
+            self.stats.dropped[f"unsigned:{kind}"] += 1
+            return False
+        self._accept(msg.get_msgbuf())
+        t = self.clock()
+        self.sequence.on_message(msg, t)
+        if kind == "HOME_POSITION" and not self.origin_known:
+            self._measure_origin(msg)
+        if kind == "LOCAL_POSITION_NED" and self.publish_pose is not None and self.origin_known:
+            pos_enu = self.transform.pos_local_ned_to_swarm_enu(np.array((msg.x, msg.y, msg.z)))
+            vel_enu = VehicleTransform.vel_ned_to_enu(np.array((msg.vx, msg.vy, msg.vz)))
+            if math.isfinite(float(pos_enu.sum() + vel_enu.sum())):  # any NaN or inf makes it so
+                self.publish_pose(self.config.robot_id, t, pos_enu, vel_enu)
+                self.stats.poses_published += 1
+            else:
+                self.stats.dropped["pose_non_finite"] += 1
+        return True
 
     def _report(self, kind: str, what: str, fix: str) -> None:
         """One log line per kind of problem per link (never a line per frame), and ``problem`` set."""
@@ -521,19 +592,7 @@ class VehicleLink:
             self.fresh = False
             vel_ned = self.commanded_ned_m_s(t)
             self.last_setpoint_ned_m_s = vel_ned
-            self.send(
-                mavlink.MAVLink_set_position_target_local_ned_message(
-                    int(t * 1000) & 0xFFFFFFFF,
-                    v.system_id,
-                    v.component_id,
-                    mavlink.MAV_FRAME_LOCAL_NED,
-                    TYPE_MASK_VELOCITY_ONLY,
-                    0.0, 0.0, 0.0,
-                    *(float(c) for c in vel_ned),
-                    0.0, 0.0, 0.0,
-                    0.0, 0.0,
-                )
-            )  # fmt: skip
+            self.send_setpoint(t, vel_ned)
             self.stats.setpoints_sent += 1
             # the repeat is due a period after the last send; after a stall, one send, no burst
             self._last_setpoint_t = t
@@ -697,28 +756,39 @@ class Bridge:
         selector.register(self._wake_r, selectors.EVENT_READ, None)
         registered: dict[int, tuple[int, int | None]] = {}
         due: dict[int, float] = {}
+        reconnected = True  # register every link's socket on the first pass
+        next_tokens_t = -math.inf
         try:
             while not stop.is_set():
-                for robot_id, link in self.links.items():
-                    # Re-register after a reconnect: a closed fd's number may be reused by the new socket.
-                    fd = link.fileno()
-                    if registered.get(robot_id) != (link.generation, fd):
-                        old = registered.pop(robot_id, None)
-                        if old is not None and old[1] is not None:
-                            try:
-                                selector.unregister(old[1])
-                            except (KeyError, ValueError, OSError):
-                                pass
-                        if fd is not None:
-                            selector.register(fd, selectors.EVENT_READ, robot_id)
-                        registered[robot_id] = (link.generation, fd)
-                self._update_startup_tokens()
+                if reconnected:
+                    reconnected = False
+                    for robot_id, link in self.links.items():
+                        # Re-register after a reconnect: a closed fd's number may be reused by the new socket.
+                        fd = link.fileno()
+                        if registered.get(robot_id) != (link.generation, fd):
+                            old = registered.pop(robot_id, None)
+                            if old is not None and old[1] is not None:
+                                try:
+                                    selector.unregister(old[1])
+                                except (KeyError, ValueError, OSError):
+                                    pass
+                            if fd is not None:
+                                selector.register(fd, selectors.EVENT_READ, robot_id)
+                            registered[robot_id] = (link.generation, fd)
                 t = self.clock()
+                if t >= next_tokens_t:
+                    # Phases change a few times per vehicle per run: looked at on a timer, not
+                    # on each of the loop's wake-ups (one per telemetry datagram).
+                    self._update_startup_tokens()
+                    next_tokens_t = t + TOKEN_UPDATE_INTERVAL_S
                 # Only links with something due: incoming telemetry wakes the loop ~60 times a
                 # second per vehicle, and ticking every link on each wake-up would cost N times that.
                 for robot_id, link in self.links.items():
                     if t >= due.get(robot_id, -math.inf):
+                        generation = link.generation
                         due[robot_id] = link.tick(t)
+                        if link.generation != generation or link.fileno() != registered[robot_id][1]:
+                            reconnected = True
                 timeout = min(max(0.0, min(due.values()) - self.clock()), 0.05)
                 for key, _ in selector.select(timeout):
                     if key.data is None:

@@ -17,6 +17,14 @@ stream, so one stray byte in front of every frame kept a vehicle out for good. A
 whole frames: both sockets let the parser finish what the last datagram held (whole frames left
 in its buffer come out in order), then drop a remaining partial frame, counted
 ``partial_frame``, before reading the next datagram.
+
+:meth:`_WholeDatagrams.recv_frames` reads one datagram and returns all its frames at once (the
+bridge's loop; ``recv``/``recv_msg`` stay for pymavlink's own callers). Frames of the message ids
+in ``record_only_ids`` -- those the link only writes to its tlog and never reads -- are checked
+(CRC with the message's CRC extra, then the signature through the parser's own
+``check_signature``) and returned as bytes without being decoded into a message object; any
+frame that does not pass, and every other frame, goes through pymavlink's parser as before, so
+its refusals are counted exactly as before.
 """
 
 from __future__ import annotations
@@ -28,6 +36,12 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+_CRC_EXTRA = {msg_id: bytes([cls.crc_extra]) for msg_id, cls in mavlink.mavlink_map.items()}
+
+
+V2_HEADER_LEN = 10
+V2_SIGNATURE_LEN = 13
+
 
 class _WholeDatagrams:
     """Mixin for a pymavlink UDP connection: a datagram's leftover partial frame never joins the next."""
@@ -35,6 +49,70 @@ class _WholeDatagrams:
     mav: Any
     dropped: Counter[str]
     _drain_mark: int | None = None
+    record_only_ids: frozenset[int] = frozenset()
+    """Message ids returned by :meth:`recv_frames` as checked raw frames, not decoded."""
+
+    def _read_datagram(self) -> bytes | None:
+        raise NotImplementedError
+
+    def recv_frames(self) -> list[Any] | None:
+        """Every frame of the next datagram, in order: a decoded message (BAD_DATA included) or,
+        for ``record_only_ids``, the checked raw frame as bytes; None when nothing is waiting."""
+        data = self._read_datagram()
+        if data is None:
+            return None
+        mav = self.mav
+        out: list[Any] = []
+        start, end = 0, len(data)
+        record_only = self.record_only_ids
+        while start < end:
+            frame_end = self._record_only_end(data, start, end) if record_only else -1
+            if frame_end < 0:
+                break
+            out.append(data[start:frame_end])
+            mav.total_packets_received += 1
+            start = frame_end
+        if start < end:
+            try:
+                out += mav.parse_buffer(data[start:] if start else data) or []
+            except Exception as exc:  # pymavlink raises for some corrupt frames even when robust
+                self.dropped[f"parse:{type(exc).__name__}"] += 1
+            if mav.buf_len() > 0:
+                self.dropped["partial_frame"] += 1
+                self._reset_parser()
+        return out
+
+    def _record_only_end(self, data: bytes, start: int, end: int) -> int:
+        """End of the record-only frame at ``data[start:]`` when it passes the checks, else -1."""
+        if data[start] != mavlink.PROTOCOL_MARKER_V2 or end - start < V2_HEADER_LEN + 2:
+            return -1
+        length, incompat = data[start + 1], data[start + 2]
+        msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+        if msg_id not in self.record_only_ids or incompat & ~mavlink.MAVLINK_IFLAG_SIGNED:
+            return -1
+        crc_end = start + V2_HEADER_LEN + length
+        frame_end = crc_end + 2 + (V2_SIGNATURE_LEN if incompat else 0)
+        if frame_end > end:
+            return -1
+        crc = mavlink.x25crc(data[start + 1 : crc_end])
+        crc.accumulate(_CRC_EXTRA[msg_id])
+        if crc.crc != data[crc_end] | data[crc_end + 1] << 8:
+            return -1
+        mav = self.mav
+        if mav.signing.secret_key is None:
+            return frame_end if not incompat else -1
+        if not incompat or not mav.check_signature(
+            bytearray(data[start:frame_end]), data[start + 5], data[start + 6]
+        ):
+            return -1
+        return frame_end
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     def _parse_leftovers_first(self) -> bool:
         """True when ``recv`` should return nothing yet: the parser still holds bytes that the
@@ -47,10 +125,7 @@ class _WholeDatagrams:
             self._drain_mark = mav.total_packets_received
             return True
         self.dropped["partial_frame"] += 1
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
+        self._reset_parser()
         self._drain_mark = None
         return False
 
@@ -106,16 +181,20 @@ class VehicleUdp(_WholeDatagrams, mavutil.mavudp):  # type: ignore[misc]
     def recv(self, n: int | None = None) -> bytes:
         if self._parse_leftovers_first():
             return b""
+        data = self._read_datagram()
+        return b"" if data is None else data
+
+    def _read_datagram(self) -> bytes | None:
         for _ in range(256):  # bounded: a flood from elsewhere must not hold the loop
             try:
                 data, source = self.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return b""  # nothing waiting, or the ICMP of a vehicle not up yet
+                return None  # nothing waiting, or the ICMP of a vehicle not up yet
             if source != self.vehicle_addr:
                 self.dropped["foreign_source"] += 1
                 continue
-            return bytes(data)
-        return b""
+            return data
+        return None
 
 
 class VehicleUdpIn(_WholeDatagrams, mavutil.mavudp):  # type: ignore[misc]
@@ -145,17 +224,21 @@ class VehicleUdpIn(_WholeDatagrams, mavutil.mavudp):  # type: ignore[misc]
     def recv(self, n: int | None = None) -> bytes:
         if self._parse_leftovers_first():
             return b""
+        data = self._read_datagram()
+        return b"" if data is None else data
+
+    def _read_datagram(self) -> bytes | None:
         for _ in range(256):  # bounded: a flood from elsewhere must not hold the loop
             try:
                 data, source = self.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return b""
+                return None
             if self.vehicle_addr is not None and source != self.vehicle_addr:
                 self.dropped["foreign_source"] += 1
                 continue
             self._last_source = source
-            return bytes(data)
-        return b""
+            return data
+        return None
 
     def write(self, buf: bytes) -> None:
         if self.vehicle_addr is None:
