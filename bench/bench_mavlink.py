@@ -17,7 +17,10 @@ CPU (``--cpu``): the same bridge and simhost processes as in the paper run (sign
 100 Hz, telemetry and setpoints 20 Hz, commands at 20 Hz per vehicle), their CPU read from
 /proc/PID/stat over a window once every vehicle streams. ``--before TREE`` (a checkout of an
 earlier commit, e.g. ``git archive main | tar -x -C /tmp/before``) runs the same measurement with
-the children importing bridge/ and simhost/ from that tree, in the same run, side by side.
+the children importing bridge/ and simhost/ from that tree, in the same run, side by side; this
+process subscribes to every pose, as the agents and the recorder do. The bridge's CPU is also given
+per MAVLink message it handled (received + sent): on a loaded machine a starved bridge handles
+fewer, and that figure is the one that compares.
 """
 
 from __future__ import annotations
@@ -91,7 +94,7 @@ def _simhost_child(
     stop_event = threading.Event()
     threading.Thread(target=lambda: (stop.wait(), stop_event.set()), daemon=True).start()
     host.run(stop_event)
-    results.send((applied, host.stats.overruns, host.stats.ticks))
+    results.send((applied, host.stats.overruns, host.stats.ticks, host.stats.time_lost_s))
     host.close()
 
 
@@ -103,6 +106,7 @@ def _bridge_child(
     stop: Any,
     tree: str | None = None,
     signing_key: bytes | None = None,
+    counts: Any = None,
 ) -> None:
     _use_tree(tree)
     import zenoh
@@ -132,10 +136,17 @@ def _bridge_child(
         thread.start()
         while not all(link.sequence.phase == Phase.STREAM for link in bridge.links.values()):
             time.sleep(0.1)
+
+        def messages() -> int:
+            return sum(link.stats.received + link.stats.sent for link in bridge.links.values())
+
+        at_ready = messages()
         ready.set()
         stop.wait()
         stop_event.set()
         thread.join(10)
+        if counts is not None:
+            counts.send(messages() - at_ready)
 
 
 def latency(count: int, rate_hz: float, commands: int) -> dict[str, float]:
@@ -172,7 +183,7 @@ def latency(count: int, rate_hz: float, commands: int) -> dict[str, float]:
             time.sleep(max(0.0, t_next - time.perf_counter()))
         time.sleep(0.5)
         stop.set()
-        applied, overruns, ticks = results_rx.recv()
+        applied, overruns, ticks, _ = results_rx.recv()
         sim.join(20)
         bridge.join(20)
         for pub in publishers:
@@ -216,39 +227,45 @@ def cpu(count: int, seconds: float, tree: str | None = None) -> dict[str, float]
         )
         sim.start()
         ports = ports_rx.recv()
+        counts_rx, counts_tx = ctx.Pipe(duplex=False)
         bridge = ctx.Process(
-            target=_bridge_child, args=(ports, endpoint, rate_hz, ready, stop, tree, BENCH_KEY)
+            target=_bridge_child, args=(ports, endpoint, rate_hz, ready, stop, tree, BENCH_KEY, counts_tx)
         )
         bridge.start()
         if not ready.wait(120):
             stop.set()
             raise RuntimeError("bench_mavlink: vehicles did not reach the streaming phase in 120 s")
         publishers = [session.declare_publisher(keys.cmd("bench", i)) for i in range(count)]
+        # the poses go somewhere, as to the agents and the recorder in the paper run
+        poses = session.declare_subscriber(keys.pose_all("bench"), lambda _sample: None)
         period = 1.0 / rate_hz
-        warmup = int(2.0 * rate_hz)
-        total = warmup + int(seconds * rate_hz)
         marks: dict[str, tuple[float, float, float]] = {}
+        marks["start"] = (time.perf_counter(), _cpu_s(bridge.pid), _cpu_s(sim.pid))  # type: ignore[arg-type]
         t_next = time.perf_counter()
-        for k in range(1, total + 1):
-            if k == warmup + 1:
-                marks["start"] = (time.perf_counter(), _cpu_s(bridge.pid), _cpu_s(sim.pid))  # type: ignore[arg-type]
+        for k in range(1, int(seconds * rate_hz) + 1):
             for i, pub in enumerate(publishers):
                 pub.put(VelocityCommand(i, k, 0.0, (0.0, k * CODE_STEP, 0.0)).to_bytes())
             t_next += period
             time.sleep(max(0.0, t_next - time.perf_counter()))
         marks["end"] = (time.perf_counter(), _cpu_s(bridge.pid), _cpu_s(sim.pid))  # type: ignore[arg-type]
         stop.set()
-        _, overruns, ticks = results_rx.recv()
+        _, overruns, ticks, time_lost_s = results_rx.recv()
+        messages = counts_rx.recv()
         sim.join(20)
         bridge.join(20)
         for pub in publishers:
             pub.undeclare()
+        poses.undeclare()
     (w0, b0, s0), (w1, b1, s1) = marks["start"], marks["end"]
     wall = w1 - w0
     return {
         "bridge_pct": 100.0 * (b1 - b0) / wall,
         "simhost_pct": 100.0 * (s1 - s0) / wall,
         "overrun_fraction": overruns / max(1, ticks),
+        "simhost_time_lost_s": time_lost_s,
+        # the bridge's work is per message: this one does not fall when a starved bridge handles fewer
+        "bridge_us_per_message": 1e6 * (b1 - b0) / max(1, messages),
+        "bridge_messages_per_s": messages / wall,
     }
 
 
@@ -338,17 +355,18 @@ def main(argv: list[str] | None = None) -> int:
             f" {args.cpu_seconds:g} s window, load average {os.getloadavg()[0]:.1f} at start"
         )
         print(
-            "| code | run | bridge % of a core | per vehicle | simhost % of a core | per vehicle "
-            "| simhost ticks overrun |"
+            "| code | run | bridge % of a core | per vehicle | bridge us per message | messages/s "
+            "| simhost % of a core | per vehicle | simhost ticks late | simhost time lost s |"
         )
-        print("|---|---:|---:|---:|---:|---:|---:|")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for run in range(args.repeats):  # interleaved, so a change of load hits both alike
             for label, tree in trees:
                 row = cpu(n, args.cpu_seconds, tree)
                 print(
                     f"| {label} | {run + 1} | {row['bridge_pct']:.1f} | {row['bridge_pct'] / n:.2f} "
+                    f"| {row['bridge_us_per_message']:.0f} | {row['bridge_messages_per_s']:.0f} "
                     f"| {row['simhost_pct']:.1f} | {row['simhost_pct'] / n:.2f} "
-                    f"| {row['overrun_fraction']:.1%} |",
+                    f"| {row['overrun_fraction']:.1%} | {row['simhost_time_lost_s']:.1f} |",
                     flush=True,
                 )
         return 0

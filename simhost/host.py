@@ -566,6 +566,32 @@ class MavlinkEndpoint:
         return lat, lon, alt0 - float(pos_ned_m[2])
 
 
+MAX_DATAGRAM_BYTES = 1200
+"""Frames due together go out in one datagram up to this size (under the 1280-byte IPv6 minimum
+MTU, so no link fragments it): one ``sendto`` and one wake-up of the receiver per vehicle and tick
+instead of one per frame. pymavlink (MAVProxy), QGroundControl and the bridge read a datagram as a
+stream of whole frames."""
+
+
+def batch_frames(frames: Sequence[bytes]) -> list[bytes]:
+    """Whole frames joined, in order, into datagrams of at most ``MAX_DATAGRAM_BYTES`` (a longer
+    frame alone)."""
+    if len(frames) == 1:
+        return list(frames)
+    out: list[bytes] = []
+    pending: list[bytes] = []
+    size = 0
+    for frame in frames:
+        if pending and size + len(frame) > MAX_DATAGRAM_BYTES:
+            out.append(b"".join(pending))
+            pending, size = [], 0
+        pending.append(frame)
+        size += len(frame)
+    if pending:
+        out.append(b"".join(pending))
+    return out
+
+
 def step_endpoints(fleet: Fleet, endpoints: Sequence[MavlinkEndpoint], t: float, dt_s: float) -> None:
     """One physics tick: every profile decides its setpoint from the same snapshot, then the fleet steps."""
     pos, vel = fleet.pos_ned_m, fleet.vel_ned_m_s
@@ -677,6 +703,8 @@ class SimHost:
 
     def _flush(self, index: int, t: float) -> None:
         out = self.endpoints[index].poll(t)
+        if not out:
+            return  # most physics ticks: nothing due (peers expire on the next send, >= 1 Hz)
         peers = self.peers[index]
         for addr in [a for a, seen in peers.items() if t - seen > PEER_TIMEOUT_S]:
             del peers[addr]
@@ -684,13 +712,13 @@ class SimHost:
         fixed = self.udpout[index]
         if fixed is not None and fixed not in peers:  # a ground station that answered is a peer too
             targets.append(fixed)
-        if not out or not targets:
+        if not targets:
             return
         sock = self.sockets[index]
-        for addr in targets:
-            for buf in out:
+        for datagram in batch_frames(out):
+            for addr in targets:
                 try:
-                    sock.sendto(buf, addr)
+                    sock.sendto(datagram, addr)
                     self.stats.datagrams_out += 1
                 except OSError:
                     self.stats.send_errors += 1

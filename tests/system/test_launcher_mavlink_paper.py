@@ -1,6 +1,8 @@
 """The paper's case flown by 22 simulated ArduPilot copters through the whole chain: agent ->
 Zenoh -> bridge -> MAVLink 2 (signed) over UDP -> simhost -> MAVLink -> bridge -> Zenoh -> agent
-(``cgvf up scenarios/paper-torus-mavlink.toml``, 60 s).
+(``cgvf up scenarios/paper-torus-mavlink.toml``, 60 s), with headroom: one CPU-bound process (a
+Python busy loop at the user's priority) runs on the machine for the whole run, as a user's other
+work would (issue 13).
 
 1. The three objectives hold at the tolerances for lagging vehicles
    (``lab.report.MAVLINK_THRESHOLDS``: why they are looser than the ideal mode's is said
@@ -18,6 +20,8 @@ import io
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -31,17 +35,33 @@ R_SAFE, R_SENSE = 0.4, 0.6
 SETPOINT_RATE_HZ = 20.0
 
 
+BUSY_LOOP = "while True:\n    pass"
+
+
 def _run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, start_new_session=True)
+
+
+@contextmanager
+def cpu_bound_process() -> Iterator[subprocess.Popen[bytes]]:
+    """One process that wants a whole core for as long as the block runs."""
+    busy = subprocess.Popen([sys.executable, "-c", BUSY_LOOP], start_new_session=True)
+    try:
+        yield busy
+    finally:
+        busy.kill()
+        busy.wait(10)
 
 
 @pytest.mark.slow
 def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Path) -> None:
     out = tmp_path / "mavlink"
-    up = _run(
-        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress"],
-        500.0,
-    )
+    with cpu_bound_process() as busy:
+        up = _run(
+            [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress"],
+            500.0,
+        )
+        assert busy.poll() is None, "the CPU-bound process ended before the run did"
     print(up.stdout[-3000:])
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["source"] == "swarm-mavlink"
