@@ -31,7 +31,7 @@ import os
 import selectors
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -77,7 +77,8 @@ RECORD_ONLY_IDS = frozenset(
     )
 )
 """Telemetry the link writes to its tlog but never reads (neither here nor in :mod:`bridge.startup`):
-checked (CRC, signature) and recorded without being decoded -- two thirds of a vehicle's stream."""
+checked (CRC, signature) and recorded without being decoded. (The start-up sequence asks for
+ATTITUDE and GLOBAL_POSITION_INT at 2 Hz; a vehicle that streams them faster costs no decoding.)"""
 
 
 @dataclass(frozen=True)
@@ -676,7 +677,9 @@ class Bridge:
         self.links = {
             cfg.robot_id: VehicleLink(cfg, self.clock, unix_clock, self._publish_pose) for cfg in links
         }
-        # Zenoh's callback wakes the loop through this pipe, so a new command goes out at once.
+        # Zenoh's callback wakes the loop through this pipe, so a new command goes out at once;
+        # it names the vehicle in this queue (deque: appends and pops are thread-safe).
+        self._fresh_ids: deque[int] = deque()
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
@@ -700,6 +703,7 @@ class Bridge:
         link = self.links.get(cmd.robot_id)
         if link is not None:
             link.on_command(cmd.vel_enu_m_s, local, cmd.t_send - self._swarm_minus_local(local))
+            self._fresh_ids.append(cmd.robot_id)
             try:
                 os.write(self._wake_w, b"\0")
             except BlockingIOError:
@@ -757,6 +761,7 @@ class Bridge:
         registered: dict[int, tuple[int, int | None]] = {}
         due: dict[int, float] = {}
         reconnected = True  # register every link's socket on the first pass
+        earliest_due = -math.inf
         next_tokens_t = -math.inf
         try:
             while not stop.is_set():
@@ -781,21 +786,24 @@ class Bridge:
                     # on each of the loop's wake-ups (one per telemetry datagram).
                     self._update_startup_tokens()
                     next_tokens_t = t + TOKEN_UPDATE_INTERVAL_S
-                # Only links with something due: incoming telemetry wakes the loop ~60 times a
-                # second per vehicle, and ticking every link on each wake-up would cost N times that.
-                for robot_id, link in self.links.items():
-                    if t >= due.get(robot_id, -math.inf):
-                        generation = link.generation
-                        due[robot_id] = link.tick(t)
-                        if link.generation != generation or link.fileno() != registered[robot_id][1]:
-                            reconnected = True
-                timeout = min(max(0.0, min(due.values()) - self.clock()), 0.05)
+                # Only links with something due, and no scan at all before the earliest is: incoming
+                # telemetry and commands wake the loop ~40 times a second per vehicle, and looking at
+                # every link on each wake-up would cost N times that.
+                if t >= earliest_due:
+                    for robot_id, link in self.links.items():
+                        if t >= due.get(robot_id, -math.inf):
+                            generation = link.generation
+                            due[robot_id] = link.tick(t)
+                            if link.generation != generation or link.fileno() != registered[robot_id][1]:
+                                reconnected = True
+                    earliest_due = min(due.values())
+                timeout = min(max(0.0, earliest_due - self.clock()), 0.05)
                 for key, _ in selector.select(timeout):
                     if key.data is None:
                         self._drain_wake_ups()
-                        for robot_id, link in self.links.items():
-                            if link.fresh:
-                                due[robot_id] = -math.inf
+                        while self._fresh_ids:  # the vehicles whose agent sent a new command
+                            due[self._fresh_ids.popleft()] = -math.inf
+                            earliest_due = -math.inf
                     else:
                         self.links[key.data].pump()
         finally:

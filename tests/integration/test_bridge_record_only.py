@@ -28,7 +28,7 @@ def _frames(rng: random.Random) -> tuple[list[bytes], list[bytes]]:
         good = [
             pack(vehicle, mavlink.MAVLink_attitude_message(k, 0.01 * k, -0.02, 1.0, 0.0, 0.0, 0.1)),
             pack(vehicle, mavlink.MAVLink_local_position_ned_message(k, 1.0, 2.0, -3.0, 0.5, 0, 0)),
-            pack(vehicle, mavlink.MAVLink_global_position_int_message(k, 4739774, 854559, 4910, 30, 1, 2, 0, 0)),
+            pack(vehicle, mavlink.MAVLink_global_position_int_message(k, 473977, 85455, 491, 30, 1, 2, 0, 0)),
             pack(vehicle, mavlink.MAVLink_sys_status_message(1, 1, 1, 100, 12600, 500, 100, *(0,) * 6)),
         ]  # fmt: skip
         out += good
