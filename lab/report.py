@@ -134,7 +134,10 @@ vehicles' measured positions, which lag: a 0.1 s first-order velocity lag, 20 Hz
 telemetry, command transport, and, on one machine, processes that other processes delay. At
 ~8 m/s on the paper's torus each 0.1 s of stall is up to ~0.8 m of position error before the
 law's k = 0.6 pulls it back. The measured margins behind these values are in bench/README.md,
-"MAVLink"; the Omega-space barrier is judged exactly as for ideal vehicles."""
+"MAVLink"; the Omega-space barrier is judged exactly as for ideal vehicles. max_abs_phi is not
+tightened towards the idle runs' values: the system test now flies beside a CPU-bound process
+(headroom, issue 13), and what that leaves on a loaded machine is in bench/README.md, "Bridge and
+simhost CPU"; a tighter value needs runs with that process that meet it."""
 
 
 def thresholds_for(source: str) -> dict[str, float]:
