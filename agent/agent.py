@@ -45,6 +45,7 @@ from cgvf.networked import (
 )
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
+from agent.neighbourhood import CellScheme, CellSubscriptions
 from swarm import messages as wire
 from swarm.barrier import EpochFollower
 from swarm.clock import Clock, PendingEpochClock
@@ -160,6 +161,8 @@ class AgentCounters:
     diagnostics_dropped: int = 0
     stale_pose_ticks: int = 0
     joined_at_s: float | None = None
+    states_duplicate: int = 0  # slow-key copies of states heard on their cell key (or the reverse)
+    states_delivered: int = 0  # RobotState samples the transport handed over (duplicates included)
 
 
 class Agent:
@@ -214,6 +217,11 @@ class Agent:
         self.inbox: DelayLine[Any] = DelayLine()
         self.rejects = wire.RejectCounter()
         self.guard = wire.SequenceGuard()  # RobotState by robot id, TargetState as "target"
+        # states keyed by cell (agent/neighbourhood.py): None = all-to-all on keys.omega
+        side = scenario.swarm.neighbourhood_cell_rad
+        self.cells = None if side <= 0 else CellScheme(
+            self.swarm, cfg.robot_id, side, self.params.sensing_radius, scenario.swarm.neighbourhood_slow_rate_hz
+        )
         self.estimate_guard = wire.SequenceGuard()
         self.pose_guard = wire.SequenceGuard()
         # Everyone starts where the scenario says, moving with the drift until it acts,
@@ -262,7 +270,12 @@ class Agent:
     ) -> None:
         """A neighbour's RobotState, received by ``t_receive``; drained from a queue, it arrived
         after ``arrived_after`` (the previous drain), and its send time is then the best estimate
-        of its arrival (loopback transport is ~ms), which the link model's delay starts from."""
+        of its arrival (loopback transport is ~ms), which the link model's delay starts from.
+        The slow-key copy of a state heard on its cell key (or the reverse) is dropped and
+        counted in ``states_duplicate``, not as a reject."""
+        if self.cells is not None and self.cells.duplicate(payload, wire.keys.is_omega_slow(key)):
+            self.counters.states_duplicate += 1
+            return
         msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
         if msg is None or msg.robot_id == self.cfg.robot_id:
             return
@@ -578,7 +591,7 @@ class Agent:
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
         promise = self.promises.promise(t_valid, 0.0, 0.0)
-        self._send(
+        self._send_state(
             wire.RobotState(
                 self.cfg.robot_id,
                 self._next_seq("omega"),
@@ -586,7 +599,8 @@ class Agent:
                 tuple(self.omega[0]),
                 tuple(self.drift),
                 promise,
-            )
+            ),
+            None,  # every announcement on the slow key too: all robots hear it
         )
 
     def _next_seq(self, kind: str) -> int:
@@ -599,6 +613,25 @@ class Agent:
         self.publish(msg.key(self.swarm), msg.to_bytes())
         self.counters.messages_tx += 1
 
+    def _send_state(self, msg: wire.RobotState, t_tick: float | None) -> None:
+        """A RobotState on keys.omega, or with the cells on its cell's key and the slow key when
+        due at the tick scheduled for ``t_tick`` (None: always)."""
+        if self.cells is None:
+            self._send(msg)
+            return
+        payload = msg.to_bytes()
+        for key in self.cells.publish_keys(msg.omega_rad, msg.t_send, self.drift_floats, t_tick):
+            self.publish(key, payload)
+        self.counters.messages_tx += 1
+
+    def own_cell(self) -> tuple[int, int] | None:
+        """The cell of this robot's Omega where it last was (at its last tick, or t = 0 before
+        the first), the cell it publishes in (None: no cells)."""
+        if self.cells is None:
+            return None
+        t = 0.0 if self.t_last is None else self.t_last
+        return self.cells.cell(self.omega[0].tolist(), t, self.drift_floats)
+
     def _publish(self, t: float, t_tick: float, compute_s: float) -> None:
         """Publish what is due at the tick scheduled for ``t_tick``, stamped with ``t``."""
         law = self.law
@@ -607,10 +640,11 @@ class Agent:
         published_state = t_tick - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
-            self._send(
+            self._send_state(
                 wire.RobotState(
                     rid, self._next_seq("omega"), t, tuple(self.omega[0]), tuple(law.omega_rate[0]), promise
-                )
+                ),
+                t_tick,
             )
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
@@ -703,9 +737,12 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
                 outbox.put_nowait((key, payload))
             except queue.Full:
                 agent.counters.diagnostics_dropped += 1
+        elif hood is not None and "/omega/" in key:
+            hood.put(key, payload)
         else:
             put(key, payload, zenoh.CongestionControl.DROP)
 
+    hood: CellSubscriptions | None = None
     agent = Agent(cfg, publish)
 
     def subscriber(key: str, handler: Callable[[bytes, str, float], None]) -> Any:
@@ -715,21 +752,35 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         # a session never needs its own samples back
         return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
 
-    states = session.declare_subscriber(
-        keys.omega_all(swarm),
-        zenoh.handlers.RingChannel(STATE_RING_SIZE),
-        allowed_origin=zenoh.Locality.REMOTE,
-    )
+    # All-to-all: one ring on keys.omega_all. With cells: the slow key of all robots and the
+    # block of cells around this robot's, followed as it moves (agent/neighbourhood.py).
+    subscriptions: list[Any] = []
+    if agent.cells is None:
+        states = session.declare_subscriber(
+            keys.omega_all(swarm),
+            zenoh.handlers.RingChannel(STATE_RING_SIZE),
+            allowed_origin=zenoh.Locality.REMOTE,
+        )
+        subscriptions.append(states)
+    else:
+        hood = CellSubscriptions(session, agent.cells, STATE_RING_SIZE, cfg.neighbour_timeout_s)
     last_drain = -math.inf
 
     def drain_states() -> None:
         nonlocal last_drain
         now = clock.now()
-        while (sample := states.try_recv()) is not None:
-            agent.on_robot_state(sample.payload.to_bytes(), str(sample.key_expr), now, last_drain)
+        if hood is None:
+            while (sample := states.try_recv()) is not None:
+                agent.counters.states_delivered += 1
+                agent.on_robot_state(sample.payload.to_bytes(), str(sample.key_expr), now, last_drain)
+        else:
+            cell = agent.own_cell()
+            assert cell is not None
+            hood.follow(cell, now)
+            agent.counters.states_delivered += hood.drain(
+                lambda payload, key: agent.on_robot_state(payload, key, now, last_drain)
+            )
         last_drain = now
-
-    subscriptions = [states]
     if agent.hears_target:
         subscriptions.append(subscriber(keys.target(swarm), agent.on_target_state))
     else:  # only the estimator graph's neighbours' estimates
@@ -833,6 +884,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         sender.join(timeout=5.0)
         for sub in subscriptions:
             sub.undeclare()
+        if hood is not None:
+            hood.close()
         if follower is not None:
             follower.close()
         ready.undeclare()

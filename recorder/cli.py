@@ -127,9 +127,13 @@ def run(
             keys.diag_all(swarm), lambda s: recording.on_diagnostics(payload(s), s.key_expr)
         ),
         session.declare_subscriber(keys.target(swarm), lambda s: recording.on_target(payload(s), s.key_expr)),
-        session.declare_subscriber(
-            keys.omega_all(swarm),
-            lambda s: recording.on_robot_state(payload(s), s.key_expr, swarm_now()),
+        # the full-rate states of either scheme, never the slow copies (agent/neighbourhood.py):
+        # each state once, so the recorder's sequence counts stay exact
+        *(
+            session.declare_subscriber(
+                key, lambda s: recording.on_robot_state(payload(s), s.key_expr, swarm_now())
+            )
+            for key in (keys.omega_all(swarm), keys.omega_cells_all(swarm))
         ),
         session.declare_subscriber(
             keys.stats_all(swarm), lambda s: recording.on_stats(payload(s), s.key_expr)

@@ -104,7 +104,44 @@ class _Keys:
         return self._robot("omega", swarm, robot_id)
 
     def omega_all(self, swarm: str) -> str:
+        """Every robot's state on the all-to-all key (the neighbourhood scheme off)."""
         return f"{self.prefix(swarm)}/omega/*"
+
+    # The neighbourhood scheme (agent/neighbourhood.py): every state on the key of the cell of its
+    # Omega in the drifting frame, every k-th also on an all-robots slow key. A robot id is the
+    # last segment of all three forms, so ``parse_robot_id`` reads each.
+
+    def omega_cell(self, swarm: str, cell: tuple[int, int], robot_id: int) -> str:
+        """``cgvf/<swarm>/omega/c/<cx>/<cy>/<id>``: robot ``robot_id``'s full-rate state in ``cell``."""
+        return f"{self.prefix(swarm)}/omega/c/{int(cell[0])}/{int(cell[1])}/{_check_id(robot_id)}"
+
+    def omega_cell_any(self, swarm: str, robot_id: int) -> str:
+        """Robot ``robot_id``'s full-rate state in any cell (its publication right)."""
+        return f"{self.prefix(swarm)}/omega/c/*/*/{_check_id(robot_id)}"
+
+    def omega_cell_all(self, swarm: str, cell: tuple[int, int]) -> str:
+        """Every robot's full-rate state in one cell."""
+        return f"{self.prefix(swarm)}/omega/c/{int(cell[0])}/{int(cell[1])}/*"
+
+    def omega_cells_all(self, swarm: str) -> str:
+        """Every robot's full-rate state in any cell (the recorder, the live view)."""
+        return f"{self.prefix(swarm)}/omega/c/*/*/*"
+
+    def omega_slow(self, swarm: str, robot_id: int) -> str:
+        """``cgvf/<swarm>/omega/a/<id>``: the copy of every k-th state that every robot hears."""
+        return f"{self.prefix(swarm)}/omega/a/{_check_id(robot_id)}"
+
+    def omega_slow_all(self, swarm: str) -> str:
+        return f"{self.prefix(swarm)}/omega/a/*"
+
+    def omega_any(self, swarm: str) -> str:
+        """Every RobotState key of either scheme (access rules)."""
+        return f"{self.prefix(swarm)}/omega/**"
+
+    @staticmethod
+    def is_omega_slow(key: object) -> bool:
+        """True for a slow-key RobotState (a copy of a full-rate one)."""
+        return "/omega/a/" in str(key)
 
     def target(self, swarm: str) -> str:
         return f"{self.prefix(swarm)}/target"

@@ -173,6 +173,22 @@ class SwarmConfig:
     """How often each agent reports to the recorder [Hz]; the recorder interpolates linearly
     between reports, which cuts the corners of fast curved motion, so pair distances read low
     between reports by an error that falls with the square of the rate."""
+    neighbourhood_cell_rad: float = 0.0
+    """Side L of the cells that key RobotStates (agent/neighbourhood.py, docs/NETWORKED.md section 5)
+    [rad]; 0: every agent hears every state (all-to-all). Absent from a scenario file it is
+    ``NEIGHBOURHOOD_CELL_FACTOR`` x the sensing radius."""
+    neighbourhood_slow_rate_hz: float = 0.0
+    """Rate of the copies every robot hears on the all-robots slow key [Hz]; its period must be
+    below the neighbour timeout. Absent: ``NEIGHBOURHOOD_SLOW_PER_TIMEOUT`` / timeout, at most the
+    publish rate."""
+
+
+NEIGHBOURHOOD_CELL_FACTOR = 2.0
+"""Default cell side in sensing radii: the 3 x 3 block around a robot then reaches L = 2 R, so a
+robot may close (L - R) = R at twice its promise during a re-subscription's delay and still be
+heard at the full rate before it is within R (docs/NETWORKED.md section 5)."""
+NEIGHBOURHOOD_SLOW_PER_TIMEOUT = 2.5
+"""Default slow rate: this many slow copies per neighbour timeout (a period of T / 2.5)."""
 
 
 @dataclass(frozen=True)
@@ -466,8 +482,24 @@ def _read_swarm(raw: Any) -> SwarmConfig:
     diagnostics = number(
         table.get("diagnostics_rate_hz", 10.0), "swarm.diagnostics_rate_hz", gt=0, le=MAX_RATE_HZ
     )
+    cell = table.get("neighbourhood_cell_rad", None)
+    cell = None if cell is None else number(cell, "swarm.neighbourhood_cell_rad", ge=0)
+    slow_default = min(NEIGHBOURHOOD_SLOW_PER_TIMEOUT / timeout, publish)
+    slow = number(table.get("neighbourhood_slow_rate_hz", slow_default), "swarm.neighbourhood_slow_rate_hz",
+                  gt=0, le=MAX_RATE_HZ)
+    if slow > publish:
+        raise ScenarioError(
+            f"swarm.neighbourhood_slow_rate_hz: must be <= swarm.publish_rate_hz ({publish:g}), got {render(slow)}"
+        )
+    if 1.0 / slow >= timeout:
+        # every robot must be heard well within the promise window (docs/NETWORKED.md section 5)
+        raise ScenarioError(
+            f"swarm.neighbourhood_slow_rate_hz: its period must be < swarm.neighbour_timeout_s ({timeout:g} s),"
+            f" got {render(slow)} Hz"
+        )
     table.finish()
-    return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics)
+    return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics,
+                       -1.0 if cell is None else cell, slow)
 
 
 def _check_estimator_graph(estimator: EstimatorConfig, target: TargetConfig, ids: Sequence[int]) -> None:
@@ -597,6 +629,8 @@ def parse_scenario(
     ids = robots.ids
     law = _read_law(top.get("law", {}), n, robots.count)
     _check_assumption_2(robots, law.safe_radius)
+    if swarm.neighbourhood_cell_rad < 0:  # absent: from the sensing radius
+        swarm = replace(swarm, neighbourhood_cell_rad=NEIGHBOURHOOD_CELL_FACTOR * law.sensing_radius)
     target = _read_target(top.get("target", {}), ids)
     if target.time_scale != 1.0:
         scale = target.time_scale

@@ -87,9 +87,10 @@ def swarm_members(swarm: str, robot_ids: Iterable[int], mavlink: bool) -> list[M
     epoch = keys.epoch(swarm)
     members = []
     for i in ids:
-        publishes = [keys.omega(swarm, i), keys.estimate(swarm, i), keys.diag(swarm, i),
+        publishes = [keys.omega(swarm, i), keys.omega_cell_any(swarm, i),
+                     keys.omega_slow(swarm, i), keys.estimate(swarm, i), keys.diag(swarm, i),
                      keys.stats(swarm, "agent", i)]
-        subscribes = [keys.omega_all(swarm), keys.target(swarm), keys.estimate_all(swarm), epoch]
+        subscribes = [keys.omega_any(swarm), keys.target(swarm), keys.estimate_all(swarm), epoch]
         if mavlink:
             publishes.append(keys.cmd(swarm, i))
             subscribes.append(keys.pose(swarm, i))
@@ -100,7 +101,8 @@ def swarm_members(swarm: str, robot_ids: Iterable[int], mavlink: bool) -> list[M
                           watches=(keys.ready_all(swarm), keys.startup_all(swarm)), answers=(epoch,)))
     members.append(Member(
         "recorder", (), (keys.alive(swarm, "recorder", 0), keys.ready(swarm, "recorder", 0)),
-        (keys.diag_all(swarm), keys.target(swarm), keys.omega_all(swarm), keys.stats_all(swarm), epoch),
+        (keys.diag_all(swarm), keys.target(swarm), keys.omega_all(swarm), keys.omega_cells_all(swarm),
+         keys.stats_all(swarm), epoch),
         queries=(epoch,)))
     if mavlink:
         tokens = [k for i in ids for k in (keys.alive(swarm, "bridge", i), keys.ready(swarm, "vehicle", i),

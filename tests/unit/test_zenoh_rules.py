@@ -33,8 +33,13 @@ def test_a_robot_may_put_only_under_its_own_keys() -> None:
     acl = access_control(SWARM, swarm_members(SWARM, [0, 1], mavlink=True))
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     own = _allowed(acl, "agent-1", "put", "ingress")
-    assert own == {keys.omega(SWARM, 1), keys.estimate(SWARM, 1), keys.diag(SWARM, 1),
-                   keys.stats(SWARM, "agent", 1), keys.cmd(SWARM, 1)}
+    assert own == {keys.omega(SWARM, 1), keys.omega_cell_any(SWARM, 1), keys.omega_slow(SWARM, 1),
+                   keys.estimate(SWARM, 1), keys.diag(SWARM, 1), keys.stats(SWARM, "agent", 1),
+                   keys.cmd(SWARM, 1)}
+    # a robot hears every state of either scheme (cells and slow copies); the recorder the full-rate ones
+    assert keys.omega_any(SWARM) in _allowed(acl, "agent-1", "put", "egress")
+    assert keys.omega_slow_all(SWARM) not in _allowed(acl, "recorder", "put", "egress")
+    assert keys.omega_cells_all(SWARM) in _allowed(acl, "recorder", "put", "egress")
     assert _allowed(acl, "agent-1", "liveliness_token", "ingress") == {
         keys.alive(SWARM, "agent", 1), keys.ready(SWARM, "agent", 1)}
     # only the target announces the epoch (the start barrier) and answers queries for it
