@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.neighbourhood import CellScheme, CellSubscriptions
 from cgvf.estimator import build_graph, delayed_estimator_rate
 from cgvf.law import LawParams, lag_compensated_velocity, target_rate
 from cgvf.networked import (
@@ -45,7 +46,6 @@ from cgvf.networked import (
 )
 from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
-from agent.neighbourhood import CellScheme, CellSubscriptions
 from swarm import messages as wire
 from swarm.barrier import EpochFollower
 from swarm.clock import Clock, PendingEpochClock
@@ -220,7 +220,8 @@ class Agent:
         # states keyed by cell (agent/neighbourhood.py): None = all-to-all on keys.omega
         side = scenario.swarm.neighbourhood_cell_rad
         self.cells = None if side <= 0 else CellScheme(
-            self.swarm, cfg.robot_id, side, self.params.sensing_radius, scenario.swarm.neighbourhood_slow_rate_hz
+            self.swarm, cfg.robot_id, side, self.params.sensing_radius,
+            scenario.swarm.neighbourhood_slow_rate_hz,
         )
         self.estimate_guard = wire.SequenceGuard()
         self.pose_guard = wire.SequenceGuard()

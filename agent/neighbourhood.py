@@ -28,7 +28,9 @@ DUPLICATES_REMEMBERED = 4096
 """Payloads remembered to recognise the slow copy of a full-rate state (or the reverse)."""
 
 
-def drifting_omega(omega_rad: Iterable[float], t_s: float, drift_rad_s: Iterable[float]) -> tuple[float, float]:
+def drifting_omega(
+    omega_rad: Iterable[float], t_s: float, drift_rad_s: Iterable[float]
+) -> tuple[float, float]:
     """``Omega - t dOmega*/dt``: Omega in the frame moving with the drift [rad]."""
     w1, w2 = omega_rad
     d1, d2 = drift_rad_s
@@ -78,7 +80,9 @@ class CellScheme:
     slow_rate_hz : rate of the slow copies [Hz].
     """
 
-    def __init__(self, swarm: str, robot_id: int, side_rad: float, reach_rad: float, slow_rate_hz: float) -> None:
+    def __init__(
+        self, swarm: str, robot_id: int, side_rad: float, reach_rad: float, slow_rate_hz: float
+    ) -> None:
         if not (slow_rate_hz > 0 and math.isfinite(slow_rate_hz)):
             raise ValueError(f"neighbourhood_slow_rate_hz: must be > 0, got {slow_rate_hz!r}")
         self.swarm = swarm

@@ -489,12 +489,14 @@ def _read_swarm(raw: Any) -> SwarmConfig:
                   gt=0, le=MAX_RATE_HZ)
     if slow > publish:
         raise ScenarioError(
-            f"swarm.neighbourhood_slow_rate_hz: must be <= swarm.publish_rate_hz ({publish:g}), got {render(slow)}"
+            f"swarm.neighbourhood_slow_rate_hz: must be <= swarm.publish_rate_hz ({publish:g}),"
+            f" got {render(slow)}"
         )
     if 1.0 / slow >= timeout:
         # every robot must be heard well within the promise window (docs/NETWORKED.md section 5)
         raise ScenarioError(
-            f"swarm.neighbourhood_slow_rate_hz: its period must be < swarm.neighbour_timeout_s ({timeout:g} s),"
+            "swarm.neighbourhood_slow_rate_hz: its period must be < swarm.neighbour_timeout_s"
+            f" ({timeout:g} s),"
             f" got {render(slow)} Hz"
         )
     table.finish()
