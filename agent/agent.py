@@ -894,4 +894,9 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         token.undeclare()
         for publisher in publishers.values():
             publisher.undeclare()
+    log.info(
+        "robot %d heard %d RobotState samples (%d duplicates, %s)", cfg.robot_id,
+        agent.counters.states_delivered, agent.counters.states_duplicate,
+        "all-to-all" if hood is None else f"cells, {hood.redeclarations} re-declarations",
+    )  # bench/bench_scale.py reads the count
     return agent.counters

@@ -8,6 +8,8 @@ Per row, one after the other with the same router settings:
   a fan-in cut to the neighbourhood would leave;
 - **agent**: one whole ``cgvf up`` run of the paper's torus (more robots get a proportionally
   wider initial Omega spread so Assumption 2 can hold);
+- **agent-all**: the same with ``[swarm] neighbourhood_cell_rad = 0`` (every agent hears every
+  state, as before the cells; "samples in /s" is what each agent's transport delivered);
 - **before** (``--before DIR``): the same ``cgvf up`` with ``PYTHONPATH=DIR``, a git worktree of
   an earlier commit, so that before and after are measured in one run;
 - each ``--zenoh-runtime LABEL=RON`` repeats the floor and the agent with ``ZENOH_RUNTIME=RON``
@@ -52,16 +54,20 @@ PYTHON = sys.executable
 TICKS_S = os.sysconf("SC_CLK_TCK")
 
 
-def scenario_for(n: int, duration_s: float, directory: Path, rate_hz: float = 50.0) -> Path:
-    """The paper's case with n robots; the Omega spread grows as sqrt(n / 22) to keep the density."""
+def scenario_for(n: int, duration_s: float, directory: Path, rate_hz: float = 50.0,
+                 cell_rad: float | None = None) -> Path:
+    """The paper's case with n robots; the Omega spread grows as sqrt(n / 22) to keep the density.
+    ``cell_rad``: ``[swarm] neighbourhood_cell_rad`` (None: the default; 0: all-to-all)."""
     text = PAPER.read_text().split("[cases.")[0]
     spread = 2.0 * (n / 22) ** 0.5
     text = re.sub(r"count = \d+", f"count = {n}", text)
     text = re.sub(r"omega_spread_rad = [0-9.]+", f"omega_spread_rad = {spread:.3f}", text)
     text = re.sub(r"duration_s = [0-9.]+", f"duration_s = {duration_s}", text)
-    path = directory / f"scale-{n}-{rate_hz:g}hz.toml"
+    cells = "" if cell_rad is None else f"neighbourhood_cell_rad = {cell_rad}\n"
+    path = directory / f"scale-{n}-{rate_hz:g}hz{'' if cell_rad is None else f'-cells{cell_rad:g}'}.toml"
     path.write_text(
         text + f'\n[swarm]\nid = "scale{n}"\ncontrol_rate_hz = {rate_hz}\npublish_rate_hz = {rate_hz}\n'
+        + cells
     )
     return path
 
@@ -233,7 +239,7 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
     label = f"{variant}-{n}-{rate_hz:g}-{env.get('ZENOH_RUNTIME', 'default')}"
     label = re.sub(r"[^A-Za-z0-9.-]+", "_", label)
     out = work / f"run-{label}"
-    scenario = scenario_for(n, duration_s, work, rate_hz)
+    scenario = scenario_for(n, duration_s, work, rate_hz, 0.0 if variant == "agent-all" else None)
     log_path = work / f"up-{label}.log"
     log = log_path.open("w")
     started = time.monotonic()
@@ -274,6 +280,8 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
     steps = n * rate_hz * duration_s
     ticks = [_ticks_done(p) for p in (out / "logs").glob("agent-*.log")]
     complete = bool(ticks) and None not in ticks
+    heard = [_states_heard(p) for p in (out / "logs").glob("agent-*.log")]
+    received = sum(h for h in heard if h is not None) / len(heard) / duration_s if heard else None
     objectives = [metrics.get(k, {}).get("ok") for k in ("surface_convergence", "surface_maneuvering",
                                                          "ordering_flexible")]  # fmt: skip
     return {
@@ -285,11 +293,17 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
         "ticks_pct": 100.0 * sum(t for t in ticks if t is not None) / steps if complete else None,
         "missed": links.get("missed_deadlines"),
         "missed_pct": None if "missed_deadlines" not in links else 100.0 * links["missed_deadlines"] / steps,
-        "received_per_s": None,
+        "received_per_s": received,
         **_summary(robots, sample),
         "objectives": objectives,
         "min_pair": metrics.get("ordering_flexible", {}).get("min_pair_distance_all_time"),
     }
+
+
+def _states_heard(log: Path) -> int | None:
+    """RobotState samples an agent's transport delivered ("robot 3 heard 5120 RobotState samples")."""
+    found = re.findall(r"heard (\d+) RobotState samples", log.read_text(errors="replace"))
+    return int(found[-1]) if found else None
 
 
 def _ticks_done(log: Path) -> int | None:
@@ -336,7 +350,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="bench_scale", description=__doc__.splitlines()[0])
     parser.add_argument("--rows", default="22@50,50@50,100@20", help="N@rate_hz, comma-separated")
     parser.add_argument("--duration", type=float, default=30.0)
-    parser.add_argument("--variants", default="floor,agent", help="of floor, agent, before (needs --before)")
+    parser.add_argument("--variants", default="floor,agent",
+                        help="of floor, agent, agent-all (cells off), before (needs --before)")
     parser.add_argument("--before", type=Path, default=None, help="source tree of the 'before' agent")
     parser.add_argument("--hear", type=int, default=None, help="add a floor row hearing this many others")
     parser.add_argument("--zenoh-runtime", action="append", default=[], metavar="LABEL=RON",
@@ -375,6 +390,9 @@ def main(argv: Sequence[str] | None = None) -> None:
                                 session=settings.split(";"))))  # fmt: skip
                     elif variant == "agent":
                         runs.append(("agent", partial(measure, n, rate, args.duration, work, env)))
+                    elif variant == "agent-all":  # the neighbourhood cells off: all-to-all
+                        runs.append(("agent-all", partial(
+                            measure, n, rate, args.duration, work, env, "agent-all")))  # fmt: skip
                     elif variant == "before":
                         before_env = {**env, "PYTHONPATH": str(args.before.resolve())}
                         runs.append(("before", partial(
