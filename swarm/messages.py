@@ -337,6 +337,10 @@ def _check_key(msg: _Message, key: object | None) -> None:
         raise MessageError("id_mismatch", str(error)) from None
     if key_id != robot_id:
         raise MessageError("id_mismatch", f"{type(msg).__name__}.robot_id {robot_id} but key {str(key)!r}")
+    # a longer correct key (a cell's, the slow one) is remembered too: checked once, not per message
+    if len(_KEYS_SEEN) >= _KEYS_SEEN_MAX:
+        _KEYS_SEEN.clear()
+    _KEYS_SEEN.add(seen)
 
 
 class _Message:
