@@ -148,6 +148,44 @@ def test_a_member_publishing_under_another_members_key_is_dropped(
             assert got_rec.count(keys.omega(SWARM, 1)) >= seq - 1
 
 
+def test_cell_and_slow_keys_pass_the_rules_for_their_owner_only(
+    secured: tuple[str, RunSecurity, subprocess.Popen[str]],
+) -> None:
+    """The neighbourhood scheme's keys (agent/neighbourhood.py): robot 1's cell and slow states
+    reach robot 0's cell and slow subscribers and the recorder's full-rate one (not the slow copy);
+    robot 1 forging robot 0's cell key is dropped."""
+    endpoint, security, _ = secured
+    open_ = functools.partial(member, security, endpoint=endpoint)
+    cell = (2, -1)
+    with open_("agent-1") as robot_1, open_("agent-0") as robot_0, open_("recorder") as recorder:
+        got_cell, lock_cell = _heard(robot_0, keys.omega_cell_all(SWARM, cell))
+        got_slow, lock_slow = _heard(robot_0, keys.omega_slow_all(SWARM))
+        got_rec, lock_rec = _heard(recorder, keys.omega_cells_all(SWARM))
+        own_cell = robot_1.declare_publisher(keys.omega_cell(SWARM, cell, 1))
+        own_slow = robot_1.declare_publisher(keys.omega_slow(SWARM, 1))
+        seq = 0
+
+        def publish() -> bool:
+            nonlocal seq
+            seq += 1
+            payload = RobotState(1, seq, 0.0, (1.0, 2.0), (0.0, 0.0)).to_bytes()
+            own_cell.put(payload)
+            own_slow.put(payload)
+            forged = RobotState(0, seq, 0.0, (9.0, 9.0), (0.0, 0.0)).to_bytes()
+            robot_1.put(keys.omega_cell(SWARM, cell, 0), forged)
+            with lock_cell, lock_slow, lock_rec:
+                return bool(got_cell and got_slow and got_rec)
+
+        assert support.wait_for(publish, DEADLINE_S, 0.02)
+        deadline = time.monotonic() + QUIET_S
+        while time.monotonic() < deadline:
+            publish()
+            time.sleep(0.02)
+        with lock_cell, lock_slow, lock_rec:
+            assert set(got_cell) == set(got_rec) == {keys.omega_cell(SWARM, cell, 1)}
+            assert set(got_slow) == {keys.omega_slow(SWARM, 1)}
+
+
 def test_a_member_cannot_declare_another_members_token(
     secured: tuple[str, RunSecurity, subprocess.Popen[str]],
 ) -> None:
