@@ -135,6 +135,15 @@ class AgentConfig:
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.join_listen_s) and self.join_listen_s >= 0):
             raise ValueError(f"join_listen_s: must be a finite number >= 0, got {self.join_listen_s!r}")
+        swarm = self.scenario.swarm
+        slow_hz = swarm.neighbourhood_slow_rate_hz
+        slow_period_s = 1.0 / slow_hz if slow_hz > 0 else 0.0
+        if swarm.neighbourhood_cell_rad > 0 and slow_period_s >= self.neighbour_timeout_s:
+            # every robot must be heard within the promise window (docs/NETWORKED.md section 5)
+            raise ValueError(
+                "--neighbour-timeout-s: must be > the slow period 1 / swarm.neighbourhood_slow_rate_hz"
+                f" ({slow_period_s:g} s), got {self.neighbour_timeout_s!r}"
+            )
 
 
 @dataclass

@@ -111,3 +111,12 @@ def test_scenario_defaults_and_bad_values_name_the_field() -> None:
                          ("neighbourhood_cell_rad = -1", "neighbourhood_cell_rad")):
         with pytest.raises(ScenarioError, match=f"^swarm.{field}"):
             loads_scenario(_SCENARIO.format(extra=extra))
+
+
+def test_an_agent_timeout_at_or_below_the_slow_period_is_refused() -> None:
+    from agent.agent import AgentConfig
+
+    scenario = loads_scenario(_SCENARIO.format(extra=""))
+    AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0, neighbour_timeout_s=0.5)
+    with pytest.raises(ValueError, match="^--neighbour-timeout-s"):
+        AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0, neighbour_timeout_s=0.2)
