@@ -14,6 +14,7 @@ import random
 import pytest
 
 from agent.agent import Agent, AgentConfig
+from swarm import messages as wire
 from swarm.scenario import loads_scenario
 
 SCENARIO = """
@@ -46,6 +47,8 @@ def _count_published(publish_rate_hz: float, ticks: int, jitter_s: float) -> dic
 
     def publish(key: str, payload: bytes) -> None:
         kind = key.split("/")[2]
+        if wire.keys.is_omega_slow(key):  # the neighbourhood scheme's copy of a state sent on its cell
+            kind = "omega-slow"
         sent[kind] = sent.get(kind, 0) + 1
 
     cfg = AgentConfig(
@@ -66,6 +69,7 @@ def test_every_tick_publishes_its_state_at_publish_rate_equal_to_control_rate() 
     assert sent["omega"] == 250
     assert sent["cmd"] == 250
     assert sent["diag"] == 50  # 10 Hz over 5 s
+    assert sent["omega-slow"] == 25  # the slow copies, 5 Hz (T / 2.5) over 5 s
 
 
 def test_a_lower_publish_rate_is_kept_exactly() -> None:
