@@ -283,10 +283,10 @@ class Agent:
         of its arrival (loopback transport is ~ms), which the link model's delay starts from.
         The slow-key copy of a state heard on its cell key (or the reverse) is dropped and
         counted in ``states_duplicate``, not as a reject."""
-        if self.cells is not None and self.cells.duplicate(payload, wire.keys.is_omega_slow(key)):
-            self.counters.states_duplicate += 1
-            return
-        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
+        if self.cells is None:
+            msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
+        else:
+            msg = self._decode_cell_state(payload, key, t_receive)
         if msg is None or msg.robot_id == self.cfg.robot_id:
             return
         self.counters.messages_rx += 1
@@ -295,6 +295,28 @@ class Agent:
         deliver_at = self.link.decide(msg.robot_id, t_receive, msg.t_send)
         if deliver_at is not None:
             self.inbox.push(deliver_at, msg)
+
+    def _decode_cell_state(self, payload: bytes, key: str, t_receive: float) -> wire.RobotState | None:
+        """A state heard with the cells: its other key's copy is a duplicate, and so is a slow
+        copy the sender's newer cell states overtook (its own cell copy lost): neither is a reject."""
+        slow = wire.keys.is_omega_slow(key)
+        if self.cells is not None and self.cells.duplicate(payload, slow):
+            self.counters.states_duplicate += 1
+            return None
+        if not slow:
+            return wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
+        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, None, t_receive)
+        if msg is None:
+            return None
+        last = self.guard.last(msg.robot_id)
+        if last is not None and (last - msg.seq) % 2**32 <= wire.REORDER_WINDOW:
+            self.counters.states_duplicate += 1
+            return None
+        reason = self.guard.check(msg.robot_id, msg.seq)
+        if reason is not None:
+            self.rejects.count(reason)
+            return None
+        return msg
 
     def on_target_state(self, payload: bytes, key: str, t_receive: float) -> None:
         if not self.hears_target:

@@ -120,3 +120,24 @@ def test_an_agent_timeout_at_or_below_the_slow_period_is_refused() -> None:
     AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0, neighbour_timeout_s=0.5)
     with pytest.raises(ValueError, match="^--neighbour-timeout-s"):
         AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0, neighbour_timeout_s=0.2)
+
+
+def test_a_slow_copy_overtaken_by_newer_cell_states_is_a_duplicate_not_a_reject() -> None:
+    from agent.agent import Agent, AgentConfig
+
+    scenario = loads_scenario(_SCENARIO.format(extra=""))
+    agent = Agent(AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0), lambda key, payload: None)
+    swarm = scenario.swarm.id
+
+    def state(seq: int) -> bytes:
+        return wire.RobotState(1, seq, 0.01 * seq, (0.0, 1.0), (0.0, 0.0), 0.05).to_bytes()
+
+    cell = wire.keys.omega_cell(swarm, (0, 0), 1)
+    agent.on_robot_state(state(11), cell, 0.2)  # the cell copy of 10 was lost
+    agent.on_robot_state(state(12), cell, 0.2)
+    agent.on_robot_state(state(10), wire.keys.omega_slow(swarm, 1), 0.2)  # its slow copy, late
+    agent.on_robot_state(state(12), wire.keys.omega_slow(swarm, 1), 0.2)  # and one heard on both
+    agent.on_robot_state(state(12), cell, 0.2)  # the same key twice: the guard's reject
+    assert agent.counters.states_duplicate == 2
+    assert agent.rejects.as_dict() == {"seq_backwards": 1}
+    assert agent.counters.messages_rx == 2
