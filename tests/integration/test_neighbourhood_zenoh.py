@@ -37,6 +37,7 @@ SENSING_RAD = 0.6
 CLOSING_RAD_S = 3.2  # the largest promise of the paper run (bench/README.md)
 PUBLISH_HZ = 25.0
 DRIFT = (-1.0, 1.0)
+STEP_S = 0.01
 
 
 @pytest.fixture
@@ -112,13 +113,19 @@ def test_a_robot_crossing_cells_at_the_promised_speed_is_heard_at_full_rate_befo
             receiver = CellScheme(swarm, receiver_id, SIDE_RAD, SENSING_RAD, 5.0)
             parts.append((trial, sender, CellSubscriptions(tx, sender, 256, 0.5),
                           receiver, CellSubscriptions(rx, receiver, 256, 0.5)))
-        epoch = time.monotonic() + 0.5  # the receivers' first blocks have time to reach the router
+        time.sleep(0.5)  # the receivers' first blocks have time to reach the router
+        # The robots' time is the loop's: it advances with the wall clock but by at most STEP_S
+        # per pass, so a test process starved by a loaded machine slows the robots down instead
+        # of jumping them past a cell boundary; the router's delays stay real.
         seq = 0
-        next_publish = epoch
+        t, next_publish = 0.0, 0.0
+        last = time.monotonic()
         t_end = max(float(np.linalg.norm(t.still - t.start)) for t in trials) / CLOSING_RAD_S + 0.3
-        while (now := time.monotonic()) < epoch + t_end:
-            t = now - epoch
-            publish = now >= next_publish
+        while t < t_end:
+            now = time.monotonic()
+            t += min(now - last, STEP_S)
+            last = now
+            publish = t >= next_publish
             if publish:
                 seq += 1
                 next_publish += 1.0 / PUBLISH_HZ
