@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.neighbourhood import CellScheme, CellSubscriptions
 from cgvf.estimator import build_graph, delayed_estimator_rate
 from cgvf.law import LawParams, lag_compensated_velocity, target_rate
 from cgvf.networked import (
@@ -134,6 +135,15 @@ class AgentConfig:
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.join_listen_s) and self.join_listen_s >= 0):
             raise ValueError(f"join_listen_s: must be a finite number >= 0, got {self.join_listen_s!r}")
+        swarm = self.scenario.swarm
+        slow_hz = swarm.neighbourhood_slow_rate_hz
+        slow_period_s = 1.0 / slow_hz if slow_hz > 0 else 0.0
+        if swarm.neighbourhood_cell_rad > 0 and slow_period_s >= self.neighbour_timeout_s:
+            # every robot must be heard within the promise window (docs/NETWORKED.md section 5)
+            raise ValueError(
+                "--neighbour-timeout-s: must be > the slow period 1 / swarm.neighbourhood_slow_rate_hz"
+                f" ({slow_period_s:g} s), got {self.neighbour_timeout_s!r}"
+            )
 
 
 @dataclass
@@ -160,6 +170,8 @@ class AgentCounters:
     diagnostics_dropped: int = 0
     stale_pose_ticks: int = 0
     joined_at_s: float | None = None
+    states_duplicate: int = 0  # slow-key copies of states heard on their cell key (or the reverse)
+    states_delivered: int = 0  # RobotState samples the transport handed over (duplicates included)
 
 
 class Agent:
@@ -214,6 +226,12 @@ class Agent:
         self.inbox: DelayLine[Any] = DelayLine()
         self.rejects = wire.RejectCounter()
         self.guard = wire.SequenceGuard()  # RobotState by robot id, TargetState as "target"
+        # states keyed by cell (agent/neighbourhood.py): None = all-to-all on keys.omega
+        side = scenario.swarm.neighbourhood_cell_rad
+        self.cells = None if side <= 0 else CellScheme(
+            self.swarm, cfg.robot_id, side, self.params.sensing_radius,
+            scenario.swarm.neighbourhood_slow_rate_hz,
+        )
         self.estimate_guard = wire.SequenceGuard()
         self.pose_guard = wire.SequenceGuard()
         # Everyone starts where the scenario says, moving with the drift until it acts,
@@ -262,8 +280,13 @@ class Agent:
     ) -> None:
         """A neighbour's RobotState, received by ``t_receive``; drained from a queue, it arrived
         after ``arrived_after`` (the previous drain), and its send time is then the best estimate
-        of its arrival (loopback transport is ~ms), which the link model's delay starts from."""
-        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
+        of its arrival (loopback transport is ~ms), which the link model's delay starts from.
+        The slow-key copy of a state heard on its cell key (or the reverse) is dropped and
+        counted in ``states_duplicate``, not as a reject."""
+        if self.cells is None:
+            msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
+        else:
+            msg = self._decode_cell_state(payload, key, t_receive)
         if msg is None or msg.robot_id == self.cfg.robot_id:
             return
         self.counters.messages_rx += 1
@@ -272,6 +295,28 @@ class Agent:
         deliver_at = self.link.decide(msg.robot_id, t_receive, msg.t_send)
         if deliver_at is not None:
             self.inbox.push(deliver_at, msg)
+
+    def _decode_cell_state(self, payload: bytes, key: str, t_receive: float) -> wire.RobotState | None:
+        """A state heard with the cells: its other key's copy is a duplicate, and so is a slow
+        copy the sender's newer cell states overtook (its own cell copy lost): neither is a reject."""
+        slow = wire.keys.is_omega_slow(key)
+        if self.cells is not None and self.cells.duplicate(payload, slow):
+            self.counters.states_duplicate += 1
+            return None
+        if not slow:
+            return wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
+        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, None, t_receive)
+        if msg is None:
+            return None
+        last = self.guard.last(msg.robot_id)
+        if last is not None and (last - msg.seq) % 2**32 <= wire.REORDER_WINDOW:
+            self.counters.states_duplicate += 1
+            return None
+        reason = self.guard.check(msg.robot_id, msg.seq)
+        if reason is not None:
+            self.rejects.count(reason)
+            return None
+        return msg
 
     def on_target_state(self, payload: bytes, key: str, t_receive: float) -> None:
         if not self.hears_target:
@@ -578,7 +623,7 @@ class Agent:
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
         promise = self.promises.promise(t_valid, 0.0, 0.0)
-        self._send(
+        self._send_state(
             wire.RobotState(
                 self.cfg.robot_id,
                 self._next_seq("omega"),
@@ -586,7 +631,8 @@ class Agent:
                 tuple(self.omega[0]),
                 tuple(self.drift),
                 promise,
-            )
+            ),
+            None,  # every announcement on the slow key too: all robots hear it
         )
 
     def _next_seq(self, kind: str) -> int:
@@ -599,6 +645,25 @@ class Agent:
         self.publish(msg.key(self.swarm), msg.to_bytes())
         self.counters.messages_tx += 1
 
+    def _send_state(self, msg: wire.RobotState, t_tick: float | None) -> None:
+        """A RobotState on keys.omega, or with the cells on its cell's key and the slow key when
+        due at the tick scheduled for ``t_tick`` (None: always)."""
+        if self.cells is None:
+            self._send(msg)
+            return
+        payload = msg.to_bytes()
+        for key in self.cells.publish_keys(msg.omega_rad, msg.t_send, self.drift_floats, t_tick):
+            self.publish(key, payload)
+        self.counters.messages_tx += 1
+
+    def own_cell(self) -> tuple[int, int] | None:
+        """The cell of this robot's Omega where it last was (at its last tick, or t = 0 before
+        the first), the cell it publishes in (None: no cells)."""
+        if self.cells is None:
+            return None
+        t = 0.0 if self.t_last is None else self.t_last
+        return self.cells.cell(self.omega[0].tolist(), t, self.drift_floats)
+
     def _publish(self, t: float, t_tick: float, compute_s: float) -> None:
         """Publish what is due at the tick scheduled for ``t_tick``, stamped with ``t``."""
         law = self.law
@@ -607,10 +672,11 @@ class Agent:
         published_state = t_tick - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
-            self._send(
+            self._send_state(
                 wire.RobotState(
                     rid, self._next_seq("omega"), t, tuple(self.omega[0]), tuple(law.omega_rate[0]), promise
-                )
+                ),
+                t_tick,
             )
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
@@ -703,9 +769,12 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
                 outbox.put_nowait((key, payload))
             except queue.Full:
                 agent.counters.diagnostics_dropped += 1
+        elif hood is not None and "/omega/" in key:
+            hood.put(key, payload)
         else:
             put(key, payload, zenoh.CongestionControl.DROP)
 
+    hood: CellSubscriptions | None = None
     agent = Agent(cfg, publish)
 
     def subscriber(key: str, handler: Callable[[bytes, str, float], None]) -> Any:
@@ -715,21 +784,35 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         # a session never needs its own samples back
         return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
 
-    states = session.declare_subscriber(
-        keys.omega_all(swarm),
-        zenoh.handlers.RingChannel(STATE_RING_SIZE),
-        allowed_origin=zenoh.Locality.REMOTE,
-    )
+    # All-to-all: one ring on keys.omega_all. With cells: the slow key of all robots and the
+    # block of cells around this robot's, followed as it moves (agent/neighbourhood.py).
+    subscriptions: list[Any] = []
+    if agent.cells is None:
+        states = session.declare_subscriber(
+            keys.omega_all(swarm),
+            zenoh.handlers.RingChannel(STATE_RING_SIZE),
+            allowed_origin=zenoh.Locality.REMOTE,
+        )
+        subscriptions.append(states)
+    else:
+        hood = CellSubscriptions(session, agent.cells, STATE_RING_SIZE, cfg.neighbour_timeout_s)
     last_drain = -math.inf
 
     def drain_states() -> None:
         nonlocal last_drain
         now = clock.now()
-        while (sample := states.try_recv()) is not None:
-            agent.on_robot_state(sample.payload.to_bytes(), str(sample.key_expr), now, last_drain)
+        if hood is None:
+            while (sample := states.try_recv()) is not None:
+                agent.counters.states_delivered += 1
+                agent.on_robot_state(sample.payload.to_bytes(), str(sample.key_expr), now, last_drain)
+        else:
+            cell = agent.own_cell()
+            assert cell is not None
+            hood.follow(cell, now)
+            agent.counters.states_delivered += hood.drain(
+                lambda payload, key: agent.on_robot_state(payload, key, now, last_drain)
+            )
         last_drain = now
-
-    subscriptions = [states]
     if agent.hears_target:
         subscriptions.append(subscriber(keys.target(swarm), agent.on_target_state))
     else:  # only the estimator graph's neighbours' estimates
@@ -833,6 +916,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         sender.join(timeout=5.0)
         for sub in subscriptions:
             sub.undeclare()
+        if hood is not None:
+            hood.close()
         if follower is not None:
             follower.close()
         ready.undeclare()
@@ -840,4 +925,9 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         token.undeclare()
         for publisher in publishers.values():
             publisher.undeclare()
+    log.info(
+        "robot %d heard %d RobotState samples (%d duplicates, %s)", cfg.robot_id,
+        agent.counters.states_delivered, agent.counters.states_duplicate,
+        "all-to-all" if hood is None else f"cells, {hood.redeclarations} re-declarations",
+    )  # bench/bench_scale.py reads the count
     return agent.counters

@@ -139,9 +139,14 @@ def run(
             keys.stats_all(swarm), lambda s: recording.on_stats(payload(s), s.key_expr)
         ),
     ]
-    states: Any = session.declare_subscriber(
-        keys.omega_all(swarm), lambda s: recording.on_robot_state(payload(s), s.key_expr, swarm_now())
-    )
+    # the full-rate states of either scheme, never the slow copies (agent/neighbourhood.py): each
+    # state once, so the recorder's sequence counts stay exact
+    states: Any = [
+        session.declare_subscriber(
+            key, lambda s: recording.on_robot_state(payload(s), s.key_expr, swarm_now())
+        )
+        for key in (keys.omega_all(swarm), keys.omega_cells_all(swarm))
+    ]
     token = session.liveliness().declare_token(keys.alive(swarm, "recorder", 0))
     follower = EpochFollower(session, swarm, pending) if pending is not None else None
     ready = session.liveliness().declare_token(keys.ready(swarm, "recorder", 0))
@@ -150,7 +155,8 @@ def run(
             if pending is not None:
                 pending.check_start()
             if states is not None and swarm_now() >= cfg.robot_state_until_s:
-                states.undeclare()  # ROBOT_STATE_UNTIL_S: the announcements and a sample are in
+                for subscriber in states:  # ROBOT_STATE_UNTIL_S: the announcements and a sample are in
+                    subscriber.undeclare()
                 states = None
             stop.wait(poll_s)
             log.flush_if_due()
@@ -159,7 +165,7 @@ def run(
             follower.close()
         ready.undeclare()
         token.undeclare()
-        for subscriber in subscribers if states is None else [*subscribers, states]:
+        for subscriber in subscribers if states is None else [*subscribers, *states]:
             subscriber.undeclare()
         log.close()
     return Recording.from_log(log.path, list(cfg.robot_ids))
