@@ -176,7 +176,8 @@ class SwarmConfig:
     neighbourhood_cell_rad: float = 0.0
     """Side L of the cells that key RobotStates (agent/neighbourhood.py, docs/NETWORKED.md section 5)
     [rad]; 0: every agent hears every state (all-to-all). Absent from a scenario file it is
-    ``NEIGHBOURHOOD_CELL_FACTOR`` x the sensing radius."""
+    ``NEIGHBOURHOOD_CELL_FACTOR`` x the sensing radius for ``NEIGHBOURHOOD_MIN_ROBOTS`` robots or
+    more, else 0."""
     neighbourhood_slow_rate_hz: float = 0.0
     """Rate of the copies every robot hears on the all-robots slow key [Hz]; its period must be
     below the neighbour timeout. Absent: ``NEIGHBOURHOOD_SLOW_PER_TIMEOUT`` / timeout, at most the
@@ -187,6 +188,11 @@ NEIGHBOURHOOD_CELL_FACTOR = 2.0
 """Default cell side in sensing radii: the 3 x 3 block around a robot then reaches L = 2 R, so a
 robot may close (L - R) = R at twice its promise during a re-subscription's delay and still be
 heard at the full rate before it is within R (docs/NETWORKED.md section 5)."""
+NEIGHBOURHOOD_MIN_ROBOTS = 40
+"""Below this many robots an absent ``neighbourhood_cell_rad`` means all-to-all: at the paper's
+density a 3 x 3 block of 2 R cells holds nearly the whole formation, so the cells would filter
+nothing and the slow copies would only add deliveries (bench/README.md, "Hear only the
+neighbourhood")."""
 NEIGHBOURHOOD_SLOW_PER_TIMEOUT = 2.5
 """Default slow rate: this many slow copies per neighbour timeout (a period of T / 2.5)."""
 
@@ -631,8 +637,9 @@ def parse_scenario(
     ids = robots.ids
     law = _read_law(top.get("law", {}), n, robots.count)
     _check_assumption_2(robots, law.safe_radius)
-    if swarm.neighbourhood_cell_rad < 0:  # absent: from the sensing radius
-        swarm = replace(swarm, neighbourhood_cell_rad=NEIGHBOURHOOD_CELL_FACTOR * law.sensing_radius)
+    if swarm.neighbourhood_cell_rad < 0:  # absent: from the sensing radius, for large swarms only
+        cell = NEIGHBOURHOOD_CELL_FACTOR * law.sensing_radius if robots.count >= NEIGHBOURHOOD_MIN_ROBOTS else 0.0
+        swarm = replace(swarm, neighbourhood_cell_rad=cell)
     target = _read_target(top.get("target", {}), ids)
     if target.time_scale != 1.0:
         scale = target.time_scale

@@ -191,6 +191,7 @@ id = "far"
 publish_rate_hz = 25.0
 neighbour_timeout_s = 0.5
 neighbourhood_slow_rate_hz = 5.0
+neighbourhood_cell_rad = 1.2
 """
 
 

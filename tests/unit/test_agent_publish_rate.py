@@ -33,6 +33,8 @@ count = 4
 seed = 3
 [run]
 duration_s = 10.0
+[swarm]
+neighbourhood_cell_rad = 1.2
 """
 
 

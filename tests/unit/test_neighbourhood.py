@@ -102,7 +102,9 @@ neighbour_timeout_s = 0.5
 
 def test_scenario_defaults_and_bad_values_name_the_field() -> None:
     swarm = loads_scenario(_SCENARIO.format(extra="")).swarm
-    assert swarm.neighbourhood_cell_rad == pytest.approx(1.2)  # 2 R
+    assert swarm.neighbourhood_cell_rad == 0  # 3 robots: all-to-all
+    large = loads_scenario(_SCENARIO.replace("count = 3", "count = 40").format(extra="")).swarm
+    assert large.neighbourhood_cell_rad == pytest.approx(1.2)  # 2 R from NEIGHBOURHOOD_MIN_ROBOTS on
     assert swarm.neighbourhood_slow_rate_hz == pytest.approx(5.0)  # a period of T / 2.5
     off = loads_scenario(_SCENARIO.format(extra="neighbourhood_cell_rad = 0")).swarm
     assert off.neighbourhood_cell_rad == 0
@@ -116,7 +118,7 @@ def test_scenario_defaults_and_bad_values_name_the_field() -> None:
 def test_an_agent_timeout_at_or_below_the_slow_period_is_refused() -> None:
     from agent.agent import AgentConfig
 
-    scenario = loads_scenario(_SCENARIO.format(extra=""))
+    scenario = loads_scenario(_SCENARIO.format(extra="neighbourhood_cell_rad = 1.2"))
     AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0, neighbour_timeout_s=0.5)
     with pytest.raises(ValueError, match="^--neighbour-timeout-s"):
         AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0, neighbour_timeout_s=0.2)
@@ -125,7 +127,7 @@ def test_an_agent_timeout_at_or_below_the_slow_period_is_refused() -> None:
 def test_a_slow_copy_overtaken_by_newer_cell_states_is_a_duplicate_not_a_reject() -> None:
     from agent.agent import Agent, AgentConfig
 
-    scenario = loads_scenario(_SCENARIO.format(extra=""))
+    scenario = loads_scenario(_SCENARIO.format(extra="neighbourhood_cell_rad = 1.2"))
     agent = Agent(AgentConfig(robot_id=0, scenario=scenario, duration_s=1.0), lambda key, payload: None)
     swarm = scenario.swarm.id
 
