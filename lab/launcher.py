@@ -408,7 +408,7 @@ class _InterruptGate:
 
 def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
     """Run the swarm of ``cfg``; returns the exit code (see the module docstring)."""
-    from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
+    from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml, with_explicit_initial
     from swarm.zenoh_session import child_environment, free_tcp_port
 
     overrides = dict(cfg.overrides)
@@ -422,7 +422,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
             window_s = load_scenario(cfg.scenario_path, case=cfg.case).run.metrics_window_s
             if cfg.duration_s < window_s:
                 overrides["run.metrics_window_s"] = cfg.duration_s
-        scenario = load_scenario(cfg.scenario_path, case=cfg.case, overrides=overrides)
+        # the children read the initial states from the resolved file, not from robots.seed
+        scenario = with_explicit_initial(load_scenario(cfg.scenario_path, case=cfg.case, overrides=overrides))
     except ScenarioError as exc:
         out(f"cgvf up: {exc}")
         return EXIT_USAGE
@@ -636,7 +637,7 @@ def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenari
     """``--hosts``: place the processes, give links between hosts the in-app ``--host-delay``,
     rewrite the resolved scenario, create the namespaces; (network, placement, scenario)."""
     from lab import netns
-    from swarm.scenario import load_scenario, scenario_to_toml
+    from swarm.scenario import load_scenario, scenario_to_toml, with_explicit_initial
 
     if not 0.0 <= cfg.host_loss <= 1.0:
         raise ValueError(f"--host-loss: must be a probability in [0, 1], got {cfg.host_loss!r}")
@@ -649,7 +650,7 @@ def _open_hosts(cfg: UpConfig, scenario: Any, overrides: dict[str, Any], scenari
         extra = netns.cross_host_link_overrides(placement, ["target", *ids], ids, cfg.host_delay_s)
         rules = scenario.link.as_dict().get("override", [])
         with_delay = dict(overrides, **{"link.override": rules + extra})
-        scenario = load_scenario(cfg.scenario_path, case=cfg.case, overrides=with_delay)
+        scenario = with_explicit_initial(load_scenario(cfg.scenario_path, case=cfg.case, overrides=with_delay))
         scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
     hostnet = netns.HostNetwork(cfg.hosts, loss=cfg.host_loss)
     hostnet.open()

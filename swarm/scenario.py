@@ -767,3 +767,21 @@ def initial_state(scenario: Scenario) -> tuple[FloatArray, FloatArray, str]:
     except ValueError as exc:
         raise ScenarioError(f"robots: cannot generate initial states: {str(exc).splitlines()[0]}") from exc
     return np.asarray(x0, dtype=float), np.asarray(omega0, dtype=float), str(report)
+
+
+def with_explicit_initial(scenario: Scenario) -> Scenario:
+    """The scenario with its generated initial states written out as ``[[robots.initial]]``.
+
+    The launcher hands its children this one: every process then reads the same states from the
+    resolved file instead of drawing them again from ``robots.seed``, so an agent never imports
+    ``numpy.random`` (several MiB of each agent's memory) for one draw. Floats round-trip exactly
+    through TOML, so the states are the generated ones bit for bit. Explicit states are kept.
+    """
+    if scenario.robots.initial:
+        return scenario
+    x0, omega0, _ = initial_state(scenario)
+    initial = tuple(
+        RobotInitial(robot_id, tuple(float(v) for v in x0[j]), (float(omega0[j][0]), float(omega0[j][1])))
+        for j, robot_id in enumerate(scenario.robots.ids)
+    )
+    return replace(scenario, robots=replace(scenario.robots, initial=initial))
