@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from importlib import metadata
 from typing import Any, NoReturn
 
 DISTRIBUTION = "cgvf-swarm"
@@ -51,6 +50,10 @@ def plain_text(docstring: str | None) -> str:
 
 def package_version() -> str:
     """The installed version of the cgvf-swarm distribution ("unknown" when it is not installed)."""
+    # imported here: importlib.metadata (and the email package under it) costs every process a
+    # few MiB of memory and tens of ms of start-up, for a flag that is almost never given
+    from importlib import metadata
+
     try:
         return metadata.version(DISTRIBUTION)
     except metadata.PackageNotFoundError:
@@ -79,9 +82,21 @@ def add_flag(
 def add_version_argument(parser: argparse.ArgumentParser) -> None:
     """``--version``: print the program name and the package version, then exit 0."""
     parser.add_argument(
-        "--version", action="version", version=f"%(prog)s {package_version()}",
-        help="print the version of cgvf-swarm and exit",
+        "--version", action=_VersionAction, help="print the version of cgvf-swarm and exit",
     )  # fmt: skip
+
+
+class _VersionAction(argparse.Action):
+    """argparse's "version" action, looking the version up only when the flag is given."""
+
+    def __init__(
+        self, option_strings: list[str], dest: str = argparse.SUPPRESS, help: str | None = None
+    ) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> NoReturn:
+        print(f"{parser.prog} {package_version()}")  # stdout, as argparse's own version action
+        parser.exit()
 
 
 def _log_level(text: str) -> str:

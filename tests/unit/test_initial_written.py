@@ -13,7 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.scenario import initial_state, load_scenario, loads_scenario, scenario_to_toml, with_explicit_initial
+from swarm.scenario import (
+    initial_state,
+    load_scenario,
+    loads_scenario,
+    scenario_to_toml,
+    with_explicit_initial,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper-torus.toml"
@@ -49,21 +55,23 @@ AGENT = textwrap.dedent(
                   lambda key, payload: None)
     robot.step(0.0)
     robot.step(0.02)
-    print("numpy.random" in sys.modules)
+    print("numpy.random" in sys.modules, "importlib.metadata" in sys.modules)
     """
 )
 
 
-def _imports_numpy_random(scenario_file: Path) -> bool:
+def _agent_imports(scenario_file: Path) -> tuple[bool, bool]:
+    """Whether an agent process imported (numpy.random, importlib.metadata)."""
     done = subprocess.run([sys.executable, "-c", AGENT, str(scenario_file)],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    return done.stdout.strip() == "True"
+    random, metadata = done.stdout.split()
+    return random == "True", metadata == "True"
 
 
 def test_an_agent_of_the_resolved_paper_case_imports_no_numpy_random(tmp_path: Path) -> None:
     resolved = tmp_path / "scenario.toml"
     resolved.write_text(scenario_to_toml(with_explicit_initial(load_scenario(PAPER))), encoding="utf-8")
-    assert not _imports_numpy_random(resolved)
+    assert _agent_imports(resolved) == (False, False)  # nor the version lookup (only for --version)
     # the check can fail: drawing the states from robots.seed needs numpy.random
-    assert _imports_numpy_random(PAPER)
+    assert _agent_imports(PAPER)[0]
