@@ -2,8 +2,8 @@
 
 The control loop runs at its own rate (default 50 Hz) with a random phase, so that robots do
 not publish in lockstep (``../shared/NETWORKED-LAW.md``: lockstep publication lets a converged
-formation drift apart). Zenoh callbacks only decode, validate, pass the sample through the
-link model and park it in a delay line; the loop takes what is due, forms N_i(t), integrates
+formation drift apart). Samples wait in Zenoh rings; the loop drains them (decode, validate,
+pass through the link model, park in a delay line), takes what is due, forms N_i(t), integrates
 its own Omega with ``cgvf.networked.advance`` (sub-steps, safety rule, speed promises), and
 publishes its state, its velocity command, its estimate of Omega* and diagnostics.
 
@@ -67,6 +67,8 @@ samples, read as a rate spike by the report."""
 """Neighbours' RobotStates wait in a Zenoh ring buffer between ticks (21 neighbours at 25 Hz fill
 it in 8 s; a tick that late has coasted anyway). The loop drains it, so no Python thread wakes
 per message (what that costs: bench/README.md, "Scale")."""
+QUEUED_RING_SIZE = 64
+"""Target, estimate and pose samples kept between two ticks (the target at 20 Hz fills it in 3 s)."""
 
 
 @dataclass(frozen=True)
@@ -273,29 +275,40 @@ class Agent:
         if deliver_at is not None:
             self.inbox.push(deliver_at, msg)
 
-    def on_target_state(self, payload: bytes, key: str, t_receive: float) -> None:
+    def on_target_state(
+        self, payload: bytes, key: str, t_receive: float, arrived_after: float | None = None
+    ) -> None:
+        """The target's state; ``arrived_after`` as in :meth:`on_robot_state`."""
         if not self.hears_target:
             return
         msg = wire.decode_or_count(wire.TargetState, payload, key, self.rejects, self.guard, t_receive)
         if msg is None:
             return
         self.counters.messages_rx += 1
+        if arrived_after is not None:
+            t_receive = min(max(msg.t_send, arrived_after), t_receive)
         deliver_at = self.link.decide(TARGET, t_receive, msg.t_send)
         if deliver_at is not None:
             self.inbox.push(deliver_at, msg)
 
-    def on_estimate(self, payload: bytes, key: str, t_receive: float) -> None:
+    def on_estimate(
+        self, payload: bytes, key: str, t_receive: float, arrived_after: float | None = None
+    ) -> None:
+        """A neighbour's estimate of Omega*; ``arrived_after`` as in :meth:`on_robot_state`."""
         msg = wire.decode_or_count(
             wire.EstimateState, payload, key, self.rejects, self.estimate_guard, t_receive
         )
         if msg is None or msg.robot_id not in self.estimator_neighbours:
             return
         self.counters.messages_rx += 1
+        if arrived_after is not None:
+            t_receive = min(max(msg.t_send, arrived_after), t_receive)
         deliver_at = self.link.decide(msg.robot_id, t_receive, msg.t_send)
         if deliver_at is not None:
             self.inbox.push(deliver_at, msg)
 
-    def on_pose(self, payload: bytes, key: str, t_receive: float) -> None:
+    def on_pose(self, payload: bytes, key: str, t_receive: float, arrived_after: float | None = None) -> None:
+        """The vehicle's pose (mavlink); its own ``t_send`` dates it, so ``arrived_after`` is unused."""
         msg = wire.decode_or_count(wire.VehiclePose, payload, key, self.rejects, self.pose_guard, t_receive)
         if msg is None or msg.robot_id != self.cfg.robot_id:
             return
@@ -708,12 +721,27 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
 
     agent = Agent(cfg, publish)
 
-    def subscriber(key: str, handler: Callable[[bytes, str, float], None]) -> Any:
-        def callback(sample: Any) -> None:
-            handler(sample.payload.to_bytes(), str(sample.key_expr), clock.now())
+    # The target, the estimates and the vehicle pose wait in small Zenoh rings too, drained by
+    # the tick (drain_queued) that uses them: a callback would wake a Python thread and take the
+    # GIL from the loop for every sample, and the tick reads only the newest of each anyway.
+    queued: list[tuple[Any, Callable[[bytes, str, float, float], None]]] = []
+    last_queued_drain = -math.inf
 
+    def subscriber(key: str, handler: Callable[[bytes, str, float, float], None]) -> Any:
         # a session never needs its own samples back
-        return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
+        sub = session.declare_subscriber(
+            key, zenoh.handlers.RingChannel(QUEUED_RING_SIZE), allowed_origin=zenoh.Locality.REMOTE
+        )
+        queued.append((sub, handler))
+        return sub
+
+    def drain_queued() -> None:
+        nonlocal last_queued_drain
+        now = clock.now()
+        for sub, handler in queued:
+            while (sample := sub.try_recv()) is not None:
+                handler(sample.payload.to_bytes(), str(sample.key_expr), now, last_queued_drain)
+        last_queued_drain = now
 
     states = session.declare_subscriber(
         keys.omega_all(swarm),
@@ -799,6 +827,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             if follower is not None:
                 follower.clock.check_start()
             drain_states()
+            drain_queued()
             agent.publish_initial(0.0)
             clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
         tick = max(phase, clock.now())
@@ -812,6 +841,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             last = t + 1.5 * period > cfg.duration_s
             agent.final_tick = last
             drain_states()
+            drain_queued()
             agent.step(t, tick)
             if t >= next_stats:
                 stats = agent.stats(t)
