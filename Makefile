@@ -34,14 +34,14 @@ demo: $(STAMP)
 	$(VENV)/bin/cgvf up $(SCENARIO) --out $(OUT)
 
 test: $(STAMP) sysdeps
-	$(PY) -m pytest -m "not slow" -q
-	$(PY) -m pytest -m slow -q
+	$(PY) -m pytest -m "not slow" -q --durations=30
+	$(PY) -m pytest -m slow -q --durations=30
 
 test-fast: $(STAMP) sysdeps
-	$(PY) -m pytest -m "not slow" -q
+	$(PY) -m pytest -m "not slow" -q --durations=30
 
 test-slow: $(STAMP) sysdeps
-	$(PY) -m pytest -m slow -q
+	$(PY) -m pytest -m slow -q --durations=30
 
 bench: $(STAMP)
 	$(PY) -m bench
