@@ -48,9 +48,9 @@ def test_a_stalled_process_brings_no_pair_to_r(
 ) -> None:
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        # a generous start delay keeps this test about the mid-run stall: the launcher's guessed
-        # delay is too short for 22 agents on a loaded machine (the late start is another test)
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", "--start-delay", "45"],
+        # the start barrier fixes the epoch once all 22 agents are ready, so the stall below
+        # happens mid-run however long the start-up took (a late start is another test)
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
     reports: list[tuple[int, float, float]] = []
@@ -64,6 +64,8 @@ def test_a_stalled_process_brings_no_pair_to_r(
     stopped_pid = None
     try:
         assert _wait(lambda: (out / "launch.json").exists(), 120.0), "no launch.json"
+        # launch.json names the epoch once the start barrier fixed it
+        assert _wait(lambda: json.loads((out / "launch.json").read_text())["epoch_s"] is not None, 180.0)
         launch = json.loads((out / "launch.json").read_text())
         epoch, pid = launch["epoch_s"], launch["pids"][victim]
         observer = launch["zenoh_config"]  # the run admits only its members
