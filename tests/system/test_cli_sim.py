@@ -65,21 +65,44 @@ def test_report_subcommand_rereads_the_run(sim_dir: tuple[Path, subprocess.Compl
     assert (out / "figures" / "phi.png").exists()
 
 
+def _parse(*args: str) -> subprocess.CompletedProcess[str]:
+    """``cgvf ARGS`` in this process, for what its argument parser rejects: argparse's error()
+    exits with SystemExit(2) before anything runs (asserted), so a process start would prove
+    nothing more; stdout/stderr captured at the file descriptors, as a process's would be."""
+    from lab import cli
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(REPO)
+        patch.setenv("MPLBACKEND", "Agg")
+        with pytest.raises(SystemExit) as exited:
+            cli.main(list(args))
+    code = exited.value.code
+    return subprocess.CompletedProcess(args, code if isinstance(code, int) else 1, "", "")
+
+
 @pytest.mark.parametrize(
-    ("args", "named"),
+    ("args", "named", "by_the_parser"),
     [
-        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--duration", "-3"), "--duration"),
-        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--seed", "one"), "--seed"),
-        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--method", "euler"), "--method"),
-        (("sim", "scenarios/paper-torus.toml"), "--out"),
-        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--case", "case9"), "case9"),
-        (("sim", "scenarios/no-such.toml", "--out", "x"), "no-such.toml"),
-        (("report", "/nonexistent/run"), "/nonexistent/run"),
-        (("simulate",), "simulate"),
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--duration", "-3"), "--duration", True),
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--seed", "one"), "--seed", True),
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--method", "euler"), "--method", True),
+        (("sim", "scenarios/paper-torus.toml"), "--out", True),
+        (("sim", "scenarios/paper-torus.toml", "--out", "x", "--case", "case9"), "case9", False),
+        (("sim", "scenarios/no-such.toml", "--out", "x"), "no-such.toml", False),
+        (("report", "/nonexistent/run"), "/nonexistent/run", False),
+        (("simulate",), "simulate", True),
     ],
 )
-def test_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], named: str, tmp_path: Path) -> None:
-    result = _run(*[a if a != "x" else str(tmp_path / "x") for a in args], timeout=60)
+def test_bad_arguments_exit_2_with_one_line(
+    args: tuple[str, ...], named: str, by_the_parser: bool, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    argv = [a if a != "x" else str(tmp_path / "x") for a in args]
+    if by_the_parser:  # rejected by argparse: in process; the others run as real processes
+        capfd.readouterr()
+        result = _parse(*argv)
+        result.stdout, result.stderr = capfd.readouterr()
+    else:
+        result = _run(*argv, timeout=60)
     assert result.returncode == 2
     lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("usage:")]
     assert len(lines) == 1, result.stderr
