@@ -155,13 +155,17 @@ def _paper_requirements(metrics: dict) -> None:
 
 
 @pytest.mark.slow
-def test_shipped_paper_cases_end_in_different_orderings(tmp_path: Path) -> None:
+def test_shipped_paper_cases_end_in_different_orderings(
+    tmp_path: Path, paper_sim_case1: tuple[Path, subprocess.CompletedProcess[str]]
+) -> None:
     orderings = []
     for case in ("case1", "case2"):
-        out = tmp_path / case
-        result = _run(
-            "sim", "scenarios/paper-torus.toml", "--case", case, "--out", str(out), "--no-report", timeout=900
-        )
+        if case == "case1":  # the same command, run once for the session (tests/conftest.py)
+            out, result = paper_sim_case1
+        else:
+            out = tmp_path / case
+            argv = ("sim", "scenarios/paper-torus.toml", "--case", case, "--out", str(out), "--no-report")
+            result = _run(*argv, timeout=900)
         assert result.returncode == 0, result.stdout + result.stderr  # every objective met
         metrics = json.loads((out / "metrics.json").read_text())
         _paper_requirements(metrics)

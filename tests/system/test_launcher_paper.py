@@ -34,11 +34,14 @@ def _run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.mark.slow
-def test_paper_case_meets_the_objectives_and_agrees_with_sim(tmp_path: Path) -> None:
-    swarm_dir, sim_dir = tmp_path / "swarm", tmp_path / "sim"
+def test_paper_case_meets_the_objectives_and_agrees_with_sim(
+    tmp_path: Path, paper_sim_case1: tuple[Path, subprocess.CompletedProcess[str]]
+) -> None:
+    swarm_dir = tmp_path / "swarm"
     up = _run([str(BIN / "cgvf"), "up", str(PAPER), "--out", str(swarm_dir), "--no-progress"], 400.0)
     assert up.returncode == 0, up.stdout + up.stderr
-    sim = _run([str(BIN / "cgvf"), "sim", str(PAPER), "--out", str(sim_dir)], 600.0)
+    # cgvf sim of the same file (its first case, case1, is what cgvf up ran), once per session
+    sim_dir, sim = paper_sim_case1
     assert sim.returncode == 0, sim.stdout + sim.stderr
     swarm = json.loads((swarm_dir / "metrics.json").read_text())
     ref = json.loads((sim_dir / "metrics.json").read_text())

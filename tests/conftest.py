@@ -1,0 +1,30 @@
+"""Fixtures several test modules share, so that an expensive run is made once per session."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = REPO / "scenarios" / "paper-torus.toml"
+
+
+@pytest.fixture(scope="session")
+def paper_sim_case1(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """``cgvf sim scenarios/paper-torus.toml --case case1 --no-report`` as a real process, once:
+    (run directory, result). case1 is the file's first case, so it is also what ``cgvf sim``
+    and ``cgvf up`` run on that file without ``--case``; every test reads the directory only."""
+    out = tmp_path_factory.mktemp("paper-sim") / "case1"
+    result = subprocess.run(
+        [str(Path(sys.executable).parent / "cgvf"), "sim", str(PAPER), "--case", "case1", "--out", str(out),
+         "--no-report"],
+        capture_output=True, text=True, timeout=900, cwd=REPO, env={**os.environ, "MPLBACKEND": "Agg"},
+        start_new_session=True,
+    )  # fmt: skip
+    return out, result
