@@ -63,10 +63,16 @@ def stop(process: subprocess.Popen[str]) -> str:
     return err
 
 
-@pytest.fixture
-def secured(tmp_path: Path) -> Iterator[tuple[str, RunSecurity, subprocess.Popen[str]]]:
+@pytest.fixture(scope="module")
+def secured(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[tuple[str, RunSecurity, subprocess.Popen[str]]]:
+    """One secured router for the module's tests (a process start each saved): every test opens
+    its own sessions and closes them, and none changes the router or its files."""
     endpoint = tcp_endpoint(free_tcp_port())
-    security = write_run_security(tmp_path, SWARM, swarm_members(SWARM, [0, 1], mavlink=False), [endpoint])
+    security = write_run_security(
+        tmp_path_factory.mktemp("secured"), SWARM, swarm_members(SWARM, [0, 1], mavlink=False), [endpoint]
+    )
     process = start_router(security, endpoint)
     yield endpoint, security, process
     stop(process)
