@@ -7,8 +7,8 @@ Real processes through the venv's console scripts wherever the error comes after
 missing file, a port in use, a bad value checked by the program), so every console script is
 started for real; a rejection by the argument parser itself (argparse's ``error()`` exits with
 ``SystemExit(2)`` before anything else runs) is checked by calling the same console-script
-function in this process, with its file descriptors captured, since a process start per case
-costs about a second of two busy cores and proves nothing more about the parser.
+function in this process, with its file descriptors captured: a process start per case (an
+interpreter and the package's imports) would prove nothing more about the parser.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ import pytest
 
 from swarm.cli_common import package_version
 
-# the real process starts (each case after parsing, --version of every script): a minute on 2
-# cores, so with the long system tests; the parser's own rejections run in this process (fast)
+# the real process starts (each case after parsing, --version/--help of every script) run with the
+# long system tests; the parser's own rejections run in this process, in the fast ring
 slow = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
