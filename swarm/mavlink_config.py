@@ -73,7 +73,9 @@ class MavlinkConfig:
     setup_signing: bool = False
     """Install the run's key on each signed vehicle with SETUP_SIGNING before signing (only over a
     link you trust: the key crosses it in clear)."""
-    dynamics: str = "ideal-lag"
+    dynamics: str = "autopilot"
+    """The simhost's vehicle model (see DYNAMICS): the profile's autopilot by default, so that a
+    scenario that a real copter cannot fly fails on the simhost too; "ideal-lag" is the fast one."""
     command_lag_s: float | None = None
     """The velocity lag the agents' command compensates (agent.agent.AgentConfig.vehicle_lag_s)
     [s]; None: ``velocity_lag_s``, the simulated vehicles' own. Set it for real vehicles."""
