@@ -33,6 +33,7 @@ HOME = (47.397742, 8.545594, 488.0)
 @contextmanager
 def simhost(count: int, key: bytes | None = None) -> Iterator[SimHost]:
     cfg = SimhostConfig(
+        dynamics="ideal-lag",  # protocol, not flight: the fast model
         ids=tuple(range(count)),
         profiles=("ardupilot",) * count,
         start_ned_m=tuple((3.0 * i, -4.0 * i, 0.0) for i in range(count)),
@@ -196,6 +197,7 @@ def test_the_start_barrier_says_why_a_vehicle_will_not_arm_over_zenoh() -> None:
 
     endpoint = tcp_endpoint(free_tcp_port())
     cfg = SimhostConfig(
+        dynamics="ideal-lag",  # protocol, not flight: the fast model
         ids=(0,), profiles=("ardupilot",), start_ned_m=((0.0, 0.0, 0.0),), base_port=0, prearm_delay_s=600.0
     )
     with (

@@ -69,6 +69,7 @@ def received(sock: socket.socket, duration_s: float) -> list[mavlink.MAVLink_mes
 @contextmanager
 def simhost(key: bytes | None) -> Iterator[SimHost]:
     cfg = SimhostConfig(
+        dynamics="ideal-lag",  # protocol, not flight: the fast model
         ids=(0,), profiles=("ardupilot",), start_ned_m=((0.0, 0.0, 0.0),), base_port=0, signing_key=key
     )
     with support.serving(build_host(cfg)) as host:

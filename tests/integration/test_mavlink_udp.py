@@ -31,6 +31,7 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S, step_
 @contextmanager
 def simhost(profiles: tuple[str, ...], key: bytes | None = None) -> Iterator[SimHost]:
     cfg = SimhostConfig(
+        dynamics="ideal-lag",  # protocol, not flight: the fast model
         ids=tuple(range(len(profiles))),
         profiles=profiles,
         start_ned_m=tuple((0.0, 5.0 * i, 0.0) for i in range(len(profiles))),

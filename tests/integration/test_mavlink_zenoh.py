@@ -32,6 +32,7 @@ def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptu
     endpoint = tcp_endpoint(free_tcp_port())
     host = build_host(
         SimhostConfig(
+            dynamics="ideal-lag",  # protocol, not flight: the fast model
             ids=(4,), profiles=("px4",), start_ned_m=((1.0, 2.0, 0.0),), base_port=0, prearm_delay_s=0.2
         )
     )

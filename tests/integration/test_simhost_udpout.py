@@ -20,6 +20,7 @@ def test_udpout_sends_to_a_ground_station_that_never_spoke() -> None:
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(5.0)
     cfg = SimhostConfig(
+        dynamics="ideal-lag",  # protocol, not flight: the fast model
         ids=(0,), profiles=("px4",), start_ned_m=((0.0, 0.0, 0.0),), base_port=0,
         udpout=("127.0.0.1", gcs.getsockname()[1]), udpout_shared=True,
     )  # fmt: skip

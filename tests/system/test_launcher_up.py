@@ -36,7 +36,9 @@ def small_scenario(tmp_path: Path, robots: int = ROBOTS, duration_s: float = 10.
     text = text.replace("duration_s = 60.0", f"duration_s = {duration_s}")
     text = text.replace("metrics_window_s = 5.0", "metrics_window_s = 2.0")
     path = tmp_path / "small.toml"
-    path.write_text(text + f'\n[swarm]\nid = "t{os.getpid()}{time.monotonic_ns() % 100000}"\n' + extra)
+    # In MAVLink mode these tests check the chain, not the flight: the fast simhost model.
+    fast = '\n[mavlink]\ndynamics = "ideal-lag"\n' if "[mavlink]" not in extra else ""
+    path.write_text(text + fast + f'\n[swarm]\nid = "t{os.getpid()}{time.monotonic_ns() % 100000}"\n' + extra)
     return path
 
 

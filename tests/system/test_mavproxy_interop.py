@@ -124,6 +124,8 @@ def simhost(profile: str = "ardupilot", extra: tuple[str, ...] = ()) -> Iterator
             profile,
             "--prearm-delay-s",
             "0.5",
+            "--dynamics",
+            "ideal-lag",  # the ground station's conversation, not the flight: the fast model
             *extra,
         ]
     ) as sim:

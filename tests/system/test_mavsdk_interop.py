@@ -22,6 +22,7 @@ HOME_LAT, HOME_LON = 47.397742, 8.545594
 @contextmanager
 def vehicle(profile: str) -> Iterator[SimHost]:
     cfg = SimhostConfig(
+        dynamics="ideal-lag",  # protocol, not flight: the fast model
         ids=(0,), profiles=(profile,), start_ned_m=((0.0, 0.0, 0.0),), base_port=0, prearm_delay_s=1.0
     )
     with serving(build_host(cfg)) as host:

@@ -78,6 +78,7 @@ def _host(rate_hz: float = 100.0):
     from simhost.cli import SimhostConfig, build_host
 
     cfg = SimhostConfig(
+        dynamics="ideal-lag",  # protocol, not flight: the fast model
         ids=(0,), profiles=("ardupilot",), start_ned_m=((0.0, 0.0, 0.0),), base_port=0,
         physics_rate_hz=rate_hz,
     )  # fmt: skip
