@@ -46,6 +46,8 @@ from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCo
 
 from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, origin_from_home, saturate_velocity
 from .signing import SignatureFirstParser
+from .start_paths import DEFAULT_CLEARANCE_M as START_CLEARANCE_M
+from .start_paths import plan_start_paths
 from .startup import Phase, StartupConfig, StartupSequence
 from .tlog import TlogWriter
 from .udp import VehicleUdp, VehicleUdpIn
@@ -108,6 +110,10 @@ class VehicleLinkConfig:
     initial_up_m : float or None
         With ``swarm_home_geo``: the robot's initial height in the swarm frame; the take-off
         altitude becomes the measured origin's height plus it (None: keep ``startup``'s).
+    start_enu_m : (x, y, z) or None
+        The robot's start point x_i(0) in the swarm frame [m]: the vehicle is flown there on a
+        path kept apart from the other vehicles' (:mod:`bridge.start_paths`) and is ready only
+        when holding there (None: it streams once airborne at the take-off altitude).
     """
 
     robot_id: int
@@ -128,6 +134,7 @@ class VehicleLinkConfig:
     setup_signing: bool = False
     swarm_home_geo: tuple[float, float, float] | None = None
     initial_up_m: float | None = None
+    start_enu_m: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -194,7 +201,10 @@ class VehicleLink:
         self.unix_clock = unix_clock
         self.publish_pose = publish_pose
         self.stats = VehicleLinkStats()
-        self.sequence = StartupSequence(config.startup, name=f"vehicle {config.robot_id}")
+        startup = config.startup
+        if config.start_enu_m is not None:
+            startup = replace(startup, fly_to_start=True)
+        self.sequence = StartupSequence(startup, name=f"vehicle {config.robot_id}")
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path is not None else None
         # (velocity ENU, received at, sent at by the agent, rate from the previous command)
         self._command: tuple[FloatArray, float, float | None, FloatArray | None] | None = None
@@ -559,6 +569,8 @@ def phase_label(link: VehicleLink) -> str:
     phase = link.sequence.phase
     if phase == Phase.STREAM and link.origin_known:
         return phase.value
+    if phase == Phase.FLY_TO_START:
+        return f"{phase.value} ({link.sequence.distance_to_start_m():.0f} m)"
     reason = link.problem
     if reason is None:
         texts = link.sequence.vehicle.statustexts
@@ -691,6 +703,41 @@ class Bridge:
         except BlockingIOError:
             pass
 
+    def _plan_start_paths(self) -> None:
+        """Once every vehicle that flies to its start point is placed in the swarm frame (origin
+        and position known), plan all their paths together so that they stay apart."""
+        flying = [
+            link
+            for link in self.links.values()
+            if link.config.start_enu_m is not None and not link.sequence.start_path_known
+        ]
+        if not flying or any(not x.origin_known or x.sequence.vehicle.pos_ned_m is None for x in flying):
+            return
+        here = np.array(
+            [x.transform.pos_local_ned_to_swarm_enu(x.sequence.vehicle.pos_ned_m) for x in flying]
+        )
+        start = np.array([x.config.start_enu_m for x in flying], dtype=np.float64)
+        plan = plan_start_paths(here, start, START_CLEARANCE_M)
+        if plan.unresolved:
+            pairs = ", ".join(
+                f"{flying[a].config.robot_id}-{flying[b].config.robot_id} {gap:.1f} m"
+                for a, b, gap in plan.unresolved[:8]
+            )
+            more = f" and {len(plan.unresolved) - 8} more" if len(plan.unresolved) > 8 else ""
+            log.warning(
+                "start paths: %d pairs come closer than %.1f m whatever the layers (%s%s): a vehicle "
+                "takes off under another's start point or two cross each other's take-off point",
+                len(plan.unresolved), START_CLEARANCE_M, pairs, more,
+            )  # fmt: skip
+        for link, path in zip(flying, plan.paths, strict=True):
+            local = link.transform.pos_swarm_enu_to_local_ned(path.waypoints_enu_m[1:])
+            link.sequence.set_start_path(local, max(MIN_TAKEOFF_ALT_M, -float(local[0, 2])))
+            up = path.transfer_up_m
+            layer = "vertical" if up is None else f"transfer at z = {up:.1f} m"
+            log.info(
+                "vehicle %d: %.1f m to its start point (%s)", link.config.robot_id, path.length_m, layer
+            )
+
     def run(self, stop: threading.Event) -> None:
         """Serve every link until ``stop`` is set, then close them."""
         selector = selectors.DefaultSelector()
@@ -713,6 +760,7 @@ class Bridge:
                             selector.register(fd, selectors.EVENT_READ, robot_id)
                         registered[robot_id] = (link.generation, fd)
                 self._update_startup_tokens()
+                self._plan_start_paths()
                 t = self.clock()
                 # Only links with something due: incoming telemetry wakes the loop ~60 times a
                 # second per vehicle, and ticking every link on each wake-up would cost N times that.

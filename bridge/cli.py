@@ -124,6 +124,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     max_speed_m_s = MAVLINK_DEFAULTS.max_speed_m_s
     origin = MAVLINK_DEFAULTS.origin_enu_m
     initial_up: dict[int, float] = {}
+    starts: dict[int, tuple[float, float, float]] = {}
     mav = None
     if args.scenario:
         from swarm.scenario import initial_state, load_scenario
@@ -137,6 +138,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         x0, _, _ = initial_state(scenario)
         if x0.shape[1] == 3:
             initial_up = {robot_id: float(x0[row, 2]) for row, robot_id in enumerate(ids)}
+            starts = {robot_id: tuple(float(v) for v in x0[row]) for row, robot_id in enumerate(ids)}  # type: ignore[misc]
     if args.swarm:
         swarm_id = args.swarm
     if args.id is not None:
@@ -195,6 +197,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
                 setup_signing=bool(mav is not None and mav.setup_signing and signed_key is not None),
                 swarm_home_geo=mav.home if (measure and mav is not None) else None,
                 initial_up_m=initial_up.get(robot_id, 0.0) if args.takeoff_alt_m is None else None,
+                start_enu_m=starts.get(robot_id) if args.takeoff_alt_m is None else None,
             )
         )
     epoch = args.epoch

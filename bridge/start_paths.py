@@ -115,7 +115,9 @@ def plan_start_paths(
     here = np.asarray(current_enu_m, dtype=np.float64)
     goal = np.asarray(start_enu_m, dtype=np.float64)
     if here.ndim != 2 or here.shape[1] != 3 or here.shape != goal.shape:
-        raise ValueError(f"current_enu_m, start_enu_m: need two (N, 3) arrays, got {here.shape}, {goal.shape}")
+        raise ValueError(
+            f"current_enu_m, start_enu_m: need two (N, 3) arrays, got {here.shape}, {goal.shape}"
+        )
     if not (np.all(np.isfinite(here)) and np.all(np.isfinite(goal))):
         raise ValueError("current_enu_m, start_enu_m: must be finite")
     if not (np.isfinite(clearance_m) and clearance_m > 0):
@@ -147,7 +149,8 @@ def plan_start_paths(
             j
             for j in order[: position[i]]
             if transfer[j]
-            and segment_distance_m(_flat(here[i]), _flat(goal[i]), _flat(here[j]), _flat(goal[j])) < clearance_m
+            and segment_distance_m(_flat(here[i]), _flat(goal[i]), _flat(here[j]), _flat(goal[j]))
+            < clearance_m
         ]
         layer[i] = _lowest_free(floor, [float(layer[j]) for j in placed], clearance_m)
     paths = []

@@ -7,12 +7,20 @@ the phase would take it (mode, armed, in the air), so after a reconnect it resum
 starting over.
 
 ArduPilot Copter:  heartbeat -> message rates -> GUIDED -> arm (retry while refused) ->
-                   MAV_CMD_NAV_TAKEOFF to the take-off altitude -> stream.
+                   MAV_CMD_NAV_TAKEOFF to the take-off altitude -> [fly to start] -> stream.
 PX4:               heartbeat -> message rates -> stream zero setpoints (OFFBOARD needs them) ->
                    OFFBOARD (retry while TEMPORARILY_REJECTED) -> arm -> climb with velocity
-                   setpoints -> stream.
+                   setpoints -> [fly to start] -> stream.
 In STREAM, a vehicle that left the mode (PX4's offboard-loss Hold, a pilot) or disarmed sends the
 sequence back to the phase that fixes it.
+
+Fly to start (``StartupConfig.fly_to_start``): the vehicle is not armed before its path to its
+start point x_i(0) is known (:meth:`StartupSequence.set_start_path`; the bridge plans all its
+vehicles' paths at once with :mod:`bridge.start_paths`); it takes off to the path's first altitude,
+flies the waypoints with velocity setpoints (a proportional law capped horizontally and
+vertically, so it keeps to the straight legs between waypoints) and streams, i.e. reports ready,
+only once it holds at its start point. A vehicle found already in the air that this sequence did
+not take off (a bridge restarted mid-run) resumes streaming where it is.
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -44,6 +52,7 @@ class Phase(enum.Enum):
     ARM = "arm"
     TAKEOFF = "takeoff"
     CLIMB = "climb"
+    FLY_TO_START = "fly_to_start"
     STREAM = "stream"
 
 
@@ -81,6 +90,17 @@ class StartupConfig:
         PX4 climb speed in OFFBOARD to the take-off altitude [m/s].
     alt_tolerance_m : float
         Altitude counted as reached within this [m].
+    fly_to_start : bool
+        Wait for a start path before arming and fly it before streaming (see the module doc).
+    start_speed_xy_m_s, start_speed_z_m_s : float
+        Speed caps on the way to the start point [m/s].
+    start_gain_1_s : float
+        Velocity per metre of distance to the next waypoint [1/s].
+    start_tolerance_m : float
+        A waypoint is reached within this [m]; the start point too, before holding.
+    start_hold_s, start_hold_speed_m_s : float
+        Ready once within ``start_tolerance_m`` of the start point and slower than
+        ``start_hold_speed_m_s`` for ``start_hold_s`` [s, m/s].
     """
 
     takeoff_alt_m: float = 10.0
@@ -90,6 +110,13 @@ class StartupConfig:
     prestream_s: float = 1.0
     climb_rate_m_s: float = 2.0
     alt_tolerance_m: float = 0.5
+    fly_to_start: bool = False
+    start_speed_xy_m_s: float = 3.0
+    start_speed_z_m_s: float = 1.0
+    start_gain_1_s: float = 0.8
+    start_tolerance_m: float = 0.3
+    start_hold_s: float = 1.0
+    start_hold_speed_m_s: float = 0.2
 
     def __post_init__(self) -> None:
         for name in (
@@ -98,6 +125,11 @@ class StartupConfig:
             "ack_timeout_s",
             "retry_interval_s",
             "climb_rate_m_s",
+            "start_speed_xy_m_s",
+            "start_speed_z_m_s",
+            "start_gain_1_s",
+            "start_tolerance_m",
+            "start_hold_speed_m_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -136,6 +168,8 @@ class VehicleView:
     armed: bool = False
     landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
     alt_m: float = math.nan
+    pos_ned_m: FloatArray | None = None
+    vel_ned_m_s: FloatArray | None = None
     last_heartbeat_t: float = -math.inf
     statustexts: list[tuple[float, str]] = field(default_factory=list)
 
@@ -160,6 +194,35 @@ class StartupSequence:
         self._phase_t = 0.0
         self._rates_todo: list[int] = []
         self._retry_after = -math.inf
+        self._start_path_ned_m: FloatArray | None = None
+        self._waypoint = 0
+        self._holding_since = math.inf
+        self._took_off = False
+        self._waiting_logged = False
+
+    def set_start_path(self, waypoints_ned_m: FloatArray, takeoff_alt_m: float) -> None:
+        """The way to the start point (K, 3) [m, vehicle local NED], flown after the take-off to
+        ``takeoff_alt_m`` [m above the local origin]; its last row is the start point."""
+        path = np.asarray(waypoints_ned_m, dtype=np.float64)
+        if path.ndim != 2 or path.shape[1] != 3 or len(path) == 0 or not np.all(np.isfinite(path)):
+            raise ValueError(f"waypoints_ned_m: must be a finite (K, 3) array, got shape {path.shape}")
+        self._start_path_ned_m = path
+        self._waypoint = 0
+        self.config = replace(self.config, takeoff_alt_m=takeoff_alt_m)
+
+    @property
+    def start_path_known(self) -> bool:
+        """Whether the vehicle may arm: it has its start path, or needs none."""
+        return not self.config.fly_to_start or self._start_path_ned_m is not None
+
+    def distance_to_start_m(self) -> float:
+        """What is left of the way to the start point [m] (nan before position or path are known)."""
+        path, pos = self._start_path_ned_m, self.vehicle.pos_ned_m
+        if path is None or pos is None:
+            return math.nan
+        rest = path[self._waypoint :]
+        legs = np.linalg.norm(np.diff(rest, axis=0), axis=1).sum() if len(rest) > 1 else 0.0
+        return float(np.linalg.norm(rest[0] - pos) + legs)
 
     # -- what the bridge reads ---------------------------------------------------------------
     @property
@@ -168,8 +231,10 @@ class StartupSequence:
         if self.phase == Phase.STREAM:
             return True
         if self.vehicle.autopilot == "px4":
-            return self.phase in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, Phase.CLIMB)
-        return False
+            return self.phase in (
+                Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, Phase.CLIMB, Phase.FLY_TO_START
+            )  # fmt: skip
+        return self.phase == Phase.FLY_TO_START
 
     def velocity_override_ned(self) -> FloatArray | None:
         """The velocity to stream instead of the agent's [m/s, NED], or None in STREAM (the agent's)."""
@@ -177,7 +242,22 @@ class StartupSequence:
             return None
         if self.phase == Phase.CLIMB:
             return np.array([0.0, 0.0, -self.config.climb_rate_m_s])
+        if self.phase == Phase.FLY_TO_START:
+            return self._start_velocity_ned()
         return np.zeros(3)
+
+    def _start_velocity_ned(self) -> FloatArray:
+        """Velocity towards the current waypoint [m/s, NED], capped as StartupConfig says."""
+        path, pos = self._start_path_ned_m, self.vehicle.pos_ned_m
+        if path is None or pos is None:
+            return np.zeros(3)
+        c = self.config
+        vel = c.start_gain_1_s * (path[self._waypoint] - pos)
+        speed_xy = float(np.hypot(vel[0], vel[1]))
+        if speed_xy > c.start_speed_xy_m_s:
+            vel[:2] *= c.start_speed_xy_m_s / speed_xy
+        vel[2] = min(max(vel[2], -c.start_speed_z_m_s), c.start_speed_z_m_s)
+        return vel
 
     # -- input -------------------------------------------------------------------------------
     def on_message(self, msg: mavlink.MAVLink_message, t: float) -> None:
@@ -199,6 +279,8 @@ class StartupSequence:
             v.landed_state = msg.landed_state
         elif kind == "LOCAL_POSITION_NED":
             v.alt_m = -msg.z
+            v.pos_ned_m = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
+            v.vel_ned_m_s = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             v.statustexts.append((t, text))
@@ -234,6 +316,7 @@ class StartupSequence:
             Phase.ARM: self._arm,
             Phase.TAKEOFF: self._takeoff,
             Phase.CLIMB: self._climb,
+            Phase.FLY_TO_START: self._fly_to_start,
             Phase.STREAM: self._stream,
         }[self.phase]
         return handler(t)
@@ -350,24 +433,44 @@ class StartupSequence:
             self._enter(Phase.SET_MODE, t)
             return []
         if self.vehicle.armed:
+            if (
+                self.vehicle.autopilot == "px4"
+                and self.vehicle.landed_state != mavlink.MAV_LANDED_STATE_IN_AIR
+            ):
+                self._took_off = True  # the CLIMB phase lifts it off
             self._enter(Phase.CLIMB if self.vehicle.autopilot == "px4" else Phase.TAKEOFF, t)
             return self.poll(t)
+        if not self.start_path_known:
+            if not self._waiting_logged:
+                self._log(t, "waiting for the path to the start point before arming")
+                self._waiting_logged = True
+            return []
         out, _ = self._command(t, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0, 0, 0, 0, 0, 0))
         return out
+
+    def _after_takeoff(self, t: float) -> None:
+        """In the air at the take-off altitude: fly to the start point if this sequence took off."""
+        if self.config.fly_to_start and self._took_off and self._start_path_ned_m is not None:
+            self._holding_since = math.inf
+            self._enter(Phase.FLY_TO_START, t)
+        else:
+            self._enter(Phase.STREAM, t)
 
     def _takeoff(self, t: float) -> list:
         v = self.vehicle
         if v.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR:
-            self._enter(Phase.STREAM, t)
+            self._after_takeoff(t)
             return []
         if not v.armed:
             self._enter(Phase.ARM, t)
             return []
         if v.landed_state == mavlink.MAV_LANDED_STATE_TAKEOFF:
             return []  # climbing; ArduPilot ignores guided targets until the take-off completes
-        out, _ = self._command(
+        out, result = self._command(
             t, mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, self.config.takeoff_alt_m)
         )
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self._took_off = True
         return out
 
     def _climb(self, t: float) -> list:
@@ -375,7 +478,32 @@ class StartupSequence:
             self._enter(Phase.SET_MODE, t)
             return []
         if self.vehicle.alt_m >= self.config.takeoff_alt_m - self.config.alt_tolerance_m:
-            self._log(t, f"at {self.vehicle.alt_m:.1f} m: streaming the agent's commands")
+            self._log(t, f"at {self.vehicle.alt_m:.1f} m")
+            self._after_takeoff(t)
+        return []
+
+    def _fly_to_start(self, t: float) -> list:
+        v = self.vehicle
+        if v.custom_mode != self._wanted_mode or not v.armed:
+            self._log(t, "vehicle left the control mode or disarmed on the way to its start point")
+            self._enter(Phase.SET_MODE, t)
+            return []
+        path, pos = self._start_path_ned_m, v.pos_ned_m
+        if path is None or pos is None:
+            return []
+        c = self.config
+        last = len(path) - 1
+        while self._waypoint < last and np.linalg.norm(path[self._waypoint] - pos) <= c.start_tolerance_m:
+            self._waypoint += 1
+        speed = float(np.linalg.norm(v.vel_ned_m_s)) if v.vel_ned_m_s is not None else math.inf
+        at_start = self._waypoint == last and np.linalg.norm(path[last] - pos) <= c.start_tolerance_m
+        if not (at_start and speed <= c.start_hold_speed_m_s):
+            self._holding_since = math.inf
+        elif self._holding_since == math.inf:
+            self._holding_since = t
+        elif t - self._holding_since >= c.start_hold_s:
+            self._log(t, "holding at the start point: streaming the agent's commands")
+            self._took_off = False  # there once: a later mode change resumes streaming, never flies back
             self._enter(Phase.STREAM, t)
         return []
 

@@ -70,13 +70,20 @@ def describe_missing(missing: Iterable[tuple[str, int]], phases: dict[int, str] 
         ids = sorted(by_role[role])
         if role == "vehicle":
             known = phases or {}
-            texts = [f"vehicle {i} in {known[i]}" if i in known else f"vehicle {i} (no bridge)" for i in ids]
+            texts = [_vehicle_phase(i, known[i]) if i in known else f"vehicle {i} (no bridge)" for i in ids]
             parts.append("bridge: " + ", ".join(texts))
         elif role == "agent":
             parts.append(("agent " if len(ids) == 1 else "agents ") + ", ".join(map(str, ids)))
         else:
             parts.append(role if ids == [0] else f"{role} " + ", ".join(map(str, ids)))
     return "; ".join(parts) if parts else "nothing"
+
+
+def _vehicle_phase(robot_id: int, phase: str) -> str:
+    """``vehicle 2 in takeoff``; ``vehicle 3: flying to start (12 m)`` (the bridge's phase labels)."""
+    if phase.startswith("fly_to_start"):
+        return f"vehicle {robot_id}: flying to start{phase.removeprefix('fly_to_start')}"
+    return f"vehicle {robot_id} in {phase}"
 
 
 class ReadyWatcher:
