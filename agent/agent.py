@@ -49,6 +49,7 @@ from swarm import messages as wire
 from swarm.barrier import EpochFollower
 from swarm.clock import Clock, PendingEpochClock
 from swarm.link import TARGET, DelayLine, LinkModel
+from swarm.mavlink_config import MAX_COMMAND_LAG_S
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
 log = logging.getLogger("cgvf.agent")
@@ -116,6 +117,9 @@ class AgentConfig:
     phase_seed: int | None = None
     vehicle_lag_s: float = 0.0
     join_listen_s: float = 0.0
+    vehicle_delay_s: float = 0.0
+    """In mavlink mode, the vehicles' dead time the command also compensates [s] (see
+    cgvf.law.lag_compensated_velocity; swarm.mavlink_config ``command_delay_s``)."""
 
     def __post_init__(self) -> None:
         if self.robot_id not in self.scenario.robots.ids:
@@ -124,8 +128,10 @@ class AgentConfig:
             )
         if self.vehicles not in ("ideal", "mavlink"):
             raise ValueError(f"--vehicles: must be ideal or mavlink, got {self.vehicles!r}")
-        if not (math.isfinite(self.vehicle_lag_s) and 0 <= self.vehicle_lag_s <= 1.0):
-            raise ValueError(f"vehicle_lag_s: must be in [0, 1] s, got {self.vehicle_lag_s!r}")
+        for name in ("vehicle_lag_s", "vehicle_delay_s"):  # real copters lag seconds (issue 10)
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 <= value <= MAX_COMMAND_LAG_S):
+                raise ValueError(f"{name}: must be in [0, {MAX_COMMAND_LAG_S:g}] s, got {value!r}")
         positive = ("control_rate_hz", "publish_rate_hz", "neighbour_timeout_s", "duration_s")
         positive += ("pose_timeout_s",)
         for name in positive:
@@ -653,7 +659,8 @@ class Agent:
             return u
         hold = 0.5 / self.cfg.control_rate_hz
         command = lag_compensated_velocity(
-            law.u[:1], self.omega, self.drift, law.point, self.surface, hold, self.cfg.vehicle_lag_s
+            law.u[:1], self.omega, self.drift, law.point, self.surface, hold, self.cfg.vehicle_lag_s,
+            self.cfg.vehicle_delay_s,
         )  # the law was evaluated at self.omega: its surface point is reused
         return command[0, :3]
 

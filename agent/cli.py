@@ -101,6 +101,7 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
         safety=safety,
         diagnostics_rate_hz=swarm.diagnostics_rate_hz,
         vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
+        vehicle_delay_s=scenario.mavlink.command_delay_s if vehicles == "mavlink" else 0.0,
         **({"pose_timeout_s": args.pose_timeout_s} if args.pose_timeout_s is not None else {}),
         **({"join_listen_s": args.join_listen_s} if args.join_listen_s is not None else {}),
     )

@@ -233,6 +233,7 @@ def lag_compensated_velocity(
     surface: Surface,
     hold_s: float,
     lag_s: float,
+    delay_s: float = 0.0,
 ) -> FloatArray:
     """The velocity command (N, n) [m/s] for vehicles that lag the law's ``u`` and hold each
     command for a control period.
@@ -245,6 +246,11 @@ def lag_compensated_velocity(
     Omega + hold_s r. The lead is taken along the drift, not along the law's own rate: that
     rate jitters with the barrier's stiffness, and a lead built on it amplifies the jitter.
 
+    A vehicle that also acts on each command ``delay_s`` late (an autopilot's transport and
+    estimator dead time) flies at t what was asked for at t + delay: the lead then goes to
+    Omega + (hold_s + delay_s) r, exactly along the drift rather than as the first-order
+    ``(lag_s + delay_s) dv`` a pure lag of ``lag_s + delay_s`` would give.
+
     Parameters
     ----------
     u : (N, n) the law's command [m/s].
@@ -254,9 +260,10 @@ def lag_compensated_velocity(
     surface : the surface f.
     hold_s : half the control period [s].
     lag_s : the vehicle's velocity time constant [s].
+    delay_s : the vehicle's dead time before it acts on a command [s].
     """
     r1, r2 = float(drift[0]), float(drift[1])
-    ahead = np.asarray(omega, dtype=float) + hold_s * np.asarray(drift, dtype=float)
+    ahead = np.asarray(omega, dtype=float) + (hold_s + delay_s) * np.asarray(drift, dtype=float)
     later = surface.evaluate(ahead)
     bend = surface.second_derivatives(ahead)
     v_now = point.f1 * r1 + point.f2 * r2

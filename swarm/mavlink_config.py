@@ -79,6 +79,10 @@ class MavlinkConfig:
     command_lag_s: float | None = None
     """The velocity lag the agents' command compensates (agent.agent.AgentConfig.vehicle_lag_s)
     [s]; None: ``velocity_lag_s``, the simulated vehicles' own. Set it for real vehicles."""
+    command_delay_s: float = 0.0
+    """The dead time the agents' command also compensates (agent.agent.AgentConfig.vehicle_delay_s)
+    [s]: an autopilot acts on a setpoint that late (bench/README.md "SITL": on the autopilot model
+    compensating delay and lag apart beats a pure lag of their sum)."""
 
     @property
     def lag_compensated_s(self) -> float:
@@ -176,6 +180,7 @@ def parse_mavlink_config(raw: Mapping[str, Any] | None, ids: Sequence[int]) -> M
     command_lag = (
         None if lag_raw is None else number(lag_raw, "mavlink.command_lag_s", ge=0, le=MAX_COMMAND_LAG_S)
     )
+    command_delay = number(get("command_delay_s"), "mavlink.command_delay_s", ge=0, le=MAX_COMMAND_LAG_S)
     url_raw = table.get("url", None)
     url = None if url_raw is None else _url(url_raw, "mavlink.url")
     setup_signing = boolean(get("setup_signing"), "mavlink.setup_signing")
@@ -219,6 +224,7 @@ def parse_mavlink_config(raw: Mapping[str, Any] | None, ids: Sequence[int]) -> M
         setup_signing=setup_signing,
         dynamics=dynamics,
         command_lag_s=command_lag,
+        command_delay_s=command_delay,
     )
     if config.real_vehicles:
         seen: dict[str, int] = {}
