@@ -137,14 +137,36 @@ law's k = 0.6 pulls it back. The measured margins behind these values are in ben
 "MAVLink"; the Omega-space barrier is judged exactly as for ideal vehicles."""
 
 
-def thresholds_for(source: str) -> dict[str, float]:
+AUTOPILOT_THRESHOLDS = {"max_abs_phi": 1.0, "max_rate_error": 0.1, "centroid_error": 0.3}
+"""MAVLink vehicles flown by an autopilot's own velocity loop (``[mavlink] dynamics = "autopilot"``,
+the simhost's default, and real vehicles): ArduCopter's stock loop acts 0.2 s late through a
+0.5 s time constant, accelerates at most 2.5 m/s^2 and slews at 5 m/s^3, so even at a feasible
+pace (``[target] time_scale``, ``cgvf check``) every stall of the machine costs more position
+error than under the 0.1 s ideal lag, and it is pulled back more slowly. The values rest on the
+real SITL copters of issue 10 at a pace this slow (max|phi| and centroid error measured there,
+bench/README.md "SITL") with room for the simulated fleet's 22 vehicles on one machine; the
+barrier is judged exactly as always."""
+
+
+def thresholds_for(source: str, dynamics: str | None = None) -> dict[str, float]:
     """The objectives' thresholds for a run recorded by ``source`` ("sim", "swarm",
-    "swarm-mavlink", "netsim")."""
+    "swarm-mavlink", "netsim"); MAVLink runs by the vehicles' ``[mavlink] dynamics``."""
     if source == "sim":
         return dict(SIM_THRESHOLDS)
+    if source == "swarm-mavlink" and dynamics == "autopilot":
+        return dict(AUTOPILOT_THRESHOLDS)
     if source == "swarm-mavlink":
         return dict(MAVLINK_THRESHOLDS)
     return dict(NETWORKED_THRESHOLDS)
+
+
+def _dynamics(scenario: Any) -> str | None:
+    """The vehicle model a MAVLink run was flown with: "ideal-lag" or "autopilot" (real vehicles
+    are judged as the autopilot model, which stands in for them)."""
+    mavlink = getattr(scenario, "mavlink", None)
+    if mavlink is None:
+        return None
+    return "autopilot" if mavlink.real_vehicles else str(mavlink.dynamics)
 
 
 def run_metrics(run: Run, source: str = "sim") -> dict[str, Any]:
@@ -168,7 +190,7 @@ def run_metrics(run: Run, source: str = "sim") -> dict[str, Any]:
             rate_target=target_rate(scenario.n, law.m),
             window_s=scenario.run.metrics_window_s,
             robot_ids=np.asarray(arrays["robot_ids"]),
-            thresholds=thresholds_for(source),
+            thresholds=thresholds_for(source, _dynamics(scenario)),
         )
     )
 

@@ -66,3 +66,21 @@ def test_a_slower_target_lowers_the_formed_demands_by_its_square() -> None:
     assert fast.accel_xy_m_s2 > 2.5  # the paper's pace is beyond stock ArduCopter
     assert slow.speed_xy_m_s == pytest.approx(0.5 * fast.speed_xy_m_s, rel=0.1)
     assert slow.accel_xy_m_s2 == pytest.approx(0.25 * fast.accel_xy_m_s2, rel=0.15)
+
+
+ARDUCOPTER = (ROOT / "scenarios/paper-torus-arducopter.toml").read_text()
+
+
+def test_the_papers_pace_on_the_default_simhost_fails_cgvf_check_with_one_line_of_advice() -> None:
+    # The shipped scenario names no dynamics: the default is the autopilot model.
+    shipped = loads_scenario(ARDUCOPTER)
+    assert shipped.mavlink.dynamics == "autopilot" and shipped.target.time_scale == 0.4
+    stock_pace = ARDUCOPTER.replace("time_scale = 0.4", "time_scale = 1.0").replace("count = 22", "count = 3")
+    lines = check_lines(loads_scenario(stock_pace))  # the reference simulator, 3 robots
+    verdict = lines[0]
+    assert verdict.startswith("infeasible: demands horizontal acceleration"), verdict
+    assert "ArduCopter stock WPNAV_ACCEL allows 2.5" in verdict and "\n" not in verdict
+    scale = float(verdict.split("time_scale = ")[1].split()[0])
+    assert 0.3 <= scale <= 0.5 and "raise WPNAV_ACCEL" in verdict
+    # The shipped pace is what that advice asks, and the check says so.
+    assert check_lines(loads_scenario(ARDUCOPTER.replace("count = 22", "count = 3")))[0].startswith("ok")

@@ -180,6 +180,10 @@ def test_each_kind_of_run_is_judged_at_its_own_tolerance() -> None:
     assert thresholds_for("sim") == SIM_THRESHOLDS
     assert thresholds_for("swarm") == thresholds_for("netsim") == NETWORKED_THRESHOLDS
     assert thresholds_for("swarm-mavlink") == MAVLINK_THRESHOLDS
+    assert thresholds_for("swarm-mavlink", "ideal-lag") == MAVLINK_THRESHOLDS
+    from lab.report import AUTOPILOT_THRESHOLDS
+
+    assert thresholds_for("swarm-mavlink", "autopilot") == AUTOPILOT_THRESHOLDS != MAVLINK_THRESHOLDS
     # looser only where the vehicles lag; never looser than the networked swarm for ideal vehicles
     assert all(MAVLINK_THRESHOLDS[k] >= NETWORKED_THRESHOLDS[k] >= SIM_THRESHOLDS[k] for k in SIM_THRESHOLDS)
 
