@@ -91,7 +91,7 @@ def sitl(tmp_path: Path) -> Iterator[Path]:
     text = _scenario_text()
     scenario_file = tmp_path / "sitl.toml"
     scenario_file.write_text(text)
-    procs = []
+    procs, logs = [], []
     for i, (lat, lon, alt) in enumerate(homes(text)):
         cwd = tmp_path / f"sitl-{i}"  # its own eeprom.bin and logs: no key, stock parameters
         cwd.mkdir()
@@ -100,6 +100,7 @@ def sitl(tmp_path: Path) -> Iterator[Path]:
             "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0", "--defaults", _defaults_file(),
         ]  # fmt: skip
         log = (cwd / "sitl.log").open("w")
+        logs.append(log)  # closed after the instances stop: warnings are errors in this suite
         procs.append(
             subprocess.Popen(argv, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         )
@@ -110,6 +111,8 @@ def sitl(tmp_path: Path) -> Iterator[Path]:
             os.killpg(proc.pid, signal.SIGTERM)
         for proc in procs:
             proc.wait(10)
+        for log in logs:
+            log.close()
 
 
 def test_cgvf_up_flies_three_sitl_copters_with_distinct_homes(sitl: Path, tmp_path: Path) -> None:
