@@ -48,6 +48,7 @@ from cgvf.types import FloatArray
 from swarm import messages as wire
 from swarm.barrier import EpochFollower
 from swarm.clock import Clock, PendingEpochClock
+from swarm.clock_sync import ClockBounds, ClockPinger, ClockServer, OffsetEstimator
 from swarm.link import TARGET, DelayLine, LinkModel
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
 
@@ -160,6 +161,7 @@ class AgentCounters:
     diagnostics_dropped: int = 0
     stale_pose_ticks: int = 0
     joined_at_s: float | None = None
+    clock_warnings: int = 0
 
 
 class Agent:
@@ -248,6 +250,14 @@ class Agent:
         self.counters = AgentCounters()
         self.law = None
         self._lock = threading.Lock()
+        # neighbours' clocks (swarm.clock_sync): their stamps are corrected by the measured offset
+        # and aged with its error bound; run() feeds the estimator from a pinger thread
+        self.clock_offsets = OffsetEstimator()
+        self.clock_bounds = ClockBounds(
+            self.clock_offsets, scenario.swarm.clock_offset_bound_s, scenario.swarm.max_clock_offset_s,
+            cfg.robot_id,
+        )  # fmt: skip
+        self.clock_ahead_s = 0.0  # the largest any neighbour's clock may be ahead of ours
 
     def _unheard(self, robot_id: int) -> _Neighbour:
         """The late-start convention's entry for a robot not heard (``unheard_view``)."""
@@ -263,7 +273,10 @@ class Agent:
         """A neighbour's RobotState, received by ``t_receive``; drained from a queue, it arrived
         after ``arrived_after`` (the previous drain), and its send time is then the best estimate
         of its arrival (loopback transport is ~ms), which the link model's delay starts from."""
-        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
+        # "from the future" judged on the sender's clock: ours plus the most any clock is ahead
+        msg = wire.decode_or_count(
+            wire.RobotState, payload, key, self.rejects, self.guard, t_receive + self.clock_ahead_s
+        )
         if msg is None or msg.robot_id == self.cfg.robot_id:
             return
         self.counters.messages_rx += 1
@@ -367,8 +380,9 @@ class Agent:
                 log.warning("robot %d: robot %d is back: avoided as never heard until heard", me, robot_id)
                 self.neighbours[robot_id] = self._unheard(robot_id)
                 self.heard.discard(robot_id)
+        correction = self.clock_bounds.correction
         for robot_id in list(self.neighbours):
-            age = t - self.neighbours[robot_id].t_sent
+            age = t - (self.neighbours[robot_id].t_sent - correction(robot_id)[0])
             if robot_id in gone:
                 log.warning("robot %d: forgetting robot %d (its liveliness token is gone)", me, robot_id)
                 del self.neighbours[robot_id]
@@ -397,13 +411,15 @@ class Agent:
             return NeighbourView.empty()
         ids = np.array(chosen, dtype=np.intp)
         values = [self.neighbours[robot_id] for robot_id in chosen]
+        clocks = np.array([self.clock_bounds.correction(robot_id) for robot_id in chosen]).reshape(-1, 2)
         return NeighbourView(
             rows=np.zeros(len(ids), dtype=np.intp),
             omega_sent=np.array([v.omega for v in values]),
-            t_sent=np.array([v.t_sent for v in values]),
+            t_sent=np.array([v.t_sent for v in values]) - clocks[:, 0],  # on this agent's clock
             ids=ids,
             speed_bound=np.array([v.speed_bound for v in values]),
             speed_bound_before=np.array([v.speed_bound_before for v in values]),
+            clock_error_s=clocks[:, 1],
         )
 
     def _target_now(self, t: float) -> FloatArray:
@@ -499,6 +515,7 @@ class Agent:
         """
         started = time.perf_counter()
         t_tick = t if t_tick is None else t_tick
+        self._refresh_clocks(t)
         self._take_inbox(t)
         self._drop_stale(t)
         if self.t_last is None:
@@ -544,10 +561,14 @@ class Agent:
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
         # command); otherwise the sub-step's, 20 ms older, serves the promise
         final = self._diagnostics_due(t_tick) or self.cfg.vehicles == "mavlink"
-        neighbours = [
-            (v.omega[0], v.omega[1], v.t_sent, v.speed_bound, v.speed_bound_before)
-            for v in self.neighbours.values()
-        ]
+        correction = self.clock_bounds.correction
+        neighbours = []
+        for robot_id, v in self.neighbours.items():
+            # the stamp on this agent's clock, and the error left (cgvf.networked.NeighbourView)
+            offset_s, error_s = correction(robot_id)
+            neighbours.append(
+                (v.omega[0], v.omega[1], v.t_sent - offset_s, v.speed_bound, v.speed_bound_before, error_s)
+            )
         result = advance_one(
             t0, t, x, self.omega, self.omega_hat, hat_rate, neighbours, self.surface, self.params,
             self.cfg.safety, x_velocity, cap, final, self.gains,
@@ -571,6 +592,13 @@ class Agent:
         self.t_last = t
         self.counters.ticks += 1
         self._publish(t, t_tick, time.perf_counter() - started)
+
+    def _refresh_clocks(self, t: float) -> None:
+        """The neighbours' clock corrections (every ``swarm.clock_sync.REFRESH_S``), and the warnings."""
+        bounds = self.clock_bounds
+        bounds.refresh(t)
+        self.counters.clock_warnings = bounds.warnings
+        self.clock_ahead_s = max(bounds.ahead_s, 0.0)
 
     def _diagnostics_due(self, t_tick: float) -> bool:
         return t_tick - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or self.final_tick
@@ -781,6 +809,15 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             timer.daemon = True
             timer.start()
 
+    # neighbours' clocks: answer ours, measure theirs (swarm.clock_sync), the robots alive
+    clock_server = ClockServer(session, swarm, cfg.robot_id, clock)
+
+    def alive_peers() -> set[int]:
+        with agent._lock:
+            return set(agent.alive)
+
+    pinger = ClockPinger(session, swarm, cfg.robot_id, clock, agent.clock_offsets, alive_peers).start()
+
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
     # with the tokens already alive: a robot that joins late must know who is there (Agent._join)
@@ -829,6 +866,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         if not stop.is_set():
             clock.sleep_until(cfg.duration_s + END_LINGER_S, stop)
     finally:
+        pinger.close()
+        clock_server.close()
         outbox.put(None)
         sender.join(timeout=5.0)
         for sub in subscriptions:

@@ -123,7 +123,9 @@ class NeighbourView:
     speed_bound : (P,) the speed relative to the drift the neighbour promised not to exceed
     while this message is younger than the neighbour timeout [rad/s] (``SpeedPromises``);
     speed_bound_before : (P,) the promise of its previous message, which bounds its motion in
-    the moments before this one was sent (default: ``speed_bound``).
+    the moments before this one was sent (default: ``speed_bound``);
+    clock_error_s : (P,) how far ``t_sent``, on the receiver's clock, may be from the true send
+    time (the clocks' offset bound, ``swarm.clock_sync``) [s] (default: 0, one clock).
     """
 
     rows: IntArray
@@ -132,10 +134,13 @@ class NeighbourView:
     ids: IntArray
     speed_bound: FloatArray
     speed_bound_before: FloatArray | None = None
+    clock_error_s: FloatArray | None = None
 
     def __post_init__(self) -> None:
         if self.speed_bound_before is None:
             object.__setattr__(self, "speed_bound_before", self.speed_bound)
+        if self.clock_error_s is None:
+            object.__setattr__(self, "clock_error_s", np.zeros(len(self.t_sent)))
 
     @staticmethod
     def empty() -> NeighbourView:
@@ -143,7 +148,7 @@ class NeighbourView:
         return NeighbourView(z, np.zeros((0, 2)), np.zeros(0), z, np.zeros(0))
 
     def subset(self, keep: BoolArray) -> NeighbourView:
-        assert self.speed_bound_before is not None
+        assert self.speed_bound_before is not None and self.clock_error_s is not None
         return NeighbourView(
             self.rows[keep],
             self.omega_sent[keep],
@@ -151,6 +156,7 @@ class NeighbourView:
             self.ids[keep],
             self.speed_bound[keep],
             self.speed_bound_before[keep],
+            self.clock_error_s[keep],
         )
 
     def predicted(self, t: float, drift: FloatArray) -> FloatArray:
@@ -163,14 +169,27 @@ class NeighbourView:
         """
         return self.omega_sent + (t - self.t_sent)[:, None] * drift
 
-    def uncertainty(self, t: float, window_s: float, max_speed: float) -> FloatArray:
+    def uncertainty(
+        self, t: float, window_s: float, max_speed: float, drift_speed_rad_s: float = 0.0
+    ) -> FloatArray:
         """How far each neighbour can be from its prediction at t [rad], (P,).
 
         After t_sent: its promise for the window, ``max_speed`` beyond. Before t_sent (a message
-        newer than the sub-step): what it had promised before, ``speed_bound_before``."""
+        newer than the sub-step): what it had promised before, ``speed_bound_before``. With a
+        clock error e the true age lies within e of ``t - t_sent``: the ball is the larger of the
+        two ends' (the function is V-shaped in the age) plus ``drift_speed_rad_s * e``, the error
+        of predicting along the drift over the wrong age (``drift_speed_rad_s`` = |dOmega*/dt|)."""
+        assert self.speed_bound_before is not None and self.clock_error_s is not None
+
+        def ball(age: FloatArray) -> FloatArray:
+            ahead = self.speed_bound * np.minimum(age, window_s) + max_speed * np.maximum(age - window_s, 0.0)
+            return np.where(age >= 0.0, ahead, self.speed_bound_before * -age)
+
         age = t - self.t_sent
-        ahead = self.speed_bound * np.minimum(age, window_s) + max_speed * np.maximum(age - window_s, 0.0)
-        return np.where(age >= 0.0, ahead, self.speed_bound_before * -age)
+        error = self.clock_error_s
+        if not np.any(error):
+            return ball(age)
+        return np.maximum(ball(age - error), ball(age + error)) + drift_speed_rad_s * error
 
 
 @dataclass(frozen=True)
@@ -336,7 +355,7 @@ def _believed_pairs(
     # true distance, so the safety rule never acts on an optimistic gap
     age = np.abs(t - view.t_sent)
     window = safety.promise_window_s
-    uncertainty = view.uncertainty(t, window, safety.max_relative_speed)
+    uncertainty = view.uncertainty(t, window, safety.max_relative_speed, float(np.hypot(*drift)))
     bound = s - uncertainty
     nearest = np.full(m, np.inf)
     np.minimum.at(nearest, view.rows, bound)
@@ -373,9 +392,10 @@ def _relevant(
     diff = omega[view.rows] - view.predicted(t0_s, drift)
     s = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     window = safety.promise_window_s
+    drift_speed = float(np.hypot(*drift))
     unc1 = np.maximum(
-        view.uncertainty(t0_s, window, safety.max_relative_speed),
-        view.uncertainty(t1_s, window, safety.max_relative_speed),
+        view.uncertainty(t0_s, window, safety.max_relative_speed, drift_speed),
+        view.uncertainty(t1_s, window, safety.max_relative_speed, drift_speed),
     )
     reach = cap[view.rows] * span
     near = s < params.sensing_radius + reach + unc1
@@ -386,9 +406,9 @@ def _relevant(
     return view.subset(keep)
 
 
-Neighbour = tuple[float, float, float, float, float]
+Neighbour = tuple[float, float, float, float, float, float]
 """One neighbour as the float path takes it: (omega_sent w1, w2 [rad], t_sent [s], speed_bound,
-speed_bound_before [rad/s]), the fields of one ``NeighbourView`` row."""
+speed_bound_before [rad/s], clock_error_s [s]), the fields of one ``NeighbourView`` row."""
 
 
 def one_robot_gains(params: LawParams, n: int) -> tuple[list[float], float]:
@@ -413,7 +433,7 @@ def _advance_one(
     final_law: bool = True,
 ) -> StepResult:
     """``advance_one`` on a ``NeighbourView`` (what ``advance`` does for M = 1)."""
-    assert view.speed_bound_before is not None
+    assert view.speed_bound_before is not None and view.clock_error_s is not None
     neighbours = list(
         zip(
             view.omega_sent[:, 0].tolist(),
@@ -421,6 +441,7 @@ def _advance_one(
             view.t_sent.tolist(),
             view.speed_bound.tolist(),
             view.speed_bound_before.tolist(),
+            view.clock_error_s.tolist(),
             strict=True,
         )
     )
@@ -478,9 +499,21 @@ def advance_one(
     hat_rate_x, hat_rate_y = np.asarray(omega_hat_rate, dtype=float).reshape(-1).tolist()
     vel = None if x_velocity is None else np.asarray(x_velocity, dtype=float).reshape(-1).tolist()
     everyone = neighbours
+    drift_speed = math.hypot(dx, dy)
 
     # NeighbourView.uncertainty is written out where it is needed (inline, per neighbour):
-    # age >= 0: bound * min(age, window) + vmax * max(age - window, 0); else bound_before * -age.
+    # age >= 0: bound * min(age, window) + vmax * max(age - window, 0); else bound_before * -age;
+    # with a clock error e (rare off one machine, so out of line): ``ball_with_clock_error``.
+    def ball_with_clock_error(age: float, bound: float, bound_before: float, error: float) -> float:
+        worst = 0.0
+        for a in (age - error, age + error):
+            if a >= 0.0:
+                u = bound * a if a <= window else bound * window + vmax * (a - window)
+            else:
+                u = bound_before * -a
+            if u > worst:
+                worst = u
+        return worst + drift_speed * error
 
     # _relevant: the neighbours that may come within R or whose constraint may bind over [t0, t1]
     reach = cap * span
@@ -488,16 +521,20 @@ def advance_one(
     binding_limit = 3.0 * cap / kappa + 2.0 * reach + reach + r
     neighbours = []  # the relevant ones
     for item in everyone:
-        ox, oy, t_sent, bound, bound_before = item
+        ox, oy, t_sent, bound, bound_before, clock_error = item
         age = t0_s - t_sent
         ex, ey = wx - (ox + age * dx), wy - (oy + age * dy)
         s = math.sqrt(ex * ex + ey * ey)
-        if age >= 0.0:
+        if clock_error:
+            unc0 = ball_with_clock_error(age, bound, bound_before, clock_error)
+        elif age >= 0.0:
             unc0 = bound * age if age <= window else bound * window + vmax * (age - window)
         else:
             unc0 = bound_before * -age
         age = t1_s - t_sent
-        if age >= 0.0:
+        if clock_error:
+            unc1 = ball_with_clock_error(age, bound, bound_before, clock_error)
+        elif age >= 0.0:
             unc1 = bound * age if age <= window else bound * window + vmax * (age - window)
         else:
             unc1 = bound_before * -age
@@ -507,7 +544,7 @@ def advance_one(
             neighbours.append(item)
 
     def believe(
-        t: float, wx: float, wy: float, heard: list[tuple[float, float, float, float, float]]
+        t: float, wx: float, wy: float, heard: list[Neighbour]
     ) -> tuple[list[tuple[float, float, float]], float, list[tuple[float, ...]], float, float, float]:
         """``_believed_pairs`` and ``_own_jacobian``: the law's pairs as (ex, ey, distance), the
         nearest lower bound, the constraints, and the own Jacobian (j11, j12, j22)."""
@@ -516,12 +553,14 @@ def advance_one(
         nearest = math.inf
         j11 = j22 = -c
         j12 = 0.0
-        for ox, oy, t_sent, bound, bound_before in heard:
+        for ox, oy, t_sent, bound, bound_before, clock_error in heard:
             age = t - t_sent  # negative for a message newer than the sub-step: move it back
             px, py = ox + age * dx, oy + age * dy
             ex, ey = wx - px, wy - py
             dist = math.sqrt(ex * ex + ey * ey)
-            if age >= 0.0:
+            if clock_error:
+                uncertainty = ball_with_clock_error(age, bound, bound_before, clock_error)
+            elif age >= 0.0:
                 uncertainty = bound * age if age <= window else bound * window + vmax * (age - window)
             else:
                 uncertainty = bound_before * -age
@@ -929,7 +968,8 @@ def join_point(
     if len(view.rows) == 0:
         return center, math.inf
     others = view.predicted(t, drift)
-    uncertainty = view.uncertainty(t, safety.promise_window_s, safety.max_relative_speed)
+    drift_speed = float(np.hypot(*drift))
+    uncertainty = view.uncertainty(t, safety.promise_window_s, safety.max_relative_speed, drift_speed)
     distance = np.linalg.norm(candidates[:, None, :] - others[None, :, :], axis=2)
     lower = (distance - uncertainty[None, :]).min(axis=1)
     free = np.nonzero(lower >= needed)[0]

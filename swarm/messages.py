@@ -170,6 +170,10 @@ class _Keys:
         """The run's :class:`EpochAnnouncement` (published and answered to queries by the target)."""
         return f"{self.prefix(swarm)}/epoch"
 
+    def clock(self, swarm: str, robot_id: int) -> str:
+        """An agent's clock queryable ``cgvf/<swarm>/clock/<id>``, answered with a :class:`ClockReading`."""
+        return self._robot("clock", swarm, robot_id)
+
 
 keys = _Keys()
 
@@ -749,14 +753,35 @@ class EpochAnnouncement(_Message):
     announced_s: float
 
 
+@dataclass(frozen=True, slots=True)
+class ClockReading(_Message):
+    """An agent's answer to a clock query on ``cgvf/<swarm>/clock/<id>`` (``swarm.clock_sync``).
+
+    ``t_query_s`` echoes the querier's swarm time sent with the query; ``t_reply_s`` is the
+    answering agent's swarm time when it answered [s].
+    """
+
+    TYPE: ClassVar[int] = 9
+    KIND: ClassVar[str] = "clock"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("robot_id", "I", 0),
+        ("t_query_s", "d", 0),
+        ("t_reply_s", "d", 0),
+    )
+
+    robot_id: int
+    t_query_s: float
+    t_reply_s: float
+
+
 Message = (
     RobotState | TargetState | EstimateState | VelocityCommand | VehiclePose | Diagnostics | ProcessStats
-    | EpochAnnouncement
+    | EpochAnnouncement | ClockReading
 )
 MESSAGE_TYPES: dict[int, type[Any]] = {
     cls.TYPE: cls
     for cls in (RobotState, TargetState, EstimateState, VelocityCommand, VehiclePose, Diagnostics,
-                ProcessStats, EpochAnnouncement)
+                ProcessStats, EpochAnnouncement, ClockReading)
 }
 
 

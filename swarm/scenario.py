@@ -173,6 +173,14 @@ class SwarmConfig:
     """How often each agent reports to the recorder [Hz]; the recorder interpolates linearly
     between reports, which cuts the corners of fast curved motion, so pair distances read low
     between reports by an error that falls with the square of the rate."""
+    clock_offset_bound_s: float = 0.005
+    """What an agent assumes of a peer's clock offset until it has measured it (swarm.clock_sync)
+    [s]: added to the age of every message of that peer. One machine: its processes share one
+    clock (a few microseconds); across machines, what their time sync guarantees (chrony over a
+    LAN: well under a millisecond; PTP with hardware stamps: microseconds)."""
+    max_clock_offset_s: float = 0.05
+    """A peer whose measured |offset| + error exceeds this is warned about and counted [s] (its
+    ages still carry the whole bound: safe, but the rule grows cautious, docs/NETWORKED.md)."""
 
 
 @dataclass(frozen=True)
@@ -466,8 +474,14 @@ def _read_swarm(raw: Any) -> SwarmConfig:
     diagnostics = number(
         table.get("diagnostics_rate_hz", 10.0), "swarm.diagnostics_rate_hz", gt=0, le=MAX_RATE_HZ
     )
+    offset_bound = number(
+        table.get("clock_offset_bound_s", 0.005), "swarm.clock_offset_bound_s", ge=0, le=10.0
+    )
+    max_offset = number(table.get("max_clock_offset_s", 0.05), "swarm.max_clock_offset_s", gt=0, le=10.0)
     table.finish()
-    return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics)
+    return SwarmConfig(
+        swarm_id, control, publish, timeout, vehicles, substep, diagnostics, offset_bound, max_offset
+    )
 
 
 def _check_estimator_graph(estimator: EstimatorConfig, target: TargetConfig, ids: Sequence[int]) -> None:
