@@ -10,6 +10,8 @@ moves it by 1e-13 of itself).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -52,6 +54,10 @@ def _random_case(rng: np.random.Generator, surface: Surface) -> tuple[tuple[obje
     kwargs: dict[str, object] = {"speed_cap": np.array([rng.uniform(0.05, 25.0)])}
     if rng.random() < 0.3:
         kwargs["x_velocity"] = rng.normal(0, 2.0, (1, surface.n))
+    # some neighbours' clocks known only to within an error (swarm.clock_sync), drawn last so the
+    # states above are the ones this test always drew
+    clock_error = np.where(rng.random(count) < 0.3, rng.uniform(0.0, 0.3, count), 0.0)
+    view = dataclasses.replace(view, clock_error_s=clock_error)
     return (0.0, span, x, omega, hat, hat_rate, view, surface, PARAMS, SafetyConfig()), kwargs
 
 
