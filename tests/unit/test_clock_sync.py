@@ -155,7 +155,8 @@ def test_the_ball_covers_every_true_age_within_the_clock_error() -> None:
             ball = _view(1.0, error).uncertainty(t, window, vmax, drift_speed)[0]
             for true_age_shift in np.linspace(-error, error, 21):
                 # the truth: the ball of the true age, plus predicting along the drift over the wrong age
-                need = plain.uncertainty(t + true_age_shift, window, vmax)[0] + drift_speed * abs(true_age_shift)
+                need = plain.uncertainty(t + true_age_shift, window, vmax)[0]
+                need += drift_speed * abs(true_age_shift)
                 assert ball >= need - 1e-12, (t, error, true_age_shift)
     assert _view(1.0, 0.0).uncertainty(1.2, window, vmax, drift_speed)[0] == pytest.approx(0.05 * 0.2)
 
@@ -168,6 +169,7 @@ def test_a_clock_error_only_lowers_the_rules_bound_on_the_distance() -> None:
     hat, hat_rate = np.array([[2.0, 0.0]]), target_rate(surface.n)[None]
     bounds = []
     for error in (0.0, 0.05, 0.2):
-        step = advance(0.98, 1.0, x, omega, hat, hat_rate, _view(0.98, error), surface, params, SafetyConfig())
+        view = _view(0.98, error)
+        step = advance(0.98, 1.0, x, omega, hat, hat_rate, view, surface, params, SafetyConfig())
         bounds.append(float(step.min_distance_bound[0]))
     assert bounds[0] > bounds[1] > bounds[2]
