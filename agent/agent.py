@@ -694,6 +694,7 @@ class Agent:
             missed_deadlines=self.counters.missed_deadlines, link_dropped=totals.dropped,
             link_delayed=totals.delayed, rx_rejected=self.rejects.total,
             cpu_s=usage.ru_utime + usage.ru_stime, rss_bytes=float(usage.ru_maxrss * 1024),
+            clock_warnings=self.counters.clock_warnings,
         )  # fmt: skip
 
 

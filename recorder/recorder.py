@@ -371,6 +371,8 @@ class Recording:
         }
         if stats:
             links["received"] = int(sum(s.messages_rx for s in stats.values()))
+            # peers' clocks beyond swarm.max_clock_offset_s, as the agents warned (swarm.clock_sync)
+            links["clock_warnings"] = int(sum(s.clock_warnings for s in stats.values()))
         links["per_robot"] = per_robot
         return links
 

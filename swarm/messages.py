@@ -712,6 +712,7 @@ class ProcessStats(_Message):
         ("rx_rejected", "I", 0),
         ("cpu_s", "d", 0),
         ("rss_bytes", "d", 0),
+        ("clock_warnings", "I", 0),
     )
 
     robot_id: int
@@ -725,6 +726,8 @@ class ProcessStats(_Message):
     rx_rejected: int = 0
     cpu_s: float = 0.0
     rss_bytes: float = 0.0
+    clock_warnings: int = 0
+    """Warnings logged about peers' clocks beyond ``swarm.max_clock_offset_s`` (agents, swarm.clock_sync)."""
 
     def key(self, swarm: str, role: str = "agent") -> str:  # type: ignore[override]
         """The key this message is published on (``role``: agent, target, bridge, ...)."""

@@ -44,8 +44,9 @@ target_states = st.builds(TargetState, seqs, finite, vec(2), vec(2))
 estimates = st.builds(EstimateState, ids, seqs, finite, vec(2))
 commands = st.builds(VelocityCommand, ids, seqs, finite, vec(3))
 poses = st.builds(VehiclePose, ids, seqs, finite, vec(3), vec(3))
-stats = st.builds(ProcessStats, ids, seqs, finite, u32, u32, u32, u32, u32, u32, finite, finite)
+stats = st.builds(ProcessStats, ids, seqs, finite, u32, u32, u32, u32, u32, u32, finite, finite, u32)
 epochs = st.builds(EpochAnnouncement, seqs, finite, finite)
+clock_readings = st.builds(m.ClockReading, ids, finite, finite)
 
 
 @st.composite
@@ -62,7 +63,7 @@ def diagnostics(draw: st.DrawFn) -> Diagnostics:
 
 
 all_messages = st.one_of(
-    robot_states, target_states, estimates, commands, poses, stats, epochs, diagnostics()
+    robot_states, target_states, estimates, commands, poses, stats, epochs, clock_readings, diagnostics()
 )
 
 
@@ -281,6 +282,14 @@ def test_process_stats_key_carries_the_role() -> None:
     assert key == "cgvf/demo/stats/agent/4"
     assert ProcessStats.from_bytes(stats.to_bytes(), key) == stats
     assert _reason(ProcessStats, stats.to_bytes(), "cgvf/demo/stats/agent/5") == "id_mismatch"
+
+
+def test_clock_reading_key_is_the_agents_clock_queryable() -> None:
+    reading = m.ClockReading(robot_id=4, t_query_s=1.0, t_reply_s=1.3)
+    assert reading.key("demo") == keys.clock("demo", 4) == "cgvf/demo/clock/4"
+    assert m.ClockReading.from_bytes(reading.to_bytes(), "cgvf/demo/clock/4") == reading
+    with pytest.raises(MessageError):
+        m.ClockReading.from_bytes(reading.to_bytes(), "cgvf/demo/clock/5")
 
 
 def test_epoch_announcement_and_barrier_keys() -> None:
