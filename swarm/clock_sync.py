@@ -215,6 +215,7 @@ class ClockServer:
         self.robot_id = robot_id
         self.clock = clock
         self.malformed = 0
+        self.answered = 0
         self.queryable = session.declare_queryable(self.key, self._on_query)
 
     def _on_query(self, query: Any) -> None:
@@ -222,10 +223,11 @@ class ClockServer:
         try:
             payload = query.payload
             (t_query,) = _QUERY.unpack(payload.to_bytes() if payload is not None else b"")
-            reply = wire.ClockReading(self.robot_id, t_query, t_now).to_bytes()
+            reply = wire.ClockReading(self.robot_id, (self.answered + 1) % 2**32, t_query, t_now).to_bytes()
         except (struct.error, ValueError):
             self.malformed += 1
             return
+        self.answered += 1
         query.reply(self.key, reply)
 
     def close(self) -> None:

@@ -760,19 +760,21 @@ class EpochAnnouncement(_Message):
 class ClockReading(_Message):
     """An agent's answer to a clock query on ``cgvf/<swarm>/clock/<id>`` (``swarm.clock_sync``).
 
-    ``t_query_s`` echoes the querier's swarm time sent with the query; ``t_reply_s`` is the
-    answering agent's swarm time when it answered [s].
+    ``seq`` counts the answers; ``t_query_s`` echoes the querier's swarm time sent with the query;
+    ``t_reply_s`` is the answering agent's swarm time when it answered [s].
     """
 
     TYPE: ClassVar[int] = 9
     KIND: ClassVar[str] = "clock"
     _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
         ("robot_id", "I", 0),
+        ("seq", "I", 0),
         ("t_query_s", "d", 0),
         ("t_reply_s", "d", 0),
     )
 
     robot_id: int
+    seq: int
     t_query_s: float
     t_reply_s: float
 

@@ -46,7 +46,7 @@ commands = st.builds(VelocityCommand, ids, seqs, finite, vec(3))
 poses = st.builds(VehiclePose, ids, seqs, finite, vec(3), vec(3))
 stats = st.builds(ProcessStats, ids, seqs, finite, u32, u32, u32, u32, u32, u32, finite, finite, u32)
 epochs = st.builds(EpochAnnouncement, seqs, finite, finite)
-clock_readings = st.builds(m.ClockReading, ids, finite, finite)
+clock_readings = st.builds(m.ClockReading, ids, seqs, finite, finite)
 
 
 @st.composite
@@ -285,7 +285,7 @@ def test_process_stats_key_carries_the_role() -> None:
 
 
 def test_clock_reading_key_is_the_agents_clock_queryable() -> None:
-    reading = m.ClockReading(robot_id=4, t_query_s=1.0, t_reply_s=1.3)
+    reading = m.ClockReading(robot_id=4, seq=1, t_query_s=1.0, t_reply_s=1.3)
     assert reading.key("demo") == keys.clock("demo", 4) == "cgvf/demo/clock/4"
     assert m.ClockReading.from_bytes(reading.to_bytes(), "cgvf/demo/clock/4") == reading
     with pytest.raises(MessageError):
