@@ -5,6 +5,7 @@ measures this test's clock and warns that it is beyond ``swarm.max_clock_offset_
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -72,11 +73,14 @@ def test_a_peer_with_an_offset_clock_is_measured_within_its_error_bound(
             print(f"measured {estimate.offset_s:+.5f} s +- {estimate.error_s:.5f} s")
             assert abs(estimate.offset_s - OFFSET_S) <= estimate.error_s
             assert estimate.error_s < 0.1  # a bound that says something (loopback, min-RTT of the window)
-            # the agent measures this test's clock, 0.3 s behind its own, and says so once
-            warning = "robot 0: robot 1's clock is -0.3"
-            assert support.wait_for(lambda: warning in log_path.read_text(), DEADLINE_S, 0.1), (
+            # the agent measures this test's clock, 0.3 s behind its own, and says so
+            warning = re.compile(r"robot 0: robot 1's clock is ([-+][0-9.]+) s off \(\+- ([0-9.]+) s\)")
+            assert support.wait_for(lambda: warning.search(log_path.read_text()), DEADLINE_S, 0.1), (
                 log_path.read_text()[-2000:]
             )
+            found = warning.search(log_path.read_text())
+            assert found is not None
+            assert abs(float(found[1]) + OFFSET_S) <= float(found[2]) + 1e-4  # the line rounds to 0.1 ms
             assert server.malformed == 0
             token.undeclare()
             server.close()
