@@ -207,6 +207,10 @@ class _Keys:
         """The run's :class:`EpochAnnouncement` (published and answered to queries by the target)."""
         return f"{self.prefix(swarm)}/epoch"
 
+    def clock(self, swarm: str, robot_id: int) -> str:
+        """An agent's clock queryable ``cgvf/<swarm>/clock/<id>``, answered with a :class:`ClockReading`."""
+        return self._robot("clock", swarm, robot_id)
+
 
 keys = _Keys()
 
@@ -749,6 +753,7 @@ class ProcessStats(_Message):
         ("rx_rejected", "I", 0),
         ("cpu_s", "d", 0),
         ("rss_bytes", "d", 0),
+        ("clock_warnings", "I", 0),
     )
 
     robot_id: int
@@ -762,6 +767,8 @@ class ProcessStats(_Message):
     rx_rejected: int = 0
     cpu_s: float = 0.0
     rss_bytes: float = 0.0
+    clock_warnings: int = 0
+    """Warnings logged about peers' clocks beyond ``swarm.max_clock_offset_s`` (agents, swarm.clock_sync)."""
 
     def key(self, swarm: str, role: str = "agent") -> str:  # type: ignore[override]
         """The key this message is published on (``role``: agent, target, bridge, ...)."""
@@ -790,14 +797,37 @@ class EpochAnnouncement(_Message):
     announced_s: float
 
 
+@dataclass(frozen=True, slots=True)
+class ClockReading(_Message):
+    """An agent's answer to a clock query on ``cgvf/<swarm>/clock/<id>`` (``swarm.clock_sync``).
+
+    ``seq`` counts the answers; ``t_query_s`` echoes the querier's swarm time sent with the query;
+    ``t_reply_s`` is the answering agent's swarm time when it answered [s].
+    """
+
+    TYPE: ClassVar[int] = 9
+    KIND: ClassVar[str] = "clock"
+    _LAYOUT: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("robot_id", "I", 0),
+        ("seq", "I", 0),
+        ("t_query_s", "d", 0),
+        ("t_reply_s", "d", 0),
+    )
+
+    robot_id: int
+    seq: int
+    t_query_s: float
+    t_reply_s: float
+
+
 Message = (
     RobotState | TargetState | EstimateState | VelocityCommand | VehiclePose | Diagnostics | ProcessStats
-    | EpochAnnouncement
+    | EpochAnnouncement | ClockReading
 )
 MESSAGE_TYPES: dict[int, type[Any]] = {
     cls.TYPE: cls
     for cls in (RobotState, TargetState, EstimateState, VelocityCommand, VehiclePose, Diagnostics,
-                ProcessStats, EpochAnnouncement)
+                ProcessStats, EpochAnnouncement, ClockReading)
 }
 
 

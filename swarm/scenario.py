@@ -182,6 +182,14 @@ class SwarmConfig:
     """Rate of the copies every robot hears on the all-robots slow key [Hz]; its period must be
     below the neighbour timeout. Absent: ``NEIGHBOURHOOD_SLOW_PER_TIMEOUT`` / timeout, at most the
     publish rate."""
+    clock_offset_bound_s: float = 0.005
+    """What an agent assumes of a peer's clock offset until it has measured it (swarm.clock_sync)
+    [s]: added to the age of every message of that peer. One machine: its processes share one
+    clock (a few microseconds); across machines, what their time sync guarantees (chrony over a
+    LAN: well under a millisecond; PTP with hardware stamps: microseconds)."""
+    max_clock_offset_s: float = 0.05
+    """A peer whose measured |offset| + error exceeds this is warned about and counted [s] (its
+    ages still carry the whole bound: safe, but the rule grows cautious, docs/NETWORKED.md)."""
 
 
 NEIGHBOURHOOD_CELL_FACTOR = 2.0
@@ -505,9 +513,13 @@ def _read_swarm(raw: Any) -> SwarmConfig:
             f" ({timeout:g} s),"
             f" got {render(slow)} Hz"
         )
+    offset_bound = number(
+        table.get("clock_offset_bound_s", 0.005), "swarm.clock_offset_bound_s", ge=0, le=10.0
+    )
+    max_offset = number(table.get("max_clock_offset_s", 0.05), "swarm.max_clock_offset_s", gt=0, le=10.0)
     table.finish()
     return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics,
-                       -1.0 if cell is None else cell, slow)
+                       -1.0 if cell is None else cell, slow, offset_bound, max_offset)
 
 
 def _check_estimator_graph(estimator: EstimatorConfig, target: TargetConfig, ids: Sequence[int]) -> None:
