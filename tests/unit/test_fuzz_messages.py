@@ -191,10 +191,19 @@ def test_non_finite_in_any_float_is_rejected(cls: type[Any], data: st.DataObject
     float_offsets = _float_offsets(cls, msg)
     offset = data.draw(st.sampled_from(float_offsets))
     buf[offset : offset + 8] = struct.pack("<d", value)
+    if cls is Diagnostics and offset == _min_distance_offset(msg) and value == math.inf:
+        # +inf is the distance to no neighbour at all: a valid report, read back as such
+        assert cls.from_bytes(bytes(buf), key_of(msg)).min_neighbour_distance == math.inf
+        return
     with pytest.raises(MessageError) as caught:
         cls.from_bytes(bytes(buf), key_of(msg))
     # min_neighbour_distance = -inf is a "range" error (it must be >= 0), every other one non_finite
     assert caught.value.reason in ("non_finite", "range")
+
+
+def _min_distance_offset(msg: Any) -> int:
+    """Diagnostics: the offset of min_neighbour_distance, the float after the 3 n + 8 of the vectors."""
+    return struct.calcsize("<2sBBIIdII") + 8 * (3 * len(msg.x) + 8)
 
 
 def _float_offsets(cls: type[Any], msg: Any) -> list[int]:
