@@ -301,8 +301,10 @@ class Agent:
         of its arrival (loopback transport is ~ms), which the link model's delay starts from.
         The slow-key copy of a state heard on its cell key (or the reverse) is dropped and
         counted in ``states_duplicate``, not as a reject."""
-        # "from the future" judged on the sender's clock: ours plus the most any clock is ahead
-        t_check = t_receive + self.clock_ahead_s
+        # "from the future" judged on the sender's clock: ours plus the most any clock is ahead.
+        # Before the epoch every robot announces its initial state stamped t = 0 (publish_initial):
+        # valid at the epoch, not sent from the future, so it is judged against t >= 0.
+        t_check = max(t_receive, 0.0) + self.clock_ahead_s
         if self.cells is None:
             msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_check)
         else:
