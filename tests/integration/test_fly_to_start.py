@@ -3,6 +3,8 @@ points x_i(0) on paths kept apart, and reports ready only when holding there (is
 
 from __future__ import annotations
 
+import pytest
+
 import itertools
 import time
 
@@ -22,6 +24,7 @@ STARTS_ENU = ((6.0, 0.0, -4.0), (0.0, 6.0, -4.0), (8.0, 8.0, -6.0))
 GROUND_NED = ((0.0, -6.0, 0.0), (-6.0, 0.0, 0.0), (8.0, 8.0, 0.0))
 
 
+@pytest.mark.slow  # > 10 s of wall time: the fast ring stays under its 5 minutes
 def test_vehicles_fly_apart_to_their_start_points_and_are_ready_only_there() -> None:
     cfg = SimhostConfig(
         dynamics="ideal-lag",  # what is tested is the path, not the autopilot's pace

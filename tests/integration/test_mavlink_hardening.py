@@ -104,6 +104,7 @@ def test_simhost_signature_poisoning_frame_does_not_lock_out_the_bridge() -> Non
     simhost_survives_poisoning()
 
 
+@pytest.mark.slow  # > 10 s of wall time: the fast ring stays under its 5 minutes
 @PLAIN_PYMAVLINK
 def test_simhost_signature_poisoning_with_plain_pymavlink(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("simhost.host.VerifyFirstMAVLink", mavlink.MAVLink)
@@ -191,6 +192,7 @@ def test_bridge_signature_poisoning_frame_does_not_lock_out_the_vehicle() -> Non
     bridge_survives_poisoning()
 
 
+@pytest.mark.slow  # > 10 s of wall time: the fast ring stays under its 5 minutes
 @PLAIN_PYMAVLINK
 def test_bridge_signature_poisoning_with_plain_pymavlink(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("bridge.bridge.SignatureFirstParser", mavlink.MAVLink)

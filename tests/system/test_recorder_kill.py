@@ -91,6 +91,7 @@ KILL_AT_S = 3.0
 RESTART_AT_S = 3.5
 
 
+@pytest.mark.slow  # > 10 s of wall time: the fast ring stays under its 5 minutes
 def test_a_restarted_recorder_appends_and_the_run_covers_both_lives(tmp_path: Path) -> None:
     swarm = f"rec{uuid.uuid4().hex[:8]}"
     path = tmp_path / "scenario.toml"

@@ -68,6 +68,7 @@ def scenario_file(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow  # > 10 s of wall time: the fast ring stays under its 5 minutes
 def test_recorder_loses_nothing_on_loopback(tmp_path: Path, scenario_file: Path) -> None:
     from swarm.scenario import load_scenario
 

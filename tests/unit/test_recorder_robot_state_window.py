@@ -49,8 +49,10 @@ def test_robot_state_is_unsubscribed_after_its_window_and_the_rest_at_the_end(tm
     session = _Session(lambda: wall[0] - 1000.0)
     run(cfg, session, threading.Event(), clock=clock, poll_s=0.0)
     undeclared = {key: t for kind, key, t in session.log if kind == "undeclare"}
+    # the full-rate states of both schemes: all-to-all keys and the neighbourhood cells' keys
     states = [key for key in undeclared if "/omega/" in key]
-    assert len(states) == 1, session.log
-    assert ROBOT_STATE_UNTIL_S <= undeclared.pop(states[0]) < ROBOT_STATE_UNTIL_S + 1.0
+    assert len(states) == 2, session.log
+    for key in states:
+        assert ROBOT_STATE_UNTIL_S <= undeclared.pop(key) < ROBOT_STATE_UNTIL_S + 1.0
     assert len(undeclared) >= 5  # diag, target, stats, and the two tokens
     assert all(t >= cfg.end_s for t in undeclared.values()), session.log
