@@ -3,12 +3,11 @@ points x_i(0) on paths kept apart, and reports ready only when holding there (is
 
 from __future__ import annotations
 
-import pytest
-
 import itertools
 import time
 
 import numpy as np
+import pytest
 import support
 
 from bridge.bridge import Bridge, VehicleLinkConfig, phase_label
