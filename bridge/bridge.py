@@ -57,6 +57,7 @@ from .start_paths import plan_start_paths
 from .startup import Phase, StartupConfig, StartupSequence
 from .tlog import TlogWriter
 from .udp import VehicleUdp, VehicleUdpIn
+from .vehicle_time import VehicleTime
 
 log = logging.getLogger("bridge")
 
@@ -233,6 +234,8 @@ class VehicleLink:
         self._connected_t = 0.0
         self.last_setpoint_ned_m_s = np.zeros(3)
         self.generation = 0
+        self.vehicle_time = VehicleTime()
+        """Dates poses by the vehicle's time_boot_ms, not by when this loop got to them."""
         self.transform = config.transform
         """Swarm frame -> this vehicle's local frame; measured from HOME_POSITION when asked."""
         self.origin_known = config.swarm_home_geo is None
@@ -262,6 +265,7 @@ class VehicleLink:
         self._connected_t = self.clock()
         self._next_heartbeat_t = -math.inf
         self.generation += 1
+        self.vehicle_time = VehicleTime()  # a new connection may be a rebooted or another vehicle
         try:
             if self.config.url.startswith("udpout:"):
                 conn = VehicleUdp(
@@ -514,7 +518,9 @@ class VehicleLink:
             pos_enu = self.transform.pos_local_ned_to_swarm_enu(np.array((msg.x, msg.y, msg.z)))
             vel_enu = VehicleTransform.vel_ned_to_enu(np.array((msg.vx, msg.vy, msg.vz)))
             if math.isfinite(float(pos_enu.sum() + vel_enu.sum())):  # any NaN or inf makes it so
-                self.publish_pose(self.config.robot_id, t, pos_enu, vel_enu)
+                # valid when the vehicle says, not when this loop got to the datagram (vehicle_time)
+                t_valid = self.vehicle_time.stamp(msg.time_boot_ms, t)
+                self.publish_pose(self.config.robot_id, t_valid, pos_enu, vel_enu)
                 self.stats.poses_published += 1
             else:
                 self.stats.dropped["pose_non_finite"] += 1
