@@ -384,12 +384,13 @@ def write_compose(cfg: ComposeConfig, out: Any = print) -> ComposePlan:
 
     Raises ScenarioError for a bad scenario and ValueError (naming the flag) for bad flags.
     """
-    from swarm.scenario import load_scenario, scenario_to_toml
+    from swarm.scenario import load_scenario, scenario_to_toml, with_explicit_initial
 
     user = service_user(cfg.user)
     if not cfg.start_timeout_s > 0:
         raise ValueError(f"--start-timeout-s: must be > 0, got {cfg.start_timeout_s!r}")
-    scenario = load_scenario(cfg.scenario_path, case=cfg.case)
+    # the generated initial states written out, as cgvf up does: no agent draws them (numpy.random)
+    scenario = with_explicit_initial(load_scenario(cfg.scenario_path, case=cfg.case))
     text_toml = scenario_to_toml(scenario)
     out_file = cfg.out_file
     context = cfg.context
