@@ -28,8 +28,10 @@ import zenoh
 from swarm.zenoh_session import DEFAULT_ROUTER_ENDPOINT, check_endpoint, zenoh_config
 
 _PLAINTEXT = ("tcp", "udp", "ws", "quic")
-"""Protocols that carry the session unencrypted (quic is encrypted but not mutually authenticated
-with the run's CA by our configs, so it is held to the same rule)."""
+"""Protocols a router given credentials refuses off loopback. quic is encrypted, but a router's
+config here does not say whether its peers must present certificates of the run's CA, so it is
+held to the same rule; the host routers of ``cgvf up --hosts --host-transport quic`` do require
+them (mutual TLS over QUIC, lab/netns.py) and are configured there, not through this check."""
 
 
 def is_loopback_endpoint(endpoint: str) -> bool:
