@@ -433,8 +433,13 @@ class _InterruptGate:
             raise _Interrupted()
 
 
-def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
-    """Run the swarm of ``cfg``; returns the exit code (see the module docstring)."""
+def _to_stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def up(cfg: UpConfig, out: Callable[[str], None] = print, err: Callable[[str], None] = _to_stderr) -> int:
+    """Run the swarm of ``cfg``; returns the exit code (see the module docstring). Progress and
+    the report go to ``out``; a usage error (a bad scenario or flag: exit 2) goes to ``err``."""
     from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml, with_explicit_initial
     from swarm.zenoh_session import child_environment, free_tcp_port
 
@@ -452,7 +457,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         # the children read the initial states from the resolved file, not from robots.seed
         scenario = with_explicit_initial(load_scenario(cfg.scenario_path, case=cfg.case, overrides=overrides))
     except ScenarioError as exc:
-        out(f"cgvf up: {exc}")
+        err(f"cgvf up: {exc}")
         return EXIT_USAGE
     out_dir = cfg.out_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -465,7 +470,7 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print) -> int:
         try:
             hostnet, placement, scenario = _open_hosts(cfg, scenario, overrides, scenario_file, out)
         except (ValueError, RuntimeError, ScenarioError) as exc:
-            out(f"cgvf up: {str(exc).splitlines()[0]}")
+            err(f"cgvf up: {str(exc).splitlines()[0]}")
             return EXIT_USAGE
     group = ProcessGroup(out_dir / "logs", run_tag=str(out_dir))
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
