@@ -124,6 +124,11 @@ class AgentConfig:
     vehicle_delay_s: float = 0.0
     """In mavlink mode, the vehicles' dead time the command also compensates [s] (see
     cgvf.law.lag_compensated_velocity; swarm.mavlink_config ``command_delay_s``)."""
+    measure_clocks: bool = True
+    """Measure the peers' clock offsets (swarm.clock_sync.ClockPinger). False when every peer runs
+    on this machine and shares its clock (``cgvf up`` without ``--hosts``): there is nothing to
+    measure, and the configured ``[swarm] clock_offset_bound_s`` still applies to every age.
+    This agent answers its peers' queries either way."""
 
     def __post_init__(self) -> None:
         if self.robot_id not in self.scenario.robots.ids:
@@ -937,7 +942,10 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         with agent._lock:
             return set(agent.alive)
 
-    pinger = ClockPinger(session, swarm, cfg.robot_id, clock, agent.clock_offsets, alive_peers).start()
+    pinger = (
+        ClockPinger(session, swarm, cfg.robot_id, clock, agent.clock_offsets, alive_peers).start()
+        if cfg.measure_clocks else None
+    )
 
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
@@ -989,7 +997,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         if not stop.is_set():
             clock.sleep_until(cfg.duration_s + END_LINGER_S, stop)
     finally:
-        pinger.close()
+        if pinger is not None:
+            pinger.close()
         clock_server.close()
         outbox.put(None)
         sender.join(timeout=5.0)

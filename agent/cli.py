@@ -70,6 +70,11 @@ def _add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "--clock-offset-s", type=float, default=0.0, metavar="S",
         help="for tests: add this to every clock reading [s], as if this machine's clock were off",
     )  # fmt: skip
+    parser.add_argument(
+        "--shared-clock", action="store_true",
+        help="every peer shares this machine's clock (cgvf up on one machine): do not measure their "
+        "offsets; [swarm] clock_offset_bound_s still applies",
+    )  # fmt: skip
     add_common_arguments(parser)
     add_zenoh_arguments(parser)
     return parser
@@ -102,6 +107,7 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
         diagnostics_rate_hz=swarm.diagnostics_rate_hz,
         vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
         vehicle_delay_s=scenario.mavlink.command_delay_s if vehicles == "mavlink" else 0.0,
+        measure_clocks=not args.shared_clock,
         **({"pose_timeout_s": args.pose_timeout_s} if args.pose_timeout_s is not None else {}),
         **({"join_listen_s": args.join_listen_s} if args.join_listen_s is not None else {}),
     )

@@ -522,6 +522,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print, err: Callable[[str], N
             start_timeout_s=start_timeout_s,
         )  # fmt: skip
         specs = with_clock_offsets(specs, cfg.agent_clock_offsets_s)
+        if hostnet is None and not cfg.agent_clock_offsets_s:
+            specs = with_shared_clock(specs)
         if hostnet is not None and placement is not None:
             specs = place_on_hosts(specs, hostnet.plan, placement, host_endpoints)
         if security is not None:
@@ -754,6 +756,15 @@ def place_on_hosts(specs: Sequence[ChildSpec], plan: Any, placement: Any, host_e
             argv[argv.index("--connect") + 1] = host_endpoints[k]
         placed.append(ChildSpec(spec.name, [*plan.exec_prefix(k), *argv], spec.finishes, spec.nice))
     return placed
+
+
+def with_shared_clock(specs: Sequence[ChildSpec]) -> list[ChildSpec]:
+    """One machine, one clock: the agents get ``--shared-clock`` and measure no offsets (with
+    ``--hosts`` or ``--agent-clock-offset`` they do: the clocks are then meant to differ)."""
+    return [
+        ChildSpec(s.name, [*s.argv, "--shared-clock"], s.finishes, s.nice) if s.name.startswith("agent-") else s
+        for s in specs
+    ]
 
 
 def with_clock_offsets(specs: Sequence[ChildSpec], offsets_s: dict[int, float]) -> list[ChildSpec]:
