@@ -15,6 +15,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import pytest
 from support import wait_for
@@ -267,23 +268,23 @@ def test_paper_case_over_three_hosts_with_kernel_loss(tmp_path: Path) -> None:
     metrics = json.loads((out / "metrics.json").read_text())
     print(output)
     assert metrics["recorder"]["robots_heard"] == list(range(22))
-    assert metrics["surface_convergence"]["ok"], metrics["surface_convergence"]
-    assert metrics["ordering_flexible"]["ok"], metrics["ordering_flexible"]
+    # safety and cleanup, whatever the machine's load
     assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
     assert _leftovers(run_id) == []
     assert wait_for(lambda: pids_with_tag(str(out)) == [], 10.0), pids_with_tag(str(out))
     assert launch["hosts"]["transport"] == "tls" and launch["hosts"]["tcp_tuned"]
+    judged = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
+    missed = {name: metrics[name] for name in judged if not metrics[name]["ok"]}
     health = metrics["run_health"]
-    if not metrics["surface_maneuvering"]["ok"] and health["warnings"]:
+    if missed and health["warnings"]:
         # The links no longer explain a miss (the tuned route keeps TCP's retransmissions under
         # 5 % loss well inside the 0.5 s neighbour timeout: bench/bench_netns_tcp.py), but a starved
         # agent does: its own ticks run late and it stops hearing neighbours on its own host too,
-        # and the objective takes the maximum over every robot and sample of the final window. So
+        # and each objective takes the maximum over every robot and sample of the final window. So
         # a miss is an expected failure only when the run's health names missed deadlines or
         # stalls (docs/NETWORKED.md, "Across hosts"); a miss in a healthy run fails the test.
-        pytest.xfail(f"surface maneuvering on a starved machine: {metrics['surface_maneuvering']}, "
-                     f"run health {health['warnings']}")
-    assert metrics["surface_maneuvering"]["ok"], (metrics["surface_maneuvering"], health)
+        pytest.xfail(f"objectives missed on a starved machine: {missed}, run health {health['warnings']}")
+    assert not missed, (missed, health)
     assert proc.returncode == 0, output
 
 
@@ -327,8 +328,36 @@ def test_one_host_with_a_wrong_clock_keeps_every_pair_apart(tmp_path: Path, offs
     assert "clock offset" not in (out / "logs" / "agent-0.log").read_text()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["recorder"]["robots_heard"] == list(range(22))
-    assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
+    distances = _true_time_pair_distances(out, {i: offset_s for i in range(1, 22, 2)}, abs(offset_s))
+    start = distances[0]
+    # The epoch is a wall-clock instant, so host 1's agents start |offset_s| early or late, displaced
+    # by offset_s x dOmega*/dt in true time: the start itself may put a pair inside r. What the rule
+    # promises from there: a pair outside r never reaches it, and a pair inside never closes.
+    outside = start > R_SAFE
+    assert distances[:, outside].min() > R_SAFE, distances[:, outside].min()
+    if (~outside).any():
+        assert (start[~outside] - distances[:, ~outside].min(axis=0)).max() < 0.01
     assert _leftovers(launch["hosts"]["run_id"]) == []
+
+
+def _true_time_pair_distances(out: Path, offsets_s: dict[int, float], after_s: float) -> Any:
+    """Every pair's Omega distance on the true clock, from ``after_s`` on (rows: instants, columns:
+    pairs). The recorder dates each robot by its own stamps, so a robot whose clock reads
+    ``offsets_s[i]`` ahead is recorded at ``t`` where it was at ``t - offset``: shifted back here."""
+    import numpy as np
+
+    run = np.load(out / "trajectory.npz")
+    t, omega = run["t"], run["omega"].copy()
+    for k, robot in enumerate(run["robot_ids"].tolist()):
+        for c in range(2):
+            omega[:, k, c] = np.interp(t + offsets_s.get(robot, 0.0), t, run["omega"][:, k, c],
+                                       left=np.nan, right=np.nan)  # fmt: skip
+    rows = np.flatnonzero(t >= after_s)
+    first, last = rows[0], rows[-1] - int(math.ceil(max(offsets_s.values(), default=0.0) / (t[1] - t[0])))
+    pairs = np.triu_indices(omega.shape[1], 1)
+    gaps = np.linalg.norm(omega[first : last + 1, pairs[0]] - omega[first : last + 1, pairs[1]], axis=2)
+    assert np.isfinite(gaps).all()
+    return gaps
 
 
 _JOIN = """
