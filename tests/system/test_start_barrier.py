@@ -256,7 +256,7 @@ def test_the_epoch_waits_for_a_vehicle_whose_take_off_is_slow(tmp_path: Path) ->
     assert wait_for(lambda: pids_with_tag(tag) == [], 10.0)
 
 
-GIVE_UP_S = 45.0
+GIVE_UP_S = 25.0  # long enough for the other processes to be ready on a busy machine (< 20 s)
 
 
 @pytest.mark.slow
