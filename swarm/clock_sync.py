@@ -185,8 +185,14 @@ class ClockBounds:
             estimate = self.estimator.estimate(peer, t_now_s + REFRESH_S)
             if estimate is None:
                 continue
-            corrections[peer] = (estimate.offset_s, estimate.error_s)
-            worst = abs(estimate.offset_s) + estimate.error_s
+            offset, error = estimate.offset_s, estimate.error_s
+            if abs(offset) <= error:
+                # 0 is within the bound: no correction, and the bound covers |offset| + error. A
+                # correction by an estimate this noisy would move the peer's predicted Omega along
+                # the drift by the noise at every refresh, and the law would chase that jitter.
+                offset, error = 0.0, abs(offset) + error
+            corrections[peer] = (offset, error)
+            worst = abs(offset) + error
             if worst > self.max_offset_s:
                 self.over_limit.add(peer)
                 if t_now_s - self._last_warning.get(peer, -math.inf) >= WARN_INTERVAL_S:

@@ -173,3 +173,18 @@ def test_a_clock_error_only_lowers_the_rules_bound_on_the_distance() -> None:
         step = advance(0.98, 1.0, x, omega, hat, hat_rate, view, surface, params, SafetyConfig())
         bounds.append(float(step.min_distance_bound[0]))
     assert bounds[0] > bounds[1] > bounds[2]
+
+
+def test_an_offset_within_its_own_error_is_not_corrected_and_the_bound_covers_it() -> None:
+    """One machine's namespaces: the offset is 0 and each estimate is noise within its error. The
+    peer's stamps are then used as they are, with |offset| + error as the bound, so the law's
+    prediction of that peer does not jitter along the drift at every refresh."""
+    estimator = OffsetEstimator(rate_bound=0.0)
+    bounds = ClockBounds(estimator, default_bound_s=0.004, max_offset_s=0.05, robot_id=0)
+    estimator.add(3, 0.0, 0.0013, 0.004)  # offset -0.0007, error 0.002: 0 is within it
+    estimator.add(4, 0.0, 0.0313, 0.004)  # offset +0.0293, error 0.002: a real offset
+    bounds.refresh(1.0)
+    offset_3, error_3 = bounds.correction(3)
+    assert offset_3 == 0.0 and error_3 == pytest.approx(0.0027)
+    offset_4, error_4 = bounds.correction(4)
+    assert offset_4 == pytest.approx(0.0293) and error_4 == pytest.approx(0.002)
