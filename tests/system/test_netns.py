@@ -140,11 +140,15 @@ def test_kernel_loss_is_near_p(loss: float) -> None:
                 import socket
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-                s.bind(("{net.address(1)}", 5001)); s.settimeout(3.0); print("ready", flush=True)
+                s.bind(("{net.address(1)}", 5001)); print("ready", flush=True)
                 seen = set()
+                # the sender's interpreter may take seconds to start on a busy machine: wait long
+                # for the first datagram, then 3 s of silence ends the count
+                s.settimeout(30.0)
                 try:
                     while True:
                         data = s.recv(64)
+                        s.settimeout(3.0)
                         if data == b"end":
                             break
                         seen.add(int(data))
