@@ -987,8 +987,11 @@ def decode_or_count(
 
     The sequence guard is keyed by ``robot_id`` (or ``"target"`` for TargetState). With ``now``
     (the receiver's swarm time [s]) a message sent more than :data:`FUTURE_TOLERANCE_S` later
-    than ``now`` is rejected as ``from_future`` before its sequence number is looked at, so it
-    cannot move the guard. This is the call a Zenoh callback makes: it never raises on bad input.
+    than ``max(now, 0)`` is rejected as ``from_future`` before its sequence number is looked at,
+    so it cannot move the guard. Before the epoch (``now < 0``) the robots announce their initial
+    state and the target its Omega*(0), stamped t = 0 in advance: valid at the epoch, not sent
+    from the future, so every receiver (agent, bridge, recorder) judges them against t = 0.
+    This is the call a Zenoh callback makes: it never raises on bad input.
     """
     try:
         msg = cls.from_bytes(buf, key)
@@ -996,7 +999,7 @@ def decode_or_count(
             sent = getattr(msg, "t_send", None)
             if sent is None:
                 sent = getattr(msg, "t_s", None)
-            if sent is not None and sent > now + FUTURE_TOLERANCE_S:
+            if sent is not None and sent > max(now, 0.0) + FUTURE_TOLERANCE_S:
                 raise MessageError("from_future", f"sent at {sent:.3f} s, now {now:.3f} s")
         if guard is not None:
             guard.require(getattr(msg, "robot_id", "target"), msg.seq)

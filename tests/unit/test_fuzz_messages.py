@@ -311,7 +311,7 @@ def test_decode_or_count_rejects_the_future_before_the_guard_sees_it(
         speed_bound_rad_s=1.0,
     )
     got = decode_or_count(m.RobotState, msg.to_bytes(), "cgvf/fuzz/omega/0", rejects, guard, now)
-    if t_send > now + m.FUTURE_TOLERANCE_S:
+    if t_send > max(now, 0.0) + m.FUTURE_TOLERANCE_S:  # stamps up to t = 0 pass before the epoch
         assert got is None and rejects.as_dict() == {"from_future": 1}
         assert guard.last(0) is None  # the guard never moved
     else:
