@@ -66,3 +66,62 @@ def pack(mav: Any, msg: Any) -> bytes:
     frame = bytes(msg.pack(mav))
     mav.seq = (mav.seq + 1) % 256
     return frame
+
+
+# --- in-process agent swarms (tests/unit/test_agent*.py) -----------------------------------
+
+
+def torus_scenario_toml(
+    name: str, robots: int, seed: int, duration_s: float, *, target: str = "", sections: str = ""
+) -> str:
+    """Scenario TOML of the in-process agent tests: the paper's torus and law (k = 0.6, c = 3,
+    sensing radius 0.6 rad, safe radius r = 0.4 rad), Omega*(0) = (0, 0), ``robots`` robots drawn
+    from ``seed``, a run of ``duration_s`` [s]. ``target`` adds lines to ``[target]``; ``sections``
+    adds whole tables. Braces in either are kept, so a caller may ``.format()`` the result."""
+    return f"""
+name = "{name}"
+[surface]
+kind = "torus"
+[law]
+k = 0.6
+c = 3.0
+sensing_radius = 0.6
+safe_radius = 0.4
+[target]
+omega0 = [0.0, 0.0]
+{target}
+[robots]
+count = {robots}
+seed = {seed}
+[run]
+duration_s = {duration_s}
+{sections}
+"""
+
+
+def quiet_loggers(*names: str) -> None:
+    """Raise the named loggers to ERROR: tests that provoke the warnings on purpose."""
+    import logging
+
+    for name in names:
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def phased_ticks(
+    robots: list[Any], rate_hz: float, t_from_s: float, t_to_s: float
+) -> list[tuple[float, Any]]:
+    """Every robot's ticks at ``rate_hz`` in [``t_from_s``, ``t_to_s``) [s], in time order.
+
+    Each robot ticks at its own phase in [0, 1 / rate_hz), drawn from seed 0, as separate
+    processes interleave; the list is ``(t_s, robot)`` sorted, the order an in-process swarm steps in.
+    """
+    import numpy as np
+
+    phases = np.random.default_rng(0).uniform(0, 1 / rate_hz, len(robots))
+    first, last = int(np.floor(t_from_s * rate_hz)), int(np.ceil(t_to_s * rate_hz))
+    return sorted(
+        (phases[i] + k / rate_hz, robot)
+        for i, robot in enumerate(robots)
+        for k in range(first, last)
+        if t_from_s <= phases[i] + k / rate_hz < t_to_s
+    )

@@ -7,40 +7,26 @@ over Zenoh are tested in tests/system.
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 import pytest
+from support import phased_ticks, quiet_loggers, torus_scenario_toml
 
 from agent.agent import Agent, AgentConfig
 from swarm import messages as wire
 from swarm.scenario import loads_scenario
 
-SCENARIO = """
-name = "six"
-[surface]
-kind = "torus"
-[law]
-k = 0.6
-c = 3.0
-sensing_radius = 0.6
-safe_radius = 0.4
-[target]
-omega0 = [0.0, 0.0]
-heard_by = {heard_by}
+SCENARIO = torus_scenario_toml(
+    "six", robots=6, seed=3, duration_s=10.0, target="heard_by = {heard_by}",
+    sections="""
 [estimator]
 graph = "ring"
 gain = 5.0
-[robots]
-count = 6
-seed = 3
-[run]
-duration_s = 10.0
 [link]
 loss = {loss}
 delay_s = {delay}
 seed = 1
-"""
+""",
+)  # fmt: skip
 
 
 class InProcessSwarm:
@@ -76,12 +62,7 @@ class InProcessSwarm:
     def run(self, duration_s: float, rate_hz: float = 50.0) -> list[float]:
         for agent in self.agents:
             agent.publish_initial(0.0)
-        phases = np.random.default_rng(0).uniform(0, 1 / rate_hz, len(self.agents))
-        events = sorted(
-            (phases[i] + k / rate_hz, i)
-            for i in range(len(self.agents))
-            for k in range(int(duration_s * rate_hz))
-        )
+        events = phased_ticks(list(range(len(self.agents))), rate_hz, 0.0, duration_s)
         distances = []
         next_target = 0.0
         for t, i in events:
@@ -102,7 +83,7 @@ class InProcessSwarm:
 
 @pytest.fixture(autouse=True)
 def _quiet() -> None:
-    logging.getLogger("cgvf.agent").setLevel(logging.ERROR)
+    quiet_loggers("cgvf.agent")
 
 
 def test_agents_keep_the_barrier_and_gather_around_the_target() -> None:

@@ -11,33 +11,16 @@ a round trip of ``RTT_S``), or with a configured bound that covers the offset, i
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 import pytest
+from support import phased_ticks, quiet_loggers, torus_scenario_toml
 
 from agent.agent import Agent, AgentConfig
 from swarm.scenario import loads_scenario
 
-SCENARIO = """
-name = "clocks"
-[surface]
-kind = "torus"
-[law]
-k = 0.6
-c = 3.0
-sensing_radius = 0.6
-safe_radius = 0.4
-[target]
-omega0 = [0.0, 0.0]
-[robots]
-count = 6
-seed = 3
-[run]
-duration_s = 30.0
-[swarm]
-clock_offset_bound_s = {bound}
-"""
+SCENARIO = torus_scenario_toml(
+    "clocks", robots=6, seed=3, duration_s=30.0, sections="[swarm]\nclock_offset_bound_s = {bound}"
+)
 R_SAFE = 0.4
 RATE_HZ = 50.0
 OFF = 2
@@ -83,9 +66,7 @@ class Swarm:
     def run(self, t_to: float) -> float:
         for agent in self.agents.values():
             agent.publish_initial(0.0)
-        phases = np.random.default_rng(0).uniform(0, 1 / RATE_HZ, len(self.ids))
-        events = sorted((phases[i] + k / RATE_HZ, robot) for i, robot in enumerate(self.ids)
-                        for k in range(int(t_to * RATE_HZ)))  # fmt: skip
+        events = phased_ticks(self.ids, RATE_HZ, 0.0, t_to)
         next_ping = 0.0
         for t, robot in events:
             self.now = t
@@ -108,8 +89,7 @@ class Swarm:
 
 @pytest.fixture(autouse=True)
 def _quiet() -> None:
-    logging.getLogger("cgvf.agent").setLevel(logging.ERROR)
-    logging.getLogger("swarm.clock_sync").setLevel(logging.ERROR)
+    quiet_loggers("cgvf.agent", "swarm.clock_sync")
 
 
 @pytest.mark.parametrize("offset_s", [OFFSET_S, -OFFSET_S], ids=["ahead", "behind"])

@@ -9,27 +9,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from support import torus_scenario_toml
 
 from agent.agent import Agent, AgentConfig
 from swarm.scenario import loads_scenario
 
-SCENARIO = """
-name = "one"
-[surface]
-kind = "torus"
-[law]
-k = 0.6
-c = 3.0
-sensing_radius = 0.6
-safe_radius = 0.4
-[target]
-omega0 = [0.0, 0.0]
-[robots]
-count = 1
-seed = 1
-[run]
-duration_s = 10.0
-"""
+SCENARIO = torus_scenario_toml("one", robots=1, seed=1, duration_s=10.0)
 
 
 def _fly(

@@ -8,39 +8,23 @@ missing); kept on the scheduled tick time, every due state goes out.
 
 from __future__ import annotations
 
-import logging
 import random
 
 import pytest
+from support import quiet_loggers, torus_scenario_toml
 
 from agent.agent import Agent, AgentConfig
 from swarm import messages as wire
 from swarm.scenario import loads_scenario
 
-SCENARIO = """
-name = "rates"
-[surface]
-kind = "torus"
-[law]
-k = 0.6
-c = 3.0
-sensing_radius = 0.6
-safe_radius = 0.4
-[target]
-omega0 = [0.0, 0.0]
-[robots]
-count = 4
-seed = 3
-[run]
-duration_s = 10.0
-[swarm]
-neighbourhood_cell_rad = 1.2
-"""
+SCENARIO = torus_scenario_toml(
+    "rates", robots=4, seed=3, duration_s=10.0, sections="[swarm]\nneighbourhood_cell_rad = 1.2"
+)
 
 
 @pytest.fixture(autouse=True)
 def _quiet() -> None:
-    logging.getLogger("cgvf.agent").setLevel(logging.ERROR)
+    quiet_loggers("cgvf.agent")
 
 
 def _count_published(publish_rate_hz: float, ticks: int, jitter_s: float) -> dict[str, int]:

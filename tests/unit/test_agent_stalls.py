@@ -10,33 +10,17 @@ its last Omega (what it coasts over when it resumes), so distances are measured 
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable, Collection
 
 import numpy as np
 import pytest
+from support import phased_ticks, quiet_loggers, torus_scenario_toml
 
 from agent.agent import Agent, AgentConfig
 from swarm import messages as wire
 from swarm.scenario import initial_state, loads_scenario
 
-SCENARIO = """
-name = "six"
-[surface]
-kind = "torus"
-[law]
-k = 0.6
-c = 3.0
-sensing_radius = 0.6
-safe_radius = 0.4
-[target]
-omega0 = [0.0, 0.0]
-[robots]
-count = 6
-seed = 3
-[run]
-duration_s = 30.0
-"""
+SCENARIO = torus_scenario_toml("six", robots=6, seed=3, duration_s=30.0)
 R_SAFE = 0.4
 RATE_HZ = 50.0
 
@@ -97,14 +81,7 @@ class Schedule:
         return agent.omega[0] + (t - agent.t_last) * agent.drift
 
     def run(self, t_from: float, t_to: float, at: Callable[[float], None] | None = None) -> None:
-        phases = np.random.default_rng(0).uniform(0, 1 / RATE_HZ, len(self.ids))
-        first, last = int(np.floor(t_from * RATE_HZ)), int(np.ceil(t_to * RATE_HZ))
-        events = sorted(
-            (phases[i] + k / RATE_HZ, robot)
-            for i, robot in enumerate(self.ids)
-            for k in range(first, last)
-            if t_from <= phases[i] + k / RATE_HZ < t_to
-        )
+        events = phased_ticks(self.ids, RATE_HZ, t_from, t_to)
         next_target = t_from
         for t, robot in events:
             self.now = t
@@ -136,7 +113,7 @@ class Schedule:
 
 @pytest.fixture(autouse=True)
 def _quiet() -> None:
-    logging.getLogger("cgvf.agent").setLevel(logging.ERROR)
+    quiet_loggers("cgvf.agent")
 
 
 def _start(schedule: Schedule, skip: Collection[int] = ()) -> None:
