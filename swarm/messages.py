@@ -585,30 +585,56 @@ _DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "phi", "eta", "u")
 class Diagnostics:
     """One robot's full state per control step, for the recorder, on ``cgvf/<swarm>/diag/<id>``.
 
+    Positions and velocities are in the swarm frame (ENU, REP 103), the frame f(Omega) is in;
+    Omega is the surface's virtual coordinates (w1, w2) [rad]. Times are swarm time [s]
+    (``swarm.clock``: 0 at the epoch), except ``t_compute_s``, a duration on the process's clock.
+
     Attributes
     ----------
-    robot_id, seq : int
+    robot_id : int
+        The robot i (uint32, equal to the key's ``<id>``); no unit.
+    seq : int
+        Counts this robot's Diagnostics from 1 (uint32, wraps); no unit.
     t_s : float
         Swarm time of the control step [s].
     x : tuple of n floats
-        Position x_i [m] (swarm frame).
-    omega, omega_hat, omega_rate : tuple of 2 floats
-        Omega_i [rad], the robot's Omega* estimate [rad], dOmega_i/dt [rad/s] (desired_law).
+        Position x_i [m], swarm frame (ENU); from the vehicle's pose in mavlink mode.
+    omega : tuple of 2 floats
+        Omega_i [rad] at ``t_s``.
+    omega_hat : tuple of 2 floats
+        The robot's Omega* at ``t_s`` [rad]: the target's broadcast extrapolated, or the
+        consensus estimate (cgvf.estimator) for a robot that does not hear the target.
+    omega_rate : tuple of 2 floats
+        dOmega_i/dt over the last tick as the robot moved (safety limits included) [rad/s];
+        zero before the first tick.
     phi : tuple of n floats
-        Surface error phi_i (err_phi) [m].
+        Surface error phi_i = x_i - f(Omega_i) (err_phi) [m], swarm frame.
     eta : tuple of 2 floats
-        Repulsion eta_i (de_eta).
+        Repulsion eta_i (de_eta): a term of dOmega_i/dt (desired_law) [rad/s].
     u : tuple of n floats
-        Velocity command u_i (desired_law) [m/s].
+        Velocity command u_i (desired_law) [m/s], swarm frame (ENU); the law's, before the
+        mavlink mode's lag compensation (VelocityCommand carries what is sent).
     min_neighbour_distance : float
-        Smallest ||Omega_i - Omega_k|| over N_i(t) [rad]; ``inf`` when N_i(t) is empty (the only
-        non-finite value a Diagnostics may carry).
+        Smallest ||Omega_i - Omega_k|| over N_i(t) [rad], Omega space (not metres); ``inf`` when
+        N_i(t) is empty (the only non-finite value a Diagnostics may carry).
     neighbour_ids : tuple of int
-        N_i(t) at this step.
-    missed_deadlines, link_dropped, link_delayed, rx_rejected : int
-        Cumulative counters since the process started (uint32).
+        N_i(t) at this step: the robots within the sensing radius in Omega; ids, no unit.
+    missed_deadlines : int
+        Control ticks skipped because a tick overran the next one's deadline [ticks].
+    link_dropped : int
+        Received messages the scenario's link model (``[link]`` loss and bursts) dropped,
+        summed over senders [messages].
+    link_delayed : int
+        Received messages the link model delivered later than they arrived [messages].
+    rx_rejected : int
+        Payloads this process rejected on receive (:data:`REASONS`: malformed, wrong key,
+        duplicate or out-of-window sequence number, from the future), over every stream it
+        hears [payloads]; the count by reason stays in the process (its ``RejectCounter``).
     t_compute_s : float
-        Wall time spent computing this control step [s].
+        Time the control step took on the process's monotonic clock (``time.perf_counter``,
+        not CPU time) [s].
+
+    The four counters are cumulative since the process started, pre-epoch included (uint32).
     """
 
     TYPE: ClassVar[int] = 6
@@ -735,8 +761,29 @@ class Diagnostics:
 class ProcessStats(_Message):
     """Per-process counters for the launcher's progress line, on ``.../stats/<role>/<id>`` (about 1 Hz).
 
-    ``robot_id`` is the process id within its role (the agent's robot id; 0 for the target).
-    ``t_s`` is swarm time [s]; ``cpu_s`` the process CPU time so far [s]; ``rss_bytes`` resident memory.
+    Attributes
+    ----------
+    robot_id : int
+        The process id within its role (the agent's robot id; 0 for the target); no unit.
+    seq : int
+        Counts this process's ProcessStats from 1 (uint32, wraps); no unit.
+    t_s : float
+        Swarm time when the counters were read [s].
+    messages_rx : int
+        Messages from other processes accepted on receive (decoded, not rejected), before the
+        link model drops or delays any [messages].
+    messages_tx : int
+        Messages published; a state sent on its cell key and the slow key counts once [messages].
+    missed_deadlines, link_dropped, link_delayed, rx_rejected : int
+        As in :class:`Diagnostics` [ticks, messages, messages, payloads].
+    cpu_s : float
+        CPU time of the process so far, user + system (``getrusage``) [s].
+    rss_bytes : float
+        Peak resident set size of the process so far (``ru_maxrss``) [bytes].
+    clock_warnings : int
+        See the attribute below [warnings].
+
+    Counters are cumulative since the process started (uint32).
     """
 
     TYPE: ClassVar[int] = 7
