@@ -10,6 +10,10 @@ Per row, one after the other with the same router settings:
   wider initial Omega spread so Assumption 2 can hold);
 - **agent-all**: the same with ``[swarm] neighbourhood_cell_rad = 0`` (every agent hears every
   state, as before the cells; "samples in /s" is what each agent's transport delivered);
+- **cellsK** (e.g. ``cells2``, ``cells0.5``): the agent with ``neighbourhood_cell_rad`` = K x the
+  sensing radius R (``cells2`` is L = 2 R, a 3 x 3 block; a smaller side hears a wider block);
+- **agent+VAR=VALUE** (e.g. ``agent+MALLOC_ARENA_MAX=2``): the agent with that variable in the
+  launcher's (and so every child's) environment;
 - **before** (``--before DIR``): the same ``cgvf up`` with ``PYTHONPATH=DIR``, a git worktree of
   an earlier commit, so that before and after are measured in one run;
 - each ``--zenoh-runtime LABEL=RON`` repeats the floor and the agent with ``ZENOH_RUNTIME=RON``
@@ -95,49 +99,75 @@ def machine_busy_s() -> tuple[float, float]:
     return (sum(values) - idle) / TICKS_S, sum(values) / TICKS_S
 
 
-def rss_mib(pid: int) -> float | None:
+def rss_mib(pid: int, field: str = "VmRSS") -> float | None:
+    """A process's resident memory [MiB]: ``VmRSS`` (all of it), or ``RssAnon`` (its own heap and
+    stacks; the rest, ``RssFile``, is mostly shared libraries whose pages every process shares)."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+            if line.startswith(f"{field}:"):
                 return int(line.split()[1]) / 1024
     except OSError:
         return None
     return None
 
 
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """utime + stime per thread of a process [s], by thread name (``name#tid`` when names repeat)."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue
+        name = stat[stat.find("(") + 1 : stat.rfind(")")]
+        fields = stat[stat.rfind(")") + 2 :].split()
+        key = name if name not in out else f"{name}#{task.name}"
+        out[key] = (int(fields[11]) + int(fields[12])) / TICKS_S
+    return out
+
+
 def _sample(pids: dict[str, int], t_from: float, t_to: float, epoch: float, alive: Any) -> dict[str, Any]:
-    """CPU [% of a core] per process between swarm times t_from and t_to, RSS [MiB] at t_to."""
+    """CPU [% of a core] per process between swarm times t_from and t_to, RSS [MiB] at t_to; and
+    per thread of the first robot (``agent-5`` when there is one, else the first listed)."""
     while time.time() - epoch < t_from and alive():
         time.sleep(0.1)
+    watched = "agent-5" if "agent-5" in pids else next(iter(pids))
+    threads0 = thread_cpu_s(pids[watched])
     cpu0 = {k: cpu_s(p) for k, p in pids.items()}
     machine0 = machine_busy_s()
     wall0 = time.monotonic()
     while time.time() - epoch < t_to and alive():
         time.sleep(0.1)
     cpu1 = {k: cpu_s(p) for k, p in pids.items()}
+    threads1 = thread_cpu_s(pids[watched])
     machine1 = machine_busy_s()
     wall = time.monotonic() - wall0
     rss = {k: rss_mib(p) for k, p in pids.items()}
+    anon = {k: rss_mib(p, "RssAnon") for k, p in pids.items()}
     cpu = {
         k: 100.0 * (cpu1[k] - cpu0[k]) / wall  # type: ignore[operator]
         for k in pids
         if cpu0.get(k) is not None and cpu1.get(k) is not None and wall > 0
     }
     busy = 100.0 * (machine1[0] - machine0[0]) / max(machine1[1] - machine0[1], 1e-9)
-    return {"cpu": cpu, "rss": rss, "busy": busy}
+    threads = {k: 100.0 * (v - threads0.get(k, 0.0)) / wall for k, v in threads1.items() if wall > 0}
+    return {"cpu": cpu, "rss": rss, "anon": anon, "busy": busy, "threads": threads}
 
 
 def _summary(robots: Sequence[str], sample: dict[str, Any]) -> dict[str, Any]:
     cpu = [sample["cpu"][k] for k in robots if k in sample["cpu"]]
     rss = [r for r in (sample["rss"].get(k) for k in robots) if r is not None]
+    anon = [r for r in (sample["anon"].get(k) for k in robots) if r is not None]
     infra = {k: v for k, v in sample["cpu"].items() if k not in robots}
     return {
         "cpu_pct_mean": sum(cpu) / len(cpu) if cpu else None,
         "cpu_pct_max": max(cpu) if cpu else None,
         "rss_mib_mean": sum(rss) / len(rss) if rss else None,
+        "rss_anon_mib_mean": sum(anon) / len(anon) if anon else None,
         "robots_cpu_total_pct": sum(cpu),
         "infra_cpu_pct": infra,
         "machine_busy_pct": sample["busy"],
+        "threads_pct": {k: round(v, 2) for k, v in sorted(sample["threads"].items(), key=lambda kv: -kv[1])},
     }
 
 
@@ -242,14 +272,18 @@ def measure_floor(
 
 
 def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str],
-            variant: str = "agent", scenario: Path | None = None) -> dict[str, Any]:
-    """One ``cgvf up`` with n agents (of ``scenario``, else the paper's made for n); the table's row."""
+            variant: str = "agent", scenario: Path | None = None,
+            cell_rad: float | None = None) -> dict[str, Any]:  # fmt: skip
+    """One ``cgvf up`` with n agents (of ``scenario``, else the paper's made for n, with
+    ``cell_rad`` as its ``neighbourhood_cell_rad``); the table's row."""
     label = f"{variant}-{n}-{rate_hz:g}-{env.get('ZENOH_RUNTIME', 'default')}"
     label = re.sub(r"[^A-Za-z0-9.-]+", "_", label)
     out = work / f"run-{label}"
     duration = ["--duration", str(duration_s)]
     if scenario is None:
-        scenario = scenario_for(n, duration_s, work, rate_hz, 0.0 if variant == "agent-all" else None)
+        if variant == "agent-all":
+            cell_rad = 0.0
+        scenario = scenario_for(n, duration_s, work, rate_hz, cell_rad)
         duration = []
     log_path = work / f"up-{label}.log"
     log = log_path.open("w")
@@ -317,6 +351,12 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
         "objectives": objectives,
         "min_pair": metrics.get("ordering_flexible", {}).get("min_pair_distance_all_time"),
     }
+
+
+def _sensing_radius() -> float:
+    from swarm.scenario import load_scenario
+
+    return load_scenario(PAPER).law.sensing_radius
 
 
 def _states_heard(log: Path) -> int | None:
@@ -426,6 +466,16 @@ def main(argv: Sequence[str] | None = None) -> None:
                     elif variant == "agent-all":  # the neighbourhood cells off: all-to-all
                         runs.append(("agent-all", partial(
                             measure, n, rate, duration_s, work, env, "agent-all")))  # fmt: skip
+                    elif variant.startswith("cells"):  # cell side in sensing radii
+                        factor = float(variant.removeprefix("cells"))
+                        runs.append((variant, partial(
+                            measure, n, rate, duration_s, work, env, variant,
+                            cell_rad=factor * _sensing_radius())))  # fmt: skip
+                    elif variant.startswith("agent+"):  # an environment variable for every process
+                        name, _, value = variant.removeprefix("agent+").partition("=")
+                        runs.append((variant, partial(
+                            measure, n, rate, duration_s, work, {**env, name: value}, variant,
+                            scenario_file)))  # fmt: skip
                     elif variant == "before":
                         before_env = {**env, "PYTHONPATH": str(args.before.resolve())}
                         runs.append(("before", partial(measure, n, rate, duration_s, work, before_env,
@@ -440,6 +490,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                     row["runtime"] = label
                     rows.append(row)
                     print(table(rows[-1:]).splitlines()[2], flush=True)
+                    print(f"bench_scale: RssAnon {_f(row['rss_anon_mib_mean'], '.1f')} MiB; threads of one "
+                          f"robot [% core]: {json.dumps(row['threads_pct'])}", flush=True)  # fmt: skip
                     if row.get("recorder_error"):
                         print(f"bench_scale: recorder: {row['recorder_error']}", flush=True)
                     elif row.get("judged"):
