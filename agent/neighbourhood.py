@@ -24,6 +24,13 @@ from swarm import messages as wire
 
 Cell = tuple[int, int]
 
+LIVENESS_MARGIN_RADII = 1.0
+"""The block covers ``R + margin`` around any point of the own cell, the margin this many sensing
+radii: a robot beyond the covered disc must close the margin before it is within R, and it is
+heard at the full rate if it cannot do so within a re-subscription's delay (docs/NETWORKED.md
+section 5: ``s L >= R + 2 v D``). One R is the margin of the 3 x 3 block of 2 R cells; a smaller
+side keeps it by hearing a wider block (5 x 5 for L = R)."""
+
 DUPLICATES_REMEMBERED = 4096
 """Payloads remembered to recognise the slow copy of a full-rate state (or the reverse)."""
 
@@ -75,20 +82,25 @@ class CellScheme:
     swarm : the swarm id (key prefix).
     robot_id : this robot.
     side_rad : the cell side L [rad] (> 0).
-    reach_rad : the block covers at least this radius around the robot (the sensing radius R):
-        it sets the span, 1 (3 x 3) when L >= R.
+    reach_rad : the sensing radius R [rad]: the block covers at least ``reach_rad + margin_rad``
+        around the robot, which sets the span ``ceil((R + margin) / L)``: 1 (3 x 3) for L = 2 R.
     slow_rate_hz : rate of the slow copies [Hz].
+    margin_rad : the liveness margin [rad]; None: ``LIVENESS_MARGIN_RADII`` x ``reach_rad``.
     """
 
     def __init__(
-        self, swarm: str, robot_id: int, side_rad: float, reach_rad: float, slow_rate_hz: float
+        self, swarm: str, robot_id: int, side_rad: float, reach_rad: float, slow_rate_hz: float,
+        margin_rad: float | None = None,
     ) -> None:
         if not (slow_rate_hz > 0 and math.isfinite(slow_rate_hz)):
             raise ValueError(f"neighbourhood_slow_rate_hz: must be > 0, got {slow_rate_hz!r}")
         self.swarm = swarm
         self.robot_id = robot_id
         self.side_rad = float(side_rad)
-        self.span = block_span(self.side_rad, reach_rad)
+        margin = LIVENESS_MARGIN_RADII * reach_rad if margin_rad is None else margin_rad
+        if not (margin >= 0 and math.isfinite(margin)):
+            raise ValueError(f"neighbourhood margin_rad: must be >= 0, got {margin_rad!r}")
+        self.span = block_span(self.side_rad, reach_rad + margin)
         self.slow_period_s = 1.0 / slow_rate_hz
         self.last_slow = -math.inf
         self.slow_key = wire.keys.omega_slow(swarm, robot_id)

@@ -29,11 +29,12 @@ from agent.agent import run as run_agent
 from agent.neighbourhood import CellScheme, CellSubscriptions, cell_of, drifting_omega
 from swarm import messages as wire
 from swarm.clock import SwarmClock
-from swarm.scenario import loads_scenario
+from swarm.scenario import NEIGHBOURHOOD_CELL_FACTOR, loads_scenario
 from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
 
-SIDE_RAD = 1.2  # the default: 2 R
 SENSING_RAD = 0.6
+SIDE_RAD = 1.2  # 2 R: a 3 x 3 block
+SIDES_RAD = (SIDE_RAD, NEIGHBOURHOOD_CELL_FACTOR * SENSING_RAD)  # and the default side (a wider block)
 CLOSING_RAD_S = 3.2  # the largest promise of the paper run (bench/README.md)
 PUBLISH_HZ = 25.0
 DRIFT = (-1.0, 1.0)
@@ -81,7 +82,7 @@ class Crossing:
         return self.still, self.start + towards / total * travelled
 
 
-def _crossings() -> list[Crossing]:
+def _crossings(side_rad: float) -> list[Crossing]:
     eps = 1e-3
     corners = [(eps, eps), (1 - eps, eps), (eps, 1 - eps), (1 - eps, 1 - eps)]
     rng = np.random.default_rng(7)
@@ -89,28 +90,34 @@ def _crossings() -> list[Crossing]:
     out = []
     for receiver_moves in (False, True):
         for fx, fy in fractions:
-            still = np.array([(2 + fx) * SIDE_RAD, (-1 + fy) * SIDE_RAD])
+            still = np.array([(2 + fx) * side_rad, (-1 + fy) * side_rad])
             # from the side of the nearest cell boundary: along the axis and through the corner
             sx, sy = (-1.0 if fx < 0.5 else 1.0), (-1.0 if fy < 0.5 else 1.0)
             for direction in (np.array([sx, 0.0]), np.array([sx, sy]) / math.sqrt(2)):
-                start = still + direction * (3 * SIDE_RAD * math.sqrt(2) + 0.2)  # outside any 3x3 block
+                start = still + direction * (_block_width(side_rad) * math.sqrt(2) + 0.2)  # outside any block
                 name = f"{'rx' if receiver_moves else 'tx'}-{fx:.2f}-{fy:.2f}-{direction[1]:.1f}"
                 out.append(Crossing(name, still, start, receiver_moves))
     return out
 
 
+def _block_width(side_rad: float) -> float:
+    """Width of the block a robot hears [rad]: (2 span + 1) L."""
+    return (2 * CellScheme("w", 0, side_rad, SENSING_RAD, 5.0).span + 1) * side_rad
+
+
+@pytest.mark.parametrize("side_rad", sorted(set(SIDES_RAD)))
 def test_a_robot_crossing_cells_at_the_promised_speed_is_heard_at_full_rate_before_it_is_within_r(
-    endpoint: str,
+    endpoint: str, side_rad: float,
 ) -> None:
-    trials = _crossings()
+    trials = _crossings(side_rad)
     config = zenoh_config(connect=[endpoint])
     with zenoh.open(config) as tx, zenoh.open(zenoh_config(connect=[endpoint])) as rx:
         parts = []
         for n, trial in enumerate(trials):
             swarm = f"cross{n}"
             sender_id, receiver_id = (1, 2) if trial.receiver_moves else (2, 1)
-            sender = CellScheme(swarm, sender_id, SIDE_RAD, SENSING_RAD, 5.0)
-            receiver = CellScheme(swarm, receiver_id, SIDE_RAD, SENSING_RAD, 5.0)
+            sender = CellScheme(swarm, sender_id, side_rad, SENSING_RAD, 5.0)
+            receiver = CellScheme(swarm, receiver_id, side_rad, SENSING_RAD, 5.0)
             parts.append((trial, sender, CellSubscriptions(tx, sender, 256, 0.5),
                           receiver, CellSubscriptions(rx, receiver, 256, 0.5)))
         time.sleep(0.5)  # the receivers' first blocks have time to reach the router
@@ -135,7 +142,7 @@ def test_a_robot_crossing_cells_at_the_promised_speed_is_heard_at_full_rate_befo
                 drift_t = max(t, 0.0)
                 to_swarm = np.array(DRIFT) * drift_t  # the drifting frame's origin at swarm time t
                 distance = float(np.linalg.norm(still - mover))
-                hood.follow(cell_of(receiver_at, SIDE_RAD), now)
+                hood.follow(cell_of(receiver_at, side_rad), now)
                 if distance < SENSING_RAD:
                     trial.distance_r_reached = True
 
@@ -147,7 +154,7 @@ def test_a_robot_crossing_cells_at_the_promised_speed_is_heard_at_full_rate_befo
                 if publish:
                     omega = tuple((sender_at + to_swarm).tolist())
                     in_frame = drifting_omega(omega, drift_t, DRIFT)
-                    assert cell_of(in_frame, SIDE_RAD) == cell_of(sender_at, SIDE_RAD)
+                    assert cell_of(in_frame, side_rad) == cell_of(sender_at, side_rad)
                     state = wire.RobotState(sender.robot_id, seq, drift_t, omega, DRIFT, CLOSING_RAD_S)
                     payload = state.to_bytes()
                     for key in sender.publish_keys(omega, drift_t, DRIFT, drift_t):
@@ -160,7 +167,7 @@ def test_a_robot_crossing_cells_at_the_promised_speed_is_heard_at_full_rate_befo
     assert not missed, f"not heard at the full rate before distance < R: {missed}"
     assert all(t.distance_r_reached for t in trials)
     # each began outside the other's block: the first full-rate state came on the way in
-    assert all(t.heard_full[0] < 3 * SIDE_RAD * math.sqrt(2) for t in trials)
+    assert all(t.heard_full[0] < _block_width(side_rad) * math.sqrt(2) for t in trials)
 
 
 FAR_SCENARIO = """

@@ -54,8 +54,9 @@ def test_a_state_goes_on_its_cell_and_every_slow_period_on_the_slow_key() -> Non
     slow = [k for k, keys in enumerate(sent) if wire.keys.omega_slow(SWARM, 7) in keys]
     assert slow == [0, 10, 20, 30, 40]
     assert scheme.publish_keys((0.0, 0.0), 0.0, drift, None)[1] == wire.keys.omega_slow(SWARM, 7)
-    assert scheme.keys_to_hear((0, 0))[0] == wire.keys.omega_cell_all(SWARM, (-1, -1))
-    assert len(scheme.keys_to_hear((0, 0))) == 9
+    # L = 1 < R + margin = 1.2: the block is 5 x 5 (the liveness margin, test_neighbourhood_margin.py)
+    assert scheme.keys_to_hear((0, 0))[0] == wire.keys.omega_cell_all(SWARM, (-2, -2))
+    assert len(scheme.keys_to_hear((0, 0))) == 25
 
 
 def test_keys_spell_the_cells_and_the_robot_id_parses_from_each() -> None:
