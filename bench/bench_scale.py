@@ -278,6 +278,10 @@ def measure(n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str
     ``cell_rad`` as its ``neighbourhood_cell_rad``); the table's row."""
     label = f"{variant}-{n}-{rate_hz:g}-{env.get('ZENOH_RUNTIME', 'default')}"
     label = re.sub(r"[^A-Za-z0-9.-]+", "_", label)
+    repeat = 1
+    while (work / f"run-{label}").exists():  # a variant run twice: a run directory of its own, since
+        repeat += 1  # cgvf up into an old one appends to its record (a restarted recorder's resume)
+        label = re.sub(r"(-r\d+)?$", f"-r{repeat}", label, count=1)
     out = work / f"run-{label}"
     duration = ["--duration", str(duration_s)]
     if scenario is None:
