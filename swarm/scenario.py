@@ -200,7 +200,9 @@ NEIGHBOURHOOD_MIN_ROBOTS = 40
 """Below this many robots an absent ``neighbourhood_cell_rad`` means all-to-all: at the paper's
 density a 3 x 3 block of 2 R cells holds nearly the whole formation, so the cells would filter
 nothing and the slow copies would only add deliveries (bench/README.md, "Hear only the
-neighbourhood")."""
+neighbourhood"); a smaller side, which keeps the liveness margin by hearing a wider block, cuts
+only a few per cent of the paper case's deliveries (bench/README.md, "Cell side, Zenoh knobs and
+memory at N = 22")."""
 NEIGHBOURHOOD_SLOW_PER_TIMEOUT = 2.5
 """Default slow rate: this many slow copies per neighbour timeout (a period of T / 2.5)."""
 
