@@ -34,7 +34,7 @@ from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
 
 SENSING_RAD = 0.6
 SIDE_RAD = 1.2  # 2 R: a 3 x 3 block
-SIDES_RAD = (SIDE_RAD, SENSING_RAD, NEIGHBOURHOOD_CELL_FACTOR * SENSING_RAD)  # R and the default: wider blocks
+SIDES_RAD = (SIDE_RAD, SENSING_RAD, NEIGHBOURHOOD_CELL_FACTOR * SENSING_RAD)  # 2 R, R, the default
 CLOSING_RAD_S = 3.2  # the largest promise of the paper run (bench/README.md)
 PUBLISH_HZ = 25.0
 DRIFT = (-1.0, 1.0)
