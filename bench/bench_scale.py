@@ -25,7 +25,9 @@ Measured:
 - missed control deadlines: the agents' own counter (their latest Diagnostics), as a fraction
   of the control steps N * rate * duration;
 - CPU [% of one core] and RSS [MiB] per agent, from /proc/<pid>/stat and /status, sampled
-  over the middle of the run (after start-up, before shutdown);
+  over the middle of the run (after start-up, before shutdown); RssAnon (the process's own
+  memory, without the shared libraries' pages) and the CPU of each thread of one robot
+  (/proc/<pid>/task/*/stat: the main thread, Zenoh's app-0 and tx-0, ...) printed per row;
 - delivery latency of RobotState (publish -> recorder receive, one clock), p50 and p99;
 - whether the three objectives are met (``cgvf report`` on the recorded run).
 
