@@ -31,7 +31,7 @@ sysdeps:
 	fi
 
 demo: $(STAMP)
-	$(VENV)/bin/cgvf up $(SCENARIO) --out $(OUT)
+	$(VENV)/bin/cgvf up $(SCENARIO) --out $(OUT) --overwrite
 
 test: $(STAMP) sysdeps
 	$(PY) -m pytest -m "not slow" -q --durations=30

@@ -51,6 +51,7 @@ import io
 import json
 import os
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
@@ -114,6 +115,32 @@ class UpConfig:
     zenoh_tls: bool = False
     restart_limit: int = DEFAULT_RESTART_LIMIT
     """Restarts per process after an unexpected death mid-run (``--restart-limit``); 0: none."""
+    overwrite: bool = False
+    """Replace a run already in ``out_dir`` (``--overwrite``); otherwise such a directory is refused."""
+
+
+RUN_ENTRIES = (
+    "scenario.toml", "trajectory.npz", "metrics.json", "figures", "segments", "logs", "launch.json",
+    ".launch.json.tmp", "tlogs", "zenoh", "mavlink-signing.key",
+)
+"""What ``cgvf up`` and the processes it starts write in the run directory. A directory holding any
+of them holds a run: the recorder would resume its segment log (as after a restart of the
+recorder within a run) and mix two runs, so ``cgvf up`` refuses it unless told to replace it."""
+
+
+def previous_run_entries(out_dir: Path) -> list[str]:
+    """The run entries (:data:`RUN_ENTRIES`) already in ``out_dir``."""
+    return [name for name in RUN_ENTRIES if (out_dir / name).exists() or (out_dir / name).is_symlink()]
+
+
+def clear_previous_run(out_dir: Path) -> None:
+    """Remove the run entries in ``out_dir``; files of other names stay."""
+    for name in previous_run_entries(out_dir):
+        path = out_dir / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
 
 
 @dataclass(frozen=True)
@@ -460,6 +487,13 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print, err: Callable[[str], N
         err(f"cgvf up: {exc}")
         return EXIT_USAGE
     out_dir = cfg.out_dir.resolve()
+    previous = previous_run_entries(out_dir) if out_dir.is_dir() else []
+    if previous and not cfg.overwrite:
+        err(f"cgvf up: --out {cfg.out_dir} already holds a run ({', '.join(previous[:3])}); "
+            "pass --overwrite to replace it, or choose another directory")
+        return EXIT_USAGE
+    if previous:
+        clear_previous_run(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = out_dir / "scenario.toml"
     scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
@@ -1120,6 +1154,8 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
                   f"(default {DEFAULT_START_TIMEOUT_S:g}, or {START_TIMEOUT_PER_PROCESS_S:g} s per "
                   "process when that is more)")
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace a run already in --out (without it such a directory is refused)")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
     parser.add_argument(
         "--view", action="store_true", help="also start cgvf view (3-D in a browser; the view extra)"
@@ -1170,6 +1206,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         view=getattr(args, "view", False),
         zenoh_tls=args.zenoh_tls,
         restart_limit=args.restart_limit,
+        overwrite=args.overwrite,
     )
 
 

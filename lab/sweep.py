@@ -708,7 +708,7 @@ def run_swarm(cfg: SweepConfig, run_dir: Path, cell: Cell, seed: int, key: str,
     scenario_path = run_dir.parent / f"scenario_seed{seed}.toml"
     scenario_path.write_text(tomli_w.dumps(document))
     argv = [str(Path(sys.executable).with_name("cgvf")), "up", str(scenario_path), "--out", str(run_dir),
-            "--no-progress", "--exit-zero"]  # fmt: skip
+            "--no-progress", "--exit-zero", "--overwrite"]  # fmt: skip  # a rerun replaces the cell's run
     group = ProcessGroup(log_dir, run_tag)
     name = f"{cell.name}_seed{seed}"
     started = time.monotonic()

@@ -25,3 +25,44 @@ def test_a_bad_scenario_field_names_it_on_the_error_stream(tmp_path: Path) -> No
     err: list[str] = []
     assert up(UpConfig(scenario, tmp_path / "run"), out=out.append, err=err.append) == EXIT_USAGE
     assert out == [] and len(err) == 1 and "law.k" in err[0]
+
+
+SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
+
+
+def test_an_out_directory_holding_a_run_is_refused_and_kept(tmp_path: Path) -> None:
+    """A second `cgvf up` into the same --out would resume the recorder's segment log and mix
+    two runs into one trajectory: it is refused, one line naming --overwrite, and nothing is
+    touched."""
+    run = tmp_path / "run"
+    (run / "segments").mkdir(parents=True)
+    (run / "segments" / "record.seg").write_bytes(b"old run")
+    (run / "metrics.json").write_text("{}")
+    out: list[str] = []
+    err: list[str] = []
+    assert up(UpConfig(SCENARIO, run), out=out.append, err=err.append) == EXIT_USAGE
+    assert out == [] and len(err) == 1 and "--overwrite" in err[0] and "already holds a run" in err[0]
+    assert (run / "segments" / "record.seg").read_bytes() == b"old run"
+    assert (run / "metrics.json").read_text() == "{}"
+
+
+def test_overwrite_removes_the_previous_run_and_only_it(tmp_path: Path) -> None:
+    from lab.launcher import clear_previous_run, previous_run_entries
+
+    run = tmp_path / "run"
+    (run / "segments").mkdir(parents=True)
+    (run / "segments" / "record.seg").write_bytes(b"old run")
+    (run / "logs").mkdir()
+    (run / "trajectory.npz").write_bytes(b"x")
+    (run / "notes.txt").write_text("mine")
+    assert previous_run_entries(run) == ["trajectory.npz", "segments", "logs"]
+    clear_previous_run(run)
+    assert previous_run_entries(run) == []
+    assert sorted(p.name for p in run.iterdir()) == ["notes.txt"]
+
+
+def test_an_empty_or_foreign_out_directory_is_accepted(tmp_path: Path) -> None:
+    from lab.launcher import previous_run_entries
+
+    (tmp_path / "notes.txt").write_text("mine")
+    assert previous_run_entries(tmp_path) == []
