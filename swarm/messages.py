@@ -25,6 +25,7 @@ import struct
 import threading
 from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import dataclass, fields
+from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 MAGIC = b"CG"
@@ -264,7 +265,7 @@ _M = TypeVar("_M", bound="_Message")
 
 def _as_floats(value: Any, count: int, where: str) -> tuple[float, ...]:
     try:
-        items = tuple(float(v) for v in value)
+        items = tuple(map(float, value))  # one C-level pass: every published message comes here
     except TypeError as error:
         raise ValueError(f"{where}: must be a sequence of {count} numbers, got {value!r}") from error
     if count >= 0 and len(items) != count:
@@ -315,7 +316,7 @@ def _check_key(msg: _Message, key: object | None) -> None:
     if key is None:
         return
     robot_id = getattr(msg, "robot_id", None)
-    text = str(key)
+    text = key if type(key) is str else str(key)
     seen = (text, msg.KIND, robot_id)
     if seen in _KEYS_SEEN:
         return
@@ -347,6 +348,25 @@ def _check_key(msg: _Message, key: object | None) -> None:
     _KEYS_SEEN.add(seen)
 
 
+def _slot_setters(cls: type[_Message]) -> tuple[tuple[Any, int, int], ...]:
+    """(slot setter, first index, stop index) of each field of ``cls``, kept on the class: the
+    frozen slots dataclass's own member descriptors, resolved once, so a decode sets each field
+    without ``object.__setattr__``'s lookup (it runs for every neighbour's state at 50 Hz)."""
+    setters = []
+    for field_name, start, stop in cls._SLICES:
+        descriptor = getattr(cls, field_name, None)
+        set_field = getattr(descriptor, "__set__", None)
+        if set_field is None:  # not a slot (a subclass without slots): the generic path
+            set_field = partial(_set_attribute, field_name=field_name)
+        setters.append((set_field, start, stop))
+    cls._SETTERS = tuple(setters)
+    return cls._SETTERS
+
+
+def _set_attribute(msg: object, value: Any, field_name: str) -> None:
+    object.__setattr__(msg, field_name, value)
+
+
 class _Message:
     """Shared machinery of the fixed-layout messages: a struct built from ``_LAYOUT``."""
 
@@ -360,6 +380,7 @@ class _Message:
     _SLICES: ClassVar[tuple[tuple[str, int, int], ...]]
     _FLOATS: ClassVar[operator.itemgetter[Any]]
     _HAS_ID: ClassVar[bool]
+    _SETTERS: ClassVar[tuple[tuple[Any, int, int], ...]]  # from_bytes's, made on first use
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -380,6 +401,27 @@ class _Message:
             cls._HAS_ID = layout[0][0] == "robot_id"
 
     def __post_init__(self) -> None:
+        # Every message an agent publishes is built here, 50 times a second: the common, valid
+        # case in one pass without building error texts; anything unusual (numpy integers, bools,
+        # a wrong length, a value out of range) goes through the checks below, which name the field.
+        try:
+            for field_name, code, count in self._LAYOUT:
+                value = getattr(self, field_name)
+                if count:
+                    value = tuple(map(float, value))
+                    if len(value) != count:
+                        raise ValueError(field_name)
+                elif code == "I":
+                    limit = MAX_ROBOT_ID if field_name == "robot_id" else _UINT32_MAX
+                    if type(value) is not int or not 0 <= value <= limit:
+                        raise ValueError(field_name)
+                else:
+                    value = float(value)
+                object.__setattr__(self, field_name, value)
+        except (TypeError, ValueError):
+            self._check_fields()
+
+    def _check_fields(self) -> None:
         name = type(self).__name__
         for field_name, code, count in self._LAYOUT:
             value = getattr(self, field_name)
@@ -438,8 +480,11 @@ class _Message:
         if cls._HAS_ID and flat[3] > MAX_ROBOT_ID:
             raise MessageError("range", f"{cls.__name__}.robot_id: {flat[3]} > {MAX_ROBOT_ID}")
         msg = object.__new__(cls)
-        for field_name, start, stop in cls._SLICES:
-            object.__setattr__(msg, field_name, flat[start] if stop == 0 else flat[start:stop])
+        setters = cls.__dict__.get("_SETTERS")
+        if setters is None:
+            setters = _slot_setters(cls)
+        for set_field, start, stop in setters:
+            set_field(msg, flat[start] if stop == 0 else flat[start:stop])
         if key is not None:
             _check_key(msg, key)
         return msg
