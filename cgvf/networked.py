@@ -411,6 +411,29 @@ Neighbour = tuple[float, float, float, float, float, float]
 speed_bound_before [rad/s], clock_error_s [s]), the fields of one ``NeighbourView`` row."""
 
 
+def _ball_one(
+    age: float, bound: float, bound_before: float, error: float, window: float, vmax: float, drift_speed: float
+) -> float:
+    """``NeighbourView.uncertainty`` of one neighbour at ``age`` [s], in floats [rad]: age >= 0:
+    bound * min(age, window) + vmax * max(age - window, 0); else bound_before * -age; with a clock
+    error e the larger of the two ends' (age -/+ e) plus drift_speed * e. One function for the three
+    places ``advance_one`` needs it (the relevance filter at both ends of the tick, each sub-step)."""
+    if not error:
+        if age >= 0.0:
+            return bound * age if age <= window else bound * window + vmax * (age - window)
+        return bound_before * -age
+    early, late = age - error, age + error
+    if early >= 0.0:
+        worst = bound * early if early <= window else bound * window + vmax * (early - window)
+    else:
+        worst = bound_before * -early
+    if late >= 0.0:
+        other = bound * late if late <= window else bound * window + vmax * (late - window)
+    else:
+        other = bound_before * -late
+    return (worst if worst > other else other) + drift_speed * error
+
+
 def one_robot_gains(params: LawParams, n: int) -> tuple[list[float], float]:
     """(k_1..k_n, c) of one robot's row of ``params``, as floats (``advance_one``'s ``gains``)."""
     k = np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)).tolist()
@@ -501,20 +524,6 @@ def advance_one(
     everyone = neighbours
     drift_speed = math.hypot(dx, dy)
 
-    # NeighbourView.uncertainty is written out where it is needed (inline, per neighbour):
-    # age >= 0: bound * min(age, window) + vmax * max(age - window, 0); else bound_before * -age;
-    # with a clock error e (rare off one machine, so out of line): ``ball_with_clock_error``.
-    def ball_with_clock_error(age: float, bound: float, bound_before: float, error: float) -> float:
-        worst = 0.0
-        for a in (age - error, age + error):
-            if a >= 0.0:
-                u = bound * a if a <= window else bound * window + vmax * (a - window)
-            else:
-                u = bound_before * -a
-            if u > worst:
-                worst = u
-        return worst + drift_speed * error
-
     # _relevant: the neighbours that may come within R or whose constraint may bind over [t0, t1]
     reach = cap * span
     near_limit = R + reach
@@ -525,19 +534,8 @@ def advance_one(
         age = t0_s - t_sent
         ex, ey = wx - (ox + age * dx), wy - (oy + age * dy)
         s = math.sqrt(ex * ex + ey * ey)
-        if clock_error:
-            unc0 = ball_with_clock_error(age, bound, bound_before, clock_error)
-        elif age >= 0.0:
-            unc0 = bound * age if age <= window else bound * window + vmax * (age - window)
-        else:
-            unc0 = bound_before * -age
-        age = t1_s - t_sent
-        if clock_error:
-            unc1 = ball_with_clock_error(age, bound, bound_before, clock_error)
-        elif age >= 0.0:
-            unc1 = bound * age if age <= window else bound * window + vmax * (age - window)
-        else:
-            unc1 = bound_before * -age
+        unc0 = _ball_one(age, bound, bound_before, clock_error, window, vmax, drift_speed)
+        unc1 = _ball_one(t1_s - t_sent, bound, bound_before, clock_error, window, vmax, drift_speed)
         if unc0 > unc1:
             unc1 = unc0
         if s < near_limit + unc1 or s - unc1 < binding_limit:
@@ -558,12 +556,7 @@ def advance_one(
             px, py = ox + age * dx, oy + age * dy
             ex, ey = wx - px, wy - py
             dist = math.sqrt(ex * ex + ey * ey)
-            if clock_error:
-                uncertainty = ball_with_clock_error(age, bound, bound_before, clock_error)
-            elif age >= 0.0:
-                uncertainty = bound * age if age <= window else bound * window + vmax * (age - window)
-            else:
-                uncertainty = bound_before * -age
+            uncertainty = _ball_one(age, bound, bound_before, clock_error, window, vmax, drift_speed)
             lower = dist - uncertainty
             if lower < nearest:
                 nearest = lower
