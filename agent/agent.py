@@ -278,6 +278,7 @@ class Agent:
         self.final_tick = False  # set by the loop for the run's last tick: diagnostics go out
         self.uses_estimator = heard_by != "all"
         self.seq: dict[str, int] = {}
+        self._send_keys: dict[type, str] = {}
         self.counters = AgentCounters()
         self.law = None
         self._lock = threading.Lock()
@@ -695,7 +696,11 @@ class Agent:
         return self.seq[kind]
 
     def _send(self, msg: Any) -> None:
-        self.publish(msg.key(self.swarm), msg.to_bytes())
+        # every message this robot sends is its own: one key per message type, built once
+        key = self._send_keys.get(type(msg))
+        if key is None:
+            key = self._send_keys[type(msg)] = msg.key(self.swarm)
+        self.publish(key, msg.to_bytes())
         self.counters.messages_tx += 1
 
     def _send_state(self, msg: wire.RobotState, t_tick: float | None) -> None:
@@ -723,11 +728,14 @@ class Agent:
         assert law is not None
         rid = self.cfg.robot_id
         published_state = t_tick - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
+        # Plain floats into the messages (``tolist``): each field is converted once, in C, not
+        # element by element from numpy scalars.
+        omega = tuple(self.omega[0].tolist())
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
             self._send_state(
                 wire.RobotState(
-                    rid, self._next_seq("omega"), t, tuple(self.omega[0]), tuple(law.omega_rate[0]), promise
+                    rid, self._next_seq("omega"), t, omega, tuple(law.omega_rate[0].tolist()), promise
                 ),
                 t_tick,
             )
@@ -736,29 +744,39 @@ class Agent:
             self.last_publish = t_tick
         # A vehicle flies the command: every tick. An ideal vehicle is integrated here, the
         # command is for inspection only: at the state's rate.
-        if self.cfg.vehicles == "mavlink" or published_state:
+        if self.cfg.vehicles == "mavlink":
             velocity = np.zeros(3)
             velocity[: min(self.n, 3)] = self._command(law)
-            if self.cfg.vehicles == "mavlink" and (self.pose is None or self.pose_stale):
+            if self.pose is None or self.pose_stale:
                 velocity[:] = 0.0
-            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity)))
+            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity.tolist())))
+        elif published_state:  # u as it is (``_command``), padded with zeros to three axes
+            u = law.u[0, :3].tolist()
+            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, (*u, *(0.0,) * (3 - len(u)))))
         if not self._diagnostics_due(t_tick):
             return
         self.last_diagnostics = t_tick
         pairs_ids: list[int] = []
         nearest = math.inf
-        in_law = sorted(self.in_law)
-        if in_law:
-            distance = np.linalg.norm(self.omega[0] - self._view(in_law).predicted(t, self.drift), axis=1)
-            for robot_id, d in zip(in_law, distance.tolist(), strict=True):
-                if d < self.params.sensing_radius:
-                    pairs_ids.append(robot_id)
-                    nearest = min(nearest, d)
+        # the distances to the neighbours' predictions (NeighbourView.predicted) in floats
+        wx, wy = omega
+        drift_x, drift_y = self.drift_floats
+        radius = self.params.sensing_radius
+        correction = self.clock_bounds.correction
+        for robot_id in sorted(self.in_law):
+            v = self.neighbours[robot_id]
+            age = t - (v.t_sent - correction(robot_id)[0])  # the stamp on this agent's clock
+            ex, ey = wx - (v.omega[0] + age * drift_x), wy - (v.omega[1] + age * drift_y)
+            d = math.sqrt(ex * ex + ey * ey)
+            if d < radius:
+                pairs_ids.append(robot_id)
+                nearest = min(nearest, d)
         totals = self.link.totals()
         self._send(wire.Diagnostics(
-            robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=tuple(self.x[0]), omega=tuple(self.omega[0]),
-            omega_hat=tuple(self.omega_hat), omega_rate=tuple(self.actual_rate), phi=tuple(law.phi[0]),
-            eta=tuple(law.eta[0]), u=tuple(law.u[0]), min_neighbour_distance=nearest,
+            robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=tuple(self.x[0].tolist()), omega=omega,
+            omega_hat=tuple(self.omega_hat.tolist()), omega_rate=tuple(self.actual_rate.tolist()),
+            phi=tuple(law.phi[0].tolist()), eta=tuple(law.eta[0].tolist()), u=tuple(law.u[0].tolist()),
+            min_neighbour_distance=nearest,
             neighbour_ids=tuple(pairs_ids), missed_deadlines=self.counters.missed_deadlines,
             link_dropped=totals.dropped, link_delayed=totals.delayed, rx_rejected=self.rejects.total,
             t_compute_s=compute_s,
@@ -809,7 +827,9 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     # BLOCK from a thread of their own, so a congested router delays them, never the control
     # loop (the loop only enqueues; a full queue is counted, not waited for). State and commands
     # are published from the loop with DROP: a fresher one follows within a period.
-    outbox: queue.Queue[tuple[str, bytes] | None] = queue.Queue(maxsize=OUTBOX_SIZE)
+    # A SimpleQueue: its put is one C call that wakes the publisher, without queue.Queue's
+    # Condition; the bound is checked on its size (the loop is the only producer).
+    outbox: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
 
     def drain_outbox() -> None:
         while (item := outbox.get()) is not None:
@@ -820,10 +840,10 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
 
     def publish(key: str, payload: bytes) -> None:
         if "/diag/" in key or "/stats/" in key:
-            try:
-                outbox.put_nowait((key, payload))
-            except queue.Full:
+            if outbox.qsize() >= OUTBOX_SIZE:
                 agent.counters.diagnostics_dropped += 1
+            else:
+                outbox.put((key, payload))
         elif hood is not None and "/omega/" in key:
             hood.put(key, payload)
         else:
