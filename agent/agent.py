@@ -653,9 +653,10 @@ class Agent:
             self.actual_speed = math.hypot(rate_x - drift_x, rate_y - drift_y)
         self.omega = result.omega
         self.x = result.x
-        self.omega_hat = self.omega_hat + (t - t0) * hat_rate
-        if self.hears_target:
+        if self.hears_target:  # heard, not estimated: no integration to do
             self.omega_hat = self._target_now(t)
+        else:
+            self.omega_hat = self.omega_hat + (t - t0) * hat_rate
         self.law = result.law
         self.counters.limited_substeps += int(result.limited[0])
         law_x, law_y = result.law.omega_rate[0].tolist()

@@ -523,23 +523,25 @@ def advance_one(
     vel = None if x_velocity is None else np.asarray(x_velocity, dtype=float).reshape(-1).tolist()
     everyone = neighbours
     drift_speed = math.hypot(dx, dy)
+    ball, sqrt = _ball_one, math.sqrt  # locals: looked up per neighbour, several times a tick
 
     # _relevant: the neighbours that may come within R or whose constraint may bind over [t0, t1]
     reach = cap * span
     near_limit = R + reach
     binding_limit = 3.0 * cap / kappa + 2.0 * reach + reach + r
     neighbours = []  # the relevant ones
+    keep = neighbours.append
     for item in everyone:
         ox, oy, t_sent, bound, bound_before, clock_error = item
         age = t0_s - t_sent
         ex, ey = wx - (ox + age * dx), wy - (oy + age * dy)
-        s = math.sqrt(ex * ex + ey * ey)
-        unc0 = _ball_one(age, bound, bound_before, clock_error, window, vmax, drift_speed)
-        unc1 = _ball_one(t1_s - t_sent, bound, bound_before, clock_error, window, vmax, drift_speed)
+        s = sqrt(ex * ex + ey * ey)
+        unc0 = ball(age, bound, bound_before, clock_error, window, vmax, drift_speed)
+        unc1 = ball(t1_s - t_sent, bound, bound_before, clock_error, window, vmax, drift_speed)
         if unc0 > unc1:
             unc1 = unc0
         if s < near_limit + unc1 or s - unc1 < binding_limit:
-            neighbours.append(item)
+            keep(item)
 
     def believe(
         t: float, wx: float, wy: float, heard: list[Neighbour]
@@ -555,8 +557,8 @@ def advance_one(
             age = t - t_sent  # negative for a message newer than the sub-step: move it back
             px, py = ox + age * dx, oy + age * dy
             ex, ey = wx - px, wy - py
-            dist = math.sqrt(ex * ex + ey * ey)
-            uncertainty = _ball_one(age, bound, bound_before, clock_error, window, vmax, drift_speed)
+            dist = sqrt(ex * ex + ey * ey)
+            uncertainty = ball(age, bound, bound_before, clock_error, window, vmax, drift_speed)
             lower = dist - uncertainty
             if lower < nearest:
                 nearest = lower
@@ -575,7 +577,7 @@ def advance_one(
                     ux, uy = (ex / dist, ey / dist) if dist > 0 else (1.0, 0.0)
                     px, py = wx - ux * floor, wy - uy * floor
                     ex, ey = wx - px, wy - py
-                    dist = math.sqrt(ex * ex + ey * ey)
+                    dist = sqrt(ex * ex + ey * ey)
                 law_pairs.append((ex, ey, dist))
                 a = (dist - R) ** 2 / (dist - r) ** 2
                 da = 2.0 * (dist - R) * (R - r) / (dist - r) ** 3
