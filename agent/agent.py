@@ -19,11 +19,11 @@ from __future__ import annotations
 import logging
 import math
 import os
-import queue
 import random
 import resource
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -61,6 +61,8 @@ TOKEN_LOSS_GRACE_S = 0.25
 MAX_CATCH_UP_PERIODS = 3
 """A tick integrates at most this many control periods; time missed beyond is coasted."""
 OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
+OUTBOX_DRAIN_S = 0.05
+"""The diagnostics publisher sends what is queued this often [s] (the recorder dates them by their stamps)."""
 STATE_RING_SIZE = 4096
 END_LINGER_S = 1.0
 """After its last tick an agent keeps its liveliness tokens until ``duration + END_LINGER_S``: a
@@ -828,23 +830,30 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     # BLOCK from a thread of their own, so a congested router delays them, never the control
     # loop (the loop only enqueues; a full queue is counted, not waited for). State and commands
     # are published from the loop with DROP: a fresher one follows within a period.
-    # A SimpleQueue: its put is one C call that wakes the publisher, without queue.Queue's
-    # Condition; the bound is checked on its size (the loop is the only producer).
-    outbox: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
+    # The outbox is a deque the publisher drains every OUTBOX_DRAIN_S, not a queue that wakes it
+    # per message: a wake-up lands in the middle of the loop's tick (it just enqueued) and the two
+    # threads then contend for the GIL; on a timer the publisher mostly runs while the loop sleeps.
+    outbox: deque[tuple[str, bytes]] = deque()
+    outbox_closed = threading.Event()
 
     def drain_outbox() -> None:
-        while (item := outbox.get()) is not None:
-            put(item[0], item[1], zenoh.CongestionControl.BLOCK)
+        while True:
+            closed = outbox_closed.wait(OUTBOX_DRAIN_S)
+            while outbox:
+                key, payload = outbox.popleft()
+                put(key, payload, zenoh.CongestionControl.BLOCK)
+            if closed:
+                return
 
     sender = threading.Thread(target=drain_outbox, name="diagnostics-publisher", daemon=True)
     sender.start()
 
     def publish(key: str, payload: bytes) -> None:
         if "/diag/" in key or "/stats/" in key:
-            if outbox.qsize() >= OUTBOX_SIZE:
+            if len(outbox) >= OUTBOX_SIZE:
                 agent.counters.diagnostics_dropped += 1
             else:
-                outbox.put((key, payload))
+                outbox.append((key, payload))
         elif hood is not None and "/omega/" in key:
             hood.put(key, payload)
         else:
@@ -1021,7 +1030,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         if pinger is not None:
             pinger.close()
         clock_server.close()
-        outbox.put(None)
+        outbox_closed.set()  # what is queued still goes out
         sender.join(timeout=5.0)
         for sub in subscriptions:
             sub.undeclare()
