@@ -412,7 +412,8 @@ speed_bound_before [rad/s], clock_error_s [s]), the fields of one ``NeighbourVie
 
 
 def _ball_one(
-    age: float, bound: float, bound_before: float, error: float, window: float, vmax: float, drift_speed: float
+    age: float, bound: float, bound_before: float, error: float, window: float, vmax: float,
+    drift_speed: float,
 ) -> float:
     """``NeighbourView.uncertainty`` of one neighbour at ``age`` [s], in floats [rad]: age >= 0:
     bound * min(age, window) + vmax * max(age - window, 0); else bound_before * -age; with a clock
