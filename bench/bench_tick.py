@@ -5,12 +5,14 @@ wire payloads through the same ``on_robot_state`` / ``on_target_state`` handlers
 callbacks call (virtual time, random phases, a target at 20 Hz), for ``--seconds`` of swarm
 time. Printed: microseconds of process time per ``Agent.step`` (the tick: inbox, sub-steps,
 law, safety rule, publishing) and per received RobotState, averaged over all robots after the
-first second; with ``--profile`` the cProfile top entries of the ticks.
+first second; with ``--profile`` the cProfile top entries of the ticks; with ``--parts`` the thread
+time of each part of the tick and of the receive path per call and per tick (each part wrapped, and
+the wrappers add their own cost to every call, so the parts add up to a little more than the totals).
 
 Before / after in one run: ``PYTHONPATH=/tmp/before .venv/bin/python bench/bench_tick.py`` runs
 an earlier commit's agent (a git worktree) with this file.
 
-Run: ``.venv/bin/python -m bench.bench_tick [--seconds 20] [--profile]``.
+Run: ``.venv/bin/python -m bench.bench_tick [--seconds 20] [--profile] [--parts]``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,6 +35,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="swarm time simulated [s]")
     parser.add_argument("--rate", type=float, default=50.0, help="control = publish rate [Hz]")
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--parts", action="store_true", help="time each part of the tick and of receiving")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
 
     import logging
@@ -42,6 +46,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from swarm.scenario import load_scenario
 
     logging.getLogger("cgvf.agent").setLevel(logging.ERROR)
+    parts = _time_parts(agent_module) if args.parts else None
     scenario = load_scenario(ROOT / "scenarios" / "paper-torus.toml")
     swarm = scenario.swarm.id
     ids = list(scenario.robots.ids)
@@ -116,6 +121,45 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     if profiler is not None:
         pstats.Stats(profiler).sort_stats("tottime").print_stats(18)
+    if parts is not None:
+        totals, calls = parts
+        for name in sorted(totals, key=lambda k: -totals[k]):
+            print(
+                f"  {name:16s} {1e6 * totals[name] / calls[name]:7.1f} us a call, {calls[name]:6d} calls, "
+                f"{1e6 * totals[name] / max(calls['step'], 1):7.1f} us a tick"
+            )
+
+
+PARTS = (
+    "step", "_refresh_clocks", "_take_inbox", "_drop_stale", "_publish", "on_robot_state", "on_target_state",
+)
+
+
+def _time_parts(agent_module: Any) -> tuple[dict[str, float], dict[str, int]]:
+    """Wrap the Agent's methods in ``PARTS`` and its ``advance_one`` with thread-time counters
+    (thread time: the machine is shared, and wall time would count the others' slices)."""
+    totals: dict[str, float] = {}
+    calls: dict[str, int] = {}
+
+    def wrap(owner: Any, name: str) -> None:
+        inner = getattr(owner, name)
+        totals[name], calls[name] = 0.0, 0
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            started = time.thread_time()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                totals[name] += time.thread_time() - started
+                calls[name] += 1
+
+        setattr(owner, name, timed)
+
+    for name in PARTS:
+        if hasattr(agent_module.Agent, name):
+            wrap(agent_module.Agent, name)
+    wrap(agent_module, "advance_one")
+    return totals, calls
 
 
 if __name__ == "__main__":
