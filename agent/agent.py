@@ -49,7 +49,15 @@ from cgvf.types import FloatArray
 from swarm import messages as wire
 from swarm.barrier import EpochFollower
 from swarm.clock import Clock, PendingEpochClock
-from swarm.clock_sync import ClockBounds, ClockPinger, ClockServer, OffsetEstimator
+from swarm.clock_sync import (
+    PEER_RATE_BOUND,
+    TARGET_CLOCK_WAIT_S,
+    ClockBounds,
+    ClockPinger,
+    ClockServer,
+    OffsetEstimator,
+    TargetClockFollower,
+)
 from swarm.link import TARGET, DelayLine, LinkModel
 from swarm.mavlink_config import MAX_COMMAND_LAG_S
 from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
@@ -283,12 +291,15 @@ class Agent:
         self._lock = threading.Lock()
         # neighbours' clocks (swarm.clock_sync): their stamps are corrected by the measured offset
         # and aged with its error bound; run() feeds the estimator from a pinger thread
-        self.clock_offsets = OffsetEstimator()
+        self.clock_offsets = OffsetEstimator(rate_bound=PEER_RATE_BOUND)
         self.clock_bounds = ClockBounds(
             self.clock_offsets, scenario.swarm.clock_offset_bound_s, scenario.swarm.max_clock_offset_s,
             cfg.robot_id,
         )  # fmt: skip
         self.clock_ahead_s = 0.0  # the largest any neighbour's clock may be ahead of ours
+        # how far this agent's clock may be from the target's (run() sets it to the disciplined
+        # clock's reference_bound_s; None: not measured, the configured bound applies)
+        self.target_clock_bound: Callable[[], float | None] = lambda: None
 
     def _unheard(self, robot_id: int) -> _Neighbour:
         """The late-start convention's entry for a robot not heard (``unheard_view``)."""
@@ -348,10 +359,15 @@ class Agent:
     def on_target_state(
         self, payload: bytes, key: str, t_receive: float, arrived_after: float | None = None
     ) -> None:
-        """The target's state; ``arrived_after`` as in :meth:`on_robot_state`."""
+        """The target's state; ``arrived_after`` as in :meth:`on_robot_state`.
+
+        Its stamps are on the target's clock, which this agent's clock is disciplined to: they
+        are taken as they are, and "from the future" is judged with the bound of what is left
+        (before the epoch the target's state is stamped t = 0, valid at the epoch)."""
         if not self.hears_target:
             return
-        msg = wire.decode_or_count(wire.TargetState, payload, key, self.rejects, self.guard, t_receive)
+        t_check = max(t_receive, 0.0) + self.target_clock_error_s()
+        msg = wire.decode_or_count(wire.TargetState, payload, key, self.rejects, self.guard, t_check)
         if msg is None:
             return
         self.counters.messages_rx += 1
@@ -364,12 +380,20 @@ class Agent:
     def on_estimate(
         self, payload: bytes, key: str, t_receive: float, arrived_after: float | None = None
     ) -> None:
-        """A neighbour's estimate of Omega*; ``arrived_after`` as in :meth:`on_robot_state`."""
+        """A neighbour's estimate of Omega*; ``arrived_after`` as in :meth:`on_robot_state`.
+
+        Its stamp is corrected by the sender's measured clock offset, as a neighbour's state is
+        (``swarm.clock_sync.ClockBounds``): the estimator and the timeout then age it on this
+        agent's clock, and the timeout adds the error left (:meth:`_drop_stale`)."""
+        t_check = max(t_receive, 0.0) + self.clock_ahead_s
         msg = wire.decode_or_count(
-            wire.EstimateState, payload, key, self.rejects, self.estimate_guard, t_receive
+            wire.EstimateState, payload, key, self.rejects, self.estimate_guard, t_check
         )
         if msg is None or msg.robot_id not in self.estimator_neighbours:
             return
+        offset_s = self.clock_bounds.correction(msg.robot_id)[0]
+        if offset_s:
+            msg = wire.EstimateState(msg.robot_id, msg.seq, msg.t_send - offset_s, msg.omega_hat_rad)
         self.counters.messages_rx += 1
         if arrived_after is not None:
             t_receive = min(max(msg.t_send, arrived_after), t_receive)
@@ -472,7 +496,8 @@ class Agent:
                 log.info("robot %d: robot %d heard again", me, robot_id)
                 self.in_law.add(robot_id)
         for robot_id in list(self.estimates):
-            if robot_id in gone or t - self.estimates[robot_id][1] > timeout:
+            # stamps corrected on receipt (on_estimate); dropped once it may be older than the timeout
+            if robot_id in gone or t - self.estimates[robot_id][1] + correction(robot_id)[1] > timeout:
                 del self.estimates[robot_id]
 
     def _view(self, only: list[int] | None = None) -> NeighbourView:
@@ -662,6 +687,12 @@ class Agent:
         self.t_last = t
         self.counters.ticks += 1
         self._publish(t, t_tick, time.perf_counter() - started)
+
+    def target_clock_error_s(self) -> float:
+        """How far this agent's clock may be from the target's [s]: the disciplined clock's bound,
+        or ``[swarm] clock_offset_bound_s`` while it is not measured (one machine: one clock)."""
+        bound = self.target_clock_bound()
+        return self.clock_bounds.default[1] if bound is None else bound
 
     def _refresh_clocks(self, t: float) -> None:
         """The neighbours' clock corrections (every ``swarm.clock_sync.REFRESH_S``), and the warnings."""
@@ -947,6 +978,15 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         if cfg.measure_clocks else None
     )
 
+    # The target's clock defines swarm time (swarm.clock): measure it and discipline ours to it,
+    # before the epoch and for the whole run. With --shared-clock there is nothing to measure.
+    target_clock = (
+        TargetClockFollower(session, swarm, cfg.robot_id, clock).start()
+        if cfg.measure_clocks and hasattr(clock, "discipline") else None
+    )  # fmt: skip
+    if target_clock is not None:
+        agent.target_clock_bound = clock.reference_bound_s  # type: ignore[attr-defined]
+
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
     # with the tokens already alive: a robot that joins late must know who is there (Agent._join)
@@ -954,12 +994,15 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     # The start barrier: subscribed, so ready; the epoch comes from the target's announcement
     # unless it was given (then the clock is an ordinary SwarmClock and this is skipped).
     follower = EpochFollower(session, swarm, clock) if isinstance(clock, PendingEpochClock) else None
-    ready = liveliness.declare_token(keys.ready(swarm, "agent", cfg.robot_id))
+    ready = None
 
     period = 1.0 / cfg.control_rate_hz
     rng = random.Random(cfg.phase_seed if cfg.phase_seed is not None else (os.getpid() << 8) ^ cfg.robot_id)
     phase = rng.uniform(0.0, period)
     try:
+        if target_clock is not None:
+            _discipline_before_start(cfg.robot_id, clock, target_clock, stop)
+        ready = liveliness.declare_token(keys.ready(swarm, "agent", cfg.robot_id))
         # before the epoch: announce the initial state so neighbours know it at t = 0
         while not stop.is_set() and clock.now() < 0.0:
             if follower is not None:
@@ -968,6 +1011,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             drain_queued()
             agent.publish_initial(0.0)
             clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
+        if target_clock is not None:
+            clock.hold_steps()  # type: ignore[attr-defined]  # acting from here: slewed, never stepped
         tick = max(phase, clock.now())
         next_stats = 1.0
         while not stop.is_set():
@@ -997,6 +1042,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         if not stop.is_set():
             clock.sleep_until(cfg.duration_s + END_LINGER_S, stop)
     finally:
+        if target_clock is not None:
+            target_clock.close()
         if pinger is not None:
             pinger.close()
         clock_server.close()
@@ -1008,7 +1055,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             hood.close()
         if follower is not None:
             follower.close()
-        ready.undeclare()
+        if ready is not None:
+            ready.undeclare()
         watcher.undeclare()
         token.undeclare()
         for publisher in publishers.values():
@@ -1019,3 +1067,29 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         "all-to-all" if hood is None else f"cells, {hood.redeclarations} re-declarations",
     )  # bench/bench_scale.py reads the count
     return agent.counters
+
+
+def _discipline_before_start(
+    robot_id: int, clock: Any, target_clock: TargetClockFollower, stop: threading.Event
+) -> None:
+    """Wait for the first measurement of the target's clock (it steps this agent's clock).
+
+    With the start barrier this agent is ready only once measured, so the target fixes the epoch
+    after every agent's step, and once the epoch is known the clock only slews: a peer measures
+    this clock only after the epoch is known (``OffsetEstimator.add``), so no peer holds a sample
+    of a clock that stepped after it. The barrier's own timeout (``check_start``) ends a wait for a
+    target that never comes. With ``--epoch`` given there is no barrier: the wait ends at the
+    epoch or after ``TARGET_CLOCK_WAIT_S``, and a later measurement steps the clock until the
+    agent acts (peers that measured it before keep a sample off by that step: give ``--epoch``
+    only on one machine, or with clocks already in sync).
+    """
+    pending = isinstance(clock, PendingEpochClock)
+    timeout_s = math.inf if pending else min(TARGET_CLOCK_WAIT_S, max(-clock.now(), 0.0))
+    check = clock.check_start if pending else None
+    if not target_clock.wait_measured(timeout_s, stop, check) and not stop.is_set():
+        log.warning(
+            "robot %d: no reading of the target's clock yet: starting on this machine's clock "
+            "(disciplined when the target answers)", robot_id,
+        )  # fmt: skip
+    if pending:
+        clock.hold_steps_once_known()

@@ -28,19 +28,30 @@ import logging
 import math
 import struct
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from swarm import messages as wire
-from swarm.clock import UNKNOWN_EPOCH_S, Clock
+from swarm.clock import RATE_BOUND, SLEW_RATE, UNKNOWN_EPOCH_S, Clock
 
 log = logging.getLogger(__name__)
 
-RATE_BOUND = 1.0e-4
-"""Bound on the relative rate of two agents' clocks [s/s]: crystal tolerance (tens of ppm) and
-NTP/chrony frequency corrections of a disciplined clock; a sample's error grows by this per second."""
+PEER_RATE_BOUND = RATE_BOUND + 2.0 * SLEW_RATE
+"""How fast two agents' swarm clocks may drift apart [s/s]: their machines' clocks, and each
+agent's discipline to the target's clock slewing at up to ``swarm.clock.SLEW_RATE``."""
+TARGET_CLOCK_ID = 2**31 - 1
+"""The ``robot_id`` of the target's :class:`swarm.messages.ClockReading` (no robot has it)."""
+TARGET_QUERY_RATE_HZ = 1.0
+"""Queries per second to the target's clock once it is measured (before: ``FIRST_QUERY_RATE_HZ``)."""
+TARGET_FIRST_SAMPLES = 4
+"""Samples of the target's clock an agent takes before it is ready (the first query's round trip
+is often slow: the tightest of a few is what the clock steps to before the epoch)."""
+TARGET_CLOCK_WAIT_S = 10.0
+"""With ``--epoch`` given (no barrier), an agent waits this long for a first measurement of the
+target's clock before it declares itself ready undisciplined (a run without a target) [s]."""
 WINDOW_S = 60.0
 """Samples older than this are dropped [s]."""
 WINDOW_SAMPLES = 8
@@ -216,16 +227,25 @@ class ClockServer:
     counted in ``malformed`` and answered with nothing (the querier times out), never raising in
     Zenoh's thread."""
 
-    def __init__(self, session: Any, swarm: str, robot_id: int, clock: Clock) -> None:
-        self.key = wire.keys.clock(swarm, robot_id)
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        robot_id: int,
+        clock: Clock,
+        key: str | None = None,
+        read: Callable[[], float] | None = None,
+    ) -> None:
+        self.key = wire.keys.clock(swarm, robot_id) if key is None else key
         self.robot_id = robot_id
         self.clock = clock
+        self._read = clock.now if read is None else read
         self.malformed = 0
         self.answered = 0
         self.queryable = session.declare_queryable(self.key, self._on_query)
 
     def _on_query(self, query: Any) -> None:
-        t_now = self.clock.now()  # first: the reading must fall between the querier's two
+        t_now = self._read()  # first: the reading must fall between the querier's two
         try:
             payload = query.payload
             (t_query,) = _QUERY.unpack(payload.to_bytes() if payload is not None else b"")
@@ -325,5 +345,110 @@ class ClockPinger:
         except Exception as exc:  # the session closing at the end of the run; never kill the agent
             if not self._stop.is_set():
                 log.debug("clock query to robot %d failed: %s", peer, exc)
+        self.unanswered += 1
+        return False
+
+
+def target_clock_key(swarm: str) -> str:
+    """The target's clock queryable, ``cgvf/<swarm>/clock/target``."""
+    return f"{wire.keys.prefix(swarm)}/clock/target"
+
+
+def serve_target_clock(session: Any, swarm: str, clock: Any) -> ClockServer:
+    """The target's clock queryable: it answers ``clock.reference_now()``, its ``time.time()``,
+    which with the epoch it announces defines swarm time. It answers from before the barrier, so
+    the agents can measure it while they wait."""
+    return ClockServer(session, swarm, TARGET_CLOCK_ID, clock, key=target_clock_key(swarm),
+                       read=clock.reference_now)  # fmt: skip
+
+
+class TargetClockFollower:
+    """A thread that measures the target's clock against ``clock.wall_now()`` and disciplines
+    ``clock`` (``swarm.clock.SwarmClock.discipline``) to it: at ``FIRST_QUERY_RATE_HZ`` until
+    ``TARGET_FIRST_SAMPLES`` samples, then at ``TARGET_QUERY_RATE_HZ``, for the whole run.
+
+    The exchange is :class:`ClockPinger`'s, on the uncorrected wall clock, so a sample stays valid
+    whatever the correction does afterwards; the estimate is the window's tightest sample (its
+    error aging at ``RATE_BOUND``: the target's clock is never corrected).
+    """
+
+    def __init__(self, session: Any, swarm: str, robot_id: int, clock: Any) -> None:
+        self.session = session
+        self.key = target_clock_key(swarm)
+        self.robot_id = robot_id
+        self.clock = clock
+        self.estimator = OffsetEstimator()
+        self.samples = 0
+        self.queries = 0
+        self.unanswered = 0
+        self.malformed = 0
+        self._measured = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="target-clock", daemon=True)
+
+    def start(self) -> TargetClockFollower:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=QUERY_TIMEOUT_S + 1.0)
+
+    @property
+    def measured(self) -> bool:
+        return self._measured.is_set()
+
+    def wait_measured(self, timeout_s: float, stop: threading.Event | None = None,
+                      check: Callable[[], None] | None = None) -> bool:  # fmt: skip
+        """Block until ``TARGET_FIRST_SAMPLES`` measurements disciplined the clock (True), ``timeout_s``
+        passes or ``stop`` is set (False); ``check`` runs between waits (it may raise)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._measured.wait(min(0.05, max(deadline - time.monotonic(), 0.0))):
+            if check is not None:
+                check()
+            if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+                return False
+        return True
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            self.ping()
+            self._stop.wait(1.0 / (TARGET_QUERY_RATE_HZ if self.measured else FIRST_QUERY_RATE_HZ))
+
+    def ping(self) -> bool:
+        """One exchange with the target's clock; True if it gave a sample (and the clock was
+        disciplined by the window's estimate)."""
+        self.queries += 1
+        wall = self.clock.wall_now
+        t_send = wall()
+        try:
+            for reply in self.session.get(self.key, payload=_QUERY.pack(t_send), timeout=QUERY_TIMEOUT_S):
+                t_recv = wall()
+                if reply.ok is None:
+                    continue
+                try:
+                    reading = wire.ClockReading.from_bytes(reply.ok.payload.to_bytes())
+                except wire.MessageError:
+                    self.malformed += 1
+                    continue
+                if reading.robot_id != TARGET_CLOCK_ID or reading.t_query_s != t_send:
+                    self.malformed += 1
+                    continue
+                if not self.estimator.add(TARGET_CLOCK_ID, t_send, reading.t_reply_s, t_recv):
+                    continue
+                estimate = self.estimator.estimate(TARGET_CLOCK_ID, t_recv)
+                assert estimate is not None  # a sample was just added
+                if self.clock.discipline(estimate.offset_s, estimate.error_s):
+                    log.info(
+                        "robot %d: swarm clock disciplined to the target's: %+.4f s (+- %.4f s)",
+                        self.robot_id, estimate.offset_s, estimate.error_s,
+                    )  # fmt: skip
+                self.samples += 1
+                if self.samples >= TARGET_FIRST_SAMPLES:
+                    self._measured.set()
+                return True
+        except Exception as exc:  # the session closing at the end of the run; never kill the agent
+            if not self._stop.is_set():
+                log.debug("target clock query failed: %s", exc)
         self.unanswered += 1
         return False

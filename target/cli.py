@@ -8,7 +8,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from swarm.barrier import (
@@ -27,7 +27,8 @@ from swarm.cli_common import (
     add_scenario_arguments,
     setup_logging,
 )
-from swarm.clock import SwarmClock
+from swarm.clock import PendingEpochClock
+from swarm.clock_sync import serve_target_clock
 from swarm.scenario import ScenarioError, load_scenario
 from swarm.zenoh_session import add_zenoh_arguments, zenoh_config_from_args
 
@@ -102,20 +103,30 @@ def run_args(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"cgvf-target: {error}", file=sys.stderr)
         return 2
+    # The target's clock defines swarm time: it announces the epoch on it, and serves it from the
+    # start so that every agent disciplines its own clock to it while the barrier waits.
+    clock = PendingEpochClock()
     with zenoh.open(zconf) as session:
-        if args.epoch is not None:
-            epoch = args.epoch
-        else:
-            epoch_or_none = _barrier(session, scenario.swarm.id, expected, args.start_timeout_s, stop, log)
-            if epoch_or_none is None:
-                return 0 if stop.is_set() else 1
-            epoch = epoch_or_none
-        # announced with --epoch too, so a process started without one still learns it
-        announcer = EpochAnnouncer(session, scenario.swarm.id, epoch)
+        clock_server = serve_target_clock(session, scenario.swarm.id, clock)
         try:
-            sent = run(cfg, session, SwarmClock(epoch), stop, on_pre_epoch=announcer.publish)
+            if args.epoch is not None:
+                epoch = args.epoch
+            else:
+                epoch_or_none = _barrier(
+                    session, scenario.swarm.id, expected, args.start_timeout_s, stop, log, now=clock.wall_now
+                )
+                if epoch_or_none is None:
+                    return 0 if stop.is_set() else 1
+                epoch = epoch_or_none
+            clock.set_epoch(epoch)
+            # announced with --epoch too, so a process started without one still learns it
+            announcer = EpochAnnouncer(session, scenario.swarm.id, epoch)
+            try:
+                sent = run(cfg, session, clock, stop, on_pre_epoch=announcer.publish)
+            finally:
+                announcer.close()
         finally:
-            announcer.close()
+            clock_server.close()
     log.info("target done: %d broadcasts", sent)
     return 0
 
@@ -127,8 +138,10 @@ def _barrier(
     timeout_s: float,
     stop: threading.Event,
     log: logging.Logger,
+    now: Callable[[], float] = time.time,
 ) -> float | None:
-    """Wait for every expected ready token; the epoch to announce, or None (timeout / stop)."""
+    """Wait for every expected ready token; the epoch to announce (``now() + EPOCH_LEAD_S``, on the
+    target's clock), or None (timeout / stop)."""
     watcher = ReadyWatcher(session, swarm)
     try:
         log.info("start barrier: waiting for %s", describe_missing(expected))
@@ -146,7 +159,7 @@ def _barrier(
             return None
     finally:
         watcher.close()
-    epoch = time.time() + EPOCH_LEAD_S
+    epoch = now() + EPOCH_LEAD_S
     log.info("start barrier met (%d processes/vehicles ready): epoch in %.1f s", len(expected), EPOCH_LEAD_S)
     return epoch
 
