@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -311,8 +312,10 @@ def test_kill_9_of_the_launcher_with_hosts_leaves_nothing(tmp_path: Path) -> Non
 @pytest.mark.slow
 @pytest.mark.parametrize("offset_s", [0.2, -0.2], ids=["ahead", "behind"])
 def test_one_host_with_a_wrong_clock_keeps_every_pair_apart(tmp_path: Path, offset_s: float) -> None:
-    """Every agent of host 1 stamps with a clock ``offset_s`` off (a machine without time sync):
-    its neighbours misjudge the age of its messages by that much, the rule must stay safe."""
+    """Every agent of host 1 runs on a machine clock ``offset_s`` off (a machine without time
+    sync): each disciplines its swarm clock to the target's before the epoch, so it starts on
+    time and stamps on the target's clock, and the recorder, reading the stamps as they are,
+    judges every pair apart from t = 0 on."""
     out = tmp_path / "clocks"
     odd = [f"--agent-clock-offset={i}={offset_s}" for i in range(1, 22, 2)]  # host 1 of 2: the odd ids
     # --exit-zero: the objectives are reported, not judged (a 20 s run cannot converge); safety is
@@ -326,38 +329,33 @@ def test_one_host_with_a_wrong_clock_keeps_every_pair_apart(tmp_path: Path, offs
     assert "Traceback" not in agent_log
     assert f"clock offset by {offset_s:+g} s" in agent_log
     assert "clock offset" not in (out / "logs" / "agent-0.log").read_text()
+    # the first correction, to within its error (the line rounds to 0.1 ms)
+    disciplined = re.search(r"swarm clock disciplined to the target's: ([-+][0-9.]+) s \(\+- ([0-9.]+) s\)",
+                            agent_log)  # fmt: skip
+    assert disciplined is not None, agent_log[-2000:]
+    assert abs(float(disciplined[1]) + offset_s) <= float(disciplined[2]) + 1e-4
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["recorder"]["robots_heard"] == list(range(22))
-    distances = _true_time_pair_distances(out, {i: offset_s for i in range(1, 22, 2)}, abs(offset_s))
-    start = distances[0]
-    # The epoch is a wall-clock instant, so host 1's agents start |offset_s| early or late, displaced
-    # by offset_s x dOmega*/dt in true time: the start itself may put a pair inside r. What the rule
-    # promises from there: a pair outside r never reaches it, and a pair inside never closes.
-    outside = start > R_SAFE
-    assert distances[:, outside].min() > R_SAFE, distances[:, outside].min()
-    if (~outside).any():
-        assert (start[~outside] - distances[:, ~outside].min(axis=0)).max() < 0.01
+    # judged on the recorded stamps, as a user's run is: no knowledge of the offset
+    assert metrics["ordering_flexible"]["min_pair_distance_all_time"] > R_SAFE
+    distances = _recorded_pair_distances(out)
+    assert distances[0].min() > R_SAFE, distances[0].min()  # Assumption 2 holds at the start
+    assert distances.min() > R_SAFE, distances.min()
     assert _leftovers(launch["hosts"]["run_id"]) == []
 
 
-def _true_time_pair_distances(out: Path, offsets_s: dict[int, float], after_s: float) -> Any:
-    """Every pair's Omega distance on the true clock, from ``after_s`` on (rows: instants, columns:
-    pairs). The recorder dates each robot by its own stamps, so a robot whose clock reads
-    ``offsets_s[i]`` ahead is recorded at ``t`` where it was at ``t - offset``: shifted back here."""
+def _recorded_pair_distances(out: Path) -> Any:
+    """Every pair's Omega distance at every recorded instant (rows: instants, columns: pairs),
+    dated by the robots' own stamps as the recorder wrote them."""
     import numpy as np
 
     run = np.load(out / "trajectory.npz")
-    t, omega = run["t"], run["omega"].copy()
-    for k, robot in enumerate(run["robot_ids"].tolist()):
-        for c in range(2):
-            omega[:, k, c] = np.interp(t + offsets_s.get(robot, 0.0), t, run["omega"][:, k, c],
-                                       left=np.nan, right=np.nan)  # fmt: skip
-    rows = np.flatnonzero(t >= after_s)
-    first, last = rows[0], rows[-1] - int(math.ceil(max(offsets_s.values(), default=0.0) / (t[1] - t[0])))
+    omega = run["omega"]
     pairs = np.triu_indices(omega.shape[1], 1)
-    gaps = np.linalg.norm(omega[first : last + 1, pairs[0]] - omega[first : last + 1, pairs[1]], axis=2)
-    assert np.isfinite(gaps).all()
-    return gaps
+    gaps = np.linalg.norm(omega[:, pairs[0]] - omega[:, pairs[1]], axis=2)
+    rows = np.isfinite(gaps).all(axis=1)  # instants before every robot's first record are NaN
+    assert rows.any()
+    return gaps[rows]
 
 
 _JOIN = """
