@@ -981,7 +981,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     # The target's clock defines swarm time (swarm.clock): measure it and discipline ours to it,
     # before the epoch and for the whole run. With --shared-clock there is nothing to measure.
     target_clock = (
-        TargetClockFollower(session, swarm, cfg.robot_id, clock).start()
+        TargetClockFollower(session, swarm, f"robot {cfg.robot_id}", clock).start()
         if cfg.measure_clocks and hasattr(clock, "discipline") else None
     )  # fmt: skip
     if target_clock is not None:

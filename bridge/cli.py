@@ -216,6 +216,7 @@ def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge
     """
     from swarm.barrier import EpochFollower
     from swarm.clock import PendingEpochClock, SwarmClock
+    from swarm.clock_sync import TargetClockFollower
 
     if cfg.epoch is not None or session is None:
         clock = SwarmClock(cfg.epoch if cfg.epoch is not None else time.time())
@@ -224,6 +225,9 @@ def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge
         return bridge
     pending = PendingEpochClock(cfg.start_timeout_s)
     follower = EpochFollower(session, cfg.swarm_id, pending)
+    # the target's clock is swarm time (swarm.clock): pose stamps out and command ages in on it
+    target_clock = TargetClockFollower(session, cfg.swarm_id, "bridge", pending).start()
+    pending.hold_steps_once_known()
     bridge = Bridge(cfg.links, cfg.swarm_id, pending.now, session, local_clock=time.monotonic)
 
     def give_up() -> None:
@@ -237,6 +241,7 @@ def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge
     try:
         bridge.run(stop)
     finally:
+        target_clock.close()
         follower.close()
     return bridge
 

@@ -372,10 +372,10 @@ class TargetClockFollower:
     error aging at ``RATE_BOUND``: the target's clock is never corrected).
     """
 
-    def __init__(self, session: Any, swarm: str, robot_id: int, clock: Any) -> None:
+    def __init__(self, session: Any, swarm: str, who: str, clock: Any) -> None:
         self.session = session
         self.key = target_clock_key(swarm)
-        self.robot_id = robot_id
+        self.who = who  # for the log: "robot 3", "bridge"
         self.clock = clock
         self.estimator = OffsetEstimator()
         self.samples = 0
@@ -440,8 +440,8 @@ class TargetClockFollower:
                 assert estimate is not None  # a sample was just added
                 if self.clock.discipline(estimate.offset_s, estimate.error_s):
                     log.info(
-                        "robot %d: swarm clock disciplined to the target's: %+.4f s (+- %.4f s)",
-                        self.robot_id, estimate.offset_s, estimate.error_s,
+                        "%s: swarm clock disciplined to the target's: %+.4f s (+- %.4f s)",
+                        self.who, estimate.offset_s, estimate.error_s,
                     )  # fmt: skip
                 self.samples += 1
                 if self.samples >= TARGET_FIRST_SAMPLES:
