@@ -72,3 +72,27 @@ def test_a_pending_clock_steps_until_its_epoch_is_known_then_slews() -> None:
     assert clock.correction_s > -0.2 - 0.001
     with pytest.raises(ValueError, match="clock discipline"):
         clock.discipline(float("nan"), 0.001)
+
+
+def test_an_estimates_stamp_is_corrected_by_its_senders_offset_and_its_timeout_adds_the_error() -> None:
+    from agent.agent import Agent, AgentConfig
+    from swarm import messages as wire
+    from swarm.scenario import load_scenario
+
+    scenario = load_scenario("scenarios/paper-torus-estimator.toml")
+    listener = next(i for i in scenario.robots.ids if i not in (0, 7, 14))  # estimates Omega*
+    agent = Agent(AgentConfig(robot_id=listener, scenario=scenario, duration_s=60.0), lambda k, p: None)
+    sender = agent.estimator_neighbours[0]
+    # the sender's clock reads 0.3 s ahead of this agent's, measured to +- 2 ms
+    agent.clock_offsets.add(sender, 10.0, 10.3 + 0.002, 10.004)
+    agent.clock_bounds.refresh(10.004)
+    offset_s, error_s = agent.clock_bounds.correction(sender)
+    assert offset_s == pytest.approx(0.3, abs=1e-9)
+    assert error_s == pytest.approx(0.002, abs=5e-4)  # aged to the next refresh
+    stamp = wire.EstimateState(sender, 1, 10.3, (0.1, 0.2))
+    agent.on_estimate(stamp.to_bytes(), stamp.key(scenario.swarm.id), 10.01)
+    agent._take_inbox(10.5)
+    assert agent.estimates[sender][1] == pytest.approx(10.0)  # on this agent's clock
+    timeout = agent.cfg.neighbour_timeout_s
+    agent._drop_stale(10.0 + timeout - error_s / 2)  # may be older than the timeout: dropped
+    assert sender not in agent.estimates
