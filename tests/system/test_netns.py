@@ -281,9 +281,10 @@ def test_paper_case_over_three_hosts_with_kernel_loss(tmp_path: Path) -> None:
     judged = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
     missed = {name: metrics[name] for name in judged if not metrics[name]["ok"]}
     if missed:
-        # Issue 9 stays open on this: over 3 hosts at 5 % kernel loss the objectives are not met
-        # reliably, on a healthy run too (docs/NETWORKED.md, "Across hosts", lists the runs); the
-        # safety and cleanup asserted above hold in every run. An expected failure, not hidden.
+        # Over 3 hosts at 5 % kernel loss the objectives are met in most runs but not all: the
+        # misses since the clocks were disciplined follow an agent stalled by the shared CPU
+        # (docs/NETWORKED.md, "Across hosts", lists the runs); the safety and cleanup asserted
+        # above hold in every run. An expected failure, not hidden.
         health = metrics["run_health"]["warnings"]
         pytest.xfail(f"objectives over 3 hosts at 5 % loss: {missed}, run health {health}")
     assert proc.returncode == 0, output
