@@ -48,7 +48,7 @@ from cgvf.surfaces import Surface
 from cgvf.types import FloatArray
 from swarm import messages as wire
 from swarm.barrier import EpochFollower
-from swarm.clock import Clock, PendingEpochClock
+from swarm.clock import UNKNOWN_EPOCH_S, Clock, PendingEpochClock
 from swarm.clock_sync import (
     PEER_RATE_BOUND,
     TARGET_CLOCK_WAIT_S,
@@ -966,8 +966,28 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             timer.daemon = True
             timer.start()
 
+    # The target's clock defines swarm time (swarm.clock): measure it and discipline ours to it,
+    # before the epoch and for the whole run. With --shared-clock there is nothing to measure.
+    target_clock = (
+        TargetClockFollower(session, swarm, f"robot {cfg.robot_id}", clock).start()
+        if cfg.measure_clocks and hasattr(clock, "discipline") else None
+    )  # fmt: skip
+    if target_clock is not None:
+        agent.target_clock_bound = clock.reference_bound_s  # type: ignore[attr-defined]
+
+    # Peers measure this clock only once its set-up is done (_discipline_before_start): a
+    # restarted agent learns the epoch before its clock has stepped to the target's, and a sample
+    # taken before the step would be wrong. Until then it answers a time before any epoch, which
+    # peers reject.
+    clock_settled = threading.Event()
+    if target_clock is None:
+        clock_settled.set()
+
+    def clock_reading() -> float:
+        return clock.now() if clock_settled.is_set() else -UNKNOWN_EPOCH_S
+
     # neighbours' clocks: answer ours, measure theirs (swarm.clock_sync), the robots alive
-    clock_server = ClockServer(session, swarm, cfg.robot_id, clock)
+    clock_server = ClockServer(session, swarm, cfg.robot_id, clock, read=clock_reading)
 
     def alive_peers() -> set[int]:
         with agent._lock:
@@ -977,15 +997,6 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         ClockPinger(session, swarm, cfg.robot_id, clock, agent.clock_offsets, alive_peers).start()
         if cfg.measure_clocks else None
     )
-
-    # The target's clock defines swarm time (swarm.clock): measure it and discipline ours to it,
-    # before the epoch and for the whole run. With --shared-clock there is nothing to measure.
-    target_clock = (
-        TargetClockFollower(session, swarm, f"robot {cfg.robot_id}", clock).start()
-        if cfg.measure_clocks and hasattr(clock, "discipline") else None
-    )  # fmt: skip
-    if target_clock is not None:
-        agent.target_clock_bound = clock.reference_bound_s  # type: ignore[attr-defined]
 
     liveliness = session.liveliness()
     token = liveliness.declare_token(keys.alive(swarm, "agent", cfg.robot_id))
@@ -1002,6 +1013,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     try:
         if target_clock is not None:
             _discipline_before_start(cfg.robot_id, clock, target_clock, stop)
+            clock_settled.set()
         ready = liveliness.declare_token(keys.ready(swarm, "agent", cfg.robot_id))
         # before the epoch: announce the initial state so neighbours know it at t = 0
         while not stop.is_set() and clock.now() < 0.0:
