@@ -42,6 +42,8 @@ class BridgeConfig:
     """None: learnt at the start barrier (``swarm.barrier``)."""
     links: tuple[VehicleLinkConfig, ...]
     start_timeout_s: float = 300.0
+    measure_target_clock: bool = True
+    """False (``--shared-clock``): the target's clock is this machine's, nothing to measure."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,6 +110,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="local address for udpout links (default: the one that routes to each vehicle, never 0.0.0.0)",
     )  # fmt: skip
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only (no agent): streams zero velocity")
+    p.add_argument(
+        "--shared-clock", action="store_true",
+        help="the target shares this machine's clock (cgvf up on one machine): do not measure it",
+    )  # fmt: skip
     add_common_arguments(p)
     add_zenoh_arguments(p)
 
@@ -204,7 +210,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     if epoch is None and args.no_zenoh:
         epoch = time.time()  # no swarm to meet: swarm time starts now
     return BridgeConfig(
-        swarm_id=swarm_id, epoch=epoch, links=tuple(links), start_timeout_s=args.start_timeout_s
+        swarm_id=swarm_id, epoch=epoch, links=tuple(links), start_timeout_s=args.start_timeout_s,
+        measure_target_clock=not args.shared_clock,
     )
 
 
@@ -226,8 +233,11 @@ def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge
     pending = PendingEpochClock(cfg.start_timeout_s)
     follower = EpochFollower(session, cfg.swarm_id, pending)
     # the target's clock is swarm time (swarm.clock): pose stamps out and command ages in on it
-    target_clock = TargetClockFollower(session, cfg.swarm_id, "bridge", pending).start()
-    pending.hold_steps_once_known()
+    target_clock = (
+        TargetClockFollower(session, cfg.swarm_id, "bridge", pending).start() if cfg.measure_target_clock else None
+    )
+    if target_clock is not None:
+        pending.hold_steps_once_known()
     bridge = Bridge(cfg.links, cfg.swarm_id, pending.now, session, local_clock=time.monotonic)
 
     def give_up() -> None:
@@ -241,7 +251,8 @@ def run(cfg: BridgeConfig, session: Any | None, stop: threading.Event) -> Bridge
     try:
         bridge.run(stop)
     finally:
-        target_clock.close()
+        if target_clock is not None:
+            target_clock.close()
         follower.close()
     return bridge
 

@@ -793,10 +793,11 @@ def place_on_hosts(specs: Sequence[ChildSpec], plan: Any, placement: Any, host_e
 
 
 def with_shared_clock(specs: Sequence[ChildSpec]) -> list[ChildSpec]:
-    """One machine, one clock: the agents get ``--shared-clock`` and measure no offsets (with
+    """One machine, one clock: the agents and the bridge get ``--shared-clock`` and measure no offsets (with
     ``--hosts`` or ``--agent-clock-offset`` they do: the clocks are then meant to differ)."""
     return [
-        ChildSpec(s.name, [*s.argv, "--shared-clock"], s.finishes, s.nice) if s.name.startswith("agent-") else s
+        ChildSpec(s.name, [*s.argv, "--shared-clock"], s.finishes, s.nice)
+        if s.name.startswith("agent-") or s.name == "bridge" else s
         for s in specs
     ]
 
