@@ -1,4 +1,4 @@
-"""The paper's case (22 agent processes, ideal vehicles, 50 Hz, 60 s) through ``cgvf up``.
+"""The paper's case (22 agent processes, ideal vehicles, 50 Hz) through ``cgvf up``.
 
 1. Without a link model it meets all three objectives (max |phi| < 1e-2 and centroid error
    < 1e-2 over the final window, every final neighbour distance in (r, R), no pair <= r at
@@ -10,6 +10,12 @@
    - the recorded minimum pair distance over the run within 0.05 rad of the simulator's.
 2. With 100 ms delay and 20 % loss on every link every pair stays > r (what the design
    guarantees); the other objectives are printed, not asserted.
+
+Neither runs the scenario's 60 s: what each asserts is settled well before. Recorded 60 s runs of
+this case meet every objective from t = 30 s (max |phi| ~2e-3, a fifth of 1e-2; the slowest
+seen, 40 s) and both ends of the neighbour range are fixed by then, so case 1 runs 40 s. Under
+delay and loss the closest approach after t = 0 comes in the first 20 s (the minimum per 10 s:
+0.426 at t = 0, 0.453, 0.467, then flat at 0.468), so case 2 runs 30 s.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ BIN = Path(sys.executable).parent
 PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
 R_SAFE = 0.4
 R_SENSE = 0.6
+CONVERGED_BY_S = "40"  # --duration-s of the objectives run: convergence plus a 5 s metrics window
+SETTLED_BY_S = "30"  # --duration-s of the safety-only run: past its closest approach
 
 
 def _run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
@@ -38,7 +46,11 @@ def test_paper_case_meets_the_objectives_and_agrees_with_sim(
     tmp_path: Path, paper_sim_case1: tuple[Path, subprocess.CompletedProcess[str]]
 ) -> None:
     swarm_dir = tmp_path / "swarm"
-    up = _run([str(BIN / "cgvf"), "up", str(PAPER), "--out", str(swarm_dir), "--no-progress"], 400.0)
+    up = _run(
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(swarm_dir), "--no-progress",
+         "--duration-s", CONVERGED_BY_S],
+        400.0,
+    )  # fmt: skip
     assert up.returncode == 0, up.stdout + up.stderr
     # cgvf sim of the same file (its first case, case1, is what cgvf up ran), once per session
     sim_dir, sim = paper_sim_case1
@@ -67,7 +79,7 @@ def test_paper_case_with_100ms_delay_and_20pct_loss_keeps_every_pair_apart(tmp_p
     out = tmp_path / "lossy"
     up = _run(
         [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress",
-         "--link-delay", "0.1", "--link-loss", "0.2", "--exit-zero"],
+         "--link-delay", "0.1", "--link-loss", "0.2", "--exit-zero", "--duration-s", SETTLED_BY_S],
         400.0,
     )  # fmt: skip
     assert up.returncode == 0, up.stdout + up.stderr
