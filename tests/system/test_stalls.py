@@ -1,11 +1,16 @@
-"""Stalled processes in the paper's swarm (``cgvf up``, 22 agent processes, 60 s): SIGSTOP of one
-agent for 8 s mid-run, and of the target for 5 s, then SIGCONT (issue 11, part 3).
+"""Stalled processes in the paper's swarm (``cgvf up``, 22 agent processes): SIGSTOP of one agent
+for 8 s at t = 10 s, and of the target for 5 s, then SIGCONT (issue 11, part 3).
 
 The stalled agent coasts over the time it missed, its neighbours keep avoiding it by what it
 promised (its uncertainty growing to the ceiling speed), the robots coast on the known drift
 while the target is silent. Asserted: no pair ever <= r by the recorder and by every agent's own
 reported nearest neighbour, and the three objectives met at the end. The pids come from the
 run's launch.json; swarm time from its epoch.
+
+The stall comes at t = 10 s, while the formation still closes (the closest approaches after t = 0
+are in the first 20 s), not at 20 s, and the run is cut to what the objectives need after it:
+recorded runs of this case meet them from t = 30 s, and within 7 s of an agent's 8 s stall at
+20 s (max |phi| 2.5e-3 at 35 s). Agent stall over at 18 s: 45 s; target stall over at 15 s: 40 s.
 """
 
 from __future__ import annotations
@@ -42,15 +47,17 @@ def _wait(predicate, timeout_s: float) -> bool:  # noqa: ANN001
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("victim", "stop_s", "frozen_s"), [("agent-8", 20.0, 8.0), ("target", 25.0, 5.0)])
+@pytest.mark.parametrize(
+    ("victim", "stop_s", "frozen_s", "duration_s"), [("agent-8", 10.0, 8.0, 45.0), ("target", 10.0, 5.0, 40.0)]
+)
 def test_a_stalled_process_brings_no_pair_to_r(
-    tmp_path: Path, victim: str, stop_s: float, frozen_s: float
+    tmp_path: Path, victim: str, stop_s: float, frozen_s: float, duration_s: float
 ) -> None:
     out = tmp_path / "run"
     proc = subprocess.Popen(
         # the start barrier fixes the epoch once all 22 agents are ready, so the stall below
         # happens mid-run however long the start-up took (a late start is another test)
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress"],
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", "--duration-s", str(duration_s)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
     reports: list[tuple[int, float, float]] = []
