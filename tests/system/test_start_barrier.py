@@ -138,6 +138,9 @@ def test_a_barrier_never_met_ends_the_target_with_one_line(tmp_path: Path) -> No
 PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
 FROZEN = (4, 11, 17)
 FROZEN_FOR_S = 15.0
+# The frozen agents hold the epoch, so the run after it is an ordinary run of the paper's case:
+# recorded 60 s runs of it meet every objective from t = 30 s (the slowest seen, 40 s)
+CONVERGED_BY_S = 40.0
 
 
 @pytest.mark.slow
@@ -145,7 +148,8 @@ def test_agents_frozen_from_launch_hold_the_epoch_and_the_run_stays_safe(tmp_pat
     """The paper's swarm with agents 4, 11, 17 stopped (SIGSTOP) from launch for 15 s."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress"],
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress",
+         "--duration-s", str(CONVERGED_BY_S)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
     t_launch = time.time()
