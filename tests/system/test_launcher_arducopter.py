@@ -3,6 +3,10 @@
 check`` finds feasible, delay and lag compensated). The vehicles arm after SITL's 40 s pre-arm,
 are flown to their start points and the run is judged at ``lab.report.AUTOPILOT_THRESHOLDS``
 (the numbers behind them: bench/README.md "SITL"); the Omega-space barrier exactly.
+
+35 s of the scenario's 60: a recorded 60 s run met every threshold from t = 25 s on (at 35 s max
+|phi| 0.06 m, centroid error 0.06, rate error 0.015, each a fifth or less of its threshold), and
+its closest pair was the start's (0.426 at t = 0, every later pair farther).
 """
 
 from __future__ import annotations
@@ -20,13 +24,15 @@ from swarm.procs import pids_with_tag
 BIN = Path(sys.executable).parent
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus-arducopter.toml"
 R_SAFE, R_SENSE = 0.4, 0.6
+CONVERGED_BY_S = "35"
 
 
 @pytest.mark.slow
 def test_paper_case_on_stock_arducopter_models_meets_the_objectives(tmp_path: Path) -> None:
     out = tmp_path / "arducopter"
     up = subprocess.run(
-        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress"],
+        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress",
+         "--duration-s", CONVERGED_BY_S],
         capture_output=True, text=True, timeout=600.0, start_new_session=True,
     )  # fmt: skip
     print(up.stdout[-3000:])

@@ -48,7 +48,8 @@ def _wait(predicate, timeout_s: float) -> bool:  # noqa: ANN001
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("victim", "stop_s", "frozen_s", "duration_s"), [("agent-8", 10.0, 8.0, 45.0), ("target", 10.0, 5.0, 40.0)]
+    ("victim", "stop_s", "frozen_s", "duration_s"),
+    [("agent-8", 10.0, 8.0, 45.0), ("target", 10.0, 5.0, 40.0)],
 )
 def test_a_stalled_process_brings_no_pair_to_r(
     tmp_path: Path, victim: str, stop_s: float, frozen_s: float, duration_s: float
@@ -57,7 +58,8 @@ def test_a_stalled_process_brings_no_pair_to_r(
     proc = subprocess.Popen(
         # the start barrier fixes the epoch once all 22 agents are ready, so the stall below
         # happens mid-run however long the start-up took (a late start is another test)
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", "--duration-s", str(duration_s)],
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress",
+         "--duration-s", str(duration_s)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
     reports: list[tuple[int, float, float]] = []
