@@ -156,7 +156,13 @@ def test_estimator_variant_short_run_tracks_target() -> None:
     assert result.min_pair_distance_all_time > r
 
 
-# --- the paper's case: Section IV, 22 robots on the torus, 60 s ---------------------------------
+# --- the paper's case: Section IV, 22 robots on the torus ----------------------------------------
+# 40 s of the paper's 60: every case meets every objective from about 30 s (seed 1: max |phi|
+# 5e-4, rate error 1e-4 at 30 s), and at 40 s each is 12x or more inside its tolerance (rate error
+# <= 7.8e-6 against 1e-4, RK45's 1.1e-5 against 1e-2; max |phi| and centroid error <= 2.3e-5
+# against 1e-3), seeds 1 and 2 in the orderings they end in at 60 s. The fixture's cost is the
+# integration, the estimator case's above all.
+PAPER_HORIZON_S = 40.0
 
 
 def _paper_run(seed: int, estimator: bool = False, method: str = "BDF") -> tuple[SimResult, dict]:
@@ -167,7 +173,7 @@ def _paper_run(seed: int, estimator: bool = False, method: str = "BDF") -> tuple
         pinned = np.zeros(22, dtype=bool)
         pinned[[0, 7, 14]] = True
         setup = EstimatorSetup(pinned, build_graph("ring", 22), gain=5.0)
-    result = simulate(surface, PAPER, init.x0, init.omega0, 60.0, estimator=setup, method=method)
+    result = simulate(surface, PAPER, init.x0, init.omega0, PAPER_HORIZON_S, estimator=setup, method=method)
     metrics = compute_metrics(result.t, result.x, result.omega, result.omega_target, result.omega_rate,
                               result.min_pair_distance, surface=surface, sensing_radius=R, safe_radius=r,
                               rate_target=target_rate(3))  # fmt: skip
