@@ -251,31 +251,29 @@ def test_phi_on_a_log_axis_and_no_latex_label_in_any_figure(sim_run: Path) -> No
 
 
 def test_report_of_two_runs_writes_them_side_by_side(sim_run: Path, second_run: Path, tmp_path: Path) -> None:
+    import matplotlib.pyplot as plt
+
     from lab.cli import main
 
+    # the titles are read from the figure cgvf report itself saves, rather than from drawing it
+    # a second time: the comparison figure is the costly part of this test
+    captured: dict[str, list[str]] = {}
+    original = plt.Figure.savefig
+
+    def grab(self: plt.Figure, fname: object, *args: object, **kwargs: object) -> None:
+        captured[str(fname)] = _texts(self)
+        original(self, fname, *args, **kwargs)
+
     out = tmp_path / "compare"
-    assert main(["report", str(sim_run), str(second_run), "--out", str(out)]) in (0, 1)
+    plt.Figure.savefig = grab  # type: ignore[method-assign]
+    try:
+        assert main(["report", str(sim_run), str(second_run), "--out", str(out)]) in (0, 1)
+    finally:
+        plt.Figure.savefig = original  # type: ignore[method-assign]
     for suffix in ("png", "pdf"):
         assert (out / f"cases.{suffix}").stat().st_size > 10_000
     assert (second_run / "figures" / "phi.png").exists()  # each run is reported too
-
-    import matplotlib.pyplot as plt
-
-    from lab.report import write_case_comparison
-
-    captured: list[list[str]] = []
-    original = plt.Figure.savefig
-
-    def grab(self: plt.Figure, *args: object, **kwargs: object) -> None:
-        captured.append(_texts(self))
-        original(self, *args, **kwargs)
-
-    plt.Figure.savefig = grab  # type: ignore[method-assign]
-    try:
-        write_case_comparison([read_run(sim_run), read_run(second_run)], tmp_path / "again")
-    finally:
-        plt.Figure.savefig = original  # type: ignore[method-assign]
-    titles = captured[0]
+    titles = captured[str(out / "cases.png")]
     for letter in "abcd":
         assert any(t.startswith(f"({letter}) ") for t in titles), titles
 
