@@ -126,8 +126,9 @@ def _assert_restarted(out: Path, output: str, victim: str) -> dict:
 @pytest.mark.slow
 def test_kill_9_of_an_agent_restarts_it_and_it_rejoins_without_any_pair_reaching_r(tmp_path: Path) -> None:
     # --exit-zero: the recorder's own barrier verdict counts the dead robot's last state as a robot
-    # (below); what the acting robots did is asserted here
-    out, output, code = _kill_and_finish(tmp_path, f"agent-{VICTIM}", "--exit-zero")
+    # (below); what the acting robots did is asserted here. No objective is asserted, so the run
+    # needs the kill at 5 s, the restart and the rejoin (a few seconds; 15 s left for them): 20 s.
+    out, output, code = _kill_and_finish(tmp_path, f"agent-{VICTIM}", "--exit-zero", duration_s=20.0)
     assert code == 0, output
     metrics = _assert_restarted(out, output, f"agent-{VICTIM}")
     r = metrics["thresholds"]["safe_radius"]
@@ -173,7 +174,8 @@ MAVLINK_ROBOTS = 3
 @pytest.mark.slow
 def test_kill_9_of_the_bridge_restarts_it_and_every_vehicle_streams_again(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = start_up(small_scenario(tmp_path, robots=MAVLINK_ROBOTS, duration_s=25.0), out,
+    # 18 s: the kill at 5 s, then 13 s for the restart and the streams (no objective is asserted)
+    proc = start_up(small_scenario(tmp_path, robots=MAVLINK_ROBOTS, duration_s=18.0), out,
                     "--vehicles", "mavlink", "--exit-zero")
     poses: list[tuple[str, float]] = []
     lock = threading.Lock()
