@@ -149,10 +149,12 @@ def test_animation_has_the_expected_frames_and_they_differ(
     t = read_run(sim_run).arrays["t"]
     assert frame_indices(t, fps=10.0, speed=1.0).tolist() == list(range(0, 21, 1))
     assert frame_indices(t, fps=5.0, speed=1.0).tolist() == list(range(0, 21, 2))
-    path, written = write_animation(sim_run, tmp_path / f"run{suffix}", fps=5.0, speed=1.0, dpi=50)
-    assert written == 11 and path.stat().st_size > 0
+    assert frame_indices(t, fps=2.5, speed=1.0).tolist() == list(range(0, 21, 4))
+    # 6 frames, not 11: each is a 3-D figure drawn, most of this test's cost; 6 show the same
+    path, written = write_animation(sim_run, tmp_path / f"run{suffix}", fps=2.5, speed=1.0, dpi=50)
+    assert written == 6 and path.stat().st_size > 0
     frames = _read_frames(path)
-    assert len(frames) == 11
+    assert len(frames) == 6
     assert all(f.shape == frames[0].shape for f in frames)
     changed = [
         np.mean(np.abs(a.astype(int) - b.astype(int))) for a, b in zip(frames, frames[1:], strict=False)
