@@ -71,8 +71,9 @@ def all_children_running(out: Path, robots: int) -> bool:
 @pytest.mark.slow
 def test_up_writes_a_run_directory_that_report_reads(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    # 10 s is too short to converge: --exit-zero, the run completed (verdicts: test_verdicts.py)
-    proc = start_up(small_scenario(tmp_path), out, "--exit-zero")
+    # 5 s is too short to converge: --exit-zero, the run completed (verdicts: test_verdicts.py);
+    # what is asserted is the run directory, which 5 s of records fill as 10 s would
+    proc = start_up(small_scenario(tmp_path, duration_s=5.0), out, "--exit-zero")
     output = finish(proc, 120.0)
     assert proc.returncode == 0, output
     metrics = json.loads((out / "metrics.json").read_text())
@@ -136,7 +137,9 @@ def test_a_child_dying_is_fatal_and_named(tmp_path: Path) -> None:
 def test_up_in_mavlink_mode_runs_the_full_chain(tmp_path: Path) -> None:
     """Agents -> bridge -> MAVLink 2 (signed, fresh key) -> simhost and back, through cgvf up."""
     out = tmp_path / "run"
-    proc = start_up(small_scenario(tmp_path, robots=3), out, "--vehicles", "mavlink", "--exit-zero")
+    # 5 s of streaming after the epoch (the vehicles are up by then): tlogs of many kB
+    scenario = small_scenario(tmp_path, robots=3, duration_s=5.0)
+    proc = start_up(scenario, out, "--vehicles", "mavlink", "--exit-zero")
     output = finish(proc, 180.0)
     assert proc.returncode == 0, output
     metrics = json.loads((out / "metrics.json").read_text())
