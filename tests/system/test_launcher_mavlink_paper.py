@@ -1,6 +1,6 @@
 """The paper's case flown by 22 simulated ArduPilot copters through the whole chain: agent ->
 Zenoh -> bridge -> MAVLink 2 (signed) over UDP -> simhost -> MAVLink -> bridge -> Zenoh -> agent
-(``cgvf up scenarios/paper-torus-mavlink.toml``, 40 s of its 60), with headroom: one CPU-bound process (a
+(``cgvf up scenarios/paper-torus-mavlink.toml``, 60 s), with headroom: one CPU-bound process (a
 Python busy loop at the user's priority) runs on the machine for the whole run, as a user's other
 work would (issue 13).
 
@@ -11,10 +11,6 @@ work would (issue 13).
 2. ``cgvf inspect`` on the run's tlogs shows every vehicle streaming velocity-only
    SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED at the configured 20 Hz or more, with no gap
    that would trip PX4's COM_OF_LOSS_T (1 s) and the start-up sequence's acks, nothing rejected.
-
-40 s: a recorded 60 s run (with the busy loop) held every objective at its steady state from
-t = 25 s on (max |phi| 0.13-0.15 m, centroid error 0.07-0.08 at 25, 30, ... 60 s), its closest
-pair was the start's; 40 s leaves 15 s of that steady state under the CPU-bound process.
 """
 
 from __future__ import annotations
@@ -37,7 +33,6 @@ BIN = Path(sys.executable).parent
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus-mavlink.toml"
 R_SAFE, R_SENSE = 0.4, 0.6
 SETPOINT_RATE_HZ = 20.0
-CONVERGED_BY_S = "40"
 
 
 BUSY_LOOP = "while True:\n    pass"
@@ -63,8 +58,7 @@ def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Pat
     out = tmp_path / "mavlink"
     with cpu_bound_process() as busy:
         up = _run(
-            [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress",
-             "--duration-s", CONVERGED_BY_S],
+            [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress"],
             500.0,
         )
         assert busy.poll() is None, "the CPU-bound process ended before the run did"
