@@ -13,7 +13,7 @@
 
 Neither runs the scenario's 60 s: what each asserts is settled well before. Recorded 60 s runs of
 this case meet every objective from t = 30 s (max |phi| ~2e-3, a fifth of 1e-2; the slowest
-seen, 40 s) and both ends of the neighbour range are fixed by then, so case 1 runs 40 s. Under
+seen, 40 s) and both ends of the neighbour range are fixed by then, so case 1 runs 45 s. Under
 delay and loss the closest approach after t = 0 comes in the first 20 s (the minimum per 10 s:
 0.426 at t = 0, 0.453, 0.467, then flat at 0.468), so case 2 runs 30 s.
 """
@@ -33,7 +33,7 @@ BIN = Path(sys.executable).parent
 PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
 R_SAFE = 0.4
 R_SENSE = 0.6
-CONVERGED_BY_S = "40"  # --duration-s of the objectives run: convergence plus a 5 s metrics window
+CONVERGED_BY_S = "45"  # --duration-s of the objectives run: the slowest convergence seen plus a 5 s window
 SETTLED_BY_S = "30"  # --duration-s of the safety-only run: past its closest approach
 
 

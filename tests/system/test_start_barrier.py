@@ -140,7 +140,7 @@ FROZEN = (4, 11, 17)
 FROZEN_FOR_S = 15.0
 # The frozen agents hold the epoch, so the run after it is an ordinary run of the paper's case:
 # recorded 60 s runs of it meet every objective from t = 30 s (the slowest seen, 40 s)
-CONVERGED_BY_S = 40.0
+CONVERGED_BY_S = 45.0  # the slowest convergence seen, plus the 5 s metrics window
 
 
 @pytest.mark.slow
