@@ -197,6 +197,11 @@ class AgentCounters:
     states_duplicate: int = 0  # slow-key copies of states heard on their cell key (or the reverse)
     states_delivered: int = 0  # RobotState samples the transport handed over (duplicates included)
     clock_warnings: int = 0
+    # the control loop's own thread CPU time by part [s] (time.thread_time): where a tick's cost
+    # goes in a running process, reported in the exit line (bench/bench_scale.py reads it)
+    loop_receive_s: float = 0.0
+    loop_step_s: float = 0.0
+    loop_other_s: float = 0.0
 
 
 class Agent:
@@ -1057,6 +1062,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             clock.hold_steps()  # type: ignore[attr-defined]  # acting from here: slewed, never stepped
         tick = max(phase, clock.now())
         next_stats = 1.0
+        thread_time = time.thread_time
+        slept = thread_time()
         while not stop.is_set():
             if not clock.sleep_until(tick, stop):
                 break
@@ -1065,9 +1072,17 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             # final sliver of a tick would only add noise to the last diagnostics
             last = t + 1.5 * period > cfg.duration_s
             agent.final_tick = last
+            woke = thread_time()
             drain_states()
             drain_queued()
+            received = thread_time()
             agent.step(t, tick)
+            stepped = thread_time()
+            counters = agent.counters
+            counters.loop_other_s += woke - slept  # the wake-up, the sleep and the previous stats
+            counters.loop_receive_s += received - woke
+            counters.loop_step_s += stepped - received
+            slept = stepped
             if t >= next_stats:
                 stats = agent.stats(t)
                 publish(stats.key(swarm, "agent"), stats.to_bytes())
@@ -1108,6 +1123,12 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         agent.counters.states_delivered, agent.counters.states_duplicate,
         "all-to-all" if hood is None else f"cells, {hood.redeclarations} re-declarations",
     )  # bench/bench_scale.py reads the count
+    ticks = max(agent.counters.ticks, 1)
+    log.info(
+        "robot %d loop thread CPU per tick: receive %.0f us, step %.0f us, wake-up and rest %.0f us",
+        cfg.robot_id, 1e6 * agent.counters.loop_receive_s / ticks, 1e6 * agent.counters.loop_step_s / ticks,
+        1e6 * agent.counters.loop_other_s / ticks,
+    )  # fmt: skip
     return agent.counters
 
 
