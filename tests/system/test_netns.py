@@ -140,7 +140,9 @@ def test_kernel_loss_is_near_p(loss: float) -> None:
             [*net.exec_prefix(1), sys.executable, "-c", textwrap.dedent(f"""
                 import socket
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+                # FORCE (root): SO_RCVBUF is capped at net.core.rmem_max (~200 kB), a few hundred
+                # datagrams, and a receiver that loses the CPU for a moment must not drop any
+                s.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 1 << 24)  # Linux: 33
                 s.bind(("{net.address(1)}", 5001)); print("ready", flush=True)
                 seen = set()
                 # the sender's interpreter may take seconds to start on a busy machine: wait long
@@ -148,7 +150,10 @@ def test_kernel_loss_is_near_p(loss: float) -> None:
                 s.settimeout(30.0)
                 try:
                     while True:
-                        data = s.recv(64)
+                        data, peer = s.recvfrom(64)
+                        if data == b"warm":  # the sender's handshake: answered, not counted
+                            s.sendto(b"ok", peer)
+                            continue
                         s.settimeout(3.0)
                         if data == b"end":
                             break
@@ -166,10 +171,23 @@ def test_kernel_loss_is_near_p(loss: float) -> None:
                 f"""
                 import socket, time
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                # The rule drops ARP frames too: until the receiver's address is resolved the
+                # kernel holds only a few datagrams and drops the rest of a burst, a loss that is
+                # not the rule's. A handshake first (answered only once both ways resolve).
+                s.settimeout(0.1)
+                for _ in range(300):
+                    s.sendto(b"warm", ("{net.address(1)}", 5001))
+                    try:
+                        if s.recv(16) == b"ok":
+                            break
+                    except TimeoutError:
+                        pass
+                else:
+                    raise SystemExit("no answer to the handshake in 30 s")
                 for i in range({count}):
                     s.sendto(str(i).encode(), ("{net.address(1)}", 5001))
-                    if i % 200 == 0:
-                        time.sleep(0.01)  # never fill the receiver's buffer: only the kernel rule drops
+                    if i % 50 == 0:
+                        time.sleep(0.005)  # never fill the receiver's buffer: only the kernel rule drops
                 for _ in range(50):
                     s.sendto(b"end", ("{net.address(1)}", 5001)); time.sleep(0.002)
             """,
