@@ -733,7 +733,10 @@ class Bridge:
             return
         seq = self._pose_seq.get(robot_id, 0) + 1
         self._pose_seq[robot_id] = seq
-        t_swarm = t + self._swarm_minus_local(t)
+        # t is a past instant of the links' clock (vehicle_time dates the pose when it was valid):
+        # moved to swarm time by the clocks' difference now, not by swarm_clock() - t, which
+        # would stamp every pose with the present and undo that dating
+        t_swarm = t + self._swarm_minus_local(self.clock())
         pose = VehiclePose(robot_id, seq, t_swarm, tuple(pos_enu_m.tolist()), tuple(vel_enu_m_s.tolist()))
         publisher.put(pose.to_bytes())
 

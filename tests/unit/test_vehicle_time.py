@@ -49,3 +49,28 @@ def test_bad_window_is_refused() -> None:
     with pytest.raises(ValueError, match="window_s"):
         VehicleTime(0.0)
     assert WINDOW_S > 0
+
+
+def test_the_bridge_publishes_the_vehicle_dated_instant_on_swarm_time() -> None:
+    """With the links on a monotonic clock and swarm time learnt at the barrier (the clocks differ
+    by an offset), a pose valid 80 ms before the bridge got to it is stamped 80 ms in the past on
+    swarm time, not with the present."""
+    import numpy as np
+
+    from bridge.bridge import Bridge
+    from swarm.messages import VehiclePose
+
+    local = [100.0]
+    swarm_minus_local = -60.0  # swarm time 40 s when the links' clock reads 100 s
+    bridge = Bridge([], "demo", lambda: local[0] + swarm_minus_local, None, local_clock=lambda: local[0])
+    sent: list[bytes] = []
+
+    class Publisher:
+        def put(self, payload: bytes) -> None:
+            sent.append(payload)
+
+    bridge._publishers[3] = Publisher()
+    local[0] = 100.5  # the loop reaches the datagram now; the vehicle says it was valid at 100.42
+    bridge._publish_pose(3, 100.42, np.zeros(3), np.zeros(3))
+    pose = VehiclePose.from_bytes(sent[0])
+    assert abs(pose.t_send - (100.42 + swarm_minus_local)) < 1e-9, pose.t_send
