@@ -128,16 +128,17 @@ simulator) are judged at 1e-2, the tolerance issue 3 sets for the swarm: sampled
 leaves a residual that exact integration does not."""
 
 
-MAVLINK_THRESHOLDS = {"max_abs_phi": 0.5, "max_rate_error": 0.1, "centroid_error": 0.1}
+MAVLINK_THRESHOLDS = {"max_abs_phi": 0.3, "max_rate_error": 0.1, "centroid_error": 0.1}
 """The swarm flying MAVLink vehicles (``cgvf up`` with ``vehicles = "mavlink"``) is judged on the
-vehicles' measured positions, which lag: a 0.1 s first-order velocity lag, 20 Hz setpoints and
+vehicles' positions as the agents know them (the latest pose, dated by the vehicle's clock and
+extrapolated to the tick), which lag: a 0.1 s first-order velocity lag, 20 Hz setpoints and
 telemetry, command transport, and, on one machine, processes that other processes delay. At
-~8 m/s on the paper's torus each 0.1 s of stall is up to ~0.8 m of position error before the
-law's k = 0.6 pulls it back. The measured margins behind these values are in bench/README.md,
-"MAVLink"; the Omega-space barrier is judged exactly as for ideal vehicles. max_abs_phi is not
-tightened towards the idle runs' values: the system test now flies beside a CPU-bound process
-(headroom, issue 13), and what that leaves on a loaded machine is in bench/README.md, "Bridge and
-simhost CPU"; a tighter value needs runs with that process that meet it."""
+~8 m/s on the paper's torus every 0.1 s that a vehicle flies a stale command is up to ~0.8 m of
+position error before the law's k = 0.6 pulls it back; the bridge dates each pose by the
+vehicle's own clock (bridge/vehicle_time.py), so a bridge that reads a pose late no longer adds
+that error to the agents' belief. max_abs_phi is twice the largest final-window value measured
+with the system test's CPU-bound process beside the run (and with two), bench/README.md
+"MAVLink"; the Omega-space barrier is judged exactly as for ideal vehicles."""
 
 
 AUTOPILOT_THRESHOLDS = {"max_abs_phi": 1.0, "max_rate_error": 0.1, "centroid_error": 0.3}
