@@ -137,7 +137,7 @@ telemetry, command transport, and, on one machine, processes that other processe
 position error before the law's k = 0.6 pulls it back; the bridge dates each pose by the
 vehicle's own clock (bridge/vehicle_time.py), so a bridge that reads a pose late no longer adds
 that error to the agents' belief. max_abs_phi is twice the largest final-window value measured
-with the system test's CPU-bound process beside the run (and with two), bench/README.md
+with two and three CPU-bound processes beside the run (the system test starts one), bench/README.md
 "MAVLink"; the Omega-space barrier is judged exactly as for ideal vehicles."""
 
 
