@@ -298,12 +298,14 @@ def test_paper_case_over_three_hosts_with_kernel_loss(tmp_path: Path) -> None:
     assert launch["hosts"]["transport"] == "tls" and launch["hosts"]["tcp_tuned"]
     judged = ("surface_convergence", "surface_maneuvering", "ordering_flexible")
     missed = {name: metrics[name] for name in judged if not metrics[name]["ok"]}
+    health = metrics["run_health"]["warnings"]
+    # Every objective must hold in a healthy run. A miss is an expected failure only when the
+    # run's health names what the machine did to it (missed deadlines, a stalled agent, a late
+    # start): the one miss since the clocks were disciplined followed an agent stalled for 1 s by
+    # the shared CPU (docs/NETWORKED.md, "Across hosts", lists the runs). Safety and cleanup,
+    # asserted above, hold in every run either way.
+    assert not missed or health, f"objectives missed over 3 hosts at 5 % loss in a healthy run: {missed}"
     if missed:
-        # Over 3 hosts at 5 % kernel loss the objectives are met in most runs but not all: the
-        # misses since the clocks were disciplined follow an agent stalled by the shared CPU
-        # (docs/NETWORKED.md, "Across hosts", lists the runs); the safety and cleanup asserted
-        # above hold in every run. An expected failure, not hidden.
-        health = metrics["run_health"]["warnings"]
         pytest.xfail(f"objectives over 3 hosts at 5 % loss: {missed}, run health {health}")
     assert proc.returncode == 0, output
 
