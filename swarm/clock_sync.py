@@ -324,29 +324,41 @@ class ClockPinger:
     def ping(self, peer: int) -> bool:
         """One exchange with ``peer``; True if it gave a sample."""
         self.queries += 1
-        t_send = self.clock.now()
-        try:
-            replies = self.session.get(
-                wire.keys.clock(self.swarm, peer), payload=_QUERY.pack(t_send), timeout=QUERY_TIMEOUT_S
-            )
-            for reply in replies:
-                t_recv = self.clock.now()
-                if reply.ok is None:
-                    continue
-                try:
-                    reading = wire.ClockReading.from_bytes(reply.ok.payload.to_bytes(), reply.ok.key_expr)
-                except wire.MessageError:
-                    self.malformed += 1
-                    continue
-                if reading.robot_id != peer or reading.t_query_s != t_send:
-                    self.malformed += 1
-                    continue
-                return self.estimator.add(peer, t_send, reading.t_reply_s, t_recv)
-        except Exception as exc:  # the session closing at the end of the run; never kill the agent
-            if not self._stop.is_set():
-                log.debug("clock query to robot %d failed: %s", peer, exc)
-        self.unanswered += 1
-        return False
+        sample = _exchange(self, wire.keys.clock(self.swarm, peer), peer, self.clock.now, f"robot {peer}")
+        if sample is None:
+            self.unanswered += 1
+            return False
+        return self.estimator.add(peer, *sample)
+
+
+def _exchange(
+    owner: Any, key: str, peer: int, now: Callable[[], float], name: str, check_key: bool = True
+) -> tuple[float, float, float] | None:
+    """One NTP-style query of ``key`` on ``owner.session``: ``(t_send, t_peer, t_recv)`` on the
+    ``now`` clock and the peer's, or None when nothing valid came back. A reply that is not the
+    peer's answer to this query is counted in ``owner.malformed``; a failed query (the session
+    closing at the end of the run) never raises. ``check_key``: the reply's key names ``peer``
+    (a robot's clock key does; the target's, ``target_clock_key``, has no robot id)."""
+    t_send = now()
+    try:
+        for reply in owner.session.get(key, payload=_QUERY.pack(t_send), timeout=QUERY_TIMEOUT_S):
+            t_recv = now()
+            if reply.ok is None:
+                continue
+            try:
+                payload = reply.ok.payload.to_bytes()
+                reading = wire.ClockReading.from_bytes(payload, reply.ok.key_expr if check_key else None)
+            except wire.MessageError:
+                owner.malformed += 1
+                continue
+            if reading.robot_id != peer or reading.t_query_s != t_send:
+                owner.malformed += 1
+                continue
+            return t_send, reading.t_reply_s, t_recv
+    except Exception as exc:  # never kill the process that measures
+        if not owner._stop.is_set():
+            log.debug("clock query to %s failed: %s", name, exc)
+    return None
 
 
 def target_clock_key(swarm: str) -> str:
@@ -419,36 +431,20 @@ class TargetClockFollower:
         """One exchange with the target's clock; True if it gave a sample (and the clock was
         disciplined by the window's estimate)."""
         self.queries += 1
-        wall = self.clock.wall_now
-        t_send = wall()
-        try:
-            for reply in self.session.get(self.key, payload=_QUERY.pack(t_send), timeout=QUERY_TIMEOUT_S):
-                t_recv = wall()
-                if reply.ok is None:
-                    continue
-                try:
-                    reading = wire.ClockReading.from_bytes(reply.ok.payload.to_bytes())
-                except wire.MessageError:
-                    self.malformed += 1
-                    continue
-                if reading.robot_id != TARGET_CLOCK_ID or reading.t_query_s != t_send:
-                    self.malformed += 1
-                    continue
-                if not self.estimator.add(TARGET_CLOCK_ID, t_send, reading.t_reply_s, t_recv):
-                    continue
-                estimate = self.estimator.estimate(TARGET_CLOCK_ID, t_recv)
-                assert estimate is not None  # a sample was just added
-                if self.clock.discipline(estimate.offset_s, estimate.error_s):
-                    log.info(
-                        "%s: swarm clock disciplined to the target's: %+.4f s (+- %.4f s)",
-                        self.who, estimate.offset_s, estimate.error_s,
-                    )  # fmt: skip
-                self.samples += 1
-                if self.samples >= TARGET_FIRST_SAMPLES:
-                    self._measured.set()
-                return True
-        except Exception as exc:  # the session closing at the end of the run; never kill the agent
-            if not self._stop.is_set():
-                log.debug("target clock query failed: %s", exc)
-        self.unanswered += 1
-        return False
+        sample = _exchange(
+            self, self.key, TARGET_CLOCK_ID, self.clock.wall_now, "the target", check_key=False
+        )
+        if sample is None or not self.estimator.add(TARGET_CLOCK_ID, *sample):
+            self.unanswered += 1
+            return False
+        estimate = self.estimator.estimate(TARGET_CLOCK_ID, sample[2])
+        assert estimate is not None  # a sample was just added
+        if self.clock.discipline(estimate.offset_s, estimate.error_s):
+            log.info(
+                "%s: swarm clock disciplined to the target's: %+.4f s (+- %.4f s)",
+                self.who, estimate.offset_s, estimate.error_s,
+            )  # fmt: skip
+        self.samples += 1
+        if self.samples >= TARGET_FIRST_SAMPLES:
+            self._measured.set()
+        return True
