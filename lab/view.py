@@ -309,7 +309,9 @@ class RerunView:
 
     def serve(self, web_port: int, grpc_port: int, memory_limit: str) -> str:
         """Start the gRPC server and the web viewer; returns the URL to open."""
-        uri = self.stream.serve_grpc(
+        # rerun-sdk 0.47 renamed serve_grpc to serve_relay (same arguments) and deprecated the old name
+        serve_relay = getattr(self.stream, "serve_relay", None) or self.stream.serve_grpc
+        uri = serve_relay(
             grpc_port=grpc_port, default_blueprint=self.blueprint, server_memory_limit=memory_limit
         )
         self.rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=uri)
