@@ -129,6 +129,9 @@ class AgentConfig:
     diagnostics_rate_hz: float = 10.0
     pose_timeout_s: float = 1.0
     phase_seed: int | None = None
+    tick_phase: str = "aligned"
+    """``[swarm] tick_phase``: ``aligned``, ticks at k / control_rate_hz on the swarm clock;
+    ``random``, at a phase drawn from ``phase_seed`` (or the pid)."""
     vehicle_lag_s: float = 0.0
     join_listen_s: float = 0.0
     vehicle_delay_s: float = 0.0
@@ -288,8 +291,10 @@ class Agent:
         self.actual_speed = 0.0
         self.actual_rate = np.zeros(2)
         self.t_last: float | None = None
-        self.last_publish = -math.inf
-        self.last_diagnostics = -math.inf
+        # publications are due once per slot of their period on the tick schedule (slot k:
+        # [k / rate, (k + 1) / rate)), so agents whose ticks are aligned publish in the same ticks
+        self.last_publish_slot: int | None = None
+        self.last_diagnostics_slot: int | None = None
         self.final_tick = False  # set by the loop for the run's last tick: diagnostics go out
         self.uses_estimator = heard_by != "all"
         self.seq: dict[str, int] = {}
@@ -711,7 +716,7 @@ class Agent:
         self.clock_ahead_s = max(bounds.ahead_s, 0.0)
 
     def _diagnostics_due(self, t_tick: float) -> bool:
-        return t_tick - self.last_diagnostics >= 1.0 / self.cfg.diagnostics_rate_hz - 1e-6 or self.final_tick
+        return _slot(t_tick, self.cfg.diagnostics_rate_hz) != self.last_diagnostics_slot or self.final_tick
 
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
@@ -766,7 +771,8 @@ class Agent:
         law = self.law
         assert law is not None
         rid = self.cfg.robot_id
-        published_state = t_tick - self.last_publish >= 1.0 / self.cfg.publish_rate_hz - 1e-6
+        publish_slot = _slot(t_tick, self.cfg.publish_rate_hz)
+        published_state = publish_slot != self.last_publish_slot
         # Plain floats into the messages (``tolist``): each field is converted once, in C, not
         # element by element from numpy scalars.
         omega = tuple(self.omega[0].tolist())
@@ -780,7 +786,7 @@ class Agent:
             )
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
-            self.last_publish = t_tick
+            self.last_publish_slot = publish_slot
         # A vehicle flies the command: every tick. An ideal vehicle is integrated here, the
         # command is for inspection only: at the state's rate.
         if self.cfg.vehicles == "mavlink":
@@ -794,7 +800,7 @@ class Agent:
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, (*u, *(0.0,) * (3 - len(u)))))
         if not self._diagnostics_due(t_tick):
             return
-        self.last_diagnostics = t_tick
+        self.last_diagnostics_slot = _slot(t_tick, self.cfg.diagnostics_rate_hz)
         pairs_ids: list[int] = []
         nearest = math.inf
         # the distances to the neighbours' predictions (NeighbourView.predicted) in floats
@@ -845,6 +851,20 @@ class Agent:
             cpu_s=usage.ru_utime + usage.ru_stime, rss_bytes=float(usage.ru_maxrss * 1024),
             clock_warnings=self.counters.clock_warnings,
         )  # fmt: skip
+
+
+def _slot(t_s: float, rate_hz: float) -> int:
+    """The slot of a period of ``rate_hz`` that holds ``t_s`` (with 1 us of slack for the schedule's
+    rounding: a tick due at 0.04 s that reads 0.0399999 is in slot 1 at 25 Hz)."""
+    return math.floor(t_s * rate_hz + 1e-6)
+
+
+def first_tick(now_s: float, phase_s: float, period_s: float) -> float:
+    """The first tick of the schedule phase + k period (k >= 0) at or after ``now_s`` (a tick passed
+    by less than 1 us counts as now)."""
+    if now_s <= phase_s:
+        return phase_s
+    return phase_s + math.ceil((now_s - phase_s - 1e-6) / period_s) * period_s
 
 
 def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | None = None) -> AgentCounters:
@@ -1043,8 +1063,11 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     ready = None
 
     period = 1.0 / cfg.control_rate_hz
-    rng = random.Random(cfg.phase_seed if cfg.phase_seed is not None else (os.getpid() << 8) ^ cfg.robot_id)
-    phase = rng.uniform(0.0, period)
+    if cfg.tick_phase == "random":
+        rng = random.Random(cfg.phase_seed if cfg.phase_seed is not None else (os.getpid() << 8) ^ cfg.robot_id)
+        phase = rng.uniform(0.0, period)
+    else:
+        phase = 0.0
     try:
         if target_clock is not None:
             _discipline_before_start(cfg.robot_id, clock, target_clock, stop)
@@ -1060,7 +1083,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             clock.sleep_until(min(0.0, clock.now() + 0.05), stop)
         if target_clock is not None:
             clock.hold_steps()  # type: ignore[attr-defined]  # acting from here: slewed, never stepped
-        tick = max(phase, clock.now())
+        tick = first_tick(clock.now(), phase, period)
         next_stats = 1.0
         thread_time = time.thread_time
         slept = thread_time()

@@ -105,6 +105,7 @@ def agent_config_from_args(args: argparse.Namespace) -> AgentConfig:
         neighbour_timeout_s=timeout,
         safety=safety,
         diagnostics_rate_hz=swarm.diagnostics_rate_hz,
+        tick_phase=swarm.tick_phase,
         vehicle_lag_s=scenario.mavlink.lag_compensated_s if vehicles == "mavlink" else 0.0,
         vehicle_delay_s=scenario.mavlink.command_delay_s if vehicles == "mavlink" else 0.0,
         measure_clocks=not args.shared_clock,

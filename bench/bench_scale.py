@@ -84,6 +84,29 @@ def scenario_for(n: int, duration_s: float, directory: Path, rate_hz: float = 50
     return path
 
 
+def with_setting(scenario: Path, setting: str, directory: Path) -> Path:
+    """A copy of ``scenario`` with one dotted key set, ``swarm.tick_phase=random`` (the value read
+    as TOML, else as a string)."""
+    import tomllib
+
+    import tomli_w
+
+    dotted, _, text = setting.partition("=")
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    data = tomllib.loads(scenario.read_text())
+    table = data
+    *parents, leaf = dotted.split(".")
+    for name in parents:
+        table = table.setdefault(name, {})
+    table[leaf] = value
+    path = directory / f"{scenario.stem}-{re.sub(r'[^A-Za-z0-9.-]+', '_', setting)}.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
 def cpu_s(pid: int) -> float | None:
     """utime + stime of a process [s], or None when it is gone."""
     try:
@@ -192,11 +215,16 @@ def _wait_port(port: int, timeout_s: float) -> bool:
 
 def measure_floor(
     n: int, rate_hz: float, duration_s: float, work: Path, env: dict[str, str], hear: int | None = None,
-    session: Sequence[str] = (),
+    session: Sequence[str] = (), publish_hz: float | None = None, skeleton_args: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Router + n skeletons + a target skeleton; the floor's row. ``session``: PATH=JSON5 settings
-    of the skeletons' Zenoh sessions (``bench/skeleton.py --zenoh-json``)."""
-    label = f"floor-{n}-{rate_hz:g}" + ("" if hear is None else f"-hear{hear}") + "-".join(["", *session])
+    of the skeletons' Zenoh sessions (``bench/skeleton.py --zenoh-json``); ``publish_hz``: the
+    state's rate (None: the control rate), a scenario row's ``publish_rate_hz``, so that the floor
+    hears what the agents hear; ``skeleton_args``: more arguments of every robot's skeleton
+    (``bench/skeleton.py``, e.g. ``--phase 0``)."""
+    publish_hz = rate_hz if publish_hz is None else publish_hz
+    label = f"floor-{n}-{rate_hz:g}-{publish_hz:g}" + ("" if hear is None else f"-hear{hear}")
+    label += "-".join(["", *session, *skeleton_args])
     label = re.sub(r"[^A-Za-z0-9.-]+", "_", f"{label}-{env.get('ZENOH_RUNTIME', 'default')}")
     logs = work / label
     logs.mkdir(parents=True, exist_ok=True)
@@ -222,10 +250,10 @@ def measure_floor(
         common = ["--connect", endpoint, "--count", str(n), "--epoch", repr(epoch),
                   *(f"--zenoh-json={setting}" for setting in session),
                   "--duration", str(duration_s), "--control-rate", str(rate_hz),
-                  "--publish-rate", str(rate_hz)]  # fmt: skip
+                  "--publish-rate", str(publish_hz)]  # fmt: skip
         start("target", [PYTHON, "-m", "bench.skeleton", "--role", "target", *common])
         for i in range(n):
-            extra = [] if hear is None else ["--hear", str(hear)]
+            extra = ([] if hear is None else ["--hear", str(hear)]) + list(skeleton_args)
             start(f"agent-{i}", [PYTHON, "-m", "bench.skeleton", "--id", str(i), *common, *extra])
         robots = [f"agent-{i}" for i in range(n)]
         sample = _sample({k: p.pid for k, p in procs.items()}, 0.25 * duration_s, 0.85 * duration_s, epoch,
@@ -256,7 +284,8 @@ def measure_floor(
     missed = sum(r["missed"] for r in done) if len(done) == n else None
     received = [r["received"] for r in done]
     return {
-        "variant": ("floor" if hear is None else f"floor-hear{hear}") + "".join(f" {s}" for s in session),
+        "variant": ("floor" if hear is None else f"floor-hear{hear}")
+        + "".join(f" {s}" for s in (*session, *skeleton_args)),
         "n": n,
         "rate_hz": rate_hz,
         "exit": sum(1 for name in robots if procs[name].returncode != 0),
@@ -419,7 +448,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--duration", type=float, default=None,
                         help="swarm time per run [s] (default 30, or a scenario row's own)")
     parser.add_argument("--variants", default="floor,agent",
-                        help="of floor, agent, agent-all (cells off), before (needs --before)")
+                        help="of floor, agent, agent-all (cells off), agent:KEY=VALUE (a scenario "
+                             "setting, e.g. agent:swarm.tick_phase=random), agent+VAR=VALUE (an "
+                             "environment variable), before (needs --before)")
     parser.add_argument("--before", type=Path, default=None, help="source tree of the 'before' agent")
     parser.add_argument("--hear", type=int, default=None, help="add a floor row hearing this many others")
     parser.add_argument("--zenoh-runtime", action="append", default=[], metavar="LABEL=RON",
@@ -427,6 +458,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--floor-session", action="append", default=[], metavar="PATH=JSON5[;...]",
                         help="add a floor row with these skeleton session settings, e.g. "
                              "transport/link/tx/queue/batching/enabled=false")
+    parser.add_argument("--floor-args", action="append", default=[], metavar="ARGS",
+                        help="add a floor row with these skeleton arguments, e.g. '--phase random'")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs (logs, run dirs) here")
     args = parser.parse_args([] if argv is None else argv)
     runtimes = [tuple(v.split("=", 1)) for v in args.zenoh_runtime] or [("env", "")]
@@ -447,10 +480,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                 scenario_file = Path(spec).resolve()
                 loaded = load_scenario(scenario_file)
                 n, rate = loaded.robots.count, loaded.swarm.control_rate_hz
+                publish = loaded.swarm.publish_rate_hz
                 duration_s = loaded.run.duration_s if args.duration is None else args.duration
             else:
                 n_text, rate_text = spec.split("@")
                 n, rate = int(n_text), float(rate_text)
+                publish = rate  # scenario_for publishes the state at the control rate
             for label, ron in runtimes:
                 env = dict(os.environ)
                 if label != "env":
@@ -458,14 +493,20 @@ def main(argv: Sequence[str] | None = None) -> None:
                 runs: list[tuple[str, Any]] = []
                 for variant in variants:
                     if variant == "floor":
-                        runs.append(("floor", partial(measure_floor, n, rate, duration_s, work, env)))
+                        runs.append(("floor", partial(measure_floor, n, rate, duration_s, work, env,
+                                                            publish_hz=publish)))
                         if args.hear is not None:
                             runs.append(("floor-hear", partial(
-                                measure_floor, n, rate, duration_s, work, env, args.hear)))  # fmt: skip
+                                measure_floor, n, rate, duration_s, work, env, args.hear,
+                                publish_hz=publish)))  # fmt: skip
+                        for extra in args.floor_args:
+                            runs.append(("floor-args", partial(
+                                measure_floor, n, rate, duration_s, work, env, publish_hz=publish,
+                                skeleton_args=extra.split())))  # fmt: skip
                         for settings in args.floor_session:
                             runs.append(("floor-session", partial(
                                 measure_floor, n, rate, duration_s, work, env,
-                                session=settings.split(";"))))  # fmt: skip
+                                session=settings.split(";"), publish_hz=publish)))  # fmt: skip
                     elif variant == "agent":
                         runs.append(("agent", partial(measure, n, rate, duration_s, work, env,
                                                        scenario=scenario_file)))  # fmt: skip
@@ -477,6 +518,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                         runs.append((variant, partial(
                             measure, n, rate, duration_s, work, env, variant,
                             cell_rad=factor * _sensing_radius())))  # fmt: skip
+                    elif variant.startswith("agent:"):  # a scenario setting: agent:swarm.tick_phase=random
+                        setting = variant.removeprefix("agent:")
+                        base = scenario_file or scenario_for(n, duration_s, work, rate)
+                        runs.append((variant, partial(
+                            measure, n, rate, duration_s, work, env, variant,
+                            with_setting(base, setting, work))))  # fmt: skip
                     elif variant.startswith("agent+"):  # an environment variable for every process
                         name, _, value = variant.removeprefix("agent+").partition("=")
                         runs.append((variant, partial(

@@ -147,10 +147,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
 
 
 def _loop(args: argparse.Namespace, stop: threading.Event, period: float, work: Any) -> tuple[int, int]:
-    """The agent's loop timing: a random phase, a deadline per period, overruns counted and skipped."""
+    """The agent's loop timing: its phase, a deadline per period, overruns counted and skipped."""
     epoch = args.epoch
     rng = random.Random((os.getpid() << 8) ^ args.id)
-    tick = max(rng.uniform(0.0, period), time.time() - epoch)
+    phase = rng.uniform(0.0, period) if args.phase == "random" else float(args.phase) * period
+    tick = max(phase, time.time() - epoch)
     ticks = missed = 0
     while not stop.is_set():
         wait = tick - (time.time() - epoch)
@@ -186,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--target-rate", type=float, default=20.0)
     parser.add_argument("--zenoh-json", action="append", default=[], metavar="PATH=JSON5",
                         help="a session config setting, e.g. transport/link/tx/queue/batching/enabled=false")
+    parser.add_argument("--phase", default="0",
+                        help="tick phase as a fraction of the period, or 'random' (default 0: aligned, "
+                             "as the agent's [swarm] tick_phase)")
     parser.add_argument("--diag-neighbours", type=int, default=6, help="neighbour ids in a Diagnostics")
     return parser
 

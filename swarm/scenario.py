@@ -52,6 +52,7 @@ from swarm.mavlink_config import MavlinkConfig, parse_mavlink_config
 
 ESTIMATOR_GRAPHS = ("ring", "complete", "path")
 VEHICLE_KINDS = ("ideal", "mavlink")
+TICK_PHASES = ("aligned", "random")
 SIM_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA", "fixed")
 _SWARM_ID = re.compile(r"^[A-Za-z0-9_-]+$")
 MAX_ROBOTS = 10_000
@@ -190,6 +191,13 @@ class SwarmConfig:
     max_clock_offset_s: float = 0.05
     """A peer whose measured |offset| + error exceeds this is warned about and counted [s] (its
     ages still carry the whole bound: safe, but the rule grows cautious, docs/NETWORKED.md)."""
+    tick_phase: str = "aligned"
+    """When the agents' control ticks fall in the period: ``aligned``, every agent at k / rate on
+    the swarm clock, and every state and diagnostics publication in the same ticks; ``random``, each
+    agent at a phase of its own. Aligned, the states of one tick reach the router together and it
+    forwards them to each client in a few batches instead of one TCP segment each: every client's
+    Zenoh receive thread wakes a few times a tick instead of once per sample (bench/README.md,
+    "Aligned ticks")."""
 
 
 NEIGHBOURHOOD_CELL_FACTOR = 2.0
@@ -519,9 +527,10 @@ def _read_swarm(raw: Any) -> SwarmConfig:
         table.get("clock_offset_bound_s", 0.005), "swarm.clock_offset_bound_s", ge=0, le=10.0
     )
     max_offset = number(table.get("max_clock_offset_s", 0.05), "swarm.max_clock_offset_s", gt=0, le=10.0)
+    tick_phase = string(table.get("tick_phase", "aligned"), "swarm.tick_phase", TICK_PHASES)
     table.finish()
     return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics,
-                       -1.0 if cell is None else cell, slow, offset_bound, max_offset)
+                       -1.0 if cell is None else cell, slow, offset_bound, max_offset, tick_phase)
 
 
 def _check_estimator_graph(estimator: EstimatorConfig, target: TargetConfig, ids: Sequence[int]) -> None:
