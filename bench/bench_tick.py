@@ -34,6 +34,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="bench_tick", description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="swarm time simulated [s]")
     parser.add_argument("--rate", type=float, default=50.0, help="control = publish rate [Hz]")
+    parser.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "paper-torus.toml",
+                        help="its robots, all in this process (default: the paper's 22)")
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--parts", action="store_true", help="time each part of the tick and of receiving")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
@@ -47,7 +49,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     logging.getLogger("cgvf.agent").setLevel(logging.ERROR)
     parts = _time_parts(agent_module) if args.parts else None
-    scenario = load_scenario(ROOT / "scenarios" / "paper-torus.toml")
+    scenario = load_scenario(args.scenario)
     swarm = scenario.swarm.id
     ids = list(scenario.robots.ids)
     now = [0.0]
@@ -56,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     def publisher(robot: int) -> Callable[[str, bytes], None]:
         def publish(key: str, payload: bytes) -> None:
-            if key.split("/")[2] == "omega":
+            if key.split("/")[2] == "omega" and not wire.keys.is_omega_slow(key):
                 pending.append((payload, key, robot))
 
         return publish
@@ -115,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(
         f"bench_tick ({Path(agent_module.__file__).resolve().parents[1]}): {steps} ticks, "
         f"{1e6 * step_s / steps:.1f} us per tick, {1e6 * receive_s / max(received, 1):.1f} us per RobotState "
-        f"received; at {args.rate:g} Hz with 21 neighbours: tick {100 * step_s / steps * args.rate:.2f} % "
+        f"received; at {args.rate:g} Hz with {len(ids) - 1} neighbours: tick {100 * step_s / steps * args.rate:.2f} % "
         f"+ receive {100 * receive_s / max(received, 1) * (len(ids) - 1) * args.rate:.2f} % of a core; "
         f"{states} messages sent"
     )

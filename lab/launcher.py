@@ -495,6 +495,9 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print, err: Callable[[str], N
     if previous:
         clear_previous_run(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    from swarm.bytecode import ensure_bytecode
+
+    ensure_bytecode()  # once here, not once per child (swarm.bytecode)
     scenario_file = out_dir / "scenario.toml"
     scenario_file.write_text(scenario_to_toml(scenario), encoding="utf-8")
     duration_s = scenario.run.duration_s

@@ -13,6 +13,13 @@ REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "scenarios" / "paper-torus.toml"
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    # the processes the tests start import the project's bytecode instead of compiling it each
+    from swarm.bytecode import ensure_bytecode
+
+    ensure_bytecode()
+
+
 @pytest.fixture(scope="session")
 def paper_sim_case1(
     tmp_path_factory: pytest.TempPathFactory,
