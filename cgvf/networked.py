@@ -435,6 +435,52 @@ def _ball_one(
     return (worst if worst > other else other) + drift_speed * error
 
 
+def _relevant_one(
+    everyone: list[Neighbour], wx: float, wy: float, t0_s: float, t1_s: float, dx: float, dy: float,
+    cap: float, safety: SafetyConfig, R: float, r: float,
+) -> list[Neighbour]:
+    """``_relevant`` for one robot at (wx, wy) with drift (dx, dy), in floats: the neighbours that
+    may come within R or whose constraint may bind over [t0, t1]. One is relevant iff
+    s < max(near_limit, binding_limit) + unc1. With a = max(|age at t0|, |age at t1|) + clock_error,
+    B the larger of its two promises and W the promise window, a ball is at most
+    B a + max_relative_speed max(a - W, 0) + drift_speed clock_error (``_ball_one``: each end of
+    the clock error is within a of the stamp, and the ceiling speed applies only beyond W), so a
+    neighbour beyond that bound is passed over without its two balls: the same set, fewer calls
+    (100 robots: 99 known, a few near)."""
+    window = safety.promise_window_s
+    vmax, kappa = safety.max_relative_speed, safety.gap_rate
+    drift_speed = math.hypot(dx, dy)
+    ball, sqrt = _ball_one, math.sqrt
+    span = max(t1_s - t0_s, 0.0)
+    reach = cap * span
+    near_limit = R + reach
+    binding_limit = 3.0 * cap / kappa + 2.0 * reach + reach + r
+    limit = near_limit if near_limit > binding_limit else binding_limit
+    relevant: list[Neighbour] = []
+    keep = relevant.append
+    for item in everyone:
+        ox, oy, t_sent, bound, bound_before, clock_error = item
+        age = t0_s - t_sent
+        ex, ey = wx - (ox + age * dx), wy - (oy + age * dy)
+        s2 = ex * ex + ey * ey
+        late = t1_s - t_sent
+        age_abs, late_abs = (age if age >= 0.0 else -age), (late if late >= 0.0 else -late)
+        oldest = (age_abs if age_abs > late_abs else late_abs) + clock_error
+        far = limit + (bound if bound > bound_before else bound_before) * oldest + drift_speed * clock_error
+        if oldest > window:
+            far += vmax * (oldest - window)
+        if s2 >= far * far:
+            continue
+        s = sqrt(s2)
+        unc0 = ball(age, bound, bound_before, clock_error, window, vmax, drift_speed)
+        unc1 = ball(late, bound, bound_before, clock_error, window, vmax, drift_speed)
+        if unc0 > unc1:
+            unc1 = unc0
+        if s < near_limit + unc1 or s - unc1 < binding_limit:
+            keep(item)
+    return relevant
+
+
 def one_robot_gains(params: LawParams, n: int) -> tuple[list[float], float]:
     """(k_1..k_n, c) of one robot's row of ``params``, as floats (``advance_one``'s ``gains``)."""
     k = np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)).tolist()
@@ -524,25 +570,8 @@ def advance_one(
     vel = None if x_velocity is None else np.asarray(x_velocity, dtype=float).reshape(-1).tolist()
     everyone = neighbours
     drift_speed = math.hypot(dx, dy)
+    neighbours = _relevant_one(everyone, wx, wy, t0_s, t1_s, dx, dy, cap, safety, R, r)
     ball, sqrt = _ball_one, math.sqrt  # locals: looked up per neighbour, several times a tick
-
-    # _relevant: the neighbours that may come within R or whose constraint may bind over [t0, t1]
-    reach = cap * span
-    near_limit = R + reach
-    binding_limit = 3.0 * cap / kappa + 2.0 * reach + reach + r
-    neighbours = []  # the relevant ones
-    keep = neighbours.append
-    for item in everyone:
-        ox, oy, t_sent, bound, bound_before, clock_error = item
-        age = t0_s - t_sent
-        ex, ey = wx - (ox + age * dx), wy - (oy + age * dy)
-        s = sqrt(ex * ex + ey * ey)
-        unc0 = ball(age, bound, bound_before, clock_error, window, vmax, drift_speed)
-        unc1 = ball(t1_s - t_sent, bound, bound_before, clock_error, window, vmax, drift_speed)
-        if unc0 > unc1:
-            unc1 = unc0
-        if s < near_limit + unc1 or s - unc1 < binding_limit:
-            keep(item)
 
     def believe(
         t: float, wx: float, wy: float, heard: list[Neighbour]

@@ -298,6 +298,7 @@ class LinkModel:
         self.config = config
         self.receiver_id = receiver_id
         self._links: dict[Endpoint, _Link] = {}
+        self._total = LinkStats()  # every link's counters summed as they count: totals() in O(1)
         self._lock = threading.Lock()
 
     def _link(self, sender: Endpoint) -> _Link:
@@ -331,8 +332,9 @@ class LinkModel:
         """
         with self._lock:
             link = self._link(sender_id)
-            stats = link.stats
+            stats, total = link.stats, self._total
             stats.received += 1
+            total.received += 1
             params = link.params
             if params.ideal:
                 deliver_at = t_receive
@@ -346,21 +348,26 @@ class LinkModel:
                         link.bad = u_chain < burst.p_good_to_bad
                     if u_burst < (burst.loss_bad if link.bad else burst.loss_good):
                         stats.dropped_burst += 1
+                        total.dropped_burst += 1
                         return None
                 if u_loss < params.loss:
                     stats.dropped_loss += 1
+                    total.dropped_loss += 1
                     return None
                 base = t_receive if t_send is None else t_send
                 deliver_at = max(t_receive, base + params.delay_s + params.jitter_s * u_jitter)
             if deliver_at < link.last_deliver_at:
                 if params.reorder:
                     stats.reordered += 1
+                    total.reordered += 1
                 else:
                     deliver_at = link.last_deliver_at
             link.last_deliver_at = max(link.last_deliver_at, deliver_at)
             stats.delivered += 1
+            total.delivered += 1
             if deliver_at > t_receive:
                 stats.delayed += 1
+                total.delayed += 1
             return deliver_at
 
     def stats(self) -> dict[Endpoint, LinkStats]:
@@ -369,12 +376,10 @@ class LinkModel:
             return {sender: replace(link.stats) for sender, link in self._links.items()}
 
     def totals(self) -> LinkStats:
-        """The counters summed over every sender."""
-        total = LinkStats()
-        with self._lock:  # summed in place: no per-link copies (an agent asks 20 times a second)
-            for link in self._links.values():
-                total.add(link.stats)
-        return total
+        """The counters summed over every sender (a copy, kept as they count: an agent asks at
+        its diagnostics rate, and summing 99 links' counters each time cost more than its law)."""
+        with self._lock:
+            return replace(self._total)
 
 
 T = TypeVar("T")

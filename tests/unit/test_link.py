@@ -66,6 +66,25 @@ def test_gilbert_elliott_burst_lengths_and_loss() -> None:
     assert abs(measured - burst.expected_loss) < 4 * math.sqrt(burst.expected_loss / len(bursts))
 
 
+def test_totals_are_the_sum_over_every_link() -> None:
+    # totals() is kept as the links count (an agent reads it at its diagnostics rate): it must be
+    # the per-link counters summed, for every counter, with lossy, bursty, delayed, reordering links
+    config = LinkConfig(
+        loss=0.1, burst=BurstConfig(0.05, 0.25), delay_s=0.01, jitter_s=0.05, reorder=True, seed=4,
+        overrides=(LinkOverride(3, 9, loss=0.0, burst=None, delay_s=0.0, jitter_s=0.0),),
+    )  # fmt: skip
+    model = LinkModel(config, 9)
+    rng = np.random.default_rng(5)
+    for k in range(20_000):
+        sender = int(rng.integers(0, 6))
+        model.decide(sender, k * 0.001, k * 0.001 - float(rng.uniform(0.0, 0.004)))
+    summed = {name: sum(getattr(stats, name) for stats in model.stats().values())
+              for name in model.totals().as_dict()}  # fmt: skip
+    assert model.totals().as_dict() == summed
+    assert all(summed[name] > 0 for name in ("dropped_loss", "dropped_burst", "delayed", "reordered"))
+    assert summed["received"] == 20_000
+
+
 def test_burst_and_bernoulli_counted_separately() -> None:
     model = LinkModel(LinkConfig(loss=0.1, burst=BurstConfig(0.05, 0.25), seed=1), 0)
     for k in range(N):

@@ -89,3 +89,57 @@ def test_one_point_in_floats_is_the_surface_evaluated_on_arrays(surface: Surface
         _assert_close(np.array(f), point.f[0], "f")
         _assert_close(np.array(f1), point.f1[0], "f1")
         _assert_close(np.array(f2), point.f2[0], "f2")
+
+
+def test_the_float_relevance_filter_keeps_exactly_what_the_arrays_keep() -> None:
+    # Neighbours from next to the robot to far beyond any limit, at every age and clock error,
+    # caps from a crawl to the ceiling: the bound that passes over far neighbours without their
+    # balls must drop only those the full test drops (an agent of 100 robots knows 99, a few near).
+    from cgvf.networked import _relevant, _relevant_one
+
+    rng = np.random.default_rng(29)
+    safety = SafetyConfig()
+    drift = target_rate(3)
+    dx, dy = float(drift[0]), float(drift[1])
+    kept_some = dropped_some = 0
+    for _ in range(400):
+        count = int(rng.integers(1, 40))
+        omega = rng.uniform(-2.0, 2.0, (1, 2))
+        distance = rng.uniform(0.3, 6.0, count)
+        angle = rng.uniform(0, 2 * np.pi, count)
+        others = omega + distance[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+        t0 = 10.0
+        t1 = t0 + float(rng.choice([0.0, 0.02, 0.05]))
+        t_sent = t0 - rng.uniform(-0.03, 1.5, count)
+        bound = rng.uniform(0.0, 4.0, count)
+        before = bound * rng.uniform(0.5, 2.0, count)
+        error = np.where(rng.random(count) < 0.4, rng.uniform(0.0, 0.2, count), 0.0)
+        cap = float(rng.uniform(0.01, safety.max_relative_speed))
+        # a third placed at the edge: predicted within 0.05 rad of the distance the full test
+        # decides on (limit + the larger ball at t0 and t1), with their promises and clock errors
+        edge = rng.random(count) < 0.35
+        span = t1 - t0
+        limit = max(PARAMS.sensing_radius + cap * span,
+                    3.0 * cap / safety.gap_rate + 3.0 * cap * span + PARAMS.safe_radius)
+        balls = NeighbourView(np.zeros(count, dtype=np.intp), others, t_sent, np.arange(count), bound, before, error)
+        drift_speed = float(np.hypot(*drift))
+        unc1 = np.maximum(
+            balls.uncertainty(t0, safety.promise_window_s, safety.max_relative_speed, drift_speed),
+            balls.uncertainty(t1, safety.promise_window_s, safety.max_relative_speed, drift_speed),
+        )
+        at = limit + unc1 + rng.uniform(-0.05, 0.05, count)
+        heading = np.column_stack([np.cos(angle), np.sin(angle)])
+        others[edge] = (omega + at[:, None] * heading - (t0 - t_sent)[:, None] * drift[None])[edge]
+        view = NeighbourView(np.zeros(count, dtype=np.intp), others, t_sent, np.arange(count), bound, before, error)
+        arrays = _relevant(view, omega, t0, t1, drift, np.array([cap]), safety, PARAMS)
+        rows = [
+            (float(others[j, 0]), float(others[j, 1]), float(t_sent[j]), float(bound[j]), float(before[j]),
+             float(error[j]))
+            for j in range(count)
+        ]  # fmt: skip
+        floats = _relevant_one(rows, float(omega[0, 0]), float(omega[0, 1]), t0, t1, dx, dy, cap, safety,
+                               PARAMS.sensing_radius, PARAMS.safe_radius)  # fmt: skip
+        assert [rows.index(item) for item in floats] == arrays.ids.tolist()
+        kept_some += bool(floats)
+        dropped_some += len(floats) < count
+    assert kept_some > 100 and dropped_some > 100  # both sides of the bound were exercised
