@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.neighbour_table import NeighbourTable
 from agent.neighbourhood import CellScheme, CellSubscriptions
 from cgvf.estimator import build_graph, delayed_estimator_rate
 from cgvf.law import LawParams, lag_compensated_velocity, target_rate
@@ -43,7 +42,6 @@ from cgvf.networked import (
     join_point,
     one_robot_gains,
     one_robot_params,
-    relevant_candidates,
     unheard_view,
 )
 from cgvf.surfaces import Surface
@@ -83,8 +81,6 @@ samples, read as a rate spike by the report."""
 it in 8 s; a tick that late has coasted anyway). The loop drains it, so no Python thread wakes
 per message (what that costs: bench/README.md, "Scale")."""
 QUEUED_RING_SIZE = 64
-CHECK_TABLE = False
-"""Tests set it: every tick then checks the neighbour table against ``Agent.neighbours``."""
 """Target, estimate and pose samples kept between two ticks (the target at 20 Hz fills it in 3 s)."""
 
 
@@ -279,8 +275,6 @@ class Agent:
             robot: self._unheard(robot) for robot in ids if robot != cfg.robot_id
         }
         self.in_law: set[int] = set(self.neighbours)
-        self.table = NeighbourTable(self.neighbours)  # the same, as arrays (agent/neighbour_table.py)
-        self.table.in_law[:] = True
         self.gone: set[int] = set()
         self.alive: set[int] = set()  # robots whose token this process has seen (and not lost)
         self.returned: set[int] = set()  # tokens that reappeared, handled at the next tick
@@ -465,11 +459,9 @@ class Agent:
                 bound = msg.speed_bound_rad_s
                 if old is None:
                     self.neighbours[msg.robot_id] = _Neighbour(msg.omega_rad, msg.t_send, bound, bound)
-                    self.table.mark(msg.robot_id)
                 elif msg.t_send >= old.t_sent:  # in place: no object per message
                     old.speed_bound_before = old.speed_bound if old.speed_bound > bound else bound
                     old.omega, old.t_sent, old.speed_bound = msg.omega_rad, msg.t_send, bound
-                    self.table.mark(msg.robot_id)
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
                     self.target = (np.array(msg.omega_rad), msg.t_send, np.array(msg.omega_rate_rad_s))
@@ -487,7 +479,6 @@ class Agent:
             gone = set(self.gone)
             returned, self.returned = self.returned, set()
         me = self.cfg.robot_id
-        table = self.table
         for robot_id in sorted(returned - gone):
             if robot_id not in self.neighbours:
                 # it restarted somewhere unknown: avoided as never heard (a ball growing at the
@@ -496,40 +487,27 @@ class Agent:
                 log.warning("robot %d: robot %d is back: avoided as never heard until heard", me, robot_id)
                 self.neighbours[robot_id] = self._unheard(robot_id)
                 self.heard.discard(robot_id)
-                table.mark(robot_id)
-        for robot_id in sorted(gone.intersection(self.neighbours)):
-            log.warning("robot %d: forgetting robot %d (its liveliness token is gone)", me, robot_id)
-            del self.neighbours[robot_id]
-            self.in_law.discard(robot_id)
-            self.heard.discard(robot_id)
-            self.counters.neighbours_dropped += 1
-            table.mark(robot_id)
-            if robot_id in table.slot:
-                table.in_law[table.slot[robot_id]] = False
-        # N_i(t): the robots heard within the timeout (the stamps on this agent's clock); only
-        # the rows whose membership changes are visited
-        table.sync(self.neighbours, self.clock_bounds)
-        index = table.index()
-        age = t - table.rows[index, 2]
-        member = table.in_law[index]
-        changed = index[((age > timeout) & member) | ((age <= timeout) & ~member)]
-        for i in changed.tolist():
-            robot_id, age_i = int(table.ids[i]), t - float(table.rows[i, 2])
-            if age_i > timeout:
+        correction = self.clock_bounds.correction
+        for robot_id in list(self.neighbours):
+            age = t - (self.neighbours[robot_id].t_sent - correction(robot_id)[0])
+            if robot_id in gone:
+                log.warning("robot %d: forgetting robot %d (its liveliness token is gone)", me, robot_id)
+                del self.neighbours[robot_id]
+                self.in_law.discard(robot_id)
+                self.heard.discard(robot_id)
+                self.counters.neighbours_dropped += 1
+            elif age > timeout and robot_id in self.in_law:
                 log.warning(
                     "robot %d: dropping robot %d from N_i(t): not heard for %.2f s "
                     "(still avoided by the safety rule)",
                     me,
                     robot_id,
-                    age_i,
+                    age,
                 )
                 self.in_law.discard(robot_id)
-                table.in_law[i] = False
-            else:
+            elif age <= timeout and robot_id not in self.in_law:
                 log.info("robot %d: robot %d heard again", me, robot_id)
                 self.in_law.add(robot_id)
-                table.in_law[i] = True
-        correction = self.clock_bounds.correction
         for robot_id in list(self.estimates):
             # stamps corrected on receipt (on_estimate); dropped once it may be older than the timeout
             if robot_id in gone or t - self.estimates[robot_id][1] + correction(robot_id)[1] > timeout:
@@ -691,18 +669,14 @@ class Agent:
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
         # command); otherwise the sub-step's, 20 ms older, serves the promise
         final = self._diagnostics_due(t_tick) or self.cfg.vehicles == "mavlink"
-        # the known robots as rows (stamps on this agent's clock, with the error left), of which
-        # the float path gets those its relevance bound does not pass over: the same result
-        # (cgvf.networked.relevant_candidates) at a cost that hardly grows with the swarm
-        table = self.table
-        table.sync(self.neighbours, self.clock_bounds)
-        known = table.rows[table.index()]
-        (wx, wy), (drift_x, drift_y) = self.omega[0].tolist(), self.drift_floats
-        params = self.params
-        neighbours = known[relevant_candidates(
-            known, wx, wy, t0, t, drift_x, drift_y, cap, self.cfg.safety, params.sensing_radius,
-            params.safe_radius,
-        )].tolist()  # fmt: skip
+        correction = self.clock_bounds.correction
+        neighbours = []
+        for robot_id, v in self.neighbours.items():
+            # the stamp on this agent's clock, and the error left (cgvf.networked.NeighbourView)
+            offset_s, error_s = correction(robot_id)
+            neighbours.append(
+                (v.omega[0], v.omega[1], v.t_sent - offset_s, v.speed_bound, v.speed_bound_before, error_s)
+            )
         result = advance_one(
             t0, t, x, self.omega, self.omega_hat, hat_rate, neighbours, self.surface, self.params,
             self.cfg.safety, x_velocity, cap, final, self.gains,
@@ -727,9 +701,6 @@ class Agent:
         self.t_last = t
         self.counters.ticks += 1
         self._publish(t, t_tick, time.perf_counter() - started)
-        if CHECK_TABLE:
-            wrong = self.table.mismatches(self.neighbours, self.in_law, self.clock_bounds)
-            assert not wrong, f"robot {self.cfg.robot_id}: the neighbour table is stale: {wrong[:3]}"
 
     def target_clock_error_s(self) -> float:
         """How far this agent's clock may be from the target's [s]: the disciplined clock's bound,
@@ -830,18 +801,21 @@ class Agent:
         if not self._diagnostics_due(t_tick):
             return
         self.last_diagnostics_slot = _slot(t_tick, self.cfg.diagnostics_rate_hz)
-        # the distances to the neighbours' predictions (NeighbourView.predicted) of N_i(t), by id
+        pairs_ids: list[int] = []
+        nearest = math.inf
+        # the distances to the neighbours' predictions (NeighbourView.predicted) in floats
         wx, wy = omega
         drift_x, drift_y = self.drift_floats
-        table = self.table
-        members = np.flatnonzero(table.present & table.in_law)
-        rows = table.rows[members]
-        age = t - rows[:, 2]  # the stamps on this agent's clock
-        ex, ey = wx - (rows[:, 0] + age * drift_x), wy - (rows[:, 1] + age * drift_y)
-        distance = np.sqrt(ex * ex + ey * ey)
-        near = distance < self.params.sensing_radius
-        pairs_ids: list[int] = sorted(table.ids[members[near]].tolist())
-        nearest = float(distance[near].min()) if pairs_ids else math.inf
+        radius = self.params.sensing_radius
+        correction = self.clock_bounds.correction
+        for robot_id in sorted(self.in_law):
+            v = self.neighbours[robot_id]
+            age = t - (v.t_sent - correction(robot_id)[0])  # the stamp on this agent's clock
+            ex, ey = wx - (v.omega[0] + age * drift_x), wy - (v.omega[1] + age * drift_y)
+            d = math.sqrt(ex * ex + ey * ey)
+            if d < radius:
+                pairs_ids.append(robot_id)
+                nearest = min(nearest, d)
         totals = self.link.totals()
         self._send(wire.Diagnostics(
             robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=tuple(self.x[0].tolist()), omega=omega,

@@ -481,30 +481,6 @@ def _relevant_one(
     return relevant
 
 
-def relevant_candidates(
-    rows: FloatArray, wx: float, wy: float, t0_s: float, t1_s: float, dx: float, dy: float,
-    cap: float, safety: SafetyConfig, R: float, r: float,
-) -> IntArray:
-    """The rows (M, 6) of ``Neighbour`` values (one neighbour each) within ``_relevant_one``'s
-    bound, on arrays: the indices of those it would not pass over without their balls, a superset
-    of the relevant ones. An agent that knows many robots (100: 99 known, a few near) hands
-    ``advance_one`` only these, at a cost that hardly grows with M."""
-    if len(rows) == 0:
-        return np.zeros(0, dtype=np.intp)
-    window = safety.promise_window_s
-    span = max(t1_s - t0_s, 0.0)
-    reach = cap * span
-    limit = max(R + reach, 3.0 * cap / safety.gap_rate + 2.0 * reach + reach + r)
-    t_sent, bound, before, error = rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5]
-    age = t0_s - t_sent
-    ex = wx - (rows[:, 0] + age * dx)
-    ey = wy - (rows[:, 1] + age * dy)
-    oldest = np.maximum(np.abs(age), np.abs(t1_s - t_sent)) + error
-    far = limit + np.maximum(bound, before) * oldest + math.hypot(dx, dy) * error
-    far += safety.max_relative_speed * np.maximum(oldest - window, 0.0)
-    return np.flatnonzero(ex * ex + ey * ey < far * far)
-
-
 def one_robot_gains(params: LawParams, n: int) -> tuple[list[float], float]:
     """(k_1..k_n, c) of one robot's row of ``params``, as floats (``advance_one``'s ``gains``)."""
     k = np.broadcast_to(np.asarray(params.k, dtype=float).reshape(-1), (n,)).tolist()

@@ -173,8 +173,6 @@ class ClockBounds:
         self.max_offset_s = float(max_offset_s)
         self.robot_id = robot_id
         self._corrections: dict[int, tuple[float, float]] = {}
-        self.version = 0
-        """Counts the refreshes that recomputed the corrections (a cache of them follows it)."""
         self._next_refresh = -math.inf
         self._last_warning: dict[int, float] = {}
         self.warnings = 0
@@ -219,7 +217,6 @@ class ClockBounds:
             else:
                 self.over_limit.discard(peer)
         self._corrections = corrections
-        self.version += 1
         self.ahead_s = max([self.default[1], *(offset + error for offset, error in corrections.values())])
 
 

@@ -18,9 +18,6 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     from swarm.bytecode import ensure_bytecode
 
     ensure_bytecode()
-    import agent.agent
-
-    agent.agent.CHECK_TABLE = True  # every in-process tick checks its neighbour table
 
 
 @pytest.fixture(scope="session")

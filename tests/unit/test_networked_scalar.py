@@ -95,13 +95,13 @@ def test_the_float_relevance_filter_keeps_exactly_what_the_arrays_keep() -> None
     # Neighbours from next to the robot to far beyond any limit, at every age and clock error,
     # caps from a crawl to the ceiling: the bound that passes over far neighbours without their
     # balls must drop only those the full test drops (an agent of 100 robots knows 99, a few near).
-    from cgvf.networked import _relevant, _relevant_one, relevant_candidates
+    from cgvf.networked import _relevant, _relevant_one
 
     rng = np.random.default_rng(29)
     safety = SafetyConfig()
     drift = target_rate(3)
     dx, dy = float(drift[0]), float(drift[1])
-    kept_some = dropped_some = candidates_fewer = 0
+    kept_some = dropped_some = 0
     for _ in range(400):
         count = int(rng.integers(1, 40))
         omega = rng.uniform(-2.0, 2.0, (1, 2))
@@ -140,15 +140,6 @@ def test_the_float_relevance_filter_keeps_exactly_what_the_arrays_keep() -> None
         floats = _relevant_one(rows, float(omega[0, 0]), float(omega[0, 1]), t0, t1, dx, dy, cap, safety,
                                PARAMS.sensing_radius, PARAMS.safe_radius)  # fmt: skip
         assert [rows.index(item) for item in floats] == arrays.ids.tolist()
-        # the agent's prefilter on arrays: a superset, and the float path on it alone keeps the same
-        candidates = relevant_candidates(np.array(rows), float(omega[0, 0]), float(omega[0, 1]), t0, t1, dx, dy,
-                                         cap, safety, PARAMS.sensing_radius, PARAMS.safe_radius)  # fmt: skip
-        assert set(arrays.ids.tolist()) <= set(candidates.tolist())
-        again = _relevant_one([rows[j] for j in candidates], float(omega[0, 0]), float(omega[0, 1]), t0, t1, dx,
-                              dy, cap, safety, PARAMS.sensing_radius, PARAMS.safe_radius)  # fmt: skip
-        assert again == floats
-        candidates_fewer += len(candidates) < count
         kept_some += bool(floats)
         dropped_some += len(floats) < count
     assert kept_some > 100 and dropped_some > 100  # both sides of the bound were exercised
-    assert candidates_fewer > 100
