@@ -69,7 +69,7 @@ TOKEN_LOSS_GRACE_S = 0.25
 MAX_CATCH_UP_PERIODS = 3
 """A tick integrates at most this many control periods; time missed beyond is coasted."""
 OUTBOX_SIZE = 2000  # diagnostics waiting for a congested router: 100 s at 20 Hz
-OUTBOX_DRAIN_S = 0.05
+OUTBOX_DRAIN_S = 1.0  # the publisher's longest sleep; the loop wakes it after each tick that queued
 """The diagnostics publisher sends what is queued this often [s] (the recorder dates them by their stamps)."""
 STATE_RING_SIZE = 4096
 END_LINGER_S = 1.0
@@ -886,15 +886,20 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     # BLOCK from a thread of their own, so a congested router delays them, never the control
     # loop (the loop only enqueues; a full queue is counted, not waited for). State and commands
     # are published from the loop with DROP: a fresher one follows within a period.
-    # The outbox is a deque the publisher drains every OUTBOX_DRAIN_S, not a queue that wakes it
-    # per message: a wake-up lands in the middle of the loop's tick (it just enqueued) and the two
-    # threads then contend for the GIL; on a timer the publisher mostly runs while the loop sleeps.
+    # The outbox is a deque the publisher drains when the loop, at the end of a tick that queued
+    # something, wakes it (or every OUTBOX_DRAIN_S whatever happens): not a queue that wakes it
+    # per message, since a wake-up in the middle of the tick (it just enqueued) makes the two
+    # threads contend for the GIL, and not a timer, which woke it 20 times a second for the 11
+    # messages (10 Hz diagnostics, 1 Hz stats) it has; each wake-up here runs on cold caches.
     outbox: deque[tuple[str, bytes]] = deque()
     outbox_closed = threading.Event()
+    outbox_ready = threading.Event()
 
     def drain_outbox() -> None:
         while True:
-            closed = outbox_closed.wait(OUTBOX_DRAIN_S)
+            outbox_ready.wait(OUTBOX_DRAIN_S)
+            outbox_ready.clear()  # before draining: what is queued after this is woken for again
+            closed = outbox_closed.is_set()
             while outbox:
                 key, payload = outbox.popleft()
                 put(key, payload, zenoh.CongestionControl.BLOCK)
@@ -1110,6 +1115,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
                 stats = agent.stats(t)
                 publish(stats.key(swarm, "agent"), stats.to_bytes())
                 next_stats += 1.0
+            if outbox:
+                outbox_ready.set()
             if last:
                 break
             tick += period
@@ -1128,6 +1135,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             pinger.close()
         clock_server.close()
         outbox_closed.set()  # what is queued still goes out
+        outbox_ready.set()
         sender.join(timeout=5.0)
         for sub in subscriptions:
             sub.undeclare()
