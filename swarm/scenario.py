@@ -197,7 +197,8 @@ class SwarmConfig:
     agent at a phase of its own. Aligned, the states of one tick reach the router together and it
     forwards them to each client in a few batches instead of one TCP segment each: every client's
     Zenoh receive thread wakes a few times a tick instead of once per sample (bench/README.md,
-    "Aligned ticks")."""
+    "Aligned ticks"). Absent from a scenario file: ``aligned`` for ideal vehicles, ``random`` for
+    MAVLink ones (whose paper case measured worse aligned, same place)."""
 
 
 NEIGHBOURHOOD_CELL_FACTOR = 2.0
@@ -527,7 +528,11 @@ def _read_swarm(raw: Any) -> SwarmConfig:
         table.get("clock_offset_bound_s", 0.005), "swarm.clock_offset_bound_s", ge=0, le=10.0
     )
     max_offset = number(table.get("max_clock_offset_s", 0.05), "swarm.max_clock_offset_s", gt=0, le=10.0)
-    tick_phase = string(table.get("tick_phase", "aligned"), "swarm.tick_phase", TICK_PHASES)
+    # aligned by default for ideal vehicles; with MAVLink vehicles the aligned bursts of commands
+    # and poses through the one bridge measured worse than phases of their own (bench/README.md,
+    # "Aligned ticks")
+    phase_default = "aligned" if vehicles == "ideal" else "random"
+    tick_phase = string(table.get("tick_phase", phase_default), "swarm.tick_phase", TICK_PHASES)
     table.finish()
     return SwarmConfig(swarm_id, control, publish, timeout, vehicles, substep, diagnostics,
                        -1.0 if cell is None else cell, slow, offset_bound, max_offset, tick_phase)

@@ -77,6 +77,8 @@ def test_a_random_phase_keeps_the_rates() -> None:
 
 def test_tick_phase_defaults_to_aligned_and_rejects_other_values() -> None:
     assert loads_scenario(SCENARIO).swarm.tick_phase == "aligned"
+    mavlink = loads_scenario(SCENARIO, overrides={"swarm.vehicles": "mavlink"})
+    assert mavlink.swarm.tick_phase == "random"  # the bridge's vehicles: phases of their own
     random_phase = SCENARIO + '\n[swarm]\ntick_phase = "random"\n'
     if "[swarm]" in SCENARIO:
         random_phase = SCENARIO.replace("[swarm]", '[swarm]\ntick_phase = "random"', 1)
