@@ -46,10 +46,7 @@ def test_stop_escalates_to_the_signal_that_works(tmp_path: Path, ignore, expecte
     ready = tmp_path / "ready"
     group.start("child", _child(ignore, ready))
     assert _poll(ready.exists, 10.0), "child never started"
-    # timeouts with headroom: a busy machine may take more than half a second to let a Python child
-    # handle SIGINT and exit (CI's fast ring once saw SIGTERM needed at 0.5 s); the escalation's order
-    # is what is tested, not its speed
-    outcome = group.stop(sigint_timeout_s=3.0, sigterm_timeout_s=3.0)
+    outcome = group.stop(sigint_timeout_s=0.5, sigterm_timeout_s=0.5)
     assert outcome == {"child": expected}
     assert group.processes["child"].poll() is not None
     assert pids_with_tag(tag) == []
