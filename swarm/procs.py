@@ -66,6 +66,11 @@ class ProcessError(RuntimeError):
 def _death_signal_hook(parent_pid: int, death_signal: int, nice: int = 0) -> Callable[[], None]:
     def hook() -> None:
         _prctl(PR_SET_PDEATHSIG, death_signal, 0, 0, 0)
+        # A launcher started in the background by a non-interactive shell (``cgvf up ... &`` in a
+        # script, nohup) inherits SIGINT ignored (POSIX), an ignored signal stays ignored across
+        # exec, and Python then installs no KeyboardInterrupt handler: every child would ignore
+        # the orderly stop's SIGINT and wait for SIGTERM. Each child starts with the default.
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         if nice:
             os.nice(nice)
         # The parent may have died between fork and prctl; the death signal would then

@@ -52,6 +52,31 @@ def test_stop_escalates_to_the_signal_that_works(tmp_path: Path, ignore, expecte
     assert pids_with_tag(tag) == []
 
 
+def test_children_stop_on_sigint_when_the_launcher_ignores_it(tmp_path: Path) -> None:
+    # A launcher started in the background by a non-interactive shell inherits SIGINT ignored
+    # (POSIX), and so would its children (an ignored signal survives exec): each must start with
+    # SIGINT at its default, or the orderly stop's first signal does nothing.
+    tag = f"cgvf-test-{uuid.uuid4().hex}"
+    ready = tmp_path / "ready"
+    code = textwrap.dedent(
+        f"""
+        import signal, time, pathlib, json
+        from swarm.procs import ProcessGroup
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # as under `cgvf up ... &` in a script
+        group = ProcessGroup(pathlib.Path({str(tmp_path / 'logs')!r}), {tag!r})
+        group.start("child", {_child([], ready)!r})
+        deadline = time.monotonic() + 10.0
+        while not pathlib.Path({str(ready)!r}).exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        print(json.dumps(group.stop(sigint_timeout_s=3.0, sigterm_timeout_s=3.0)))
+        """
+    )
+    done = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == '{"child": "SIGINT"}'
+    assert pids_with_tag(tag) == []
+
+
 def test_unexpected_deaths_names_the_process(tmp_path: Path) -> None:
     group = ProcessGroup(tmp_path / "logs", f"cgvf-test-{uuid.uuid4().hex}")
     group.start("finisher", [PY, "-c", "pass"], expected_exit=True)
