@@ -33,12 +33,20 @@ sysdeps:
 demo: $(STAMP)
 	$(VENV)/bin/cgvf up $(SCENARIO) --out $(OUT) --overwrite
 
+# The fast ring in two invocations: the unit tests (pure, untimed) on both cores, one file per
+# worker so a module's fixtures are built once; then the integration and system tests one at a
+# time, since they time real processes. The slow ring after both.
+FAST_UNIT   := $(PY) -m pytest tests/unit -m "not slow" -q -n 2 --dist loadfile --durations=15
+FAST_SYSTEM := $(PY) -m pytest tests/integration tests/system tests/sitl -m "not slow" -q --durations=30
+
 test: $(STAMP) sysdeps
-	$(PY) -m pytest -m "not slow" -q --durations=30
+	$(FAST_UNIT)
+	$(FAST_SYSTEM)
 	$(PY) -m pytest -m slow -q --durations=30
 
 test-fast: $(STAMP) sysdeps
-	$(PY) -m pytest -m "not slow" -q --durations=30
+	$(FAST_UNIT)
+	$(FAST_SYSTEM)
 
 test-slow: $(STAMP) sysdeps
 	$(PY) -m pytest -m slow -q --durations=30
