@@ -45,17 +45,14 @@ def largest_pose_gap_s(tlogs: Path) -> tuple[float, str]:
     """The longest time between two poses (LOCAL_POSITION_NED) the bridge received from one
     vehicle, by the tlogs' receive stamps, and that vehicle's log: the simhost sends them at a
     steady 20 Hz, so a long gap is the bridge (or the simhost) not running."""
-    from pymavlink import mavutil
+    from bridge.inspect import read_tlog
 
     worst = (0.0, "")
     for path in sorted(tlogs.glob("vehicle_*.tlog")):
-        link = mavutil.mavlink_connection(str(path))
-        last = None
-        while (msg := link.recv_match(type="LOCAL_POSITION_NED")) is not None:
-            if last is not None and msg._timestamp - last > worst[0]:
-                worst = (msg._timestamp - last, path.name)
-            last = msg._timestamp
-        link.close()
+        stamps = [t for t, msg in read_tlog(path) if msg.get_type() == "LOCAL_POSITION_NED"]
+        for earlier, later in zip(stamps, stamps[1:]):
+            if later - earlier > worst[0]:
+                worst = (later - earlier, path.name)
     return worst
 
 
