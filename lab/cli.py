@@ -221,10 +221,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
         raise RunDirError("--out: only with two or more run directories (where their comparison goes)")
     ok = True
     for directory in dirs:
-        metrics = make_report(directory)
+        metrics = make_report(directory, figures=not args.no_figures)
         if len(dirs) > 1:
             print(f"== {directory}")
-        print(format_objectives(metrics, figures_dir=directory / "figures"))
+        print(format_objectives(metrics, figures_dir=None if args.no_figures else directory / "figures"))
         ok = ok and objectives_met(metrics)
     if args.animate is not None:
         if len(dirs) > 1:
@@ -239,7 +239,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
             sys.stderr.write(f"cgvf report: error: {exc}\n")
             return 2
         print(f"animation: {path} ({frames} frames at {args.fps:g} fps, {args.speed:g}x swarm time)")
-    if len(dirs) > 1:
+    if len(dirs) > 1 and not args.no_figures:
         out = args.out if args.out is not None else dirs[0] / "figures"
         written = write_case_comparison([read_run(d) for d in dirs], out)
         print(f"side by side (the paper's Fig. 2): {written[0]}")
@@ -305,6 +305,8 @@ def _add_report(subparsers: Any) -> None:
     )  # fmt: skip
     p.add_argument("--out", type=Path, default=None,
                    help="directory for the side-by-side figure (default: the first run's figures/)")
+    p.add_argument("--no-figures", action="store_true",
+                   help="metrics.json and the objectives table only (the figures take seconds per run)")
     p.add_argument(
         "--animate", nargs="?", const="", default=None, metavar="FILE",
         help="also write the run as a video: FILE.mp4 or FILE.gif (default DIR/figures/animation.mp4)",

@@ -98,6 +98,8 @@ class UpConfig:
     start_timeout_s: float | None = None
     """None: scaled with the number of children (:func:`start_timeout_for`)."""
     report: bool = True
+    figures: bool = True
+    """The report's figures too (``cgvf report`` without ``--no-figures``)."""
     progress: bool = True
     hosts: int = 0
     """K > 0: split the run over K network namespaces (``--hosts``; lab/netns.py)."""
@@ -623,7 +625,8 @@ def up(cfg: UpConfig, out: Callable[[str], None] = print, err: Callable[[str], N
         if not cfg.report:
             return EXIT_OK
         report = subprocess.run(
-            [script("cgvf"), "report", str(out_dir)], capture_output=True, text=True, timeout=600
+            [script("cgvf"), "report", str(out_dir), *([] if cfg.figures else ["--no-figures"])],
+            capture_output=True, text=True, timeout=600,
         )
         out(report.stdout.rstrip())
         # cgvf report exits 1 when an objective fails: a verdict, not a failed run.
@@ -1158,6 +1161,8 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
                   f"(default {DEFAULT_START_TIMEOUT_S:g}, or {START_TIMEOUT_PER_PROCESS_S:g} s per "
                   "process when that is more)")
     parser.add_argument("--no-report", action="store_true", help="do not run cgvf report at the end")
+    parser.add_argument("--no-figures", action="store_true",
+                        help="the report without its figures: metrics.json and the objectives table")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace a run already in --out (without it such a directory is refused)")
     parser.add_argument("--no-progress", action="store_true", help="no live progress line")
@@ -1200,6 +1205,7 @@ def config_from_args(args: argparse.Namespace) -> UpConfig:
         start_delay_s=args.start_delay,
         start_timeout_s=args.start_timeout_s,
         report=not args.no_report,
+        figures=not args.no_figures,
         progress=not args.no_progress,
         hosts=args.hosts,
         host_loss=args.host_loss,

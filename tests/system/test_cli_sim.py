@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.untimed  # offline simulations and their reports: nothing here is timed
+
 REPO = Path(__file__).resolve().parents[2]
 CGVF = Path(sys.executable).parent / "cgvf"
 
@@ -63,6 +65,23 @@ def test_report_subcommand_rereads_the_run(sim_dir: tuple[Path, subprocess.Compl
     result = _run("report", str(out))
     assert result.returncode == first.returncode, result.stderr
     assert (out / "figures" / "phi.png").exists()
+
+
+def test_report_without_figures_writes_the_metrics_and_no_figure(
+    sim_dir: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
+) -> None:
+    out, first = sim_dir
+    copy = tmp_path / "copy"  # the run without its figures, and metrics.json without their names
+    copy.mkdir()
+    for name in ("trajectory.npz", "scenario.toml"):
+        (copy / name).write_bytes((out / name).read_bytes())
+    full = json.loads((out / "metrics.json").read_text())
+    (copy / "metrics.json").write_text(json.dumps({k: v for k, v in full.items() if k != "figures"}))
+    result = _run("report", str(copy), "--no-figures")
+    assert result.returncode == first.returncode, result.stderr
+    assert json.loads((copy / "metrics.json").read_text()) == {k: v for k, v in full.items() if k != "figures"}
+    assert not (copy / "figures").exists()
+    assert "surface convergence" in result.stdout and "figures:" not in result.stdout
 
 
 def _parse(*args: str) -> subprocess.CompletedProcess[str]:
