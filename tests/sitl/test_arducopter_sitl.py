@@ -122,7 +122,7 @@ def test_cgvf_up_flies_three_sitl_copters_with_distinct_homes(sitl: Path, tmp_pa
     )
     assert check.returncode == 0, check.stdout + check.stderr  # this pace fits stock ArduCopter
     up = subprocess.run(
-        [str(BIN / "cgvf"), "up", str(sitl), "--out", str(out), "--no-progress", "--exit-zero",
+        [str(BIN / "cgvf"), "up", str(sitl), "--out", str(out), "--no-progress", "--no-figures", "--exit-zero",
          "--start-timeout-s", "240"],
         capture_output=True, text=True, timeout=600, start_new_session=True,
     )  # fmt: skip

@@ -31,7 +31,7 @@ CONVERGED_BY_S = "35"
 def test_paper_case_on_stock_arducopter_models_meets_the_objectives(tmp_path: Path) -> None:
     out = tmp_path / "arducopter"
     up = subprocess.run(
-        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress",
+        [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress", "--no-figures",
          "--duration-s", CONVERGED_BY_S],
         capture_output=True, text=True, timeout=600.0, start_new_session=True,
     )  # fmt: skip

@@ -76,7 +76,7 @@ def test_paper_case_flown_by_mavlink_vehicles_meets_the_objectives(tmp_path: Pat
     out = tmp_path / "mavlink"
     with cpu_bound_process() as busy:
         up = _run(
-            [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress"],
+            [str(BIN / "cgvf"), "up", str(SCENARIO), "--out", str(out), "--no-progress", "--no-figures"],
             500.0,
         )
         assert busy.poll() is None, "the CPU-bound process ended before the run did"

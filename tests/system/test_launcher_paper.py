@@ -78,7 +78,7 @@ def test_paper_case_meets_the_objectives_and_agrees_with_sim(
 def test_paper_case_with_100ms_delay_and_20pct_loss_keeps_every_pair_apart(tmp_path: Path) -> None:
     out = tmp_path / "lossy"
     up = _run(
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress",
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", "--no-figures",
          "--link-delay", "0.1", "--link-loss", "0.2", "--exit-zero", "--duration-s", SETTLED_BY_S],
         400.0,
     )  # fmt: skip

@@ -42,9 +42,11 @@ def small_scenario(tmp_path: Path, robots: int = ROBOTS, duration_s: float = 10.
     return path
 
 
-def start_up(scenario: Path, out: Path, *flags: str) -> subprocess.Popen[str]:
+def start_up(scenario: Path, out: Path, *flags: str, figures: bool = False) -> subprocess.Popen[str]:
+    """``cgvf up``; the report's figures (seconds of matplotlib per run) only where asked for."""
     return subprocess.Popen(
-        [str(BIN / "cgvf"), "up", str(scenario), "--out", str(out), "--no-progress", *flags],
+        [str(BIN / "cgvf"), "up", str(scenario), "--out", str(out), "--no-progress",
+         *([] if figures else ["--no-figures"]), *flags],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
 
@@ -73,7 +75,7 @@ def test_up_writes_a_run_directory_that_report_reads(tmp_path: Path) -> None:
     out = tmp_path / "run"
     # 5 s is too short to converge: --exit-zero, the run completed (verdicts: test_verdicts.py);
     # what is asserted is the run directory, which 5 s of records fill as 10 s would
-    proc = start_up(small_scenario(tmp_path, duration_s=5.0), out, "--exit-zero")
+    proc = start_up(small_scenario(tmp_path, duration_s=5.0), out, "--exit-zero", figures=True)
     output = finish(proc, 120.0)
     assert proc.returncode == 0, output
     metrics = json.loads((out / "metrics.json").read_text())

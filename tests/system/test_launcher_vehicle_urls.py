@@ -39,7 +39,7 @@ def test_up_flies_vehicles_named_by_url_and_installs_its_key(tmp_path: Path) -> 
     out = tmp_path / "run"
     try:
         up = subprocess.run(
-            [str(BIN / "cgvf"), "up", str(scenario), "--out", str(out), "--no-progress", "--exit-zero"],
+            [str(BIN / "cgvf"), "up", str(scenario), "--out", str(out), "--no-progress", "--no-figures", "--exit-zero"],
             capture_output=True, text=True, timeout=400, start_new_session=True,
         )  # fmt: skip
     finally:

@@ -271,7 +271,7 @@ def test_cleanup_leftovers_removes_a_crashed_run_without_its_reaper() -> None:
 
 def _up(out: Path, *flags: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", *flags],
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", "--no-figures", *flags],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

@@ -58,7 +58,7 @@ def test_a_stalled_process_brings_no_pair_to_r(
     proc = subprocess.Popen(
         # the start barrier fixes the epoch once all 22 agents are ready, so the stall below
         # happens mid-run however long the start-up took (a late start is another test)
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress",
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", "--no-figures",
          "--duration-s", str(duration_s)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip

@@ -148,7 +148,7 @@ def test_agents_frozen_from_launch_hold_the_epoch_and_the_run_stays_safe(tmp_pat
     """The paper's swarm with agents 4, 11, 17 stopped (SIGSTOP) from launch for 15 s."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress",
+        [str(BIN / "cgvf"), "up", str(PAPER), "--out", str(out), "--no-progress", "--no-figures",
          "--duration-s", str(CONVERGED_BY_S)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
@@ -268,7 +268,7 @@ def test_the_launcher_gives_up_on_a_barrier_never_met_with_one_line(tmp_path: Pa
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [str(BIN / "cgvf"), "up", str(small_scenario(tmp_path, robots=3)), "--out", str(out),
-         "--no-progress", "--start-timeout-s", str(GIVE_UP_S)],
+         "--no-progress", "--no-figures", "--start-timeout-s", str(GIVE_UP_S)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
     try:
