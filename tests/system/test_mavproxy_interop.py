@@ -312,8 +312,10 @@ def free_udp_base(count: int) -> int:
 
 @pytest.mark.slow
 def test_paper_swarm_processes_as_the_launcher_starts_them(tmp_path: Path) -> None:
-    """22 vehicles of the paper's scenario, signed, one simhost and one bridge process; inspect the tlogs."""
-    scenario = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
+    """22 vehicles of the paper's MAVLink scenario, signed, one simhost and one bridge process; inspect
+    the tlogs. That scenario's fast vehicle model arms after 1 s (the stock ArduCopter model waits
+    SITL's 40 s: tests/system/test_launcher_arducopter.py)."""
+    scenario = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus-mavlink.toml"
     ids = ",".join(str(i) for i in range(22))
     key_file = write_signing_key_file(tmp_path / "signing.key", os.urandom(32))
     base = free_udp_base(22)
