@@ -33,23 +33,31 @@ sysdeps:
 demo: $(STAMP)
 	$(VENV)/bin/cgvf up $(SCENARIO) --out $(OUT) --overwrite
 
-# The fast ring in two invocations: the unit tests (pure, untimed) on both cores, one file per
-# worker so a module's fixtures are built once; then the integration and system tests one at a
-# time, since they time real processes. The slow ring after both.
-FAST_UNIT   := $(PY) -m pytest tests/unit -m "not slow" -q -n 2 --dist loadfile --durations=15
-FAST_SYSTEM := $(PY) -m pytest tests/integration tests/system tests/sitl -m "not slow" -q --durations=30
+# Each ring in two invocations: the untimed tests (marker "untimed": every unit test, and the
+# offline simulations and argument checks of tests/system) on both cores, one file per worker so
+# that a module's fixtures are built once; then the tests that time real processes, one at a
+# time. BDF's LU runs on OpenBLAS, whose second thread spins against the other worker's: one
+# thread each (the estimator case: 29 s alone, 74 s beside another test with two threads).
+UNTIMED := OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q -n 2 --dist loadfile --durations=15
+TIMED   := $(PY) -m pytest -q --durations=30
+FAST_UNTIMED := $(UNTIMED) -m "untimed and not slow"
+FAST_TIMED   := $(TIMED) -m "not untimed and not slow"
+SLOW_UNTIMED := $(UNTIMED) -m "untimed and slow"
+SLOW_TIMED   := $(TIMED) -m "slow and not untimed"
 
 test: $(STAMP) sysdeps
-	$(FAST_UNIT)
-	$(FAST_SYSTEM)
-	$(PY) -m pytest -m slow -q --durations=30
+	$(FAST_UNTIMED)
+	$(FAST_TIMED)
+	$(SLOW_UNTIMED)
+	$(SLOW_TIMED)
 
 test-fast: $(STAMP) sysdeps
-	$(FAST_UNIT)
-	$(FAST_SYSTEM)
+	$(FAST_UNTIMED)
+	$(FAST_TIMED)
 
 test-slow: $(STAMP) sysdeps
-	$(PY) -m pytest -m slow -q --durations=30
+	$(SLOW_UNTIMED)
+	$(SLOW_TIMED)
 
 bench: $(STAMP)
 	$(PY) -m bench

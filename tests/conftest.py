@@ -20,6 +20,14 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     ensure_bytecode()
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # tests/unit is pure by its rule (no process, no clock): each of its tests is untimed
+    unit = REPO / "tests" / "unit"
+    for item in items:
+        if item.path.is_relative_to(unit):
+            item.add_marker(pytest.mark.untimed)
+
+
 @pytest.fixture(scope="session")
 def paper_sim_case1(
     tmp_path_factory: pytest.TempPathFactory,

@@ -25,6 +25,8 @@ import pytest
 
 from swarm.cli_common import package_version
 
+pytestmark = pytest.mark.untimed  # every case is a parse or an early exit: nothing here is timed
+
 # the real process starts (each case after parsing, --version/--help of every script) run with the
 # long system tests; the parser's own rejections run in this process, in the fast ring
 slow = pytest.mark.slow

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.untimed  # an offline simulation: nothing here is timed
+
 CGVF = Path(sys.executable).parent / "cgvf"
 
 RIDGE = """\

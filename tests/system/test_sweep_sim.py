@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.untimed  # offline simulations: nothing here is timed
+
 BIN = Path(sys.executable).parent
 PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper-torus.toml"
 R_SAFE = 0.4
