@@ -166,7 +166,8 @@ CHILD_TIMEOUT_MARGIN_S = 30.0
 AGENT_NICE_WITH_VEHICLES = 10
 """Niceness of the agents in ``mavlink`` mode. The simhost stands for physics and the bridge for
 the vehicles' companion computers: on one machine they must not queue behind 22 controllers.
-At nice 10 an agent's CPU weight is a ninth of theirs (Linux CFS), so a saturated machine slows
+At nice 10 an agent's CPU weight is a ninth of theirs (Linux CFS; its autogroup's too, which is
+what counts where the kernel groups by session: ``swarm.procs``), so a saturated machine slows
 the controllers -- which miss deadlines, counted, and coast -- not the simulated world."""
 
 

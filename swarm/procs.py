@@ -63,6 +63,31 @@ class ProcessError(RuntimeError):
     """A managed process could not be started or died unexpectedly."""
 
 
+AUTOGROUP = "/proc/self/autogroup"
+
+
+def _set_autogroup_nice(niceness: int) -> None:
+    """Give the child's autogroup the child's niceness (between fork and exec: raw syscalls only).
+
+    Linux with CONFIG_SCHED_AUTOGROUP (on by default here and in Ubuntu's kernels) shares the CPU
+    between autogroups first and by each process's nice value only inside one, and every
+    ``setsid()`` opens a new autogroup, at nice 0. Each child starts in a session of its own, so
+    its own nice value alone changed nothing: an agent at nice 10 weighed as much as the bridge
+    (tests/unit/test_launcher_plan.py; bench/README.md "Autogroups"). Raising the niceness needs
+    no privilege; a kernel without autogroups has no such file.
+    """
+    try:
+        fd = os.open(AUTOGROUP, os.O_WRONLY)
+    except OSError:
+        return
+    try:
+        os.write(fd, str(niceness).encode())
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def _death_signal_hook(parent_pid: int, death_signal: int, nice: int = 0) -> Callable[[], None]:
     def hook() -> None:
         _prctl(PR_SET_PDEATHSIG, death_signal, 0, 0, 0)
@@ -72,7 +97,7 @@ def _death_signal_hook(parent_pid: int, death_signal: int, nice: int = 0) -> Cal
         # the orderly stop's SIGINT and wait for SIGTERM. Each child starts with the default.
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         if nice:
-            os.nice(nice)
+            _set_autogroup_nice(os.nice(nice))
         # The parent may have died between fork and prctl; the death signal would then
         # never come, so check once more and leave.
         if os.getppid() != parent_pid:

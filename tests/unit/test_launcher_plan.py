@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from lab.launcher import AGENT_NICE_WITH_VEHICLES, plan
-from swarm.procs import ProcessError, ProcessGroup
+from swarm.procs import AUTOGROUP, ProcessError, ProcessGroup
 from swarm.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -47,6 +47,11 @@ def _niceness(pid: int) -> int:
     return int(fields[16])  # field 19 of proc(5), counted after the command name
 
 
+def _autogroup_nice(pid: int) -> int:
+    # "/autogroup-1234 nice 7"
+    return int(Path(f"/proc/{pid}/autogroup").read_text().split()[-1])
+
+
 def test_a_child_starts_at_the_niceness_asked_for(tmp_path: Path) -> None:
     group = ProcessGroup(tmp_path / "logs", run_tag=str(tmp_path))
     try:
@@ -54,6 +59,11 @@ def test_a_child_starts_at_the_niceness_asked_for(tmp_path: Path) -> None:
         assert _niceness(child.pid) == min(os.nice(0) + 7, 19)
         plain = group.start("plain", ["sleep", "30"])
         assert _niceness(plain.pid) == os.nice(0)
+        # in a session of its own, so in an autogroup of its own, where only the group's nice
+        # value weighs against other groups: it must carry the child's
+        if Path(AUTOGROUP).exists():
+            assert _autogroup_nice(child.pid) == min(os.nice(0) + 7, 19)
+            assert _autogroup_nice(plain.pid) == 0
         with pytest.raises(ProcessError, match="nice must be >= 0"):
             group.start("greedy", ["sleep", "30"], nice=-5)
     finally:
