@@ -29,6 +29,9 @@ MAX_TIMESTAMP = 2**48 - 1
 PLAIN_PYMAVLINK = pytest.mark.xfail(
     strict=True, reason="pymavlink records the timestamp before the signature"
 )
+# Each of these waits out DEADLINE_S for a frame that plain pymavlink never lets through again:
+# the outcome is not a matter of timing, so make test runs them beside other tests (untimed).
+PLAIN_PYMAVLINK_WAITS = pytest.mark.untimed
 
 
 
@@ -106,6 +109,7 @@ def test_simhost_signature_poisoning_frame_does_not_lock_out_the_bridge() -> Non
 
 @pytest.mark.slow  # > 10 s of wall time: the fast ring stays under its 5 minutes
 @PLAIN_PYMAVLINK
+@PLAIN_PYMAVLINK_WAITS
 def test_simhost_signature_poisoning_with_plain_pymavlink(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("simhost.host.VerifyFirstMAVLink", mavlink.MAVLink)
     simhost_survives_poisoning()
@@ -194,6 +198,7 @@ def test_bridge_signature_poisoning_frame_does_not_lock_out_the_vehicle() -> Non
 
 @pytest.mark.slow  # > 10 s of wall time: the fast ring stays under its 5 minutes
 @PLAIN_PYMAVLINK
+@PLAIN_PYMAVLINK_WAITS
 def test_bridge_signature_poisoning_with_plain_pymavlink(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("bridge.bridge.SignatureFirstParser", mavlink.MAVLink)
     bridge_survives_poisoning()
