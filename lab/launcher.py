@@ -163,12 +163,16 @@ def script(name: str) -> str:
 CHILD_TIMEOUT_MARGIN_S = 30.0
 """Children wait this much longer than the launcher for the barrier: its message says what was missing."""
 
-AGENT_NICE_WITH_VEHICLES = 10
+AGENT_NICE_WITH_VEHICLES = 5
 """Niceness of the agents in ``mavlink`` mode. The simhost stands for physics and the bridge for
 the vehicles' companion computers: on one machine they must not queue behind 22 controllers.
-At nice 10 an agent's CPU weight is a ninth of theirs (Linux CFS; its autogroup's too, which is
+At nice 5 an agent's CPU weight is a third of theirs (Linux CFS; its autogroup's too, which is
 what counts where the kernel groups by session: ``swarm.procs``), so a saturated machine slows
-the controllers -- which miss deadlines, counted, and coast -- not the simulated world."""
+the controllers -- which miss deadlines, counted, and coast -- before the simulated world.
+Measured on the paper's MAVLink case with CPU-bound processes beside it (bench/README.md,
+"Autogroups"): at nice 10 the agents themselves fell behind (centroid error 0.104-0.107 against
+0.1 with one such process); at the weight of the bridge (what nice 10 was, in effect, before the
+autogroup was set) two such processes starved the bridge (max|phi| 3.5 m and 21 m)."""
 
 
 AGENT_NICE_AT_SCALE = 5
