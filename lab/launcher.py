@@ -175,15 +175,6 @@ Measured on the paper's MAVLink case with CPU-bound processes beside it (bench/R
 autogroup was set) two such processes starved the bridge (max|phi| 3.5 m and 21 m)."""
 
 
-AGENT_NICE_AT_SCALE = 5
-SCALE_ROBOTS = 40
-"""Niceness of the agents of ideal-vehicle runs with at least SCALE_ROBOTS robots. The router, the
-target and the recorder each serve every robot, but the scheduler shares a busy machine per thread,
-and an agent has several: at N = 50 and 100 on two cores the recorder got under 1 % of a core, fell
-behind, and was sent only a fraction of the Diagnostics (bench/README.md "Scale"). At nice 5 an
-agent weighs a third of them; on an idle machine nothing changes."""
-
-
 def start_timeout_for(children: int, given_s: float | None = None) -> float:
     """How long the start barrier is waited for [s]: ``given_s`` (``--start-timeout-s``) when given,
     else ``max(DEFAULT_START_TIMEOUT_S, START_TIMEOUT_PER_PROCESS_S * children)``."""
@@ -274,8 +265,10 @@ def plan(
                     vehicles,
                 ],
                 finishes=True,
-                nice=AGENT_NICE_WITH_VEHICLES if vehicles == "mavlink"
-                else AGENT_NICE_AT_SCALE if len(ids) >= SCALE_ROBOTS else 0,
+                # Ideal vehicles: the agents at the user's priority, however many. At nice 5 (N >= 40,
+                # until it took effect with the autogroups) the 50-robot case ran 24 % of its steps
+                # against 53 % (bench/README.md, "Autogroups").
+                nice=AGENT_NICE_WITH_VEHICLES if vehicles == "mavlink" else 0,
             )
         )
     return specs

@@ -89,18 +89,17 @@ def test_the_wait_line_counts_the_ready_and_says_launch_to_ready(tmp_path, monke
     assert len(lines) == 1 and "launch -> ready: first" in lines[0] and "all 4" in lines[0], lines
 
 
-def test_at_scale_the_agents_yield_to_the_processes_that_serve_them_all() -> None:
+def test_without_vehicles_every_agent_runs_at_the_users_priority_at_any_scale() -> None:
+    # at nice 5 (their autogroups too) the 50-robot case ran half the steps: bench/README.md "Autogroups"
     from pathlib import Path
 
-    from lab.launcher import AGENT_NICE_AT_SCALE, plan
+    from lab.launcher import plan
     from swarm.scenario import load_scenario
 
     root = Path(__file__).resolve().parents[2]
-    for name, agents_nice in (("paper-torus.toml", 0), ("scale-50.toml", AGENT_NICE_AT_SCALE),
-                              ("scale-100.toml", AGENT_NICE_AT_SCALE)):  # fmt: skip
+    for name in ("paper-torus.toml", "scale-50.toml", "scale-100.toml"):
         path = root / "scenarios" / name
         specs = {s.name: s for s in plan(load_scenario(path), path, Path("/tmp/out"), "tcp/127.0.0.1:1",
                                          None, 10.0)}  # fmt: skip
-        assert {s.nice for n, s in specs.items() if n.startswith("agent-")} == {agents_nice}, name
+        assert {s.nice for n, s in specs.items() if n.startswith("agent-")} == {0}, name
         assert specs["recorder"].nice == specs["target"].nice == 0
-    assert AGENT_NICE_AT_SCALE > 0
