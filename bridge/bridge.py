@@ -5,8 +5,9 @@ Per vehicle a :class:`VehicleLink` owns a pymavlink connection (any pymavlink co
 sequence (:mod:`bridge.startup`), the frame transform (:mod:`bridge.frames`) and a ``.tlog``.
 It streams SET_POSITION_TARGET_LOCAL_NED velocity-only (type_mask 0x0DC7, MAV_FRAME_LOCAL_NED):
 each new command as soon as it arrives (at most ``MAX_RATE_FACTOR`` x the stream rate), and the
-latest one repeated whenever ``1 / setpoint_rate_hz`` passes without a new one, so the stream
-never falls below its rate and adds no hold of its own to the agent's; an agent silent for
+latest one repeated when ``REPEAT_GRACE / setpoint_rate_hz`` passes without a new one, then
+every ``1 / setpoint_rate_hz``, so the stream never has a gap longer than 1.5 periods and adds no
+hold of its own to the agent's; an agent silent for
 longer than ``agent_timeout_s`` gets zero velocity streamed instead (and a log line); a vehicle
 silent for longer than ``vehicle_timeout_s`` is reconnected and the sequence resumes.
 
@@ -66,6 +67,11 @@ MAX_EXTRAPOLATION_S = 0.2
 """Latency compensation extrapolates a command over at most this long [s]."""
 MAX_RATE_FACTOR = 4.0
 """New commands are forwarded at once, but never faster than this times the setpoint rate."""
+REPEAT_GRACE = 1.5
+"""After a forwarded command, its first repeat waits this many setpoint periods (then one period
+each): an agent commanding at the stream's rate is not repeated just before its next command
+arrives a little late. With repeats after one period, 20 Hz commands went out as 23.4-25.2
+setpoints a second, and the late command was held a quarter period behind the repeat."""
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 SETUP_SIGNING_INTERVAL_S = 1.0
 HOME_REQUEST_INTERVAL_S = 1.0
@@ -229,6 +235,8 @@ class VehicleLink:
         self._command: tuple[FloatArray, float, float | None, FloatArray | None] | None = None
         self.fresh = False  # a command arrived that has not been sent yet
         self._last_setpoint_t = -math.inf
+        self._repeat_after_s = 1.0 / config.setpoint_rate_hz
+        """How long after the last setpoint the next is due without a new command [s]."""
         self._agent_silent = True
         self._next_heartbeat_t = -math.inf
         self._connected_t = 0.0
@@ -605,17 +613,19 @@ class VehicleLink:
                 self.send(msg)
         period = 1.0 / self.config.setpoint_rate_hz
         forward = self.fresh and t - self._last_setpoint_t >= period / MAX_RATE_FACTOR
-        if seq.streaming and (t >= self._last_setpoint_t + period or forward):
+        if seq.streaming and (t >= self._last_setpoint_t + self._repeat_after_s or forward):
+            # a new command in this send: its repeat waits REPEAT_GRACE periods, a repeat's one
+            self._repeat_after_s = period * (REPEAT_GRACE if self.fresh else 1.0)
             self.fresh = False
             vel_ned = self.commanded_ned_m_s(t)
             self.last_setpoint_ned_m_s = vel_ned
             self.send_setpoint(t, vel_ned)
             self.stats.setpoints_sent += 1
-            # the repeat is due a period after the last send; after a stall, one send, no burst
+            # the repeat is due after the last send; after a stall, one send, no burst
             self._last_setpoint_t = t
         next_due = min(self._next_heartbeat_t, t + 0.05)
         if seq.streaming:
-            next_due = min(next_due, self._last_setpoint_t + period)
+            next_due = min(next_due, self._last_setpoint_t + self._repeat_after_s)
             if self.fresh:
                 next_due = min(next_due, self._last_setpoint_t + period / MAX_RATE_FACTOR)
         return next_due

@@ -88,3 +88,59 @@ def test_a_command_without_a_send_time_is_not_compensated() -> None:
         assert link.stats.command_ages == 0
     finally:
         link.close()
+
+
+def _streaming_link() -> tuple[VehicleLink, Clock]:
+    link, clock = _link()
+    v = link.sequence.vehicle
+    v.autopilot, v.armed, v.custom_mode = "ardupilot", True, link.sequence._wanted_mode
+    return link, clock
+
+
+def _run(link: VehicleLink, clock: Clock, until_s: float, commands_at: list[float]) -> list[float]:
+    """Drive the link as the bridge's loop does (tick when due, or at once on a command); the
+    times at which it sent a setpoint."""
+    sent: list[float] = []
+    pending = sorted(commands_at)
+    due = 0.0
+    for _ in range(100_000):  # bounded: a link whose next due time stops advancing fails, not hangs
+        if clock.t >= until_s:
+            break
+        # a real clock has moved on by the next pass (a due time rounded to now is met then)
+        clock.t = max(clock.t + 1e-6, min([due, *pending[:1]]))
+        if pending and clock.t >= pending[0]:
+            link.on_command([1.0, 0.0, 0.0], t_received=clock.t, t_sent=clock.t)
+            pending.pop(0)
+        link.sequence.vehicle.last_heartbeat_t = clock.t  # the vehicle is heard
+        before = link.stats.setpoints_sent
+        due = link.tick(clock.t)
+        if link.stats.setpoints_sent > before:
+            sent.append(clock.t)
+    else:
+        raise AssertionError(f"the link's due times stopped advancing at t = {clock.t}")
+    return sent
+
+
+def test_commands_at_the_stream_rate_with_jitter_go_out_once_each_and_at_once() -> None:
+    link, clock = _streaming_link()
+    try:
+        rng = np.random.default_rng(3)
+        # 20 Hz commands (the stream's rate), each up to 10 ms late or early
+        commands = [1.0 + 0.05 * k + float(rng.uniform(-0.01, 0.01)) for k in range(40)]
+        sent = _run(link, clock, commands[-1] + 0.001, commands)
+        after = [t for t in sent if t >= commands[0]]
+        assert after == commands  # no repeat in between, and none held behind one
+    finally:
+        link.close()
+
+
+def test_without_new_commands_the_latest_is_repeated_after_one_and_a_half_periods_then_every_period() -> None:
+    link, clock = _streaming_link()
+    try:
+        sent = _run(link, clock, 1.5, [1.0])
+        after = [t - 1.0 for t in sent if t >= 1.0]
+        assert after[0] == 0.0 and after[1] == pytest.approx(0.075)  # the command, its first repeat
+        assert len(after) >= 10
+        np.testing.assert_allclose(np.diff(after[1:]), 0.05, atol=1e-9)  # then 20 Hz
+    finally:
+        link.close()
