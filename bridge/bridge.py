@@ -70,8 +70,8 @@ MAX_RATE_FACTOR = 4.0
 REPEAT_GRACE = 1.5
 """After a forwarded command, its first repeat waits this many setpoint periods (then one period
 each): an agent commanding at the stream's rate is not repeated just before its next command
-arrives a little late. With repeats after one period, 20 Hz commands went out as 23.4-25.2
-setpoints a second, and the late command was held a quarter period behind the repeat."""
+arrives a little late, which would send both and hold that command a quarter period behind the
+repeat (bench/README.md, "Autogroups", fewer repeats)."""
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us since 2015-01-01
 SETUP_SIGNING_INTERVAL_S = 1.0
 HOME_REQUEST_INTERVAL_S = 1.0

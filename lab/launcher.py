@@ -169,10 +169,9 @@ the vehicles' companion computers: on one machine they must not queue behind 22 
 At nice 5 an agent's CPU weight is a third of theirs (Linux CFS; its autogroup's too, which is
 what counts where the kernel groups by session: ``swarm.procs``), so a saturated machine slows
 the controllers -- which miss deadlines, counted, and coast -- before the simulated world.
-Measured on the paper's MAVLink case with CPU-bound processes beside it (bench/README.md,
-"Autogroups"): at nice 10 the agents themselves fell behind (centroid error 0.104-0.107 against
-0.1 with one such process); at the weight of the bridge (what nice 10 was, in effect, before the
-autogroup was set) two such processes starved the bridge (max|phi| 3.5 m and 21 m)."""
+Not 10: with a CPU-bound process beside the paper's MAVLink case, agents at a ninth of the
+others' weight fell behind the target; at their weight, the bridge starved (bench/README.md,
+"Autogroups")."""
 
 
 def start_timeout_for(children: int, given_s: float | None = None) -> float:
@@ -265,9 +264,8 @@ def plan(
                     vehicles,
                 ],
                 finishes=True,
-                # Ideal vehicles: the agents at the user's priority, however many. At nice 5 (N >= 40,
-                # until it took effect with the autogroups) the 50-robot case ran 24 % of its steps
-                # against 53 % (bench/README.md, "Autogroups").
+                # Ideal vehicles: the agents at the user's priority, however many; at nice 5 the
+                # 50-robot case ran half as many of its steps (bench/README.md, "Autogroups").
                 nice=AGENT_NICE_WITH_VEHICLES if vehicles == "mavlink" else 0,
             )
         )
