@@ -34,6 +34,7 @@ from agent.neighbourhood import CellScheme, CellSubscriptions
 from cgvf.estimator import build_graph, delayed_estimator_rate
 from cgvf.law import LawParams, lag_compensated_velocity, target_rate
 from cgvf.networked import (
+    Neighbour,
     NeighbourView,
     SafetyConfig,
     SpeedPromises,
@@ -181,6 +182,10 @@ class _Neighbour:
     t_sent: float
     speed_bound: float
     speed_bound_before: float
+    row: Neighbour | None = None
+    """The safety rule's row for it (``cgvf.networked.Neighbour``: the stamp on this agent's clock
+    and the clock error), built at most once per state heard and clock correction
+    (``Agent._row``); None once either changes."""
 
 
 @dataclass
@@ -275,6 +280,12 @@ class Agent:
             robot: self._unheard(robot) for robot in ids if robot != cfg.robot_id
         }
         self.in_law: set[int] = set(self.neighbours)
+        # _drop_stale's pass over every known robot changes nothing until an in-law robot may have
+        # timed out (this time), a robot outside the law is heard (the flag), a token goes or
+        # comes back, or a clock correction changes (the generation): it is skipped until then
+        self.stale_check_at = -math.inf
+        self.law_may_grow = True
+        self.rows_generation = 0
         self.gone: set[int] = set()
         self.alive: set[int] = set()  # robots whose token this process has seen (and not lost)
         self.returned: set[int] = set()  # tokens that reappeared, handled at the next tick
@@ -459,9 +470,13 @@ class Agent:
                 bound = msg.speed_bound_rad_s
                 if old is None:
                     self.neighbours[msg.robot_id] = _Neighbour(msg.omega_rad, msg.t_send, bound, bound)
+                    self.law_may_grow = True
                 elif msg.t_send >= old.t_sent:  # in place: no object per message
                     old.speed_bound_before = old.speed_bound if old.speed_bound > bound else bound
                     old.omega, old.t_sent, old.speed_bound = msg.omega_rad, msg.t_send, bound
+                    old.row = None
+                    if msg.robot_id not in self.in_law:
+                        self.law_may_grow = True
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
                     self.target = (np.array(msg.omega_rad), msg.t_send, np.array(msg.omega_rate_rad_s))
@@ -478,6 +493,7 @@ class Agent:
         with self._lock:
             gone = set(self.gone)
             returned, self.returned = self.returned, set()
+        self._check_rows()
         me = self.cfg.robot_id
         for robot_id in sorted(returned - gone):
             if robot_id not in self.neighbours:
@@ -487,9 +503,26 @@ class Agent:
                 log.warning("robot %d: robot %d is back: avoided as never heard until heard", me, robot_id)
                 self.neighbours[robot_id] = self._unheard(robot_id)
                 self.heard.discard(robot_id)
+                self.law_may_grow = True
+        neighbours = self.neighbours
+        if (
+            t >= self.stale_check_at
+            or self.law_may_grow
+            or any(robot_id in neighbours for robot_id in gone)
+        ):
+            self._sort_law(t, gone, timeout)
         correction = self.clock_bounds.correction
+        for robot_id in list(self.estimates):
+            # stamps corrected on receipt (on_estimate); dropped once it may be older than the timeout
+            if robot_id in gone or t - self.estimates[robot_id][1] + correction(robot_id)[1] > timeout:
+                del self.estimates[robot_id]
+
+    def _sort_law(self, t: float, gone: set[int], timeout: float) -> None:
+        """``_drop_stale``'s pass over every known robot; then when the next one is due."""
+        me = self.cfg.robot_id
+        row = self._row
         for robot_id in list(self.neighbours):
-            age = t - (self.neighbours[robot_id].t_sent - correction(robot_id)[0])
+            age = t - row(robot_id, self.neighbours[robot_id])[2]
             if robot_id in gone:
                 log.warning("robot %d: forgetting robot %d (its liveliness token is gone)", me, robot_id)
                 del self.neighbours[robot_id]
@@ -508,10 +541,30 @@ class Agent:
             elif age <= timeout and robot_id not in self.in_law:
                 log.info("robot %d: robot %d heard again", me, robot_id)
                 self.in_law.add(robot_id)
-        for robot_id in list(self.estimates):
-            # stamps corrected on receipt (on_estimate); dropped once it may be older than the timeout
-            if robot_id in gone or t - self.estimates[robot_id][1] + correction(robot_id)[1] > timeout:
-                del self.estimates[robot_id]
+        self.law_may_grow = False
+        # an in-law robot leaves when its age passes the timeout, at the earliest at this time
+        # (its stamp only grows until then); a microsecond early, so that rounding in the sum
+        # never lets the pass run after the tick that the age test above would drop it at
+        stamps = [row(robot_id, self.neighbours[robot_id])[2] for robot_id in self.in_law]
+        self.stale_check_at = min(stamps) + timeout - 1e-6 if stamps else math.inf
+
+    def _row(self, robot_id: int, v: _Neighbour) -> Neighbour:
+        """``v``'s row for the safety rule (``_Neighbour.row``), built if it changed."""
+        row = v.row
+        if row is None:
+            offset_s, error_s = self.clock_bounds.correction(robot_id)
+            w1, w2 = v.omega
+            row = v.row = (w1, w2, v.t_sent - offset_s, v.speed_bound, v.speed_bound_before, error_s)
+        return row
+
+    def _check_rows(self) -> None:
+        """Forget every cached row (and sort the law again) once a clock correction changed."""
+        generation = self.clock_bounds.generation
+        if generation != self.rows_generation:
+            self.rows_generation = generation
+            for v in self.neighbours.values():
+                v.row = None
+            self.law_may_grow = True
 
     def _view(self, only: list[int] | None = None) -> NeighbourView:
         chosen = list(self.neighbours) if only is None else only
@@ -669,14 +722,9 @@ class Agent:
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
         # command); otherwise the sub-step's, 20 ms older, serves the promise
         final = self._diagnostics_due(t_tick) or self.cfg.vehicles == "mavlink"
-        correction = self.clock_bounds.correction
-        neighbours = []
-        for robot_id, v in self.neighbours.items():
-            # the stamp on this agent's clock, and the error left (cgvf.networked.NeighbourView)
-            offset_s, error_s = correction(robot_id)
-            neighbours.append(
-                (v.omega[0], v.omega[1], v.t_sent - offset_s, v.speed_bound, v.speed_bound_before, error_s)
-            )
+        # the stamp on this agent's clock, and the error left (cgvf.networked.NeighbourView)
+        row = self._row
+        neighbours = [v.row or row(robot_id, v) for robot_id, v in self.neighbours.items()]
         result = advance_one(
             t0, t, x, self.omega, self.omega_hat, hat_rate, neighbours, self.surface, self.params,
             self.cfg.safety, x_velocity, cap, final, self.gains,
@@ -807,10 +855,10 @@ class Agent:
         wx, wy = omega
         drift_x, drift_y = self.drift_floats
         radius = self.params.sensing_radius
-        correction = self.clock_bounds.correction
+        row = self._row
         for robot_id in sorted(self.in_law):
             v = self.neighbours[robot_id]
-            age = t - (v.t_sent - correction(robot_id)[0])  # the stamp on this agent's clock
+            age = t - row(robot_id, v)[2]  # the stamp on this agent's clock
             ex, ey = wx - (v.omega[0] + age * drift_x), wy - (v.omega[1] + age * drift_y)
             d = math.sqrt(ex * ex + ey * ey)
             if d < radius:

@@ -179,6 +179,9 @@ class ClockBounds:
         self.over_limit: set[int] = set()
         self.ahead_s = self.default[1]
         """The most any peer's clock may be ahead of ours, as of the last refresh [s]."""
+        self.generation = 0
+        """Counts the refreshes that changed a correction: what a caller caching corrected stamps
+        compares to know its cache still holds (one machine, nothing measured: it stays 0)."""
 
     def correction(self, peer: int) -> tuple[float, float]:
         """(offset_s, error_s) of ``peer`` as of the last :meth:`refresh`: a stamp t of that peer is
@@ -216,6 +219,8 @@ class ClockBounds:
                     )  # fmt: skip
             else:
                 self.over_limit.discard(peer)
+        if corrections != self._corrections:
+            self.generation += 1
         self._corrections = corrections
         self.ahead_s = max([self.default[1], *(offset + error for offset, error in corrections.values())])
 
