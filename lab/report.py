@@ -128,7 +128,7 @@ simulator) are judged at 1e-2, the tolerance issue 3 sets for the swarm: sampled
 leaves a residual that exact integration does not."""
 
 
-MAVLINK_THRESHOLDS = {"max_abs_phi": 0.5, "max_rate_error": 0.1, "centroid_error": 0.1}
+MAVLINK_THRESHOLDS = {"max_abs_phi": 0.2, "max_rate_error": 0.1, "centroid_error": 0.1}
 """The swarm flying MAVLink vehicles (``cgvf up`` with ``vehicles = "mavlink"``) is judged on the
 vehicles' positions as the agents know them (the latest pose, dated by the vehicle's clock and
 extrapolated to the tick), which lag: a 0.1 s first-order velocity lag, 20 Hz setpoints and
@@ -136,11 +136,11 @@ telemetry, command transport, and, on one machine, processes that other processe
 ~8 m/s on the paper's torus every 0.1 s that a vehicle flies a stale command is up to ~0.8 m of
 position error before the law's k = 0.6 pulls it back; the bridge dates each pose by the
 vehicle's own clock (bridge/vehicle_time.py), so a bridge that reads a pose late no longer adds
-that error to the agents' belief. max_abs_phi is 1.4x the largest final-window value measured in a
-run whose bridge heard every vehicle steadily (largest pose gap 0.43 s), with one CPU-bound process
-beside it (the system test starts one) on the slower of the machines it was measured on;
-bench/README.md "Aligned ticks" and "MAVLink"; the Omega-space barrier is judged exactly as for
-ideal vehicles."""
+that error to the agents' belief. max_abs_phi keeps a margin above the largest final-window value
+of the paper's MAVLink case with CPU-bound processes beside it (the system test starts one), since
+the agents' niceness took effect (swarm.procs, autogroups), on the slower of the machines it was
+measured on (bench/README.md, "MAVLink headroom"). The Omega-space barrier is judged exactly as
+for ideal vehicles."""
 
 
 AUTOPILOT_THRESHOLDS = {"max_abs_phi": 1.0, "max_rate_error": 0.1, "centroid_error": 0.3}

@@ -6,7 +6,7 @@ work would (issue 13).
 
 1. The three objectives hold at the tolerances for lagging vehicles
    (``lab.report.MAVLINK_THRESHOLDS``: why they are looser than the ideal mode's is said
-   there, with the numbers); the Omega-space barrier exactly as for ideal vehicles: every final
+   there, the runs behind them in bench/README.md); the Omega-space barrier exactly as for ideal vehicles: every final
    neighbour distance in (r, R), no pair <= r at any recorded instant.
 2. ``cgvf inspect`` on the run's tlogs shows every vehicle streaming velocity-only
    SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED at the configured 20 Hz or more, with no gap
