@@ -115,3 +115,5 @@ def test_the_law_set_and_the_rows_kept_between_ticks_are_what_the_definitions_gi
         assert others <= dropped and others <= regained, (quiet, sorted(dropped), sorted(regained))
     assert corrected >= 3, corrected
     assert agents[1].clock_bounds.correction(0)[0] != 0.0
+    # where nothing is measured (one machine) no correction ever changes: the rows are never rebuilt
+    assert all(a.clock_bounds.generation == 0 for robot, a in agents.items() if robot != 1)
