@@ -280,9 +280,9 @@ class Agent:
             robot: self._unheard(robot) for robot in ids if robot != cfg.robot_id
         }
         self.in_law: set[int] = set(self.neighbours)
-        # _drop_stale's pass over every known robot changes nothing until an in-law robot may have
-        # timed out (this time), a robot outside the law is heard (the flag), a token goes or
-        # comes back, or a clock correction changes (the generation): it is skipped until then
+        # _drop_stale's pass over every known robot (_sort_law) changes nothing until an in-law
+        # robot may have timed out (stale_check_at), a robot outside the law is heard or a token
+        # comes back (law_may_grow), a token goes, or a clock correction changes (rows_generation)
         self.stale_check_at = -math.inf
         self.law_may_grow = True
         self.rows_generation = 0
@@ -518,7 +518,8 @@ class Agent:
                 del self.estimates[robot_id]
 
     def _sort_law(self, t: float, gone: set[int], timeout: float) -> None:
-        """``_drop_stale``'s pass over every known robot; then when the next one is due."""
+        """``_drop_stale``'s pass over every known robot: N_i(t) by age, the gone forgotten; and
+        the earliest time an in-law robot may leave, before which the pass is skipped."""
         me = self.cfg.robot_id
         row = self._row
         for robot_id in list(self.neighbours):
