@@ -32,7 +32,7 @@ import numpy as np
 
 from agent.neighbourhood import CellScheme, CellSubscriptions
 from cgvf.estimator import build_graph, delayed_estimator_rate
-from cgvf.law import LawParams, lag_compensated_velocity, target_rate
+from cgvf.law import LawParams, lag_compensated_velocity_one, target_rate
 from cgvf.networked import (
     Neighbour,
     NeighbourView,
@@ -839,11 +839,12 @@ class Agent:
         # A vehicle flies the command: every tick. An ideal vehicle is integrated here, the
         # command is for inspection only: at the state's rate.
         if self.cfg.vehicles == "mavlink":
-            velocity = np.zeros(3)
-            velocity[: min(self.n, 3)] = self._command(law)
             if self.pose is None or self.pose_stale:
-                velocity[:] = 0.0
-            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, tuple(velocity.tolist())))
+                velocity: tuple[float, ...] = (0.0, 0.0, 0.0)
+            else:  # padded with zeros to three axes, as u below
+                command = self._command(law)[:3]
+                velocity = (*command, *(0.0,) * (3 - len(command)))
+            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, velocity))
         elif published_state:  # u as it is (``_command``), padded with zeros to three axes
             u = law.u[0, :3].tolist()
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, (*u, *(0.0,) * (3 - len(u)))))
@@ -876,18 +877,19 @@ class Agent:
             t_compute_s=compute_s,
         ))  # fmt: skip
 
-    def _command(self, law: Any) -> FloatArray:
-        """The velocity to send (3,): in mavlink mode the law's u made for a lagging vehicle
+    def _command(self, law: Any) -> tuple[float, ...]:
+        """The velocity to send (n floats): in mavlink mode the law's u made for a lagging vehicle
         that holds it for a control period (see AgentConfig.vehicle_lag_s); else u."""
-        u = law.u[0, :3]
+        u = tuple(law.u[0].tolist())
         if self.cfg.vehicles != "mavlink":
             return u
         hold = 0.5 / self.cfg.control_rate_hz
-        command = lag_compensated_velocity(
-            law.u[:1], self.omega, self.drift, law.point, self.surface, hold, self.cfg.vehicle_lag_s,
-            self.cfg.vehicle_delay_s,
-        )  # the law was evaluated at self.omega: its surface point is reused
-        return command[0, :3]
+        w1, w2 = self.omega[0].tolist()
+        point = law.point  # the law was evaluated at self.omega: its surface point is reused
+        return lag_compensated_velocity_one(
+            u, (w1, w2), self.drift_floats, tuple(point.f1[0].tolist()), tuple(point.f2[0].tolist()),
+            self.surface, hold, self.cfg.vehicle_lag_s, self.cfg.vehicle_delay_s,
+        )  # fmt: skip
 
     def stats(self, t: float) -> wire.ProcessStats:
         usage = resource.getrusage(resource.RUSAGE_SELF)

@@ -8,11 +8,14 @@ law, safety rule, publishing) and per received RobotState, averaged over all rob
 first second; with ``--profile`` the cProfile top entries of the ticks; with ``--parts`` the thread
 time of each part of the tick and of the receive path per call and per tick (each part wrapped, and
 the wrappers add their own cost to every call, so the parts add up to a little more than the totals).
+With ``--vehicles mavlink`` each agent flies a vehicle as a MAVLink agent does (a command every tick,
+made for a lagging vehicle, x from the vehicle's pose): the vehicle flies the agent's last command
+exactly and reports its pose (a ``VehiclePose`` through ``on_pose``) before each of the agent's ticks.
 
 Before / after in one run: ``PYTHONPATH=/tmp/before .venv/bin/python bench/bench_tick.py`` runs
 an earlier commit's agent (a git worktree) with this file.
 
-Run: ``.venv/bin/python -m bench.bench_tick [--seconds 20] [--profile] [--parts]``.
+Run: ``.venv/bin/python -m bench.bench_tick [--seconds 20] [--profile] [--parts] [--vehicles mavlink]``.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="its robots, all in this process (default: the paper's 22)")
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--parts", action="store_true", help="time each part of the tick and of receiving")
+    parser.add_argument("--vehicles", choices=("ideal", "mavlink"), default="ideal",
+                        help="mavlink: each agent flies a vehicle that reports its pose (default ideal)")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
 
     import logging
@@ -55,20 +60,26 @@ def main(argv: Sequence[str] | None = None) -> None:
     now = [0.0]
     agents: list[Agent] = []
     pending: list[tuple[bytes, str, int]] = []  # published, handed over before the next tick
+    flying: dict[int, list[Any]] = {}  # mavlink: robot -> [t, position, velocity, pose seq]
 
     def publisher(robot: int) -> Callable[[str, bytes], None]:
         def publish(key: str, payload: bytes) -> None:
-            if key.split("/")[2] == "omega" and not wire.keys.is_omega_slow(key):
+            kind = key.split("/")[2]
+            if kind == "omega" and not wire.keys.is_omega_slow(key):
                 pending.append((payload, key, robot))
+            elif kind == "cmd" and robot in flying:
+                flying[robot][2] = wire.VelocityCommand.from_bytes(payload).vel_enu_m_s
 
         return publish
 
     for robot in ids:
         cfg = AgentConfig(
             robot_id=robot, scenario=scenario, duration_s=args.seconds + 1.0,
-            control_rate_hz=args.rate, publish_rate_hz=args.rate,
+            control_rate_hz=args.rate, publish_rate_hz=args.rate, vehicles=args.vehicles,
         )  # fmt: skip
         agents.append(Agent(cfg, publisher(robot)))
+        if args.vehicles == "mavlink":
+            flying[robot] = [0.0, tuple(agents[-1].x[0].tolist()), (0.0, 0.0, 0.0), 0]
     for robot_agent in agents:
         robot_agent.publish_initial(0.0)
     period = 1.0 / args.rate
@@ -99,6 +110,13 @@ def main(argv: Sequence[str] | None = None) -> None:
                     robot_agent.on_robot_state(payload, key, t)
                     received += measured
         pending.clear()
+        vehicle = flying.get(ids[i])
+        if vehicle is not None:  # the vehicle flies the last command up to now and says where it is
+            t_last, pos, vel, seq = vehicle
+            pos = tuple(p + (t - t_last) * v for p, v in zip(pos, vel, strict=True))
+            vehicle[:] = [t, pos, vel, seq + 1]
+            pose = wire.VehiclePose(ids[i], seq + 1, t, pos, vel).to_bytes()
+            agents[i].on_pose(pose, wire.keys.pose(swarm, ids[i]), t)
         middle = time.process_time()
         if profiler is not None and measured:
             profiler.enable()

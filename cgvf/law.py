@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .surfaces import Surface, SurfacePoint, as_omega
+from .surfaces import Surface, SurfacePoint, as_omega, curvature_point, evaluate_point
 from .types import FloatArray, IntArray
 
 PAPER_M = (-1.0, 1.0)
@@ -270,6 +270,34 @@ def lag_compensated_velocity(
     v_later = later.f1 * r1 + later.f2 * r2
     dv = bend.f11 * (r1 * r1) + 2.0 * bend.f12 * (r1 * r2) + bend.f22 * (r2 * r2)
     return np.asarray(u, dtype=float) + (v_later - v_now) + lag_s * dv
+
+
+def lag_compensated_velocity_one(
+    u: tuple[float, ...],
+    omega: tuple[float, float],
+    drift: tuple[float, float],
+    f1: tuple[float, ...],
+    f2: tuple[float, ...],
+    surface: Surface,
+    hold_s: float,
+    lag_s: float,
+    delay_s: float = 0.0,
+) -> tuple[float, ...]:
+    """``lag_compensated_velocity`` for one robot, in floats: what a MAVLink agent computes at
+    every tick (the vectorized form costs ~15 numpy calls on one row). ``u`` the law's command
+    (n floats) [m/s], ``omega`` where the law was evaluated and ``f1``, ``f2`` the surface's
+    Jacobian columns there (the law's point), ``drift`` dOmega*/dt; the rest as there. The tests
+    hold the two forms to the same result on every built-in surface and on expression surfaces."""
+    r1, r2 = float(drift[0]), float(drift[1])
+    lead = hold_s + delay_s
+    a1, a2 = omega[0] + lead * r1, omega[1] + lead * r2
+    _, g1, g2 = evaluate_point(surface, a1, a2)
+    f11, f12, f22 = curvature_point(surface, a1, a2)
+    r11, r12, r22 = r1 * r1, r1 * r2, r2 * r2
+    return tuple(
+        u_k + ((g1_k * r1 + g2_k * r2) - (f1_k * r1 + f2_k * r2)) + lag_s * (b11 * r11 + 2.0 * b12 * r12 + b22 * r22)
+        for u_k, f1_k, f2_k, g1_k, g2_k, b11, b12, b22 in zip(u, f1, f2, g1, g2, f11, f12, f22, strict=True)
+    )
 
 
 def surface_error(x: FloatArray, f: FloatArray) -> FloatArray:

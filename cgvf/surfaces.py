@@ -11,7 +11,8 @@ Built in: the paper's ``Torus``, ``Sphere``, ``Ellipsoid``, ``Cylinder``, ``Plan
 
 ``evaluate_point`` is the one-point form an agent calls for its own robot hundreds of times a
 second: plain floats, through a surface's ``evaluate_one`` where it has one (the built-in closed
-forms), else through ``evaluate`` on a (1, 2) array.
+forms), else through ``evaluate`` on a (1, 2) array. ``curvature_point`` is the same for the
+second derivatives (``second_derivatives_one``), which a MAVLink agent's command needs every tick.
 """
 
 from __future__ import annotations
@@ -66,6 +67,9 @@ class Surface(Protocol):
 PointFloats = tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
 """f, df/dw1, df/dw2 at one point, each a tuple of n floats."""
 
+CurvatureFloats = tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
+"""d2f/dw1dw1, d2f/dw1dw2, d2f/dw2dw2 at one point, each a tuple of n floats."""
+
 
 def evaluate_point(surface: Surface, w1: float, w2: float) -> PointFloats:
     """f, F1, F2 at the one point (w1, w2) [rad], as float tuples (``Surface.evaluate`` of one row).
@@ -79,6 +83,17 @@ def evaluate_point(surface: Surface, w1: float, w2: float) -> PointFloats:
         return result
     point = surface.evaluate(np.array([[w1, w2]]))
     return tuple(point.f[0].tolist()), tuple(point.f1[0].tolist()), tuple(point.f2[0].tolist())
+
+
+def curvature_point(surface: Surface, w1: float, w2: float) -> CurvatureFloats:
+    """f11, f12, f22 at the one point (w1, w2) [rad], as float tuples (``second_derivatives`` of
+    one row): through ``second_derivatives_one`` where the surface has one, as ``evaluate_point``."""
+    one = getattr(surface, "second_derivatives_one", None)
+    if one is not None:
+        result: CurvatureFloats = one(w1, w2)
+        return result
+    bend = surface.second_derivatives(np.array([[w1, w2]]))
+    return tuple(bend.f11[0].tolist()), tuple(bend.f12[0].tolist()), tuple(bend.f22[0].tolist())
 
 
 def as_omega(omega: FloatArray) -> FloatArray:
@@ -139,6 +154,17 @@ class Torus:
         f12 = np.stack([b * s1 * s2, -b * s1 * c2, zero], axis=1)
         f22 = np.stack([-rho * c2, -rho * s2, zero], axis=1)
         return SurfaceCurvature(f11, f12, f22)
+
+    def second_derivatives_one(self, w1: float, w2: float) -> CurvatureFloats:
+        """``second_derivatives`` at one point, in floats (``curvature_point``)."""
+        a, b = self.major_radius, self.minor_radius
+        c1, c2, s1, s2 = math.cos(w1), math.cos(w2), math.sin(w1), math.sin(w2)
+        rho = a + b * c1
+        return (
+            (-b * c1 * c2, -b * c1 * s2, -b * s1),
+            (b * s1 * s2, -b * s1 * c2, 0.0),
+            (-rho * c2, -rho * s2, 0.0),
+        )
 
 
 class SurfaceError(ValueError):
@@ -217,6 +243,16 @@ class Ellipsoid:
         scale = self._scale
         return SurfaceCurvature(f11 * scale, f12 * scale, f22 * scale)
 
+    def second_derivatives_one(self, w1: float, w2: float) -> CurvatureFloats:
+        """``second_derivatives`` at one point, in floats (``curvature_point``)."""
+        a, b, c = self.a, self.b, self.c
+        c1, c2, s1, s2 = math.cos(w1), math.cos(w2), math.sin(w1), math.sin(w2)
+        return (
+            (-c1 * c2 * a, -c1 * s2 * b, -s1 * c),
+            (s1 * s2 * a, -s1 * c2 * b, 0.0 * c),
+            (-c1 * c2 * a, -c1 * s2 * b, 0.0 * c),
+        )
+
 
 class Sphere(Ellipsoid):
     """Sphere of the given radius [m], latitude w1 and longitude w2 [rad] (poles degenerate)."""
@@ -269,6 +305,11 @@ class Cylinder:
         zero = np.zeros((len(w), 3))
         f22 = np.stack([-self.radius * c2, -self.radius * s2, np.zeros_like(c2)], axis=1)
         return SurfaceCurvature(zero, zero.copy(), f22)
+
+    def second_derivatives_one(self, w1: float, w2: float) -> CurvatureFloats:
+        """``second_derivatives`` at one point, in floats (``curvature_point``)."""
+        rad, c2, s2 = self.radius, math.cos(w2), math.sin(w2)
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (-rad * c2, -rad * s2, 0.0)
 
 
 class Plane:
@@ -323,6 +364,11 @@ class Plane:
     def second_derivatives(self, omega: FloatArray) -> SurfaceCurvature:
         zero = np.zeros((len(as_omega(omega)), self.n))
         return SurfaceCurvature(zero, zero.copy(), zero.copy())
+
+    def second_derivatives_one(self, w1: float, w2: float) -> CurvatureFloats:
+        """``second_derivatives`` at one point, in floats (``curvature_point``): a plane is flat."""
+        zero = (0.0,) * self.n
+        return zero, zero, zero
 
     def __repr__(self) -> str:
         return (
