@@ -45,7 +45,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from cgvf.types import FloatArray
 from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
 
-from .frames import TYPE_MASK_VELOCITY_ONLY, VehicleTransform, origin_from_home, saturate_velocity
+from .frames import (
+    TYPE_MASK_VELOCITY_ONLY,
+    VehicleTransform,
+    enu_ned_swap_floats,
+    origin_from_home,
+    saturate_velocity,
+)
 from .packing import (
     SET_POSITION_TARGET_LOCAL_NED,
     SET_POSITION_TARGET_LOCAL_NED_CRC_EXTRA,
@@ -88,6 +94,10 @@ RECORD_ONLY_IDS = frozenset(
 """Telemetry the link writes to its tlog but never reads (neither here nor in :mod:`bridge.startup`):
 checked (CRC, signature) and recorded without being decoded. (The start-up sequence asks for
 ATTITUDE and GLOBAL_POSITION_INT at 2 Hz; a vehicle that streams them faster costs no decoding.)"""
+FAST_DECODE_IDS = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,))
+"""Telemetry the link reads from every datagram (the pose, at the telemetry rate): checked as the
+record-only frames are and unpacked with its struct instead of pymavlink's per-byte parser
+(``bridge.udp``); anything that fails a check goes through the parser and is counted there."""
 
 
 @dataclass(frozen=True)
@@ -211,7 +221,8 @@ class VehicleLink:
     unix_clock : callable
         Wall clock [s] for tlog stamps.
     publish_pose : callable, optional
-        Called with (robot_id, t_swarm_s, pos_enu_m (3,), vel_enu_m_s (3,)) per LOCAL_POSITION_NED.
+        Called with (robot_id, t_swarm_s, pos_enu_m, vel_enu_m_s), each of the last two a tuple
+        of 3 floats, per LOCAL_POSITION_NED.
     """
 
     def __init__(
@@ -219,7 +230,7 @@ class VehicleLink:
         config: VehicleLinkConfig,
         clock: Callable[[], float],
         unix_clock: Callable[[], float] = time.time,
-        publish_pose: Callable[[int, float, FloatArray, FloatArray], None] | None = None,
+        publish_pose: Callable[[int, float, tuple[float, ...], tuple[float, ...]], None] | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
@@ -314,6 +325,7 @@ class VehicleLink:
         conn.mav.robust_parsing = True
         if isinstance(conn, VehicleUdp | VehicleUdpIn):
             conn.record_only_ids = RECORD_ONLY_IDS
+            conn.fast_decode_ids = FAST_DECODE_IDS
         conn.first_byte = False
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         if self.config.signing_key is not None:
@@ -523,9 +535,10 @@ class VehicleLink:
         if kind == "HOME_POSITION" and not self.origin_known:
             self._measure_origin(msg)
         if kind == "LOCAL_POSITION_NED" and self.publish_pose is not None and self.origin_known:
-            pos_enu = self.transform.pos_local_ned_to_swarm_enu(np.array((msg.x, msg.y, msg.z)))
-            vel_enu = VehicleTransform.vel_ned_to_enu(np.array((msg.vx, msg.vy, msg.vz)))
-            if math.isfinite(float(pos_enu.sum() + vel_enu.sum())):  # any NaN or inf makes it so
+            # in floats: numpy on one 3-vector costs more than the arithmetic, for every pose
+            pos_enu = self.transform.pos_local_ned_to_swarm_enu_floats(msg.x, msg.y, msg.z)
+            vel_enu = enu_ned_swap_floats(msg.vx, msg.vy, msg.vz)
+            if math.isfinite(sum(pos_enu) + sum(vel_enu)):  # any NaN or inf makes it so
                 # valid when the vehicle says, not when this loop got to the datagram (vehicle_time)
                 t_valid = self.vehicle_time.stamp(msg.time_boot_ms, t)
                 self.publish_pose(self.config.robot_id, t_valid, pos_enu, vel_enu)
@@ -737,7 +750,9 @@ class Bridge:
             except BlockingIOError:
                 pass  # the pipe is full of wake-ups already: the loop is awake
 
-    def _publish_pose(self, robot_id: int, t: float, pos_enu_m: FloatArray, vel_enu_m_s: FloatArray) -> None:
+    def _publish_pose(
+        self, robot_id: int, t: float, pos_enu_m: tuple[float, ...], vel_enu_m_s: tuple[float, ...]
+    ) -> None:
         publisher = self._publishers.get(robot_id)
         if publisher is None:
             return
@@ -747,7 +762,7 @@ class Bridge:
         # moved to swarm time by the clocks' difference now, not by swarm_clock() - t, which
         # would stamp every pose with the present and undo that dating
         t_swarm = t + self._swarm_minus_local(self.clock())
-        pose = VehiclePose(robot_id, seq, t_swarm, tuple(pos_enu_m.tolist()), tuple(vel_enu_m_s.tolist()))
+        pose = VehiclePose(robot_id, seq, t_swarm, pos_enu_m, vel_enu_m_s)
         publisher.put(pose.to_bytes())
 
     def _swarm_minus_local(self, local_now: float) -> float:

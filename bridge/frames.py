@@ -47,7 +47,8 @@ TYPE_MASK_POSITION_ONLY = VELOCITY_IGNORE | ACCEL_IGNORE | YAW_IGNORE | YAW_RATE
 def enu_ned_swap(vec: FloatArray) -> FloatArray:
     """Convert ENU <-> NED (the map is its own inverse): (a, b, c) -> (b, a, -c).
 
-    This is the one ENU <-> NED function of the code base; everything else calls it.
+    This is the one ENU <-> NED map of the code base: everything else calls it, or its one-vector
+    float form ``enu_ned_swap_floats``.
 
     Parameters
     ----------
@@ -69,6 +70,12 @@ def enu_ned_swap(vec: FloatArray) -> FloatArray:
 
 _SWAP = np.array([1, 0, 2])
 _FLIP = np.array([1.0, 1.0, -1.0])
+
+
+def enu_ned_swap_floats(a: float, b: float, c: float) -> tuple[float, float, float]:
+    """``enu_ned_swap`` of one vector given as three floats: (a, b, c) -> (b, a, -c), the same
+    values (the bridge's per-pose path, where numpy on one 3-vector costs more than the map)."""
+    return float(b), float(a), -float(c)
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,12 @@ class VehicleTransform:
     def pos_local_ned_to_swarm_enu(self, pos_ned_m: FloatArray) -> FloatArray:
         """Vehicle local NED position (3,) or (N, 3) [m] -> swarm-frame ENU [m]."""
         return enu_ned_swap(pos_ned_m) - np.asarray(self.origin_enu_m)
+
+    def pos_local_ned_to_swarm_enu_floats(self, north: float, east: float, down: float) -> tuple[float, ...]:
+        """``pos_local_ned_to_swarm_enu`` of one position given as floats [m], as a tuple."""
+        ox, oy, oz = self.origin_enu_m
+        e, n, u = enu_ned_swap_floats(north, east, down)
+        return e - ox, n - oy, u - oz
 
     @staticmethod
     def vel_enu_to_ned(vel_enu_m_s: FloatArray) -> FloatArray:

@@ -24,7 +24,12 @@ in ``record_only_ids`` -- those the link only writes to its tlog and never reads
 (CRC with the message's CRC extra, then the signature through the parser's own
 ``check_signature``) and returned as bytes without being decoded into a message object; any
 frame that does not pass, and every other frame, goes through pymavlink's parser as before, so
-its refusals are counted exactly as before.
+its refusals are counted exactly as before. Frames of the ids in ``fast_decode_ids`` (the pose
+the bridge reads from every telemetry datagram) pass the same checks and are then unpacked with
+the message's own precompiled struct into the message object pymavlink's ``decode`` would build
+(the same class, fields, header, CRC, buffers and signed flag): what its per-byte parser costs
+is skipped, not what it checks. Both paths count what pymavlink's parser counts for an accepted
+frame (packets, bytes, signed and good signatures).
 """
 
 from __future__ import annotations
@@ -51,6 +56,9 @@ class _WholeDatagrams:
     _drain_mark: int | None = None
     record_only_ids: frozenset[int] = frozenset()
     """Message ids returned by :meth:`recv_frames` as checked raw frames, not decoded."""
+    fast_decode_ids: frozenset[int] = frozenset()
+    """Message ids :meth:`recv_frames` checks as record-only ones and decodes with their struct
+    (``fast_decodable``: no array or string fields)."""
 
     def _read_datagram(self) -> bytes | None:
         raise NotImplementedError
@@ -64,13 +72,20 @@ class _WholeDatagrams:
         mav = self.mav
         out: list[Any] = []
         start, end = 0, len(data)
-        record_only = self.record_only_ids
+        record_only, fast = self.record_only_ids, self.fast_decode_ids
+        checked = record_only or fast
         while start < end:
-            frame_end = self._record_only_end(data, start, end) if record_only else -1
+            frame_end = self._checked_end(data, start, end) if checked else -1
             if frame_end < 0:
                 break
-            out.append(data[start:frame_end])
+            frame = data[start:frame_end]
+            msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+            out.append(frame if msg_id in record_only else _decode_checked(frame, msg_id))
             mav.total_packets_received += 1
+            mav.total_bytes_received += len(frame)
+            if frame[2]:  # signed, and the signature passed (_checked_end)
+                mav.signing.sig_count += 1
+                mav.signing.goodsig_count += 1
             start = frame_end
         if start < end:
             try:
@@ -82,13 +97,16 @@ class _WholeDatagrams:
                 self._reset_parser()
         return out
 
-    def _record_only_end(self, data: bytes, start: int, end: int) -> int:
-        """End of the record-only frame at ``data[start:]`` when it passes the checks, else -1."""
+    def _checked_end(self, data: bytes, start: int, end: int) -> int:
+        """End of the record-only or fast-decoded frame at ``data[start:]`` when it passes the
+        checks, else -1."""
         if data[start] != mavlink.PROTOCOL_MARKER_V2 or end - start < V2_HEADER_LEN + 2:
             return -1
         length, incompat = data[start + 1], data[start + 2]
         msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
-        if msg_id not in self.record_only_ids or incompat & ~mavlink.MAVLINK_IFLAG_SIGNED:
+        if (
+            msg_id not in self.record_only_ids and msg_id not in self.fast_decode_ids
+        ) or incompat & ~mavlink.MAVLINK_IFLAG_SIGNED:
             return -1
         crc_end = start + V2_HEADER_LEN + length
         frame_end = crc_end + 2 + (V2_SIGNATURE_LEN if incompat else 0)
@@ -128,6 +146,41 @@ class _WholeDatagrams:
         self._reset_parser()
         self._drain_mark = None
         return False
+
+
+def fast_decodable(msg_id: int) -> bool:
+    """Whether a message is one struct of scalars (no arrays, no strings): ``_decode_checked``'s."""
+    cls = mavlink.mavlink_map.get(msg_id)
+    return (
+        cls is not None
+        and all(length == 1 for length in cls.lengths)
+        and not any(kind.startswith("char") for kind in cls.fieldtypes)
+    )
+
+
+def _decode_checked(frame: bytes, msg_id: int) -> Any:
+    """The message pymavlink's ``MAVLink.decode`` builds from ``frame``, a MAVLink 2 frame that
+    passed the CRC and signature checks (``_checked_end``) of a ``fast_decodable`` message: the
+    payload zero-padded to its full size (MAVLink 2 trims trailing zeros), unpacked, reordered
+    into the fields' declared order, and the same private attributes set."""
+    cls = mavlink.mavlink_map[msg_id]
+    signature_len = V2_SIGNATURE_LEN if frame[2] & mavlink.MAVLINK_IFLAG_SIGNED else 0
+    crc_at = len(frame) - 2 - signature_len
+    size = cls.unpacker.size
+    payload = frame[V2_HEADER_LEN:crc_at]
+    if len(payload) < size:
+        payload += bytes(size - len(payload))
+    values = cls.unpacker.unpack(payload[:size])
+    msg = cls(*[values[i] for i in cls.orders])
+    msgbuf = bytearray(frame)
+    msg._signed = bool(signature_len)
+    if signature_len:
+        msg._link_id = msgbuf[-13]
+    msg._msgbuf = msgbuf
+    msg._payload = msgbuf[6:crc_at]
+    msg._crc = frame[crc_at] | frame[crc_at + 1] << 8
+    msg._header = mavlink.MAVLink_header(msg_id, frame[2], frame[3], frame[1], frame[4], frame[5], frame[6])
+    return msg
 
 
 def route_source_address(host: str, port: int) -> str:

@@ -171,7 +171,7 @@ def test_each_vehicles_origin_is_measured_from_its_home_and_poses_wait_for_it() 
         ]
         b = Bridge(links, "itest", lambda: time.monotonic() - t0)
         for link in b.links.values():
-            link.publish_pose = lambda i, t, p, v: poses.append((i, p.copy()))
+            link.publish_pose = lambda i, t, p, v: poses.append((i, tuple(p)))
         with support.running(b):
             assert support.wait_for(
                 lambda: all(link.sequence.phase == Phase.STREAM for link in b.links.values()), DEADLINE_S

@@ -13,6 +13,7 @@ from bridge.frames import (
     VehicleTransform,
     describe_type_mask,
     enu_ned_swap,
+    enu_ned_swap_floats,
     frame_name,
     saturate_velocity,
     setpoint_kind,
@@ -51,6 +52,15 @@ def test_transform_round_trip(pos: list[float], origin: list[float]) -> None:
     t = VehicleTransform(tuple(origin))  # type: ignore[arg-type]
     back = t.pos_local_ned_to_swarm_enu(t.pos_swarm_enu_to_local_ned(np.array(pos)))
     np.testing.assert_allclose(back, pos, atol=1e-6)
+
+
+@given(st.lists(finite, min_size=3, max_size=3), st.lists(finite, min_size=3, max_size=3))
+def test_the_float_forms_are_the_array_forms(vec: list[float], origin: list[float]) -> None:
+    # the bridge's per-pose path (floats) against the array path, bit for bit
+    v = np.array(vec)
+    assert enu_ned_swap_floats(*vec) == tuple(enu_ned_swap(v).tolist())
+    t = VehicleTransform(tuple(origin))  # type: ignore[arg-type]
+    assert t.pos_local_ned_to_swarm_enu_floats(*vec) == tuple(t.pos_local_ned_to_swarm_enu(v).tolist())
 
 
 def test_velocity_ignores_origin_offset() -> None:
