@@ -42,7 +42,6 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from cgvf.types import FloatArray
 from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
 
 from .frames import (
@@ -50,7 +49,7 @@ from .frames import (
     VehicleTransform,
     enu_ned_swap_floats,
     origin_from_home,
-    saturate_velocity,
+    saturate_velocity_floats,
 )
 from .packing import (
     SET_POSITION_TARGET_LOCAL_NED,
@@ -243,7 +242,7 @@ class VehicleLink:
         self.sequence = StartupSequence(startup, name=f"vehicle {config.robot_id}")
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path is not None else None
         # (velocity ENU, received at, sent at by the agent, rate from the previous command)
-        self._command: tuple[FloatArray, float, float | None, FloatArray | None] | None = None
+        self._command: tuple[tuple[float, ...], float, float | None, tuple[float, ...] | None] | None = None
         self.fresh = False  # a command arrived that has not been sent yet
         self._last_setpoint_t = -math.inf
         self._repeat_after_s = 1.0 / config.setpoint_rate_hz
@@ -251,7 +250,7 @@ class VehicleLink:
         self._agent_silent = True
         self._next_heartbeat_t = -math.inf
         self._connected_t = 0.0
-        self.last_setpoint_ned_m_s = np.zeros(3)
+        self.last_setpoint_ned_m_s: tuple[float, ...] = (0.0, 0.0, 0.0)
         self.generation = 0
         self.vehicle_time = VehicleTime()
         """Dates poses by the vehicle's time_boot_ms, not by when this loop got to them."""
@@ -366,13 +365,13 @@ class VehicleLink:
             stamp = int((self.unix_clock() - SIGNING_EPOCH_UNIX_S) * 100_000)
             self.conn.mav.signing.timestamp = max(self.conn.mav.signing.timestamp, stamp)
 
-    def send_setpoint(self, t: float, vel_ned_m_s: FloatArray) -> None:
+    def send_setpoint(self, t: float, vel_ned_m_s: Sequence[float]) -> None:
         """Stream one velocity-only SET_POSITION_TARGET_LOCAL_NED [m/s, NED], packed by
         :mod:`bridge.packing` (the same bytes as pymavlink's ``pack``, without its objects)."""
         if self.conn is None:
             return
         v = self.sequence.vehicle
-        vx, vy, vz = vel_ned_m_s.tolist()
+        vx, vy, vz = vel_ned_m_s
         payload = SET_POSITION_TARGET_LOCAL_NED.pack(
             int(t * 1000) & 0xFFFFFFFF,
             0.0, 0.0, 0.0,
@@ -412,8 +411,12 @@ class VehicleLink:
     ) -> None:
         """Store the agent's latest velocity [m/s, swarm ENU] and when the agent sent it
         (``t_sent``, swarm time; None: unknown, no latency compensation); called from Zenoh's thread."""
-        vel = np.asarray(vel_enu_m_s, dtype=np.float64)
-        if vel.shape != (3,) or not math.isfinite(float(vel.sum())):
+        # in floats: numpy on one 3-vector costs more than the arithmetic, for every command
+        try:
+            vel = () if isinstance(vel_enu_m_s, str | bytes) else tuple(float(c) for c in vel_enu_m_s)
+        except (TypeError, ValueError):
+            vel = ()
+        if len(vel) != 3 or not math.isfinite(sum(vel)):
             self.stats.dropped["command_invalid"] += 1
             return
         rate = None
@@ -421,17 +424,17 @@ class VehicleLink:
         if t_sent is not None and last is not None and last[2] is not None:
             span = t_sent - last[2]
             if 0.0 < span <= MAX_EXTRAPOLATION_S:
-                rate = (vel - last[0]) / span
+                rate = tuple((v - w) / span for v, w in zip(vel, last[0], strict=True))
         # one reference assignment: atomic for the loop thread
         self._command = (vel, t_received, t_sent, rate)
         self.fresh = True
         self.stats.commands_received += 1
 
-    def commanded_ned_m_s(self, t: float) -> FloatArray:
+    def commanded_ned_m_s(self, t: float) -> tuple[float, ...]:
         """The velocity to stream now [m/s, NED]: the sequence's override, the agent's, or zero if silent."""
         override = self.sequence.velocity_override_ned()
         if override is not None:
-            return override
+            return tuple(override.tolist())
         command = self._command
         silent = command is None or t - command[1] > self.config.agent_timeout_s
         if silent and not self._agent_silent:
@@ -444,7 +447,7 @@ class VehicleLink:
             log.info("vehicle %d: agent commands received: streaming them", self.config.robot_id)
         self._agent_silent = silent
         if silent or command is None:
-            return np.zeros(3)
+            return (0.0, 0.0, 0.0)
         vel_enu, _, t_sent, rate = command
         if t_sent is not None:
             age = t - t_sent
@@ -452,9 +455,10 @@ class VehicleLink:
             self.stats.command_age_sum_s += age
             self.stats.command_age_max_s = max(self.stats.command_age_max_s, age)
             if self.config.latency_compensation and rate is not None:
-                vel_enu = vel_enu + min(max(age, 0.0), MAX_EXTRAPOLATION_S) * rate
-        vel_ned = VehicleTransform.vel_enu_to_ned(vel_enu)
-        return saturate_velocity(vel_ned, self.config.max_speed_m_s, self.config.max_climb_m_s)
+                lead = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
+                vel_enu = tuple(v + lead * r for v, r in zip(vel_enu, rate, strict=True))
+        vel_ned = enu_ned_swap_floats(*vel_enu)
+        return saturate_velocity_floats(*vel_ned, self.config.max_speed_m_s, self.config.max_climb_m_s)
 
     # -- vehicle side ------------------------------------------------------------------------
     def pump(self) -> int:

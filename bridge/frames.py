@@ -173,17 +173,10 @@ def saturate_velocity(
         coerced: a NaN command must be refused upstream, not flown.
     """
     vel = np.asarray(vel_m_s, dtype=np.float64)
+    if vel.shape == (3,):  # one vehicle's command
+        return np.array(saturate_velocity_floats(*vel.tolist(), max_speed_m_s, max_climb_m_s))
     if not max_speed_m_s > 0:
         raise ValueError(f"max_speed_m_s: must be > 0, got {max_speed_m_s!r}")
-    if vel.shape == (3,):  # one vehicle's command: floats, no array temporaries
-        vx, vy, vz = (float(c) for c in vel)
-        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
-            raise ValueError(f"vel_m_s: must be finite, got {vel!r}")
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        factor = min(1.0, max_speed_m_s / max(speed, 1e-300))
-        if max_climb_m_s is not None:
-            factor = min(factor, max_climb_m_s / max(abs(vz), 1e-300))
-        return vel * factor
     if not np.all(np.isfinite(vel)):
         raise ValueError(f"vel_m_s: must be finite, got {vel!r}")
     speed = np.linalg.norm(vel, axis=-1, keepdims=True)
@@ -192,6 +185,23 @@ def saturate_velocity(
         vertical = np.abs(vel[..., 2:3])
         scale = np.minimum(scale, max_climb_m_s / np.maximum(vertical, 1e-300))
     return vel * scale
+
+
+def saturate_velocity_floats(
+    vx: float, vy: float, vz: float, max_speed_m_s: float, max_climb_m_s: float | None = None
+) -> tuple[float, float, float]:
+    """``saturate_velocity`` of one velocity given as three floats [m/s], as a tuple: the bridge's
+    per-setpoint path, where numpy on one 3-vector costs more than the arithmetic."""
+    if not max_speed_m_s > 0:
+        raise ValueError(f"max_speed_m_s: must be > 0, got {max_speed_m_s!r}")
+    vx, vy, vz = float(vx), float(vy), float(vz)
+    if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
+        raise ValueError(f"vel_m_s: must be finite, got {(vx, vy, vz)!r}")
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    factor = min(1.0, max_speed_m_s / max(speed, 1e-300))
+    if max_climb_m_s is not None:
+        factor = min(factor, max_climb_m_s / max(abs(vz), 1e-300))
+    return vx * factor, vy * factor, vz * factor
 
 
 def describe_type_mask(type_mask: int) -> str:

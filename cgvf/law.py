@@ -295,7 +295,9 @@ def lag_compensated_velocity_one(
     f11, f12, f22 = curvature_point(surface, a1, a2)
     r11, r12, r22 = r1 * r1, r1 * r2, r2 * r2
     return tuple(
-        u_k + ((g1_k * r1 + g2_k * r2) - (f1_k * r1 + f2_k * r2)) + lag_s * (b11 * r11 + 2.0 * b12 * r12 + b22 * r22)
+        u_k
+        + ((g1_k * r1 + g2_k * r2) - (f1_k * r1 + f2_k * r2))
+        + lag_s * (b11 * r11 + 2.0 * b12 * r12 + b22 * r22)
         for u_k, f1_k, f2_k, g1_k, g2_k, b11, b12, b22 in zip(u, f1, f2, g1, g2, f11, f12, f22, strict=True)
     )
 

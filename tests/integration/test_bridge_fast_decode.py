@@ -69,7 +69,9 @@ def _read(key: bytes | None, datagrams: list[bytes], fast: bool) -> tuple[list[A
         vehicle.bind(("127.0.0.1", 0))
         t0 = time.monotonic()
         link = VehicleLink(
-            VehicleLinkConfig(robot_id=0, url=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", signing_key=key),
+            VehicleLinkConfig(
+                robot_id=0, url=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", signing_key=key
+            ),
             lambda: time.monotonic() - t0,
         )
         conn = link.conn
@@ -115,7 +117,9 @@ def _counters(link: VehicleLink) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize("key", [KEY, None], ids=["signed", "unsigned"])
-def test_fast_decoded_frames_are_the_parser_s_messages(key: bytes | None, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fast_decoded_frames_are_the_parser_s_messages(
+    key: bytes | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
     decoded: list[int] = []
     inner = udp._decode_checked
 

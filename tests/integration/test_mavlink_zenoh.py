@@ -103,7 +103,7 @@ def test_bridge_flies_agent_commands_and_publishes_poses(caplog: pytest.LogCaptu
             assert moved[0] > 2.5 and abs(moved[1]) < 0.5 and abs(moved[2]) < 0.5
             assert np.linalg.norm(host.fleet.vel_ned_m_s[0]) <= 3.0 + 1e-6
             assert poses[-1].vel_enu_m_s[0] == pytest.approx(3.0, abs=0.3)
-            assert np.max(np.abs(link.last_setpoint_ned_m_s - [0.0, 3.0, 0.0])) < 1e-9
+            assert np.max(np.abs(np.subtract(link.last_setpoint_ned_m_s, [0.0, 3.0, 0.0]))) < 1e-9
             # Agent falls silent: zero velocity within the agent timeout, and the log says so.
             assert wait_for(lambda: np.linalg.norm(host.fleet.vel_ned_m_s[0]) < 0.1, 5.0)
             assert link.stats.agent_silences >= 1

@@ -90,6 +90,26 @@ def test_a_command_without_a_send_time_is_not_compensated() -> None:
         link.close()
 
 
+def test_a_malformed_command_is_counted_and_the_last_good_one_kept() -> None:
+    link, clock = _link()
+    try:
+        link.on_command([1.0, 2.0, 0.5], 1.000, 0.990)
+        bad = (
+            [np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [1.0, 2.0], [1.0, 2.0, 3.0, 4.0], "abc", "123",
+            [[1.0, 2.0, 3.0]], None,
+        )  # fmt: skip
+        for command in bad:
+            link.on_command(command, 1.010, 1.000)  # type: ignore[arg-type]
+        assert link.stats.dropped["command_invalid"] == len(bad)
+        assert link.stats.commands_received == 1
+        clock.t = 1.02
+        sent = link.commanded_ned_m_s(clock.t)
+        assert all(type(v) is float for v in sent)
+        np.testing.assert_allclose(_enu(sent), [1.0, 2.0, 0.5], atol=1e-12)
+    finally:
+        link.close()
+
+
 def _streaming_link() -> tuple[VehicleLink, Clock]:
     link, clock = _link()
     v = link.sequence.vehicle

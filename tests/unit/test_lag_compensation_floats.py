@@ -82,5 +82,7 @@ def test_the_agent_sends_the_vectorized_command() -> None:
         agent.omega = rng.uniform(-3.0, 3.0, (1, 2))
         point = agent.surface.evaluate(agent.omega)
         law = SimpleNamespace(u=rng.uniform(-2.0, 2.0, (1, 3)), point=point)
-        want = lag_compensated_velocity(law.u, agent.omega, agent.drift, point, agent.surface, 0.025, 0.1, 0.04)
+        want = lag_compensated_velocity(
+            law.u, agent.omega, agent.drift, point, agent.surface, 0.025, 0.1, 0.04
+        )
         np.testing.assert_allclose(agent._command(law), want[0], rtol=0, atol=1e-12)

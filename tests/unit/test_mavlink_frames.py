@@ -16,6 +16,7 @@ from bridge.frames import (
     enu_ned_swap_floats,
     frame_name,
     saturate_velocity,
+    saturate_velocity_floats,
     setpoint_kind,
 )
 
@@ -91,9 +92,29 @@ def test_saturation_never_exceeds(vec: list[float], limit: float) -> None:
     assert np.linalg.norm(saturate_velocity(np.array(vec), limit)) <= limit * (1 + 1e-12)
 
 
+@given(
+    st.lists(finite, min_size=3, max_size=3),
+    st.lists(finite, min_size=3, max_size=3).map(lambda v: np.array(v)),
+    st.floats(0.1, 100),
+    st.one_of(st.none(), st.floats(0.1, 10)),
+)
+def test_the_float_saturation_is_the_array_one(
+    vec: list[float], many: np.ndarray, limit: float, climb: float | None
+) -> None:
+    # the bridge's per-setpoint path (floats) against the array path, bit for bit, and the
+    # (N, 3) form row by row
+    out = saturate_velocity_floats(*vec, limit, climb)
+    assert out == tuple(saturate_velocity(np.array(vec), limit, climb).tolist())
+    assert all(type(v) is float for v in out)
+    rows = saturate_velocity(np.stack([np.array(vec), many]), limit, climb)
+    np.testing.assert_allclose(rows[0], out, rtol=1e-15, atol=0)
+
+
 def test_saturation_refuses_nan() -> None:
     with pytest.raises(ValueError, match="finite"):
         saturate_velocity(np.array([np.nan, 0.0, 0.0]), 5.0)
+    with pytest.raises(ValueError, match="finite"):
+        saturate_velocity_floats(0.0, np.inf, 0.0, 5.0)
 
 
 def test_type_masks_are_the_documented_numbers() -> None:
