@@ -433,7 +433,7 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
             f"| {r['n']} @ {r['rate_hz']:g} Hz | {r['variant']} | {r['runtime']} | {r['exit']} | "
             f"{_f(r['ticks_pct'], '.1f')} % | {_f(r['missed'], 'd')} ({_f(r['missed_pct'], '.2f')} %) | "
             f"{_f(r['cpu_pct_mean'], '.1f')} / {_f(r['cpu_pct_max'], '.1f')} | {_f(ratio, '.2f')} | "
-            f"{_f(r['rss_mib_mean'], '.0f')} | {_f(r['received_per_s'], '.0f')} | "
+            f"{_f(r['rss_mib_mean'], '.1f')} | {_f(r['received_per_s'], '.0f')} | "
             f"{_f(r['infra_cpu_pct'].get('router'), '.0f')} | {r['machine_busy_pct']:.0f} % | "
             f"{_f(r['min_pair'], '.3f')} | {met} | "
             f"{_f(r.get('all_ready_after_launch_s'), '.1f')} / {_f(r.get('epoch_after_launch_s'), '.1f')} |"

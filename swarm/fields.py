@@ -11,7 +11,6 @@ Unknown keys are errors: a misspelt key must not silently fall back to a default
 
 from __future__ import annotations
 
-import difflib
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -68,6 +67,8 @@ class Table:
         known = self.used | set(allowed)
         for key in self.data:
             if key not in known:
+                import difflib  # here, not at the top: every agent imports this module, few ever err
+
                 close = difflib.get_close_matches(key, sorted(known), n=1)
                 hint = f" (did you mean {close[0]}?)" if close else ""
                 raise ScenarioError(f"{self.name(key)}: unknown key{hint}")

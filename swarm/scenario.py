@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomli_w
 
 from cgvf.law import LawParams
 from cgvf.networked import SafetyConfig
@@ -771,6 +770,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
 
 def scenario_to_toml(scenario: Scenario) -> str:
     """The resolved scenario as TOML text; :func:`loads_scenario` reads it back to an equal Scenario."""
+    import tomli_w  # here, not at the top: the launcher writes scenarios, the agents only read them
+
     header = f"# Resolved scenario {scenario.name!r}" + (f", case {scenario.case!r}" if scenario.case else "")
     return (
         header
