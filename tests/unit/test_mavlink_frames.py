@@ -101,13 +101,13 @@ def test_saturation_never_exceeds(vec: list[float], limit: float) -> None:
 def test_the_float_saturation_is_the_array_one(
     vec: list[float], many: np.ndarray, limit: float, climb: float | None
 ) -> None:
-    # the bridge's per-setpoint path (floats) against the array path, bit for bit, and the
-    # (N, 3) form row by row
+    # the bridge's per-setpoint path (floats) against the (N, 3) array form, which is computed
+    # apart (norm, minimum), row by row; a (3,) array goes through the float path itself
     out = saturate_velocity_floats(*vec, limit, climb)
-    assert out == tuple(saturate_velocity(np.array(vec), limit, climb).tolist())
     assert all(type(v) is float for v in out)
     rows = saturate_velocity(np.stack([np.array(vec), many]), limit, climb)
     np.testing.assert_allclose(rows[0], out, rtol=1e-15, atol=0)
+    assert tuple(saturate_velocity(np.array(vec), limit, climb).tolist()) == out
 
 
 def test_saturation_refuses_nan() -> None:
