@@ -16,7 +16,7 @@ WORKDIR /opt/cgvf-swarm
 COPY docker/constraints.txt docker/constraints.txt
 RUN pip install -r docker/constraints.txt
 
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY cgvf ./cgvf
 COPY swarm ./swarm
 COPY agent ./agent
@@ -27,7 +27,13 @@ COPY simhost ./simhost
 COPY lab ./lab
 COPY scenarios ./scenarios
 # --no-deps: nothing but the pins above; pip check fails the build if a pin is missing or wrong.
-RUN pip install --no-deps . && pip check
+# A C compiler for this layer only: the agents' compiled core (cgvf/_core.c, setup.py) is built,
+# then the compiler leaves the image. Without it the install still succeeds, on the Python path.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends gcc libc6-dev \
+    && pip install --no-deps . && pip check \
+    && python -c "import cgvf._core" \
+    && apt-get purge -y gcc libc6-dev && apt-get autoremove -y && rm -rf /var/lib/apt/lists/*
 
 # A user of its own, never root. `cgvf compose` runs every service as the user who owns the
 # run's secrets and runs/ (compose `user:`); this one is the default without it.

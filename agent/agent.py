@@ -40,6 +40,7 @@ from cgvf.networked import (
     SpeedPromises,
     advance_one,
     coast,
+    core_name as networked_core,
     join_point,
     one_robot_gains,
     one_robot_params,
@@ -1207,9 +1208,10 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     )  # bench/bench_scale.py reads the count
     ticks = max(agent.counters.ticks, 1)
     log.info(
-        "robot %d loop thread CPU per tick: receive %.0f us, step %.0f us, wake-up and rest %.0f us",
+        "robot %d loop thread CPU per tick: receive %.0f us, step %.0f us, wake-up and rest %.0f us "
+        "(the %s core of cgvf.networked)",
         cfg.robot_id, 1e6 * agent.counters.loop_receive_s / ticks, 1e6 * agent.counters.loop_step_s / ticks,
-        1e6 * agent.counters.loop_other_s / ticks,
+        1e6 * agent.counters.loop_other_s / ticks, networked_core(),
     )  # fmt: skip
     return agent.counters
 

@@ -49,6 +49,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     import agent.agent as agent_module
     from agent.agent import Agent, AgentConfig
+    from cgvf.networked import core_name
     from swarm import messages as wire
     from swarm.scenario import load_scenario
 
@@ -133,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             steps += 1
     states = sum(a.counters.messages_tx for a in agents)
     print(
-        f"bench_tick ({Path(agent_module.__file__).resolve().parents[1]}): {steps} ticks, "
+        f"bench_tick ({Path(agent_module.__file__).resolve().parents[1]}, {core_name()} core): {steps} ticks, "
         f"{1e6 * step_s / steps:.1f} us per tick, {1e6 * receive_s / max(received, 1):.1f} us per RobotState "
         f"received; at {args.rate:g} Hz with {len(ids) - 1} neighbours: tick {100 * step_s / steps * args.rate:.2f} % "
         f"+ receive {100 * receive_s / max(received, 1) * (len(ids) - 1) * args.rate:.2f} % of a core; "

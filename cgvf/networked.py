@@ -63,8 +63,11 @@ of the others (``Pairs`` whose ``others`` differ per receiver).
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 from dataclasses import dataclass
+from functools import partial
+from types import ModuleType
 
 import numpy as np
 
@@ -74,6 +77,35 @@ from .types import BoolArray, FloatArray, IntArray
 
 BARRIER_FLOOR = 0.01
 """Fraction of (R - r) above r at which the law is evaluated for a neighbour predicted closer."""
+
+
+def _load_core() -> ModuleType | None:
+    """The compiled float path of ``advance_one`` (``cgvf/_core.c``), or None for the Python one.
+
+    ``CGVF_CORE``: ``auto`` (default) the compiled one where it was built, ``c`` it or an error,
+    ``python`` the Python one (the reference the compiled one is held to, and a bench's before)."""
+    choice = os.environ.get("CGVF_CORE", "auto")
+    if choice not in ("auto", "c", "python"):
+        raise ValueError(f"CGVF_CORE={choice!r}: expected auto, c or python")
+    if choice == "python":
+        return None
+    try:
+        from . import _core
+    except ImportError as exc:
+        if choice == "c":
+            raise ImportError(f"CGVF_CORE=c, but cgvf._core is not built ({exc}): reinstall with a C compiler") from exc
+        return None
+    return _core
+
+
+_CORE = _load_core()
+CORE = "python" if _CORE is None else "c"
+"""Which float path ``advance_one`` runs: "c" (``cgvf/_core.c``) or "python"."""
+
+
+def core_name() -> str:
+    """"c" or "python": the float path ``advance_one`` runs now (``CORE`` unless a test swapped it)."""
+    return "python" if _CORE is None else "c"
 
 
 @dataclass(frozen=True)
@@ -568,6 +600,15 @@ def advance_one(
     hat0x, hat0y = np.asarray(omega_hat, dtype=float).reshape(-1).tolist()
     hat_rate_x, hat_rate_y = np.asarray(omega_hat_rate, dtype=float).reshape(-1).tolist()
     vel = None if x_velocity is None else np.asarray(x_velocity, dtype=float).reshape(-1).tolist()
+    core = _CORE
+    if core is not None and n <= core.MAX_N:
+        evaluate = getattr(surface, "evaluate_one", None) or partial(evaluate_point, surface)
+        x_row, wx, wy, law, law_point, min_seen, steps, limited = core.advance(
+            t0_s, t1_s, x_row, wx, wy, hat0x, hat0y, hat_rate_x, hat_rate_y, vel,
+            neighbours if type(neighbours) is list else list(neighbours), evaluate, sign, m_n1, m_n2, k, c,
+            R, r, floor, window, vmax, kappa, safety.substep_s, cap, final_law,
+        )  # fmt: skip
+        return _step_result(x_row, wx, wy, law, law_point, min_seen, steps, limited)
     everyone = neighbours
     drift_speed = math.hypot(dx, dy)
     neighbours = _relevant_one(everyone, wx, wy, t0_s, t1_s, dx, dy, cap, safety, R, r)
@@ -690,17 +731,40 @@ def advance_one(
             point = evaluate_point(surface, wx, wy)
         law = law_at(wx, wy, hat0x + span * hat_rate_x, hat0y + span * hat_rate_y, point, law_pairs)
         law_point = point
+    return _step_result(x_row, wx, wy, law, law_point, min_seen, steps, limited)
+
+
+def _step_result(
+    x_row: list[float] | tuple[float, ...],
+    wx: float,
+    wy: float,
+    law: tuple[object, ...],
+    law_point: PointFloats,
+    min_seen: float,
+    steps: int,
+    limited: int,
+) -> StepResult:
+    """``advance_one``'s floats as the arrays of a ``StepResult`` (either float path's): one
+    read-only array of every value, and the fields views of it (one array is built, not ten; a
+    caller writing into a field gets an error, not a change in the others)."""
     u, rate_x, rate_y, phi, eta_x, eta_y, coordination_x, coordination_y = law
+    f, f1, f2 = law_point
+    n = len(u)
+    values = np.array([[
+        *x_row, wx, wy, *u, rate_x, rate_y, *phi, eta_x, eta_y, coordination_x, coordination_y, *f, *f1, *f2,
+        min_seen,
+    ]])  # fmt: skip
+    values.flags.writeable = False
+    a = 2 * n + 2
+    b = a + 2 + n
+    c = b + 4
     output = LawOutput(
-        np.array([u]),
-        np.array([[rate_x, rate_y]]),
-        np.array([phi]),
-        np.array([[eta_x, eta_y]]),
-        np.array([[coordination_x, coordination_y]]),
-        SurfacePoint(np.array([law_point[0]]), np.array([law_point[1]]), np.array([law_point[2]])),
-    )
+        values[:, n + 2 : a], values[:, a : a + 2], values[:, a + 2 : b], values[:, b : b + 2],
+        values[:, b + 2 : c], SurfacePoint(values[:, c : c + n], values[:, c + n : c + 2 * n],
+        values[:, c + 2 * n : c + 3 * n]),
+    )  # fmt: skip
     return StepResult(
-        np.array([x_row]), np.array([[wx, wy]]), output, np.array([min_seen]), steps,
+        values[:, :n], values[:, n : n + 2], output, values[0, c + 3 * n :], steps,
         np.array([limited], dtype=np.intp),
     )  # fmt: skip
 

@@ -11,6 +11,8 @@ moves it by 1e-13 of itself).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -91,18 +93,13 @@ def test_one_point_in_floats_is_the_surface_evaluated_on_arrays(surface: Surface
         _assert_close(np.array(f2), point.f2[0], "f2")
 
 
-def test_the_float_relevance_filter_keeps_exactly_what_the_arrays_keep() -> None:
-    # Neighbours from next to the robot to far beyond any limit, at every age and clock error,
-    # caps from a crawl to the ceiling: the bound that passes over far neighbours without their
-    # balls must drop only those the full test drops (an agent of 100 robots knows 99, a few near).
-    from cgvf.networked import _relevant, _relevant_one
-
-    rng = np.random.default_rng(29)
+def relevance_cases(rng: np.random.Generator, cases: int) -> Iterator[tuple[Any, ...]]:
+    """Neighbours from next to the robot to far beyond any limit, at every age and clock error,
+    caps from a crawl to the ceiling, a third placed at the edge of the relevance bound: per case
+    (view, rows, omega, t0, t1, drift, cap, safety)."""
     safety = SafetyConfig()
     drift = target_rate(3)
-    dx, dy = float(drift[0]), float(drift[1])
-    kept_some = dropped_some = 0
-    for _ in range(400):
+    for _ in range(cases):
         count = int(rng.integers(1, 40))
         omega = rng.uniform(-2.0, 2.0, (1, 2))
         distance = rng.uniform(0.3, 6.0, count)
@@ -131,15 +128,26 @@ def test_the_float_relevance_filter_keeps_exactly_what_the_arrays_keep() -> None
         heading = np.column_stack([np.cos(angle), np.sin(angle)])
         others[edge] = (omega + at[:, None] * heading - (t0 - t_sent)[:, None] * drift[None])[edge]
         view = NeighbourView(np.zeros(count, dtype=np.intp), others, t_sent, np.arange(count), bound, before, error)
-        arrays = _relevant(view, omega, t0, t1, drift, np.array([cap]), safety, PARAMS)
         rows = [
             (float(others[j, 0]), float(others[j, 1]), float(t_sent[j]), float(bound[j]), float(before[j]),
              float(error[j]))
             for j in range(count)
         ]  # fmt: skip
+        yield view, rows, omega, t0, t1, drift, cap, safety
+
+
+def test_the_float_relevance_filter_keeps_exactly_what_the_arrays_keep() -> None:
+    # An agent of 100 robots knows 99, a few near: the bound that passes over far neighbours
+    # without their balls must drop only those the full test drops.
+    from cgvf.networked import _relevant, _relevant_one
+
+    kept_some = dropped_some = 0
+    for view, rows, omega, t0, t1, drift, cap, safety in relevance_cases(np.random.default_rng(29), 400):
+        arrays = _relevant(view, omega, t0, t1, drift, np.array([cap]), safety, PARAMS)
+        dx, dy = float(drift[0]), float(drift[1])
         floats = _relevant_one(rows, float(omega[0, 0]), float(omega[0, 1]), t0, t1, dx, dy, cap, safety,
                                PARAMS.sensing_radius, PARAMS.safe_radius)  # fmt: skip
         assert [rows.index(item) for item in floats] == arrays.ids.tolist()
         kept_some += bool(floats)
-        dropped_some += len(floats) < count
+        dropped_some += len(floats) < len(rows)
     assert kept_some > 100 and dropped_some > 100  # both sides of the bound were exercised
