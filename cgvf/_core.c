@@ -258,7 +258,16 @@ static int floats_from(PyObject *seq, double *out, int n, const char *what) {
         return 0;
     }
     for (i = 0; i < n; i++) {
-        out[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(fast, i));
+        PyObject *item;
+        if (i >= PySequence_Fast_GET_SIZE(fast)) { /* a list changed by an item's __float__ */
+            PyErr_Format(PyExc_RuntimeError, "%s changed size while it was read", what);
+            Py_DECREF(fast);
+            return 0;
+        }
+        item = PySequence_Fast_GET_ITEM(fast, i);
+        Py_INCREF(item);
+        out[i] = PyFloat_AsDouble(item);
+        Py_DECREF(item);
         if (out[i] == -1.0 && PyErr_Occurred()) {
             Py_DECREF(fast);
             return 0;
@@ -317,13 +326,24 @@ static PyObject *float_tuple(const double *values, int n) {
     return tuple;
 }
 
+/* The rows of ``list`` (count of them), read from a snapshot of it: nothing a row's conversion
+ * does to the list can move what is read. */
 static int read_neighbours(PyObject *list, Neighbour *out, Py_ssize_t count) {
+    PyObject *rows = PyList_AsTuple(list);
     Py_ssize_t i;
+    if (rows == NULL) return 0;
+    if (PyTuple_GET_SIZE(rows) != count) {
+        PyErr_SetString(PyExc_RuntimeError, "neighbours changed size while they were read");
+        Py_DECREF(rows);
+        return 0;
+    }
     for (i = 0; i < count; i++) {
-        PyObject *row = PyList_GET_ITEM(list, i);
         double values[6];
-        if (!floats_from(row, values, 6, "a neighbour: (w1, w2, t_sent, bound, bound_before, clock_error)"))
+        if (!floats_from(PyTuple_GET_ITEM(rows, i), values, 6,
+                         "a neighbour: (w1, w2, t_sent, bound, bound_before, clock_error)")) {
+            Py_DECREF(rows);
             return 0;
+        }
         out[i].ox = values[0];
         out[i].oy = values[1];
         out[i].t_sent = values[2];
@@ -331,6 +351,7 @@ static int read_neighbours(PyObject *list, Neighbour *out, Py_ssize_t count) {
         out[i].bound_before = values[4];
         out[i].clock_error = values[5];
     }
+    Py_DECREF(rows);
     return 1;
 }
 
