@@ -24,7 +24,7 @@ import resource
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,11 +34,12 @@ from agent.neighbourhood import CellScheme, CellSubscriptions
 from cgvf.estimator import build_graph, delayed_estimator_rate
 from cgvf.law import LawParams, lag_compensated_velocity_one, target_rate
 from cgvf.networked import (
+    LawFloats,
     Neighbour,
     NeighbourView,
     SafetyConfig,
     SpeedPromises,
-    advance_one,
+    advance_one_floats,
     coast,
     core_name as networked_core,
     join_point,
@@ -232,8 +233,10 @@ class Agent:
         ids = list(scenario.robots.ids)
         self.index = ids.index(cfg.robot_id)
         x0, omega0, _ = initial_state(scenario)
-        self.x = np.array(x0[self.index : self.index + 1], dtype=float)
-        self.omega = np.array(omega0[self.index : self.index + 1], dtype=float)
+        # The robot's own state in floats (``x``, ``omega``, ``omega_hat`` are its (1, n) / (1, 2)
+        # / (2,) array views): the tick runs on floats, no array is built (advance_one_floats).
+        self.x = x0[self.index : self.index + 1]
+        self.omega = omega0[self.index : self.index + 1]
         self.drift = target_rate(self.n, self.params.m)
         self.drift_floats: tuple[float, float] = (float(self.drift[0]), float(self.drift[1]))
         # law parameters of this robot alone (per-robot gains select the row)
@@ -254,8 +257,11 @@ class Agent:
         heard_by = scenario.target.heard_by
         self.hears_target = heard_by == "all" or cfg.robot_id in heard_by
         self.target_omega0 = np.array(scenario.target.omega0, dtype=float)
-        self.target: tuple[FloatArray, float, FloatArray] = (self.target_omega0, 0.0, self.drift)
-        self.omega_hat = self.target_omega0.copy()
+        # the last target state heard: (Omega*, its stamp, dOmega*/dt), in floats
+        self.target: tuple[tuple[float, float], float, tuple[float, float]] = (
+            (float(self.target_omega0[0]), float(self.target_omega0[1])), 0.0, self.drift_floats
+        )
+        self.omega_hat = self.target_omega0
         adjacency = build_graph(scenario.estimator.graph, len(ids))
         self.estimator_neighbours = [ids[j] for j in np.nonzero(adjacency[self.index])[0]]
         self.estimator_gain = scenario.estimator.gain
@@ -294,14 +300,14 @@ class Agent:
         self.joining_since: float | None = None
         self.last_join_log = -math.inf
         self.pose_stale = False
-        self.pose: tuple[FloatArray, FloatArray, float] | None = None
+        self.pose: tuple[tuple[float, ...], tuple[float, ...], float] | None = None  # position, velocity, stamp
         # own bookkeeping
         self.promises = SpeedPromises(
             cfg.neighbour_timeout_s, cfg.safety.promise_floor, cfg.safety.max_relative_speed
         )
         self.wanted_speed = 0.0
         self.actual_speed = 0.0
-        self.actual_rate = np.zeros(2)
+        self.actual_rate: tuple[float, float] = (0.0, 0.0)
         self.t_last: float | None = None
         # publications are due once per slot of their period on the tick schedule (slot k:
         # [k / rate, (k + 1) / rate)), so agents whose ticks are aligned publish in the same ticks
@@ -312,7 +318,7 @@ class Agent:
         self.seq: dict[str, int] = {}
         self._send_keys: dict[type, str] = {}
         self.counters = AgentCounters()
-        self.law = None
+        self.law: LawFloats | None = None
         self._lock = threading.Lock()
         # neighbours' clocks (swarm.clock_sync): their stamps are corrected by the measured offset
         # and aged with its error bound; run() feeds the estimator from a pinger thread
@@ -325,6 +331,35 @@ class Agent:
         # how far this agent's clock may be from the target's (run() sets it to the disciplined
         # clock's reference_bound_s; None: not measured, the configured bound applies)
         self.target_clock_bound: Callable[[], float | None] = lambda: None
+
+    @property
+    def omega(self) -> FloatArray:
+        """This robot's Omega as a (1, 2) array (the tick keeps it as floats, ``_omega``)."""
+        return np.array([self._omega])
+
+    @omega.setter
+    def omega(self, value: FloatArray | Sequence[float]) -> None:
+        w1, w2 = np.asarray(value, dtype=float).reshape(-1).tolist()
+        self._omega: tuple[float, float] = (w1, w2)
+
+    @property
+    def x(self) -> FloatArray:
+        """This robot's position as a (1, n) array [m] (floats in the tick, ``_x``)."""
+        return np.array([self._x])
+
+    @x.setter
+    def x(self, value: FloatArray | Sequence[float]) -> None:
+        self._x: tuple[float, ...] = tuple(np.asarray(value, dtype=float).reshape(-1).tolist())
+
+    @property
+    def omega_hat(self) -> FloatArray:
+        """This robot's estimate of Omega* as a (2,) array (floats in the tick, ``_hat``)."""
+        return np.array(self._hat)
+
+    @omega_hat.setter
+    def omega_hat(self, value: FloatArray | Sequence[float]) -> None:
+        h1, h2 = np.asarray(value, dtype=float).reshape(-1).tolist()
+        self._hat: tuple[float, float] = (h1, h2)
 
     def _unheard(self, robot_id: int) -> _Neighbour:
         """The late-start convention's entry for a robot not heard (``unheard_view``)."""
@@ -434,11 +469,7 @@ class Agent:
         self.counters.messages_rx += 1
         with self._lock:
             if self.pose is None or msg.t_send >= self.pose[2]:
-                self.pose = (
-                    np.array(msg.pos_enu_m[: self.n]),
-                    np.array(msg.vel_enu_m_s[: self.n]),
-                    msg.t_send,
-                )
+                self.pose = (msg.pos_enu_m[: self.n], msg.vel_enu_m_s[: self.n], msg.t_send)
 
     def on_liveliness(self, robot_id: int, alive: bool) -> None:
         """A robot's token appeared (it (re)started: accept its sequence from 0) or vanished."""
@@ -480,7 +511,8 @@ class Agent:
                         self.law_may_grow = True
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
-                    self.target = (np.array(msg.omega_rad), msg.t_send, np.array(msg.omega_rate_rad_s))
+                    (o1, o2), (r1, r2) = msg.omega_rad, msg.omega_rate_rad_s
+                    self.target = ((o1, o2), msg.t_send, (r1, r2))
             elif isinstance(msg, wire.EstimateState):
                 old_estimate = self.estimates.get(msg.robot_id)
                 if old_estimate is None or msg.t_send >= old_estimate[1]:
@@ -585,9 +617,10 @@ class Agent:
             clock_error_s=clocks[:, 1],
         )
 
-    def _target_now(self, t: float) -> FloatArray:
-        omega, t_sent, rate = self.target
-        return omega + (t - t_sent) * rate
+    def _target_now(self, t: float) -> tuple[float, float]:
+        (o1, o2), t_sent, (r1, r2) = self.target
+        age = t - t_sent
+        return o1 + age * r1, o2 + age * r2
 
     def _estimate_rate(self, t: float) -> FloatArray:
         """d(hat_i)/dt of the consensus estimator (cgvf.estimator.delayed_estimator_rate)."""
@@ -696,10 +729,13 @@ class Agent:
             self.counters.coasted_s += behind
             t0 += behind
         if self.hears_target:
-            self.omega_hat = self._target_now(t0)
-        hat_rate = self._estimate_rate(t0)
-        x_velocity = None
-        x = self.x
+            self._hat = self._target_now(t0)
+            hat_rate = self.drift_floats  # _estimate_rate's, without the array
+        else:
+            rate = self._estimate_rate(t0)
+            hat_rate = (float(rate[0]), float(rate[1]))
+        x_velocity: tuple[float, ...] | None = None
+        x = self._x
         if self.cfg.vehicles == "mavlink":
             with self._lock:
                 pose = self.pose
@@ -713,13 +749,14 @@ class Agent:
                 self.pose_stale = stale
             if pose is not None and not stale:
                 pos, vel, t_meas = pose
-                x = (pos + (t0 - t_meas) * vel)[None, :]
-                x_velocity = vel[None, :]
+                age = t0 - t_meas
+                x = tuple([p + age * v for p, v in zip(pos, vel, strict=True)])
+                x_velocity = vel
             else:  # no pose, or too old to extrapolate: the last one measured, not moving
                 if pose is not None:
-                    x = pose[0][None, :]
+                    x = pose[0]
                     self.counters.stale_pose_ticks += 1
-                x_velocity = np.zeros((1, self.n))
+                x_velocity = (0.0,) * self.n
         cap = min(self.promises.cap(t0), self.cfg.safety.max_relative_speed)
         # the law at the end of the tick only when diagnostics go out (or a vehicle flies the
         # command); otherwise the sub-step's, 20 ms older, serves the promise
@@ -727,26 +764,27 @@ class Agent:
         # the stamp on this agent's clock, and the error left (cgvf.networked.NeighbourView)
         row = self._row
         neighbours = [v.row or row(robot_id, v) for robot_id, v in self.neighbours.items()]
-        result = advance_one(
-            t0, t, x, self.omega, self.omega_hat, hat_rate, neighbours, self.surface, self.params,
+        result = advance_one_floats(
+            t0, t, x, self._omega, self._hat, hat_rate, neighbours, self.surface, self.params,
             self.cfg.safety, x_velocity, cap, final, self.gains,
         )  # fmt: skip
         span = t - t0
         drift_x, drift_y = self.drift_floats
         if span >= 0.5 / self.cfg.control_rate_hz:  # a sliver of a tick (the last one) would amplify noise
-            (w1, w2), (v1, v2) = result.omega[0].tolist(), self.omega[0].tolist()
+            (w1, w2), (v1, v2) = result.omega, self._omega
             rate_x, rate_y = (w1 - v1) / span, (w2 - v2) / span
-            self.actual_rate = np.array([rate_x, rate_y])
+            self.actual_rate = (rate_x, rate_y)
             self.actual_speed = math.hypot(rate_x - drift_x, rate_y - drift_y)
-        self.omega = result.omega
-        self.x = result.x
+        self._omega = result.omega
+        self._x = result.x
         if self.hears_target:  # heard, not estimated: no integration to do
-            self.omega_hat = self._target_now(t)
+            self._hat = self._target_now(t)
         else:
-            self.omega_hat = self.omega_hat + (t - t0) * hat_rate
+            (h1, h2), (r1, r2) = self._hat, hat_rate
+            self._hat = (h1 + span * r1, h2 + span * r2)
         self.law = result.law
-        self.counters.limited_substeps += int(result.limited[0])
-        law_x, law_y = result.law.omega_rate[0].tolist()
+        self.counters.limited_substeps += result.limited
+        law_x, law_y = result.law.omega_rate
         self.wanted_speed = math.hypot(law_x - drift_x, law_y - drift_y)
         self.t_last = t
         self.counters.ticks += 1
@@ -776,8 +814,8 @@ class Agent:
                 self.cfg.robot_id,
                 self._next_seq("omega"),
                 t_valid,
-                tuple(self.omega[0]),
-                tuple(self.drift),
+                self._omega,
+                self.drift_floats,
                 promise,
             ),
             None,  # every announcement on the slow key too: all robots hear it
@@ -814,7 +852,7 @@ class Agent:
         if self.cells is None:
             return None
         t = 0.0 if self.t_last is None else self.t_last
-        return self.cells.cell(self.omega[0].tolist(), t, self.drift_floats)
+        return self.cells.cell(self._omega, t, self.drift_floats)
 
     def _publish(self, t: float, t_tick: float, compute_s: float) -> None:
         """Publish what is due at the tick scheduled for ``t_tick``, stamped with ``t``."""
@@ -823,19 +861,18 @@ class Agent:
         rid = self.cfg.robot_id
         publish_slot = _slot(t_tick, self.cfg.publish_rate_hz)
         published_state = publish_slot != self.last_publish_slot
-        # Plain floats into the messages (``tolist``): each field is converted once, in C, not
-        # element by element from numpy scalars.
-        omega = tuple(self.omega[0].tolist())
+        # The state is floats already: the messages take them as they are.
+        omega = self._omega
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
             self._send_state(
                 wire.RobotState(
-                    rid, self._next_seq("omega"), t, omega, tuple(law.omega_rate[0].tolist()), promise
+                    rid, self._next_seq("omega"), t, omega, law.omega_rate, promise
                 ),
                 t_tick,
             )
             if self.uses_estimator:
-                self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, tuple(self.omega_hat)))
+                self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, self._hat))
             self.last_publish_slot = publish_slot
         # A vehicle flies the command: every tick. An ideal vehicle is integrated here, the
         # command is for inspection only: at the state's rate.
@@ -847,7 +884,7 @@ class Agent:
                 velocity = (*command, *(0.0,) * (3 - len(command)))
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, velocity))
         elif published_state:  # u as it is (``_command``), padded with zeros to three axes
-            u = law.u[0, :3].tolist()
+            u = law.u[:3]
             self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, (*u, *(0.0,) * (3 - len(u)))))
         if not self._diagnostics_due(t_tick):
             return
@@ -869,9 +906,8 @@ class Agent:
                 nearest = min(nearest, d)
         totals = self.link.totals()
         self._send(wire.Diagnostics(
-            robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=tuple(self.x[0].tolist()), omega=omega,
-            omega_hat=tuple(self.omega_hat.tolist()), omega_rate=tuple(self.actual_rate.tolist()),
-            phi=tuple(law.phi[0].tolist()), eta=tuple(law.eta[0].tolist()), u=tuple(law.u[0].tolist()),
+            robot_id=rid, seq=self._next_seq("diag"), t_s=t, x=self._x, omega=omega,
+            omega_hat=self._hat, omega_rate=self.actual_rate, phi=law.phi, eta=law.eta, u=law.u,
             min_neighbour_distance=nearest,
             neighbour_ids=tuple(pairs_ids), missed_deadlines=self.counters.missed_deadlines,
             link_dropped=totals.dropped, link_delayed=totals.delayed, rx_rejected=self.rejects.total,
@@ -881,15 +917,14 @@ class Agent:
     def _command(self, law: Any) -> tuple[float, ...]:
         """The velocity to send (n floats): in mavlink mode the law's u made for a lagging vehicle
         that holds it for a control period (see AgentConfig.vehicle_lag_s); else u."""
-        u = tuple(law.u[0].tolist())
+        u = law.u
         if self.cfg.vehicles != "mavlink":
             return u
         hold = 0.5 / self.cfg.control_rate_hz
-        w1, w2 = self.omega[0].tolist()
-        point = law.point  # the law was evaluated at self.omega: its surface point is reused
+        _, f1, f2 = law.point  # the law was evaluated at this robot's Omega: its surface point is reused
         return lag_compensated_velocity_one(
-            u, (w1, w2), self.drift_floats, tuple(point.f1[0].tolist()), tuple(point.f2[0].tolist()),
-            self.surface, hold, self.cfg.vehicle_lag_s, self.cfg.vehicle_delay_s,
+            u, self._omega, self.drift_floats, f1, f2, self.surface, hold, self.cfg.vehicle_lag_s,
+            self.cfg.vehicle_delay_s,
         )  # fmt: skip
 
     def stats(self, t: float) -> wire.ProcessStats:

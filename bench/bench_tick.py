@@ -157,7 +157,7 @@ PARTS = (
 
 
 def _time_parts(agent_module: Any) -> tuple[dict[str, float], dict[str, int]]:
-    """Wrap the Agent's methods in ``PARTS`` and its ``advance_one`` with thread-time counters
+    """Wrap the Agent's methods in ``PARTS`` and its integrator with thread-time counters
     (thread time: the machine is shared, and wall time would count the others' slices)."""
     totals: dict[str, float] = {}
     calls: dict[str, int] = {}
@@ -179,7 +179,8 @@ def _time_parts(agent_module: Any) -> tuple[dict[str, float], dict[str, int]]:
     for name in PARTS:
         if hasattr(agent_module.Agent, name):
             wrap(agent_module.Agent, name)
-    wrap(agent_module, "advance_one")
+    # the agent's integrator: advance_one_floats since the agent's state is floats (advance_one before)
+    wrap(agent_module, "advance_one_floats" if hasattr(agent_module, "advance_one_floats") else "advance_one")
     return totals, calls
 
 

@@ -1,4 +1,4 @@
-/* The compiled form of cgvf.networked.advance_one's float path: what every agent runs each tick.
+/* The compiled form of cgvf.networked.advance_one_floats: what every agent runs each tick.
  *
  * It is the Python function's loop written again in C, statement for statement and in the same
  * order of operations (built with -ffp-contract=off, so no multiply-add is fused): which
@@ -367,9 +367,9 @@ PyDoc_STRVAR(advance_doc,
              "advance(t0, t1, x_row, wx, wy, hat0x, hat0y, hat_rate_x, hat_rate_y, velocity, neighbours, "
              "evaluate, sign, m_n1, m_n2, k, c, R, r, floor, window, vmax, kappa, substep_s, cap, final_law)\n"
              "--\n\n"
-             "cgvf.networked.advance_one's float path after its arguments are floats; returns (x_row, wx, "
-             "wy, (u, rate_x, rate_y, phi, eta_x, eta_y, coordination_x, coordination_y), point, min_seen, "
-             "steps, limited). Called by advance_one only: see there.");
+             "cgvf.networked.advance_one_floats's loop once its arguments are floats; returns (x, (wx, wy), "
+             "(u, (rate_x, rate_y), phi, (eta_x, eta_y), (coordination_x, coordination_y), point), min_seen, "
+             "steps, limited): the fields of a StepFloats. Called by advance_one_floats only: see there.");
 
 static PyObject *advance(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     Law law;
@@ -525,8 +525,8 @@ static PyObject *advance(PyObject *module, PyObject *const *args, Py_ssize_t nar
     {
         PyObject *x_out = float_tuple(x_row, n), *u = float_tuple(value.u, n), *phi = float_tuple(value.phi, n);
         if (x_out != NULL && u != NULL && phi != NULL) {
-            result = Py_BuildValue("(Ndd(NddNdddd)Odnn)", x_out, wx, wy, u, value.rate_x, value.rate_y, phi,
-                                   value.eta_x, value.eta_y, value.coordination_x, value.coordination_y,
+            result = Py_BuildValue("(N(dd)(N(dd)N(dd)(dd)O)dnn)", x_out, wx, wy, u, value.rate_x, value.rate_y,
+                                   phi, value.eta_x, value.eta_y, value.coordination_x, value.coordination_y,
                                    law_point, min_seen, steps, (Py_ssize_t)limited);
         } else {
             Py_XDECREF(x_out);

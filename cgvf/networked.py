@@ -65,9 +65,11 @@ from __future__ import annotations
 import math
 import os
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from types import ModuleType
+from typing import NamedTuple
 
 import numpy as np
 
@@ -99,12 +101,10 @@ def _load_core() -> ModuleType | None:
 
 
 _CORE = _load_core()
-CORE = "python" if _CORE is None else "c"
-"""Which float path ``advance_one`` runs: "c" (``cgvf/_core.c``) or "python"."""
 
 
 def core_name() -> str:
-    """"c" or "python": the float path ``advance_one`` runs now (``CORE`` unless a test swapped it)."""
+    """Which float path ``advance_one`` runs: "c" (``cgvf/_core.c``) or "python"."""
     return "python" if _CORE is None else "c"
 
 
@@ -553,6 +553,34 @@ def _advance_one(
     )  # fmt: skip
 
 
+class LawFloats(NamedTuple):
+    """One robot's ``LawOutput`` in floats: u and phi (n values), omega_rate, eta and coordination
+    (two), and the surface point the law was evaluated at (f, F1, F2)."""
+
+    u: tuple[float, ...]
+    omega_rate: tuple[float, float]
+    phi: tuple[float, ...]
+    eta: tuple[float, float]
+    coordination: tuple[float, float]
+    point: PointFloats
+
+
+class StepFloats(NamedTuple):
+    """One robot's ``StepResult`` in floats: x (n), omega (2), the law, the smallest lower bound on
+    the distance to any robot heard, the sub-steps and whether the safety rule limited one (0/1)."""
+
+    x: tuple[float, ...]
+    omega: tuple[float, float]
+    law: LawFloats
+    min_distance_bound: float
+    substeps: int
+    limited: int
+
+
+def _flat(a: FloatArray | Sequence[float]) -> tuple[float, ...]:
+    return tuple(np.asarray(a, dtype=float).reshape(-1).tolist())
+
+
 def advance_one(
     t0_s: float,
     t1_s: float,
@@ -569,18 +597,46 @@ def advance_one(
     final_law: bool = True,
     gains: tuple[list[float], float] | None = None,
 ) -> StepResult:
-    """``advance`` for one robot, what every agent process runs 50 times a second.
+    """``advance`` for one robot: ``advance_one_floats`` on rows given as arrays (any shape of
+    one row), its result as the arrays of a ``StepResult``."""
+    step = advance_one_floats(
+        t0_s, t1_s, _flat(x), _flat(omega), _flat(omega_hat), _flat(omega_hat_rate), neighbours, surface,
+        params, safety, None if x_velocity is None else _flat(x_velocity), cap, final_law, gains,
+    )  # fmt: skip
+    return _step_result(step)
+
+
+def advance_one_floats(
+    t0_s: float,
+    t1_s: float,
+    x: Sequence[float],
+    omega: Sequence[float],
+    omega_hat: Sequence[float],
+    omega_hat_rate: Sequence[float],
+    neighbours: list[Neighbour],
+    surface: Surface,
+    params: LawParams,
+    safety: SafetyConfig,
+    x_velocity: Sequence[float] | None,
+    cap: float,
+    final_law: bool = True,
+    gains: tuple[list[float], float] | None = None,
+) -> StepFloats:
+    """``advance`` for one robot in floats, what every agent process runs 50 times a second.
 
     The same steps as the vectorized path (the tests hold the two to the same result over
     random states), in plain floats throughout: which neighbours are relevant, their
     predictions and uncertainty, the safety constraints, the 2x2 own Jacobian and its solve,
     the law (desired_law) with its repulsion (de_eta), the surface at one point
     (``evaluate_point``) and the phi step. For one robot and a handful of neighbours numpy's
-    per-call overhead costs more than the arithmetic; arrays are built once, for the result.
+    per-call overhead costs more than the arithmetic, and most of all on a busy machine, where
+    each tick starts on cold caches: no array is built. Run by ``cgvf/_core.c`` where it is built
+    (``core_name``), by the Python below otherwise; the two agree to the last bit in the tests.
 
-    ``neighbours`` are the rows of the view as ``Neighbour`` tuples; ``cap`` the speed cap
-    (already at most ``safety.max_relative_speed``); ``gains`` ``one_robot_gains(params, n)``
-    when the caller keeps them; the rest as in ``advance``.
+    ``x``, ``omega``, ``omega_hat``, ``omega_hat_rate`` and ``x_velocity`` are the robot's rows
+    as float sequences; ``neighbours`` the rows of the view as ``Neighbour`` tuples; ``cap`` the
+    speed cap (already at most ``safety.max_relative_speed``); ``gains``
+    ``one_robot_gains(params, n)`` when the caller keeps them; the rest as in ``advance``.
     """
     n = surface.n
     sign = (-1.0) ** n
@@ -594,21 +650,20 @@ def advance_one(
     span = max(t1_s - t0_s, 0.0)
     steps = max(1, math.ceil(span / safety.substep_s - 1e-9))
     h = span / steps
-    w = np.asarray(omega, dtype=float).reshape(-1)
-    wx, wy = float(w[0]), float(w[1])
-    x_row = np.asarray(x, dtype=float).reshape(-1).tolist()
-    hat0x, hat0y = np.asarray(omega_hat, dtype=float).reshape(-1).tolist()
-    hat_rate_x, hat_rate_y = np.asarray(omega_hat_rate, dtype=float).reshape(-1).tolist()
-    vel = None if x_velocity is None else np.asarray(x_velocity, dtype=float).reshape(-1).tolist()
+    wx, wy = omega
+    x_row = list(x)
+    hat0x, hat0y = omega_hat
+    hat_rate_x, hat_rate_y = omega_hat_rate
+    vel = None if x_velocity is None else list(x_velocity)
     core = _CORE
     if core is not None and n <= core.MAX_N:
         evaluate = getattr(surface, "evaluate_one", None) or partial(evaluate_point, surface)
-        x_row, wx, wy, law, law_point, min_seen, steps, limited = core.advance(
+        x_out, omega_out, law_out, min_seen, steps, limited = core.advance(
             t0_s, t1_s, x_row, wx, wy, hat0x, hat0y, hat_rate_x, hat_rate_y, vel,
             neighbours if type(neighbours) is list else list(neighbours), evaluate, sign, m_n1, m_n2, k, c,
             R, r, floor, window, vmax, kappa, safety.substep_s, cap, final_law,
         )  # fmt: skip
-        return _step_result(x_row, wx, wy, law, law_point, min_seen, steps, limited)
+        return StepFloats(x_out, omega_out, LawFloats(*law_out), min_seen, steps, limited)
     everyone = neighbours
     drift_speed = math.hypot(dx, dy)
     neighbours = _relevant_one(everyone, wx, wy, t0_s, t1_s, dx, dy, cap, safety, R, r)
@@ -731,28 +786,24 @@ def advance_one(
             point = evaluate_point(surface, wx, wy)
         law = law_at(wx, wy, hat0x + span * hat_rate_x, hat0y + span * hat_rate_y, point, law_pairs)
         law_point = point
-    return _step_result(x_row, wx, wy, law, law_point, min_seen, steps, limited)
-
-
-def _step_result(
-    x_row: list[float] | tuple[float, ...],
-    wx: float,
-    wy: float,
-    law: tuple[object, ...],
-    law_point: PointFloats,
-    min_seen: float,
-    steps: int,
-    limited: int,
-) -> StepResult:
-    """``advance_one``'s floats as the arrays of a ``StepResult`` (either float path's): one
-    read-only array of every value, and the fields views of it (one array is built, not ten; a
-    caller writing into a field gets an error, not a change in the others)."""
     u, rate_x, rate_y, phi, eta_x, eta_y, coordination_x, coordination_y = law
-    f, f1, f2 = law_point
-    n = len(u)
+    return StepFloats(
+        tuple(x_row), (wx, wy),
+        LawFloats(tuple(u), (rate_x, rate_y), tuple(phi), (eta_x, eta_y), (coordination_x, coordination_y), law_point),
+        min_seen, steps, limited,
+    )  # fmt: skip
+
+
+def _step_result(step: StepFloats) -> StepResult:
+    """A ``StepFloats`` as the arrays of a ``StepResult``: one read-only array of every value, and
+    the fields views of it (one array is built, not ten; a caller writing into a field gets an
+    error, not a change in the others)."""
+    law = step.law
+    f, f1, f2 = law.point
+    n = len(law.u)
     values = np.array([[
-        *x_row, wx, wy, *u, rate_x, rate_y, *phi, eta_x, eta_y, coordination_x, coordination_y, *f, *f1, *f2,
-        min_seen,
+        *step.x, *step.omega, *law.u, *law.omega_rate, *law.phi, *law.eta, *law.coordination, *f, *f1, *f2,
+        step.min_distance_bound,
     ]])  # fmt: skip
     values.flags.writeable = False
     a = 2 * n + 2
@@ -764,8 +815,8 @@ def _step_result(
         values[:, c + 2 * n : c + 3 * n]),
     )  # fmt: skip
     return StepResult(
-        values[:, :n], values[:, n : n + 2], output, values[0, c + 3 * n :], steps,
-        np.array([limited], dtype=np.intp),
+        values[:, :n], values[:, n : n + 2], output, values[0, c + 3 * n :], step.substeps,
+        np.array([step.limited], dtype=np.intp),
     )  # fmt: skip
 
 

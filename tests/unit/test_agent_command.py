@@ -43,8 +43,10 @@ def _fly(
         t = k * dt
         if k % steps_per_tick == 0:
             agent.omega = omega0 + t * drift
+            point = surface.evaluate(agent.omega)  # the agent's law in floats (cgvf.networked.LawFloats)
             law = SimpleNamespace(
-                u=wanted(t)[None, :], omega_rate=drift[None, :], point=surface.evaluate(agent.omega)
+                u=tuple(wanted(t).tolist()), omega_rate=tuple(drift.tolist()),
+                point=tuple(tuple(field[0].tolist()) for field in point),
             )
             command = agent._command(law)
         if t > duration_s - 2.0:
@@ -71,8 +73,8 @@ def test_compensating_the_wrong_lag_is_worse_than_the_right_one() -> None:
 def test_ideal_vehicles_get_the_law_s_u_unchanged() -> None:
     scenario = loads_scenario(SCENARIO)
     agent = Agent(AgentConfig(robot_id=0, scenario=scenario, duration_s=10.0), lambda key, payload: None)
-    law = SimpleNamespace(u=np.array([[1.0, 2.0, 3.0]]), omega_rate=np.array([[-1.0, -1.0]]))
-    np.testing.assert_array_equal(agent._command(law), [1.0, 2.0, 3.0])
+    law = SimpleNamespace(u=(1.0, 2.0, 3.0), omega_rate=(-1.0, -1.0))  # the law in floats (LawFloats)
+    assert agent._command(law) == (1.0, 2.0, 3.0)
 
 
 def test_the_lag_is_validated() -> None:

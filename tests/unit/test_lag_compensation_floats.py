@@ -81,8 +81,9 @@ def test_the_agent_sends_the_vectorized_command() -> None:
     for _ in range(20):
         agent.omega = rng.uniform(-3.0, 3.0, (1, 2))
         point = agent.surface.evaluate(agent.omega)
-        law = SimpleNamespace(u=rng.uniform(-2.0, 2.0, (1, 3)), point=point)
-        want = lag_compensated_velocity(
-            law.u, agent.omega, agent.drift, point, agent.surface, 0.025, 0.1, 0.04
-        )
+        u = rng.uniform(-2.0, 2.0, (1, 3))
+        # the agent's law in floats (cgvf.networked.LawFloats): u and the point it was evaluated at
+        floats = tuple(tuple(field[0].tolist()) for field in point)
+        law = SimpleNamespace(u=tuple(u[0].tolist()), point=floats)
+        want = lag_compensated_velocity(u, agent.omega, agent.drift, point, agent.surface, 0.025, 0.1, 0.04)
         np.testing.assert_allclose(agent._command(law), want[0], rtol=0, atol=1e-12)

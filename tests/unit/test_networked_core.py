@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import cgvf.networked as networked
-from cgvf.networked import SafetyConfig, advance_one
+from cgvf.networked import SafetyConfig, StepFloats, advance_one, advance_one_floats
 from cgvf.surfaces import Cylinder, Ellipsoid, ExpressionSurface, Plane, Sphere, Surface, Torus
 from tests.unit.test_networked_scalar import PARAMS, _assert_close, _random_case
 
@@ -39,9 +39,9 @@ def test_the_compiled_core_is_built_where_a_compiler_is() -> None:
     if shutil.which(compiler) is None:
         pytest.skip(f"no C compiler ({compiler}) here: the Python path runs")
     if os.environ.get("CGVF_CORE") == "python":
-        assert networked.CORE == "python"
+        assert networked.core_name() == "python"
         return
-    assert networked.CORE == "c", "cgvf._core did not build: run `make venv` and read pip's output"
+    assert networked.core_name() == "c", "cgvf._core did not build: run `make venv` and read pip's output"
 
 
 def _rows(view: Any) -> list[tuple[float, ...]]:
@@ -56,23 +56,28 @@ def _rows(view: Any) -> list[tuple[float, ...]]:
 
 def _both(
     monkeypatch: pytest.MonkeyPatch, args: tuple[Any, ...], kwargs: dict[str, Any], final_law: bool
-) -> tuple[Any, Any]:
+) -> tuple[StepFloats, StepFloats]:
     t0, t1, x, omega, hat, hat_rate, view, surface, params, safety = args
     cap = float(min(kwargs["speed_cap"][0], safety.max_relative_speed))
-    call = (t0, t1, x, omega, hat, hat_rate, _rows(view), surface, params, safety, kwargs.get("x_velocity"), cap)
+    velocity = kwargs.get("x_velocity")
+    call = (
+        t0, t1, tuple(x[0].tolist()), tuple(omega[0].tolist()), tuple(hat[0].tolist()), tuple(hat_rate[0].tolist()),
+        _rows(view), surface, params, safety, None if velocity is None else tuple(velocity[0].tolist()), cap,
+    )  # fmt: skip
     monkeypatch.setattr(networked, "_CORE", COMPILED)
-    compiled = advance_one(*call, final_law=final_law)
+    compiled = advance_one_floats(*call, final_law=final_law)
     monkeypatch.setattr(networked, "_CORE", None)
-    python = advance_one(*call, final_law=final_law)
+    python = advance_one_floats(*call, final_law=final_law)
     return compiled, python
 
 
-def _fields(result: Any) -> list[tuple[str, np.ndarray]]:
-    law = result.law
+def _fields(step: StepFloats) -> list[tuple[str, Any]]:
+    law = step.law
+    f, f1, f2 = law.point
     return [
-        ("x", result.x), ("omega", result.omega), ("min_distance_bound", result.min_distance_bound),
+        ("x", step.x), ("omega", step.omega), ("min_distance_bound", step.min_distance_bound),
         ("u", law.u), ("omega_rate", law.omega_rate), ("phi", law.phi), ("eta", law.eta),
-        ("coordination", law.coordination), ("f", law.point.f), ("f1", law.point.f1), ("f2", law.point.f2),
+        ("coordination", law.coordination), ("f", f), ("f1", f1), ("f2", f2),
     ]  # fmt: skip
 
 
@@ -87,17 +92,44 @@ def test_the_compiled_path_is_the_python_path_over_random_states(
         args, kwargs = _random_case(rng, surface)
         # with and without the law at the end of the tick (agents skip it between diagnostics)
         compiled, python = _both(monkeypatch, args, kwargs, final_law=bool(rng.random() < 0.5))
-        assert compiled.substeps == python.substeps
-        assert compiled.limited.tolist() == python.limited.tolist()
-        limited += int(python.limited[0] > 0)
+        assert compiled.substeps == python.substeps and compiled.limited == python.limited
+        limited += python.limited
         for (name, got), (_, want) in zip(_fields(compiled), _fields(python), strict=True):
-            _assert_close(got, want, name)
+            assert all(type(v) is float for v in np.ravel(got).tolist()), name
+            _assert_close(np.array(got), np.array(want), name)
             compared += 1
-            exact += bool(np.array_equal(got, want))
+            exact += got == want
     assert limited > 20  # the safety rule acted in enough of the cases to be compared
     # the same arithmetic: almost every field to the last bit (hypot is the one C library call
     # whose last bit may differ from Python's)
     assert exact >= 0.99 * compared, f"{exact} of {compared} fields bit for bit"
+
+
+def test_the_array_form_is_the_float_form() -> None:
+    # advance_one (arrays in and out, what the tests and lab.netsim call) is advance_one_floats
+    # on the same rows, every field to the last bit
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        args, kwargs = _random_case(rng, Torus())
+        t0, t1, x, omega, hat, hat_rate, view, surface, params, safety = args
+        cap = float(min(kwargs["speed_cap"][0], safety.max_relative_speed))
+        velocity = kwargs.get("x_velocity")
+        arrays = advance_one(t0, t1, x, omega, hat, hat_rate, _rows(view), surface, params, safety, velocity, cap)
+        floats = advance_one_floats(
+            t0, t1, tuple(x[0].tolist()), tuple(omega[0].tolist()), tuple(hat[0].tolist()),
+            tuple(hat_rate[0].tolist()), _rows(view), surface, params, safety,
+            None if velocity is None else tuple(velocity[0].tolist()), cap,
+        )  # fmt: skip
+        law = arrays.law
+        assert arrays.x[0].tolist() == list(floats.x) and arrays.omega[0].tolist() == list(floats.omega)
+        assert arrays.min_distance_bound.tolist() == [floats.min_distance_bound]
+        assert arrays.substeps == floats.substeps and arrays.limited.tolist() == [floats.limited]
+        for name in ("u", "omega_rate", "phi", "eta", "coordination"):
+            assert getattr(law, name)[0].tolist() == list(getattr(floats.law, name)), name
+        for got, want in zip(law.point, floats.law.point, strict=True):
+            assert got[0].tolist() == list(want)
+        with pytest.raises(ValueError, match="read-only"):
+            arrays.omega[0, 0] = 1.0  # one array under every field: a write would change others
 
 
 @needs_core
