@@ -233,8 +233,8 @@ class Agent:
         ids = list(scenario.robots.ids)
         self.index = ids.index(cfg.robot_id)
         x0, omega0, _ = initial_state(scenario)
-        # The robot's own state in floats (``x``, ``omega``, ``omega_hat`` are its (1, n) / (1, 2)
-        # / (2,) array views): the tick runs on floats, no array is built (advance_one_floats).
+        # The robot's own state in floats (``x``, ``omega``, ``omega_hat`` give it as (1, n) / (1, 2)
+        # / (2,) arrays, built on each read): the tick runs on floats, no array is built.
         self.x = x0[self.index : self.index + 1]
         self.omega = omega0[self.index : self.index + 1]
         self.drift = target_rate(self.n, self.params.m)

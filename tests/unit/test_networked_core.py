@@ -24,7 +24,7 @@ from cgvf.networked import SafetyConfig, StepFloats, advance_one, advance_one_fl
 from cgvf.surfaces import Cylinder, Ellipsoid, ExpressionSurface, Plane, Sphere, Surface, Torus
 from tests.unit.test_networked_scalar import PARAMS, _assert_close, _random_case
 
-COMPILED = networked._CORE if networked._CORE is not None else None
+COMPILED = networked._CORE
 needs_core = pytest.mark.skipif(COMPILED is None, reason="cgvf._core is not built here")
 SURFACES = [
     Torus(), Ellipsoid(1.5, 2.0, 0.7), Sphere(2.0), Cylinder(1.3), Plane(),
