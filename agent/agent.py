@@ -24,7 +24,7 @@ import resource
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -176,6 +176,10 @@ class AgentConfig:
             )
 
 
+_Heard = tuple[int, float, tuple[float, float], float]
+"""A RobotState as the delay line holds it: ``(robot_id, t_send, omega_rad, speed_bound_rad_s)``."""
+
+
 @dataclass
 class _Neighbour:
     """What is known of one neighbour; updated in place as its states arrive."""
@@ -271,6 +275,9 @@ class Agent:
         self.inbox: DelayLine[Any] = DelayLine()
         self.rejects = wire.RejectCounter()
         self.guard = wire.SequenceGuard()  # RobotState by robot id, TargetState as "target"
+        self.fast_receive = True
+        """False: every RobotState through ``wire.decode_or_count`` (the reference the tests
+        hold ``on_robot_states``' shortcut to)."""
         # states keyed by cell (agent/neighbourhood.py): None = all-to-all on keys.omega
         side = scenario.swarm.neighbourhood_cell_rad
         self.cells = None if side <= 0 else CellScheme(
@@ -372,38 +379,76 @@ class Agent:
     def on_robot_state(
         self, payload: bytes, key: str, t_receive: float, arrived_after: float | None = None
     ) -> None:
-        """A neighbour's RobotState, received by ``t_receive``; drained from a queue, it arrived
-        after ``arrived_after`` (the previous drain), and its send time is then the best estimate
-        of its arrival (loopback transport is ~ms), which the link model's delay starts from.
-        The slow-key copy of a state heard on its cell key (or the reverse) is dropped and
-        counted in ``states_duplicate``, not as a reject."""
+        """A neighbour's RobotState, received by ``t_receive``: :meth:`on_robot_states` of one."""
+        self.on_robot_states(((payload, key),), t_receive, arrived_after)
+
+    def on_robot_states(
+        self,
+        samples: Iterable[tuple[bytes, str]],
+        t_receive: float,
+        arrived_after: float | None = None,
+    ) -> None:
+        """Neighbours' RobotStates ``(payload, key)``, in the order heard, received by
+        ``t_receive``; drained from a queue, they arrived after ``arrived_after`` (the previous
+        drain), and a send time is then the best estimate of its arrival (loopback transport is
+        ~ms), which the link model's delay starts from. The slow-key copy of a state heard on
+        its cell key (or the reverse) is dropped and counted in ``states_duplicate``, not as a
+        reject.
+
+        Each state is judged in turn exactly as alone: decoded and checked, its sequence
+        judged, then the link model's fate and the delay line. A well-formed state on a known
+        key is read by ``wire.robot_state_fields`` (no message object); anything else, and
+        every state with ``fast_receive`` off, by ``wire.decode_or_count``, which counts the
+        reject's reason. The link model and the delay line take the batch under one lock each.
+        """
         # "from the future" judged on the sender's clock: ours plus the most any clock is ahead.
         # Before the epoch every robot announces its initial state stamped t = 0 (publish_initial):
         # valid at the epoch, not sent from the future, so it is judged against t >= 0.
         t_check = max(t_receive, 0.0) + self.clock_ahead_s
-        if self.cells is None:
-            msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_check)
-        else:
-            msg = self._decode_cell_state(payload, key, t_check)
-        if msg is None or msg.robot_id == self.cfg.robot_id:
+        future = max(t_check, 0.0) + wire.FUTURE_TOLERANCE_S
+        fields = wire.robot_state_fields if self.fast_receive else None
+        cells, guard, counters, own = self.cells, self.guard, self.counters, self.cfg.robot_id
+        heard: list[tuple[Any, float, float | None]] = []  # (sender, t_receive, t_send)
+        items: list[_Heard] = []
+        for payload, key in samples:
+            if cells is not None:
+                slow = wire.keys.is_omega_slow(key)
+                if cells.duplicate(payload, slow):
+                    counters.states_duplicate += 1
+                    continue
+            else:
+                slow = False
+            state = None if fields is None or slow else fields(payload, key)
+            if state is None or state[2] > future:
+                msg = self._decode_slow_copy(payload, key, t_check) if slow else wire.decode_or_count(
+                    wire.RobotState, payload, key, self.rejects, guard, t_check
+                )  # fmt: skip
+                if msg is None:
+                    continue
+                robot_id, t_send = msg.robot_id, msg.t_send
+                item = (robot_id, t_send, msg.omega_rad, msg.speed_bound_rad_s)
+            else:
+                robot_id, seq, t_send, omega, bound = state
+                reason = guard.check(robot_id, seq)
+                if reason is not None:
+                    self.rejects.count(reason)
+                    continue
+                item = (robot_id, t_send, omega, bound)
+            if robot_id == own:
+                continue
+            counters.messages_rx += 1
+            t_arrived = t_receive if arrived_after is None else min(max(t_send, arrived_after), t_receive)
+            heard.append((robot_id, t_arrived, t_send))
+            items.append(item)
+        if not heard:
             return
-        self.counters.messages_rx += 1
-        if arrived_after is not None:
-            t_receive = min(max(msg.t_send, arrived_after), t_receive)
-        deliver_at = self.link.decide(msg.robot_id, t_receive, msg.t_send)
-        if deliver_at is not None:
-            self.inbox.push(deliver_at, msg)
+        fates = self.link.decide_many(heard)
+        self.inbox.push_many([(at, item) for at, item in zip(fates, items, strict=True) if at is not None])
 
-    def _decode_cell_state(self, payload: bytes, key: str, t_receive: float) -> wire.RobotState | None:
-        """A state heard with the cells: its other key's copy is a duplicate, and so is a slow
-        copy the sender's newer cell states overtook (its own cell copy lost): neither is a reject."""
-        slow = wire.keys.is_omega_slow(key)
-        if self.cells is not None and self.cells.duplicate(payload, slow):
-            self.counters.states_duplicate += 1
-            return None
-        if not slow:
-            return wire.decode_or_count(wire.RobotState, payload, key, self.rejects, self.guard, t_receive)
-        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, None, t_receive)
+    def _decode_slow_copy(self, payload: bytes, key: str, t_check: float) -> wire.RobotState | None:
+        """A state heard on the slow key (not the other key's copy): a slow copy the sender's
+        newer cell states overtook (its own cell copy lost) is a duplicate, not a reject."""
+        msg = wire.decode_or_count(wire.RobotState, payload, key, self.rejects, None, t_check)
         if msg is None:
             return None
         last = self.guard.last(msg.robot_id)
@@ -493,21 +538,22 @@ class Agent:
     def _take_inbox(self, t: float) -> None:
         with self._lock:
             gone = set(self.gone)
+        neighbours, heard, in_law = self.neighbours, self.heard, self.in_law
         for msg in self.inbox.pop_due(t):
-            if isinstance(msg, wire.RobotState):
-                if msg.robot_id in gone:  # late copies of a robot forgotten: not brought back
+            if type(msg) is tuple:  # a RobotState as _Heard
+                robot_id, t_send, omega, bound = msg
+                if robot_id in gone:  # late copies of a robot forgotten: not brought back
                     continue
-                self.heard.add(msg.robot_id)
-                old = self.neighbours.get(msg.robot_id)
-                bound = msg.speed_bound_rad_s
+                heard.add(robot_id)
+                old = neighbours.get(robot_id)
                 if old is None:
-                    self.neighbours[msg.robot_id] = _Neighbour(msg.omega_rad, msg.t_send, bound, bound)
+                    neighbours[robot_id] = _Neighbour(omega, t_send, bound, bound)
                     self.law_may_grow = True
-                elif msg.t_send >= old.t_sent:  # in place: no object per message
+                elif t_send >= old.t_sent:  # in place: no object per message
                     old.speed_bound_before = old.speed_bound if old.speed_bound > bound else bound
-                    old.omega, old.t_sent, old.speed_bound = msg.omega_rad, msg.t_send, bound
+                    old.omega, old.t_sent, old.speed_bound = omega, t_send, bound
                     old.row = None
-                    if msg.robot_id not in self.in_law:
+                    if robot_id not in in_law:
                         self.law_may_grow = True
             elif isinstance(msg, wire.TargetState):
                 if msg.t_send >= self.target[1]:
@@ -1050,16 +1096,16 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         nonlocal last_drain
         now = clock.now()
         if hood is None:
+            samples = []
             while (sample := states.try_recv()) is not None:
-                agent.counters.states_delivered += 1
-                agent.on_robot_state(sample.payload.to_bytes(), str(sample.key_expr), now, last_drain)
+                samples.append((sample.payload.to_bytes(), str(sample.key_expr)))
         else:
             cell = agent.own_cell()
             assert cell is not None
             hood.follow(cell, now)
-            agent.counters.states_delivered += hood.drain(
-                lambda payload, key: agent.on_robot_state(payload, key, now, last_drain)
-            )
+            samples = hood.take()
+        agent.counters.states_delivered += len(samples)
+        agent.on_robot_states(samples, now, last_drain)
         last_drain = now
 
     if agent.hears_target:

@@ -17,7 +17,7 @@ live: docs/NETWORKED.md section 5.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import Any
 
 from swarm import messages as wire
@@ -195,14 +195,13 @@ class CellSubscriptions:
                 del self.leaving[key]
                 self.cells.pop(key).undeclare()
 
-    def drain(self, handle: Callable[[bytes, str], None]) -> int:
-        """Hand every waiting sample to ``handle(payload, key)``, full-rate cells first; the count."""
-        count = 0
+    def take(self) -> list[tuple[bytes, str]]:
+        """Every waiting sample as ``(payload, key)``, full-rate cells first."""
+        samples = []
         for ring in (*self.cells.values(), self.slow):
             while (sample := ring.try_recv()) is not None:
-                handle(sample.payload.to_bytes(), str(sample.key_expr))
-                count += 1
-        return count
+                samples.append((sample.payload.to_bytes(), str(sample.key_expr)))
+        return samples
 
     def put(self, key: str, payload: bytes) -> None:
         """Publish a state: one publisher for the slow key and one for the current cell (the

@@ -30,7 +30,7 @@ import itertools
 import math
 import threading
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Generic, TypeVar
 
@@ -273,6 +273,11 @@ class _Link:
     next_draw: int = 0
     bad: bool = False
     last_deliver_at: float = -math.inf
+    ideal: bool = field(init=False)
+    """``params.ideal``, read for every message."""
+
+    def __post_init__(self) -> None:
+        self.ideal = self.params.ideal
 
     def uniforms(self) -> tuple[float, float, float, float]:
         if self.next_draw >= len(self.draws):
@@ -330,45 +335,61 @@ class LinkModel:
         float or None
             Swarm time at which to deliver it [s], or None if the link dropped it.
         """
+        return self.decide_many(((sender_id, t_receive, t_send),))[0]
+
+    def decide_many(
+        self, messages: Iterable[tuple[Endpoint, float, float | None]]
+    ) -> list[float | None]:
+        """:meth:`decide` for each ``(sender_id, t_receive, t_send)`` in turn, under one lock:
+        the fates, in order (an agent hands over a tick's worth of states at once)."""
+        fates: list[float | None] = []
         with self._lock:
-            link = self._link(sender_id)
-            stats, total = link.stats, self._total
-            stats.received += 1
-            total.received += 1
-            params = link.params
-            if params.ideal:
-                deliver_at = t_receive
-            else:
-                u_chain, u_burst, u_loss, u_jitter = link.uniforms()
-                burst = params.burst
-                if burst is not None:
-                    if link.bad:
-                        link.bad = u_chain >= burst.p_bad_to_good
-                    else:
-                        link.bad = u_chain < burst.p_good_to_bad
-                    if u_burst < (burst.loss_bad if link.bad else burst.loss_good):
-                        stats.dropped_burst += 1
-                        total.dropped_burst += 1
-                        return None
-                if u_loss < params.loss:
-                    stats.dropped_loss += 1
-                    total.dropped_loss += 1
-                    return None
-                base = t_receive if t_send is None else t_send
-                deliver_at = max(t_receive, base + params.delay_s + params.jitter_s * u_jitter)
-            if deliver_at < link.last_deliver_at:
-                if params.reorder:
-                    stats.reordered += 1
-                    total.reordered += 1
+            total = self._total
+            for sender_id, t_receive, t_send in messages:
+                fates.append(self._decide(sender_id, t_receive, t_send, total))
+        return fates
+
+    def _decide(
+        self, sender_id: Endpoint, t_receive: float, t_send: float | None, total: LinkStats
+    ) -> float | None:
+        link = self._link(sender_id)
+        stats = link.stats
+        stats.received += 1
+        total.received += 1
+        params = link.params
+        if link.ideal:
+            deliver_at = t_receive
+        else:
+            u_chain, u_burst, u_loss, u_jitter = link.uniforms()
+            burst = params.burst
+            if burst is not None:
+                if link.bad:
+                    link.bad = u_chain >= burst.p_bad_to_good
                 else:
-                    deliver_at = link.last_deliver_at
-            link.last_deliver_at = max(link.last_deliver_at, deliver_at)
-            stats.delivered += 1
-            total.delivered += 1
-            if deliver_at > t_receive:
-                stats.delayed += 1
-                total.delayed += 1
-            return deliver_at
+                    link.bad = u_chain < burst.p_good_to_bad
+                if u_burst < (burst.loss_bad if link.bad else burst.loss_good):
+                    stats.dropped_burst += 1
+                    total.dropped_burst += 1
+                    return None
+            if u_loss < params.loss:
+                stats.dropped_loss += 1
+                total.dropped_loss += 1
+                return None
+            base = t_receive if t_send is None else t_send
+            deliver_at = max(t_receive, base + params.delay_s + params.jitter_s * u_jitter)
+        if deliver_at < link.last_deliver_at:
+            if params.reorder:
+                stats.reordered += 1
+                total.reordered += 1
+            else:
+                deliver_at = link.last_deliver_at
+        link.last_deliver_at = max(link.last_deliver_at, deliver_at)
+        stats.delivered += 1
+        total.delivered += 1
+        if deliver_at > t_receive:
+            stats.delayed += 1
+            total.delayed += 1
+        return deliver_at
 
     def stats(self) -> dict[Endpoint, LinkStats]:
         """A snapshot of the counters per sender."""
@@ -399,6 +420,13 @@ class DelayLine(Generic[T]):
     def push(self, deliver_at: float, item: T) -> None:
         with self._lock:
             heapq.heappush(self._heap, (deliver_at, next(self._order), item))
+
+    def push_many(self, items: Iterable[tuple[float, T]]) -> None:
+        """:meth:`push` each ``(deliver_at, item)`` in turn, under one lock."""
+        with self._lock:
+            heap, order = self._heap, self._order
+            for deliver_at, item in items:
+                heapq.heappush(heap, (deliver_at, next(order), item))
 
     def pop_due(self, now: float) -> list[T]:
         """Remove and return every item with ``deliver_at <= now``, earliest first."""

@@ -540,6 +540,36 @@ class RobotState(_Message):
     speed_bound_rad_s: float = 50.0
 
 
+_STATE_STRUCT = RobotState._STRUCT
+_STATE_FLOATS = RobotState._FLOATS
+_STATE_HEADER = (MAGIC, VERSION, RobotState.TYPE)
+_STATE_KIND = RobotState.KIND
+
+
+def robot_state_fields(
+    buf: bytes, key: str
+) -> tuple[int, int, float, tuple[float, float], float] | None:
+    """``(robot_id, seq, t_send, omega_rad, speed_bound_rad_s)`` of a well-formed RobotState on a
+    key already checked for its id (``_check_key``'s cache), or None for anything else.
+
+    The receive path's shortcut for the common case: what it returns is what
+    ``RobotState.from_bytes(buf, key)`` holds, with no object built. None says nothing about why;
+    the caller then runs ``from_bytes`` (or :func:`decode_or_count`), which names the reason,
+    and remembers the key once it is correct."""
+    if len(buf) != _STATE_STRUCT.size or type(key) is not str:
+        return None
+    flat = _STATE_STRUCT.unpack(buf)
+    robot_id = flat[3]
+    if (
+        flat[:3] != _STATE_HEADER
+        or robot_id > MAX_ROBOT_ID
+        or not all(map(math.isfinite, _STATE_FLOATS(flat)))
+        or (key, _STATE_KIND, robot_id) not in _KEYS_SEEN
+    ):
+        return None
+    return robot_id, flat[4], flat[5], flat[6:8], flat[10]
+
+
 @dataclass(frozen=True, slots=True)
 class TargetState(_Message):
     """The virtual target's Omega* and its rate (dynamic_virtual_target), on ``cgvf/<swarm>/target``."""

@@ -146,11 +146,9 @@ def test_a_robot_crossing_cells_at_the_promised_speed_is_heard_at_full_rate_befo
                 if distance < SENSING_RAD:
                     trial.distance_r_reached = True
 
-                def heard(payload: bytes, key: str, trial: Crossing = trial, d: float = distance) -> None:
+                for _, key in hood.take():
                     if not wire.keys.is_omega_slow(key) and not trial.distance_r_reached:
-                        trial.heard_full.append(d)
-
-                hood.drain(heard)
+                        trial.heard_full.append(distance)
                 if publish:
                     omega = tuple((sender_at + to_swarm).tolist())
                     in_frame = drifting_omega(omega, drift_t, DRIFT)
