@@ -324,6 +324,8 @@ class Agent:
         self.uses_estimator = heard_by != "all"
         self.seq: dict[str, int] = {}
         self._send_keys: dict[type, str] = {}
+        self._state_key = wire.keys.omega(self.swarm, cfg.robot_id)
+        self._command_key = wire.keys.cmd(self.swarm, cfg.robot_id)
         self.counters = AgentCounters()
         self.law: LawFloats | None = None
         self._lock = threading.Lock()
@@ -855,17 +857,8 @@ class Agent:
     def publish_initial(self, t_valid: float) -> None:
         """Before the epoch: announce the initial Omega (valid at t = 0) with the floor promise."""
         promise = self.promises.promise(t_valid, 0.0, 0.0)
-        self._send_state(
-            wire.RobotState(
-                self.cfg.robot_id,
-                self._next_seq("omega"),
-                t_valid,
-                self._omega,
-                self.drift_floats,
-                promise,
-            ),
-            None,  # every announcement on the slow key too: all robots hear it
-        )
+        # every announcement on the slow key too (t_tick None): all robots hear it
+        self._send_state(t_valid, self._omega, self.drift_floats, promise, None)
 
     def _next_seq(self, kind: str) -> int:
         # One counter per message kind: each key's sequence is then consecutive, so a receiver
@@ -881,15 +874,26 @@ class Agent:
         self.publish(key, msg.to_bytes())
         self.counters.messages_tx += 1
 
-    def _send_state(self, msg: wire.RobotState, t_tick: float | None) -> None:
-        """A RobotState on keys.omega, or with the cells on its cell's key and the slow key when
-        due at the tick scheduled for ``t_tick`` (None: always)."""
+    def _send_state(
+        self, t_send: float, omega: tuple[float, float], rate: tuple[float, float], promise: float,
+        t_tick: float | None,
+    ) -> None:
+        """This robot's RobotState (the next sequence number) on keys.omega, or with the cells
+        on its cell's key and the slow key when due at the tick scheduled for ``t_tick``
+        (None: always). Encoded from the floats, with no message object (wire.encode_robot_state)."""
+        rid = self.cfg.robot_id
+        payload = wire.encode_robot_state(rid, self._next_seq("omega"), t_send, omega, rate, promise)
         if self.cells is None:
-            self._send(msg)
-            return
-        payload = msg.to_bytes()
-        for key in self.cells.publish_keys(msg.omega_rad, msg.t_send, self.drift_floats, t_tick):
-            self.publish(key, payload)
+            self.publish(self._state_key, payload)
+        else:
+            for key in self.cells.publish_keys(omega, t_send, self.drift_floats, t_tick):
+                self.publish(key, payload)
+        self.counters.messages_tx += 1
+
+    def _send_command(self, t_send: float, velocity: tuple[float, ...]) -> None:
+        """A VelocityCommand of three axes (wire.encode_velocity_command)."""
+        rid = self.cfg.robot_id
+        self.publish(self._command_key, wire.encode_velocity_command(rid, self._next_seq("cmd"), t_send, velocity))
         self.counters.messages_tx += 1
 
     def own_cell(self) -> tuple[int, int] | None:
@@ -911,12 +915,7 @@ class Agent:
         omega = self._omega
         if published_state:
             promise = self.promises.promise(t, self.wanted_speed, self.actual_speed)
-            self._send_state(
-                wire.RobotState(
-                    rid, self._next_seq("omega"), t, omega, law.omega_rate, promise
-                ),
-                t_tick,
-            )
+            self._send_state(t, omega, law.omega_rate, promise, t_tick)
             if self.uses_estimator:
                 self._send(wire.EstimateState(rid, self._next_seq("estimate"), t, self._hat))
             self.last_publish_slot = publish_slot
@@ -928,10 +927,10 @@ class Agent:
             else:  # padded with zeros to three axes, as u below
                 command = self._command(law)[:3]
                 velocity = (*command, *(0.0,) * (3 - len(command)))
-            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, velocity))
+            self._send_command(t, velocity)
         elif published_state:  # u as it is (``_command``), padded with zeros to three axes
             u = law.u[:3]
-            self._send(wire.VelocityCommand(rid, self._next_seq("cmd"), t, (*u, *(0.0,) * (3 - len(u)))))
+            self._send_command(t, (*u, *(0.0,) * (3 - len(u))))
         if not self._diagnostics_due(t_tick):
             return
         self.last_diagnostics_slot = _slot(t_tick, self.cfg.diagnostics_rate_hz)

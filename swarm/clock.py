@@ -47,6 +47,20 @@ class Clock(Protocol):
         ...
 
 
+SHORT_WAIT_S = 0.1
+"""A wait of up to this long with a ``stop`` event is one ``time.sleep`` and then a look at the
+event (:func:`wait_or_stop`): a control tick's sleep, 20-50 times a second, without the Python
+condition variable that ``Event.wait`` runs; ``stop`` is then seen at most this late."""
+
+
+def wait_or_stop(stop: threading.Event, seconds: float) -> bool:
+    """Sleep ``seconds`` (> 0) unless ``stop`` is set first; True if it is set."""
+    if seconds <= SHORT_WAIT_S:
+        time.sleep(seconds)
+        return stop.is_set()
+    return stop.wait(seconds)
+
+
 class _Disciplined:
     """Wall-clock reading advancing with ``time.monotonic()``, plus a correction toward a
     reference clock (the target's): what :class:`SwarmClock` and :class:`PendingEpochClock` share.
@@ -181,7 +195,7 @@ class SwarmClock(_Disciplined):
                 time.sleep(remaining)
             return True
         if remaining > 0:
-            return not stop.wait(remaining)
+            return not wait_or_stop(stop, remaining)
         return not stop.is_set()
 
 
@@ -298,7 +312,7 @@ class PendingEpochClock(_Disciplined):
                 remaining = min(remaining, 0.05)
             if stop is None:
                 time.sleep(remaining)
-            elif stop.wait(remaining):
+            elif wait_or_stop(stop, remaining):
                 return False
             if self.known and t_s - self.now() <= 0:
                 return True

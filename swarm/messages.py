@@ -627,6 +627,38 @@ class VelocityCommand(_Message):
     vel_enu_m_s: tuple[float, float, float]
 
 
+_CMD_STRUCT = VelocityCommand._STRUCT
+_ENCODE_ERRORS = (struct.error, TypeError, ValueError)
+
+
+def encode_robot_state(
+    robot_id: int, seq: int, t_send: float, omega_rad: Sequence[float], omega_rate_rad_s: Sequence[float],
+    speed_bound_rad_s: float,
+) -> bytes:
+    """``RobotState(...).to_bytes()``, the same bytes, without the object for a sender's own
+    ints and floats; anything else is built as the message, which checks it and names the field."""
+    if type(robot_id) is int and type(seq) is int and robot_id <= MAX_ROBOT_ID:
+        try:
+            (w1, w2), (r1, r2) = omega_rad, omega_rate_rad_s
+            return _STATE_STRUCT.pack(
+                MAGIC, VERSION, RobotState.TYPE, robot_id, seq, t_send, w1, w2, r1, r2, speed_bound_rad_s
+            )
+        except _ENCODE_ERRORS:
+            pass
+    return RobotState(robot_id, seq, t_send, omega_rad, omega_rate_rad_s, speed_bound_rad_s).to_bytes()  # type: ignore[arg-type]
+
+
+def encode_velocity_command(robot_id: int, seq: int, t_send: float, vel_enu_m_s: Sequence[float]) -> bytes:
+    """``VelocityCommand(...).to_bytes()`` as :func:`encode_robot_state` is RobotState's."""
+    if type(robot_id) is int and type(seq) is int and robot_id <= MAX_ROBOT_ID:
+        try:
+            v1, v2, v3 = vel_enu_m_s
+            return _CMD_STRUCT.pack(MAGIC, VERSION, VelocityCommand.TYPE, robot_id, seq, t_send, v1, v2, v3)
+        except _ENCODE_ERRORS:
+            pass
+    return VelocityCommand(robot_id, seq, t_send, vel_enu_m_s).to_bytes()  # type: ignore[arg-type]
+
+
 @dataclass(frozen=True, slots=True)
 class VehiclePose(_Message):
     """A vehicle's measured position [m] and velocity [m/s] in ENU, bridge -> agent, on ``.../pose/<id>``.
