@@ -27,12 +27,12 @@ COPY simhost ./simhost
 COPY lab ./lab
 COPY scenarios ./scenarios
 # --no-deps: nothing but the pins above; pip check fails the build if a pin is missing or wrong.
-# A C compiler for this layer only: the agents' compiled core (cgvf/_core.c, setup.py) is built,
+# A C compiler for this layer only: the agents' compiled modules (cgvf/_core.c, swarm/_wire.c, setup.py) are built,
 # then the compiler leaves the image. Without it the install still succeeds, on the Python path.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends gcc libc6-dev \
     && pip install --no-deps . && pip check \
-    && python -c "import cgvf._core" \
+    && python -c "import cgvf._core, swarm._wire" \
     && apt-get purge -y gcc libc6-dev && apt-get autoremove -y && rm -rf /var/lib/apt/lists/*
 
 # A user of its own, never root. `cgvf compose` runs every service as the user who owns the

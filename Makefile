@@ -11,7 +11,7 @@ OUT    ?= runs/demo
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml setup.py cgvf/_core.c
+$(STAMP): pyproject.toml setup.py cgvf/_core.c swarm/_wire.c
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,view]'

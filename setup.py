@@ -1,9 +1,10 @@
-"""The one thing pyproject.toml cannot say: the optional compiled core (cgvf/_core.c).
+"""The one thing pyproject.toml cannot say: the optional compiled modules (cgvf/_core.c, the
+agents' integrator; swarm/_wire.c, their receive shortcut).
 
-``optional=True``: where no C compiler is found (the slim Docker image), the install goes on
-without it and every agent runs the pure Python path it mirrors (``cgvf.networked.core_name()``
-says which one runs). -ffp-contract=off: no multiply-add is fused, so the C arithmetic is the
-Python arithmetic operation for operation.
+``optional=True``: where no C compiler is found, the install goes on without them and every agent
+runs the pure Python paths they mirror (``cgvf.networked.core_name()`` says which one runs;
+``CGVF_CORE``, cgvf/compiled.py, chooses). -ffp-contract=off: no multiply-add is fused, so the C
+arithmetic is the Python arithmetic operation for operation.
 """
 
 from setuptools import Extension, setup
@@ -15,6 +16,7 @@ setup(
             ["cgvf/_core.c"],
             optional=True,
             extra_compile_args=["-O2", "-ffp-contract=off"],
-        )
+        ),
+        Extension("swarm._wire", ["swarm/_wire.c"], optional=True, extra_compile_args=["-O2"]),
     ]
 )

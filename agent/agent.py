@@ -399,9 +399,10 @@ class Agent:
 
         Each state is judged in turn exactly as alone: decoded and checked, its sequence
         judged, then the link model's fate and the delay line. A well-formed state on a known
-        key is read by ``wire.robot_state_fields`` (no message object); anything else, and
-        every state with ``fast_receive`` off, by ``wire.decode_or_count``, which counts the
-        reject's reason. The link model and the delay line take the batch under one lock each.
+        key is read by ``wire.take_robot_states`` (all-to-all) or ``wire.robot_state_fields``
+        (with the cells), with no message object; anything else, and every state with
+        ``fast_receive`` off, by ``wire.decode_or_count``, which counts the reject's reason.
+        The link model and the delay line take the batch under one lock each.
         """
         # "from the future" judged on the sender's clock: ours plus the most any clock is ahead.
         # Before the epoch every robot announces its initial state stamped t = 0 (publish_initial):
@@ -410,9 +411,20 @@ class Agent:
         future = max(t_check, 0.0) + wire.FUTURE_TOLERANCE_S
         fields = wire.robot_state_fields if self.fast_receive else None
         cells, guard, counters, own = self.cells, self.guard, self.counters, self.cfg.robot_id
+        # all-to-all, the plain states are taken in runs (wire.take_robot_states, compiled where
+        # built); the loop below judges the one that ended a run, and every state with the cells
+        take = wire.take_robot_states if fields is not None and cells is None else None
+        samples = samples if isinstance(samples, (list, tuple)) else list(samples)
         heard: list[tuple[Any, float, float | None]] = []  # (sender, t_receive, t_send)
         items: list[_Heard] = []
-        for payload, key in samples:
+        i, n = 0, len(samples)
+        while i < n:
+            if take is not None:
+                i = take(samples, i, guard, own, future, t_receive, arrived_after, heard, items)  # type: ignore[arg-type]
+                if i >= n:
+                    break
+            payload, key = samples[i]
+            i += 1
             if cells is not None:
                 slow = wire.keys.is_omega_slow(key)
                 if cells.duplicate(payload, slow):
@@ -438,12 +450,12 @@ class Agent:
                 item = (robot_id, t_send, omega, bound)
             if robot_id == own:
                 continue
-            counters.messages_rx += 1
             t_arrived = t_receive if arrived_after is None else min(max(t_send, arrived_after), t_receive)
             heard.append((robot_id, t_arrived, t_send))
             items.append(item)
         if not heard:
             return
+        counters.messages_rx += len(heard)
         fates = self.link.decide_many(heard)
         self.inbox.push_many([(at, item) for at, item in zip(fates, items, strict=True) if at is not None])
 
@@ -1289,9 +1301,9 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     ticks = max(agent.counters.ticks, 1)
     log.info(
         "robot %d loop thread CPU per tick: receive %.0f us, step %.0f us, wake-up and rest %.0f us "
-        "(the %s core of cgvf.networked)",
+        "(the %s core of cgvf.networked, the %s take of swarm.messages)",
         cfg.robot_id, 1e6 * agent.counters.loop_receive_s / ticks, 1e6 * agent.counters.loop_step_s / ticks,
-        1e6 * agent.counters.loop_other_s / ticks, networked_core(),
+        1e6 * agent.counters.loop_other_s / ticks, networked_core(), wire.take_name(),
     )  # fmt: skip
     return agent.counters
 

@@ -4,7 +4,8 @@ One ``agent.agent.Agent`` of the paper's case takes the RobotStates of its 21 ne
 tick, as ``run()`` hands them over after draining its RingChannel: ``on_robot_states`` (decode,
 validate, sequence, link model, delay line) on the tick's batch, then ``_take_inbox`` at the tick.
 Printed: microseconds of process time per message, for the agent's shortcut (``fast``) and for
-every state through ``wire.decode_or_count`` (``checked``, ``Agent.fast_receive`` off), in
+every state through ``wire.decode_or_count`` (``checked``, ``Agent.fast_receive`` off), and,
+where ``swarm/_wire.c`` is built, for the shortcut on its Python reference (``python take``), in
 alternating rounds of one run; with ``--profile`` the cProfile top entries of one ``fast`` round.
 No Zenoh: this is the Python side only (the transport is the floor of ``bench_scale``).
 
@@ -49,7 +50,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     ]  # fmt: skip
     count = args.ticks * (len(ids) - 1)
 
-    def receive(fast: bool, profiler: cProfile.Profile | None = None) -> float:
+    def receive(fast: bool, profiler: cProfile.Profile | None = None, python_take: bool = False) -> float:
+        compiled_take = wire._WIRE
+        if python_take:
+            wire._WIRE = None
+        try:
+            return _receive(fast, profiler)
+        finally:
+            wire._WIRE = compiled_take
+
+    def _receive(fast: bool, profiler: cProfile.Profile | None) -> float:
         agent = Agent(AgentConfig(robot_id=ids[0], scenario=scenario, duration_s=1e9), lambda key, payload: None)
         agent.fast_receive = fast
         last = -1.0
@@ -74,10 +84,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         receive(True, profiler)
         pstats.Stats(profiler).sort_stats("tottime").print_stats(14)
         return
-    print(f"bench_receive: {count} RobotStates a round, us of process time each")
+    print(f"bench_receive: {count} RobotStates a round, us of process time each "
+          f"(the shortcut's take: {wire.take_name()})")  # fmt: skip
     for round_ in range(1, args.rounds + 1):
         fast, checked = receive(True), receive(False)
-        print(f"round {round_}: fast {fast:.2f}, checked {checked:.2f} (fast / checked {fast / checked:.2f})")
+        line = f"round {round_}: fast {fast:.2f}, checked {checked:.2f} (fast / checked {fast / checked:.2f})"
+        if wire._WIRE is not None:
+            python = receive(True, python_take=True)
+            line += f"; python take {python:.2f} (fast / python take {fast / python:.2f})"
+        print(line)
 
 
 if __name__ == "__main__":

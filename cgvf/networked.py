@@ -63,7 +63,6 @@ of the others (``Pairs`` whose ``others`` differ per receiver).
 from __future__ import annotations
 
 import math
-import os
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -73,6 +72,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import compiled
 from .law import LawOutput, LawParams, Pairs, cgvf, target_rate
 from .surfaces import PointFloats, Surface, SurfacePoint, evaluate_point
 from .types import BoolArray, FloatArray, IntArray
@@ -82,22 +82,9 @@ BARRIER_FLOOR = 0.01
 
 
 def _load_core() -> ModuleType | None:
-    """The compiled float path of ``advance_one`` (``cgvf/_core.c``), or None for the Python one.
-
-    ``CGVF_CORE``: ``auto`` (default) the compiled one where it was built, ``c`` it or an error,
-    ``python`` the Python one (the reference the compiled one is held to, and a bench's before)."""
-    choice = os.environ.get("CGVF_CORE", "auto")
-    if choice not in ("auto", "c", "python"):
-        raise ValueError(f"CGVF_CORE={choice!r}: expected auto, c or python")
-    if choice == "python":
-        return None
-    try:
-        from . import _core
-    except ImportError as exc:
-        if choice == "c":
-            raise ImportError(f"CGVF_CORE=c, but cgvf._core is not built ({exc}): reinstall with a C compiler") from exc
-        return None
-    return _core
+    """The compiled float path of ``advance_one`` (``cgvf/_core.c``), or None for the Python one
+    (``CGVF_CORE``, cgvf.compiled)."""
+    return compiled.load("cgvf._core")
 
 
 _CORE = _load_core()

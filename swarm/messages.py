@@ -28,6 +28,8 @@ from dataclasses import dataclass, fields
 from functools import partial
 from typing import Any, ClassVar, TypeVar
 
+from cgvf import compiled
+
 MAGIC = b"CG"
 VERSION = 1
 MAX_ROBOT_ID = 2**31 - 1
@@ -1095,6 +1097,21 @@ class SequenceGuard:
         self._candidate[sender] = (seq, run)
         return "seq_jump"
 
+    def _accept_plain(self, sender: Hashable, seq: int) -> bool:
+        """:meth:`_judge`'s two plain accepts, the caller holding the lock: a sender's first
+        number, or one 1..``window`` ahead of its last (remembered: True); anything else False,
+        with nothing changed (then :meth:`check` judges it). ``swarm/_wire.c`` does the same."""
+        last = self._last.get(sender)
+        if last is None:
+            self._last[sender] = seq
+            return True
+        if 0 < (seq - last) % _SEQ_MOD <= self.window:
+            self._last[sender] = seq
+            if self._candidate:
+                self._candidate.pop(sender, None)
+            return True
+        return False
+
     def accept(self, sender: Hashable, seq: int) -> bool:
         """True (and remember ``seq``) if ``seq`` is a new message from ``sender``."""
         return self.check(sender, seq) is None
@@ -1161,6 +1178,63 @@ def decode_or_count(
         rejects.count(error.reason)
         return None
     return msg
+
+
+_WIRE = compiled.load("swarm._wire")
+
+
+def take_name() -> str:
+    """Which form :func:`take_robot_states` runs: "c" (``swarm/_wire.c``) or "python"."""
+    return "python" if _WIRE is None else "c"
+
+
+def take_robot_states(
+    samples: Sequence[tuple[bytes, str]], start: int, guard: SequenceGuard, own: int, future: float,
+    t_receive: float, arrived_after: float | None, heard: list[tuple[int, float, float]],
+    items: list[tuple[int, float, tuple[float, float], float]],
+) -> int:
+    """Take ``samples[start:]`` while each is plain: a well-formed RobotState on a key already
+    checked (:func:`robot_state_fields`), not sent after ``future``, whose sequence number the
+    guard takes at once (a sender's first, or 1..window ahead). For each, ``(robot_id,
+    t_arrived, t_send)`` is appended to ``heard`` and ``(robot_id, t_send, omega_rad,
+    speed_bound_rad_s)`` to ``items``, ``t_arrived`` being ``min(max(t_send, arrived_after),
+    t_receive)`` (``t_receive`` without ``arrived_after``); the receiver's own (``own``) is
+    judged by the guard and skipped. Returns the index of the first sample not plain, for which
+    nothing changed (``len(samples)`` when all were taken): the caller judges it through the
+    checked path and calls again from the next.
+
+    Compiled (``swarm/_wire.c``) where built; :func:`_take_robot_states_py` is the reference."""
+    with guard._lock:
+        if _WIRE is not None:
+            return int(_WIRE.take(
+                samples, start, _KEYS_SEEN, RobotState.KIND, guard._last, guard._candidate, guard.window, own,
+                future, t_receive, arrived_after, heard, items, VERSION, RobotState.TYPE, MAX_ROBOT_ID,
+            ))  # fmt: skip
+        return _take_robot_states_py(samples, start, guard, own, future, t_receive, arrived_after, heard, items)
+
+
+def _take_robot_states_py(
+    samples: Sequence[tuple[bytes, str]], start: int, guard: SequenceGuard, own: int, future: float,
+    t_receive: float, arrived_after: float | None, heard: list[tuple[int, float, float]],
+    items: list[tuple[int, float, tuple[float, float], float]],
+) -> int:
+    """:func:`take_robot_states` in Python, the guard's lock held by the caller."""
+    for i in range(start, len(samples)):
+        sample = samples[i]
+        if type(sample) is not tuple or len(sample) != 2 or type(sample[0]) not in (bytes, bytearray):
+            return i
+        state = robot_state_fields(*sample)
+        if state is None or state[2] > future:
+            return i
+        robot_id, seq, t_send, omega, bound = state
+        if not guard._accept_plain(robot_id, seq):
+            return i
+        if robot_id == own:
+            continue
+        t_arrived = t_receive if arrived_after is None else min(max(t_send, arrived_after), t_receive)
+        heard.append((robot_id, t_arrived, t_send))
+        items.append((robot_id, t_send, omega, bound))
+    return len(samples)
 
 
 def field_names(cls: type[Any]) -> Sequence[str]:
