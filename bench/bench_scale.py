@@ -26,7 +26,9 @@ Measured:
   of the control steps N * rate * duration;
 - CPU [% of one core] and RSS [MiB] per agent, from /proc/<pid>/stat and /status, sampled
   over the middle of the run (after start-up, before shutdown); RssAnon (the process's own
-  memory, without the shared libraries' pages) and the CPU of each thread of one robot
+  memory, without the shared libraries' pages), Pss (/proc/<pid>/smaps_rollup: each shared page
+  divided among the processes that map it, so N agents' Pss add up to the memory they take) and
+  the CPU of each thread of one robot
   (/proc/<pid>/task/*/stat: the main thread, Zenoh's app-0 and tx-0, ...) printed per row;
 - delivery latency of RobotState (publish -> recorder receive, one clock), p50 and p99;
 - whether the three objectives are met (``cgvf report`` on the recorded run).
@@ -136,6 +138,18 @@ def rss_mib(pid: int, field: str = "VmRSS") -> float | None:
     return None
 
 
+def pss_mib(pid: int) -> float | None:
+    """A process's proportional set size [MiB] (``Pss`` of /proc/<pid>/smaps_rollup): its own pages
+    plus each shared page divided by the number of processes mapping it."""
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
 def thread_cpu_s(pid: int) -> dict[str, float]:
     """utime + stime per thread of a process [s], by thread name (``name#tid`` when names repeat)."""
     out: dict[str, float] = {}
@@ -169,6 +183,7 @@ def _sample(pids: dict[str, int], t_from: float, t_to: float, epoch: float, aliv
     wall = time.monotonic() - wall0
     rss = {k: rss_mib(p) for k, p in pids.items()}
     anon = {k: rss_mib(p, "RssAnon") for k, p in pids.items()}
+    pss = {k: pss_mib(p) for k, p in pids.items()}
     cpu = {
         k: 100.0 * (cpu1[k] - cpu0[k]) / wall  # type: ignore[operator]
         for k in pids
@@ -176,19 +191,21 @@ def _sample(pids: dict[str, int], t_from: float, t_to: float, epoch: float, aliv
     }
     busy = 100.0 * (machine1[0] - machine0[0]) / max(machine1[1] - machine0[1], 1e-9)
     threads = {k: 100.0 * (v - threads0.get(k, 0.0)) / wall for k, v in threads1.items() if wall > 0}
-    return {"cpu": cpu, "rss": rss, "anon": anon, "busy": busy, "threads": threads}
+    return {"cpu": cpu, "rss": rss, "anon": anon, "pss": pss, "busy": busy, "threads": threads}
 
 
 def _summary(robots: Sequence[str], sample: dict[str, Any]) -> dict[str, Any]:
     cpu = [sample["cpu"][k] for k in robots if k in sample["cpu"]]
     rss = [r for r in (sample["rss"].get(k) for k in robots) if r is not None]
     anon = [r for r in (sample["anon"].get(k) for k in robots) if r is not None]
+    pss = [r for r in (sample["pss"].get(k) for k in robots) if r is not None]
     infra = {k: v for k, v in sample["cpu"].items() if k not in robots}
     return {
         "cpu_pct_mean": sum(cpu) / len(cpu) if cpu else None,
         "cpu_pct_max": max(cpu) if cpu else None,
         "rss_mib_mean": sum(rss) / len(rss) if rss else None,
         "rss_anon_mib_mean": sum(anon) / len(anon) if anon else None,
+        "pss_mib_mean": sum(pss) / len(pss) if pss else None,
         "robots_cpu_total_pct": sum(cpu),
         "infra_cpu_pct": infra,
         "machine_busy_pct": sample["busy"],
@@ -543,7 +560,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                     row["runtime"] = label
                     rows.append(row)
                     print(table(rows[-1:]).splitlines()[2], flush=True)
-                    print(f"bench_scale: RssAnon {_f(row['rss_anon_mib_mean'], '.1f')} MiB; threads of one "
+                    print(f"bench_scale: RssAnon {_f(row['rss_anon_mib_mean'], '.1f')} MiB, "
+                          f"Pss {_f(row.get('pss_mib_mean'), '.1f')} MiB; threads of one "
                           f"robot [% core]: {json.dumps(row['threads_pct'])}", flush=True)  # fmt: skip
                     if row.get("recorder_error"):
                         print(f"bench_scale: recorder: {row['recorder_error']}", flush=True)
