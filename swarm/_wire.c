@@ -147,9 +147,16 @@ static PyObject *take(PyObject *self, PyObject *args) {
     fast = PySequence_Fast(samples, "take: samples must be a sequence");
     if (fast == NULL) return NULL;
     n = PySequence_Fast_GET_SIZE(fast);
-    for (i = start < 0 ? 0 : start; i < n; i++) {
-        int r = take_one(PySequence_Fast_GET_ITEM(fast, i), seen, kind, last, candidate, window, own, future,
-                         t_receive, has_after, arrived_after, heard, items, version, type_code, max_id);
+    i = start < 0 ? 0 : (start > n ? n : start);
+    /* the size is read again each time and the sample held: a collection that runs a finalizer
+     * while a row is built could change the list */
+    for (; i < PySequence_Fast_GET_SIZE(fast); i++) {
+        PyObject *sample = PySequence_Fast_GET_ITEM(fast, i);
+        int r;
+        Py_INCREF(sample);
+        r = take_one(sample, seen, kind, last, candidate, window, own, future, t_receive, has_after,
+                     arrived_after, heard, items, version, type_code, max_id);
+        Py_DECREF(sample);
         if (r < 0) {
             Py_DECREF(fast);
             return NULL;

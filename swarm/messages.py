@@ -1219,7 +1219,7 @@ def _take_robot_states_py(
     items: list[tuple[int, float, tuple[float, float], float]],
 ) -> int:
     """:func:`take_robot_states` in Python, the guard's lock held by the caller."""
-    for i in range(start, len(samples)):
+    for i in range(max(start, 0), len(samples)):
         sample = samples[i]
         if type(sample) is not tuple or len(sample) != 2 or type(sample[0]) not in (bytes, bytearray):
             return i

@@ -224,6 +224,15 @@ def test_compiled_take_values() -> None:
         assert far not in guard._last
     finally:
         wire._KEYS_SEEN.discard((key, wire.RobotState.KIND, far))
+    # a start past the end takes nothing and says the end; one before the start is the start
+    for start in (len(samples) + 5, -3):
+        c_guard, py_guard = wire.SequenceGuard(), wire.SequenceGuard()
+        got = [
+            take(samples, start, g, 2.0, 1.6, None, [], [])
+            for take, g in ((_compiled_take, c_guard), (_python_take, py_guard))
+        ]
+        assert got[0] == got[1] == (len(samples) if start > 0 else 2), (start, got)
+        assert c_guard._last == py_guard._last
     # bad arguments are errors, not crashes
     with pytest.raises(TypeError):
         COMPILED.take(samples, 0)  # type: ignore[union-attr]
