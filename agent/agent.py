@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.neighbourhood import CellScheme, CellSubscriptions
+from agent.neighbourhood import CellScheme, CellSubscriptions, take_samples
 from cgvf.estimator import build_graph, delayed_estimator_rate
 from cgvf.law import LawParams, lag_compensated_velocity_one, target_rate
 from cgvf.networked import (
@@ -408,7 +408,7 @@ class Agent:
         # Before the epoch every robot announces its initial state stamped t = 0 (publish_initial):
         # valid at the epoch, not sent from the future, so it is judged against t >= 0.
         t_check = max(t_receive, 0.0) + self.clock_ahead_s
-        future = max(t_check, 0.0) + wire.FUTURE_TOLERANCE_S
+        future = wire.future_limit(t_check)
         fields = wire.robot_state_fields if self.fast_receive else None
         cells, guard, counters, own = self.cells, self.guard, self.counters, self.cfg.robot_id
         # all-to-all, the plain states are taken in runs (wire.take_robot_states, compiled where
@@ -1107,9 +1107,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
         nonlocal last_drain
         now = clock.now()
         if hood is None:
-            samples = []
-            while (sample := states.try_recv()) is not None:
-                samples.append((sample.payload.to_bytes(), str(sample.key_expr)))
+            samples = take_samples((states,))
         else:
             cell = agent.own_cell()
             assert cell is not None

@@ -145,6 +145,16 @@ class CellScheme:
         return False
 
 
+def take_samples(rings: Iterable[Any]) -> list[tuple[bytes, str]]:
+    """Every sample waiting in ``rings`` (Zenoh subscribers on RingChannels), ring by ring, as
+    ``(payload, key)``: what the agent hands ``on_robot_states`` each tick."""
+    samples = []
+    for ring in rings:
+        while (sample := ring.try_recv()) is not None:
+            samples.append((sample.payload.to_bytes(), str(sample.key_expr)))
+    return samples
+
+
 class CellSubscriptions:
     """The Zenoh side for one process: a RingChannel on the slow key of all robots and one per
     cell of the block, re-declared as the robot changes cell; and the publisher of its cell.
@@ -197,11 +207,7 @@ class CellSubscriptions:
 
     def take(self) -> list[tuple[bytes, str]]:
         """Every waiting sample as ``(payload, key)``, full-rate cells first."""
-        samples = []
-        for ring in (*self.cells.values(), self.slow):
-            while (sample := ring.try_recv()) is not None:
-                samples.append((sample.payload.to_bytes(), str(sample.key_expr)))
-        return samples
+        return take_samples((*self.cells.values(), self.slow))
 
     def put(self, key: str, payload: bytes) -> None:
         """Publish a state: one publisher for the slow key and one for the current cell (the

@@ -1047,6 +1047,15 @@ FUTURE_TOLERANCE_S = 1.0
 """How far ahead of the receiver's swarm clock a message's send time may be: the clock
 tolerance between processes. Beyond it the message is rejected as ``from_future``."""
 
+
+
+def future_limit(now: float) -> float:
+    """The latest send time a receiver at swarm time ``now`` accepts [s]: ``max(now, 0)`` (before
+    the epoch, states stamped t = 0 in advance) plus :data:`FUTURE_TOLERANCE_S`; later is
+    ``from_future`` (:func:`decode_or_count`)."""
+    return max(now, 0.0) + FUTURE_TOLERANCE_S
+
+
 _SEQ_MOD = 2**32
 
 
@@ -1076,15 +1085,9 @@ class SequenceGuard:
         self.resyncs = 0
 
     def _judge(self, sender: Hashable, seq: int) -> str | None:
-        last = self._last.get(sender)
-        if last is None:
-            self._last[sender] = seq
+        if self._accept_plain(sender, seq):
             return None
-        ahead = (seq - last) % _SEQ_MOD
-        if 0 < ahead <= self.window:
-            self._last[sender] = seq
-            self._candidate.pop(sender, None)
-            return None
+        ahead = (seq - self._last[sender]) % _SEQ_MOD  # not plain: a last number is known
         if ahead == 0 or _SEQ_MOD - ahead <= self.reorder_window:
             return "seq_backwards"
         start, run = self._candidate.get(sender, (seq - 1, 0))
@@ -1170,7 +1173,7 @@ def decode_or_count(
             sent = getattr(msg, "t_send", None)
             if sent is None:
                 sent = getattr(msg, "t_s", None)
-            if sent is not None and sent > max(now, 0.0) + FUTURE_TOLERANCE_S:
+            if sent is not None and sent > future_limit(now):
                 raise MessageError("from_future", f"sent at {sent:.3f} s, now {now:.3f} s")
         if guard is not None:
             guard.require(getattr(msg, "robot_id", "target"), msg.seq)
