@@ -25,6 +25,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
+from itertools import chain
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -273,6 +274,15 @@ class Agent:
         # reception
         self.link = LinkModel(build_link_config(scenario), cfg.robot_id)
         self.inbox: DelayLine[Any] = DelayLine()
+        # With an ideal FIFO link model (``LinkModel.ideal_fifo``) a batch's RobotStates wait here,
+        # (fates, items) in the order heard, not in the delay line: a FIFO link's fates never go
+        # down, so the line would release each sender's states in this order too, and across
+        # senders the order changes nothing (_take_inbox); once every one is due (the tick after
+        # the drain) they are taken in one pass. Else they join the line (_take_inbox).
+        # Only the loop's thread (run() drains the rings and ticks in it) touches them.
+        self._direct_fates: list[float | None] = []
+        self._direct_items: list[_Heard] = []
+        self._direct_due = -math.inf  # the latest fate waiting in _direct_*
         self.rejects = wire.RejectCounter()
         self.guard = wire.SequenceGuard()  # RobotState by robot id, TargetState as "target"
         self.fast_receive = True
@@ -457,6 +467,13 @@ class Agent:
             return
         counters.messages_rx += len(heard)
         fates = self.link.decide_many(heard)
+        if self.link.ideal_fifo:  # every fate a time, none dropped: see _direct_items
+            self._direct_fates += fates
+            self._direct_items += items
+            latest = max(fates)  # type: ignore[type-var]
+            if latest > self._direct_due:
+                self._direct_due = latest  # type: ignore[assignment]
+            return
         self.inbox.push_many([(at, item) for at, item in zip(fates, items, strict=True) if at is not None])
 
     def _decode_slow_copy(self, payload: bytes, key: str, t_check: float) -> wire.RobotState | None:
@@ -549,11 +566,25 @@ class Agent:
 
     # ------------------------------------------------------------------ the control tick
 
+    def pending(self) -> list[tuple[float, Any]]:
+        """What waits for delivery, ``(deliver_at, message)``, earliest first (ties in the order
+        heard): the delay line's and the ideal FIFO's (``_direct_items``) together."""
+        direct = list(zip(self._direct_fates, self._direct_items, strict=True))
+        return sorted(self.inbox.waiting() + direct, key=lambda row: row[0])  # type: ignore[arg-type, return-value]
+
     def _take_inbox(self, t: float) -> None:
         with self._lock:
             gone = set(self.gone)
         neighbours, heard, in_law = self.neighbours, self.heard, self.in_law
-        for msg in self.inbox.pop_due(t):
+        direct = self._direct_items
+        if direct:
+            self._direct_items, fates, self._direct_fates = [], self._direct_fates, []
+            if self._direct_due > t:  # not every one due (a test, or a last tick cut short): the line decides
+                self.inbox.push_many(zip(fates, direct))  # type: ignore[arg-type]
+                direct = []
+            self._direct_due = -math.inf
+        # the line's first: a state of a sender that it holds was heard before any in direct
+        for msg in chain(self.inbox.pop_due(t), direct):
             if type(msg) is tuple:  # a RobotState as _Heard
                 robot_id, t_send, omega, bound = msg
                 if robot_id in gone:  # late copies of a robot forgotten: not brought back

@@ -305,6 +305,15 @@ class LinkModel:
         self._links: dict[Endpoint, _Link] = {}
         self._total = LinkStats()  # every link's counters summed as they count: totals() in O(1)
         self._lock = threading.Lock()
+        base = LinkParams(config.loss, config.delay_s, config.jitter_s, config.reorder, config.burst)
+        self.ideal_fifo = not config.overrides and base.ideal and not base.reorder
+        """Every link of this receiver is ideal and FIFO (no loss, delay, jitter, burst or
+        reordering, no override): a fate is then the arrival time, or the sender's previous fate
+        if that is later, and :meth:`decide_many` finds it from a per-sender tally (``_tally``)
+        without the links' objects, with the same fates and counters as the general path (which
+        runs with this False; tests/unit/test_link.py holds the two equal)."""
+        self._tally: dict[Endpoint, list[Any]] = {}
+        """ideal_fifo: per sender [received (= delivered), delayed, the last fate]."""
 
     def _link(self, sender: Endpoint) -> _Link:
         link = self._links.get(sender)
@@ -342,11 +351,43 @@ class LinkModel:
     ) -> list[float | None]:
         """:meth:`decide` for each ``(sender_id, t_receive, t_send)`` in turn, under one lock:
         the fates, in order (an agent hands over a tick's worth of states at once)."""
+        if self.ideal_fifo:
+            return self._decide_ideal_fifo(messages)
         fates: list[float | None] = []
         with self._lock:
             total = self._total
             for sender_id, t_receive, t_send in messages:
                 fates.append(self._decide(sender_id, t_receive, t_send, total))
+        return fates
+
+    def _decide_ideal_fifo(
+        self, messages: Iterable[tuple[Endpoint, float, float | None]]
+    ) -> list[float | None]:
+        """``_decide`` of an ideal FIFO link, for each message: received and delivered, at its
+        arrival or, if that is earlier, at the sender's previous fate (then counted delayed)."""
+        fates: list[float | None] = []
+        append = fates.append
+        delayed = 0
+        with self._lock:
+            tally = self._tally
+            for sender_id, t_receive, _ in messages:
+                entry = tally.get(sender_id)
+                if entry is None:
+                    entry = tally[sender_id] = [0, 0, -math.inf]
+                entry[0] += 1
+                last = entry[2]
+                if t_receive < last:  # FIFO: not before the previous one
+                    entry[1] += 1
+                    delayed += 1
+                    append(last)
+                else:  # (a NaN arrival leaves the last fate as it was, as max() does in _decide)
+                    if t_receive > last:
+                        entry[2] = t_receive
+                    append(t_receive)
+            total = self._total
+            total.received += len(fates)
+            total.delivered += len(fates)
+            total.delayed += delayed
         return fates
 
     def _decide(
@@ -394,7 +435,10 @@ class LinkModel:
     def stats(self) -> dict[Endpoint, LinkStats]:
         """A snapshot of the counters per sender."""
         with self._lock:
-            return {sender: replace(link.stats) for sender, link in self._links.items()}
+            stats = {sender: replace(link.stats) for sender, link in self._links.items()}
+            for sender, (received, delayed, _) in self._tally.items():
+                stats[sender] = LinkStats(received=received, delivered=received, delayed=delayed)
+            return stats
 
     def totals(self) -> LinkStats:
         """The counters summed over every sender (a copy, kept as they count: an agent asks at
@@ -436,6 +480,11 @@ class DelayLine(Generic[T]):
             while heap and heap[0][0] <= now:
                 due.append(heapq.heappop(heap)[2])
         return due
+
+    def waiting(self) -> list[tuple[float, T]]:
+        """Every ``(deliver_at, item)`` not released yet, in release order."""
+        with self._lock:
+            return [(at, item) for at, _, item in sorted(self._heap, key=lambda row: row[:2])]
 
     def next_due(self) -> float | None:
         """The earliest pending delivery time, or None."""

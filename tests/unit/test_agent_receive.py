@@ -1,8 +1,10 @@
-"""The agent's receive shortcut (``Agent.on_robot_states`` with ``fast_receive``) against every
-state through ``wire.decode_or_count``: the same counters, rejects, sequence guard, link model,
-delay line and neighbours after every batch of a stream mixing every kind of state a receiver
-meets (well formed, lost, repeated, reordered, forged, malformed, from the future, its own, the
-slow key's copies), all-to-all and with the cells, on an ideal and on a lossy, delaying link."""
+"""The agent's receive shortcuts (``Agent.on_robot_states`` with ``fast_receive``, and on an ideal
+link the link model's tally and the states kept out of the delay line, ``LinkModel.ideal_fifo``)
+against every state through ``wire.decode_or_count``, the links' general path and the delay line:
+the same counters, rejects, sequence guard, link model, pending deliveries and neighbours after
+every batch of a stream mixing every kind of state a receiver meets (well formed, lost, repeated,
+reordered, forged, malformed, from the future, its own, the slow key's copies), all-to-all and with
+the cells, on an ideal and on a lossy, delaying link, taken at the tick or before all is due."""
 
 from __future__ import annotations
 
@@ -41,6 +43,9 @@ def agent_pair(cells: bool, link: str) -> tuple[Agent, Agent]:
     for fast in (True, False):
         agent = Agent(AgentConfig(robot_id=0, scenario=scenario, duration_s=10.0), lambda key, payload: None)
         agent.fast_receive = fast
+        assert agent.link.ideal_fifo == (link == "ideal")
+        if not fast:
+            agent.link.ideal_fifo = False  # the links' own path and the delay line
         agents.append(agent)
     return agents[0], agents[1]
 
@@ -115,7 +120,7 @@ def observed(agent: Agent) -> dict[str, Any]:
         "guard": (dict(guard._last), dict(guard._candidate), guard.rejected, guard.resyncs),
         "links": {sender: asdict(stats) for sender, stats in agent.link.stats().items()},
         "totals": asdict(agent.link.totals()),
-        "inbox": sorted((at, item) for at, _, item in agent.inbox._heap),
+        "pending": sorted(agent.pending()),
     }
 
 
@@ -141,8 +146,11 @@ def test_the_shortcut_leaves_what_the_checked_path_leaves(cells: bool, link: str
         for agent in (fast, checked):
             agent.on_robot_states(batch, t, last)
         assert observed(fast) == observed(checked), f"batch {k}"
+        # some taken before all is due: a part waits (on an ideal link, in the line) for the next
+        # batch's take, which then holds states of one sender from both
+        t_take = t - 0.012 if k % 5 == 3 else t
         for agent in (fast, checked):
-            agent._take_inbox(t)
+            agent._take_inbox(t_take)
         assert neighbours(fast) == neighbours(checked), f"batch {k}"
         last = t
     # the stream did exercise what it is meant to
@@ -153,9 +161,10 @@ def test_the_shortcut_leaves_what_the_checked_path_leaves(cells: bool, link: str
     assert len(checked.neighbours) == 7 and checked.counters.messages_rx > 500
     if cells:
         assert checked.counters.states_duplicate > 100
+    totals = checked.link.totals()
+    assert totals.delayed > 0  # on the ideal link too: a FIFO's clamp
     if link == "lossy":
-        totals = checked.link.totals()
-        assert totals.dropped_loss > 0 and totals.dropped_burst > 0 and totals.delayed > 0
+        assert totals.dropped_loss > 0 and totals.dropped_burst > 0
 
 
 def test_well_formed_states_on_known_keys_take_the_shortcut(monkeypatch: pytest.MonkeyPatch) -> None:

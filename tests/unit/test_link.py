@@ -156,6 +156,47 @@ def test_ideal_links_pass_through() -> None:
                                             delayed=0, reordered=0)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_the_ideal_fifo_tally_decides_as_the_links_do(seed: int) -> None:
+    """``LinkModel.ideal_fifo`` (every link ideal and FIFO) against the general path on the same
+    config: the same fates, per-sender stats and totals after every batch, over arrivals that
+    go back in time (clamped and counted delayed), repeat, jump ahead, are NaN or infinite."""
+    rng = np.random.default_rng(seed)
+    tally, links = LinkModel(LinkConfig(), 0), LinkModel(LinkConfig(), 0)
+    links.ideal_fifo = False
+    assert tally.ideal_fifo
+    senders: list[int | str] = [1, 2, 3, 7, "target"]
+    t = 0.0
+    for _ in range(300):
+        batch = []
+        for _ in range(int(rng.integers(0, 9))):
+            roll = rng.random()
+            t += float(rng.uniform(0.0, 0.01))
+            at = t
+            if roll < 0.15:
+                at = t - float(rng.uniform(0.0, 0.1))  # earlier than the sender's last
+            elif roll < 0.2:
+                at = float(rng.choice([math.nan, math.inf, -math.inf]))
+            elif roll < 0.25:
+                at = float(np.floor(t * 10) / 10)  # a repeat of an earlier arrival
+            t_send = None if rng.random() < 0.3 else at - 0.001
+            batch.append((senders[int(rng.integers(len(senders)))], at, t_send))
+        got, want = tally.decide_many(batch), links.decide_many(batch)
+        assert [repr(x) for x in got] == [repr(x) for x in want]  # repr: NaN equal to NaN
+        assert tally.stats() == links.stats()
+        assert tally.totals() == links.totals()
+    totals = links.totals()
+    assert totals.delayed > 50 and totals.received > 1000 and totals.reordered == 0
+
+
+@pytest.mark.parametrize("settings", [{"loss": 0.1}, {"delay_s": 0.01}, {"jitter_s": 0.01}, {"reorder": True},
+                                      {"burst": BurstConfig(0.1, 0.5)},
+                                      {"overrides": (LinkOverride(sender=3, receiver="*", loss=0.0),)}])
+def test_the_ideal_fifo_tally_is_only_for_a_model_without_impairments(settings: dict[str, object]) -> None:
+    assert LinkModel(LinkConfig(), 0).ideal_fifo
+    assert not LinkModel(LinkConfig(**settings), 0).ideal_fifo  # type: ignore[arg-type]
+
+
 def test_overrides_per_link() -> None:
     config = parse_link_config({
         "loss": 0.1,
