@@ -42,7 +42,14 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from swarm.messages import RejectCounter, SequenceGuard, VehiclePose, VelocityCommand, decode_or_count, keys
+from swarm.messages import (
+    RejectCounter,
+    SequenceGuard,
+    VelocityCommand,
+    decode_or_count,
+    encode_vehicle_pose,
+    keys,
+)
 
 from .frames import (
     TYPE_MASK_VELOCITY_ONLY,
@@ -766,8 +773,7 @@ class Bridge:
         # moved to swarm time by the clocks' difference now, not by swarm_clock() - t, which
         # would stamp every pose with the present and undo that dating
         t_swarm = t + self._swarm_minus_local(self.clock())
-        pose = VehiclePose(robot_id, seq, t_swarm, pos_enu_m, vel_enu_m_s)
-        publisher.put(pose.to_bytes())
+        publisher.put(encode_vehicle_pose(robot_id, seq, t_swarm, pos_enu_m, vel_enu_m_s))
 
     def _swarm_minus_local(self, local_now: float) -> float:
         """Swarm time minus the links' time (0 when they are the same clock)."""

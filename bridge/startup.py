@@ -28,6 +28,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -54,6 +55,21 @@ class Phase(enum.Enum):
     CLIMB = "climb"
     FLY_TO_START = "fly_to_start"
     STREAM = "stream"
+
+
+_PHASE_HANDLERS = {
+    Phase.WAIT_HEARTBEAT: "_wait_heartbeat",
+    Phase.REQUEST_RATES: "_request_rates",
+    Phase.PRESTREAM: "_prestream",
+    Phase.SET_MODE: "_set_mode",
+    Phase.ARM: "_arm",
+    Phase.TAKEOFF: "_takeoff",
+    Phase.CLIMB: "_climb",
+    Phase.FLY_TO_START: "_fly_to_start",
+    Phase.STREAM: "_stream",
+}
+"""``StartupSequence.poll``'s method for each phase, made once: the bridge polls every vehicle
+each time one is due, and a mapping built per call hashed all nine phases each time."""
 
 
 def result_name(result: int) -> str:
@@ -308,17 +324,7 @@ class StartupSequence:
     # -- output ------------------------------------------------------------------------------
     def poll(self, t: float) -> list[mavlink.MAVLink_message]:
         """Advance the sequence at time ``t`` [s]; return messages to send (commands)."""
-        handler = {
-            Phase.WAIT_HEARTBEAT: self._wait_heartbeat,
-            Phase.REQUEST_RATES: self._request_rates,
-            Phase.PRESTREAM: self._prestream,
-            Phase.SET_MODE: self._set_mode,
-            Phase.ARM: self._arm,
-            Phase.TAKEOFF: self._takeoff,
-            Phase.CLIMB: self._climb,
-            Phase.FLY_TO_START: self._fly_to_start,
-            Phase.STREAM: self._stream,
-        }[self.phase]
+        handler: Callable[[float], list[mavlink.MAVLink_message]] = getattr(self, _PHASE_HANDLERS[self.phase])
         return handler(t)
 
     # -- phases ------------------------------------------------------------------------------

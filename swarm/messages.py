@@ -685,6 +685,23 @@ class VehiclePose(_Message):
     vel_enu_m_s: tuple[float, float, float]
 
 
+_POSE_STRUCT = VehiclePose._STRUCT
+
+
+def encode_vehicle_pose(
+    robot_id: int, seq: int, t_send: float, pos_enu_m: Sequence[float], vel_enu_m_s: Sequence[float]
+) -> bytes:
+    """``VehiclePose(...).to_bytes()`` as :func:`encode_robot_state` is RobotState's: what the
+    bridge sends for every telemetry pose of every vehicle."""
+    if type(robot_id) is int and type(seq) is int and robot_id <= MAX_ROBOT_ID:
+        try:
+            (p1, p2, p3), (v1, v2, v3) = pos_enu_m, vel_enu_m_s
+            return _POSE_STRUCT.pack(MAGIC, VERSION, VehiclePose.TYPE, robot_id, seq, t_send, p1, p2, p3, v1, v2, v3)
+        except _ENCODE_ERRORS:
+            pass
+    return VehiclePose(robot_id, seq, t_send, pos_enu_m, vel_enu_m_s).to_bytes()  # type: ignore[arg-type]
+
+
 _DIAG_HEAD = struct.Struct("<2sBBIIdII")  # header, robot_id, seq, t_s, n, neighbour count
 _DIAG_TAIL = struct.Struct("<IIIId")  # four counters, t_compute_s
 _DIAG_VECTORS = ("x", "omega", "omega_hat", "omega_rate", "phi", "eta", "u")

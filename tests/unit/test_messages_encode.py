@@ -1,5 +1,5 @@
 """The senders' encoders without a message object (``wire.encode_robot_state``,
-``wire.encode_velocity_command``): the message's bytes for every input it accepts, and its
+``wire.encode_velocity_command``, ``wire.encode_vehicle_pose``): the message's bytes for every input it accepts, and its
 error, naming the field, for every input it refuses."""
 
 from __future__ import annotations
@@ -86,3 +86,37 @@ def test_a_velocity_command_that_is_not_plain_is_the_messages_to_judge(args: tup
     assert outcome(lambda: wire.encode_velocity_command(*args)) == outcome(
         lambda: wire.VelocityCommand(*args).to_bytes()
     )
+
+
+def test_a_vehicle_pose_encodes_to_the_messages_bytes() -> None:
+    rng = random.Random(9)
+    for _ in range(2000):
+        robot_id = rng.choice((0, rng.randrange(wire.MAX_ROBOT_ID + 1), wire.MAX_ROBOT_ID))
+        (t,) = random_floats(rng, 1)
+        args = (robot_id, rng.randrange(2**32), t, random_floats(rng, 3), random_floats(rng, 3))
+        got = wire.encode_vehicle_pose(*args)
+        assert got == wire.VehiclePose(*args).to_bytes()
+        if all(map(math.isfinite, (t, *args[3], *args[4]))):
+            back = wire.VehiclePose.from_bytes(got, wire.keys.pose("demo", robot_id))
+            assert (back.robot_id, back.seq, back.t_send, back.pos_enu_m, back.vel_enu_m_s) == args
+
+
+POSE_EDGES = [
+    (3, 1, 0.5, (1, 2, 3), [0.1, 0.2, 0.3]),  # ints for floats, a list for a triple
+    (True, 1, 0.5, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),  # a bool for the id
+    (np.int64(3), 1, 0.5, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),
+    (3, 1, np.float64(0.5), np.array([1.0, 2.0, 3.0]), (np.float32(0.1), 0.0, 0.0)),
+    (3, 1, 0.5, (1.0, 2.0), (0.0, 0.0, 0.0)),  # wrong lengths
+    (3, 1, 0.5, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 0.0)),
+    (3, 1, 0.5, (1.0, 2.0, "z"), (0.0, 0.0, 0.0)),  # not a number
+    (3, 1, "0.5", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),  # a number as text: the message takes it
+    (-3, 1, 0.5, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),  # out of range
+    (2**31, 1, 0.5, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),
+    (3, 2**32, 0.5, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),
+    (3, 1, None, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),
+]
+
+
+@pytest.mark.parametrize("args", POSE_EDGES, ids=range(len(POSE_EDGES)))
+def test_a_vehicle_pose_that_is_not_plain_is_the_messages_to_judge(args: tuple[Any, ...]) -> None:
+    assert outcome(lambda: wire.encode_vehicle_pose(*args)) == outcome(lambda: wire.VehiclePose(*args).to_bytes())
