@@ -17,7 +17,13 @@ Per row, one after the other with the same router settings:
 - **before** (``--before DIR``): the same ``cgvf up`` with ``PYTHONPATH=DIR``, a git worktree of
   an earlier commit, so that before and after are measured in one run;
 - each ``--zenoh-runtime LABEL=RON`` repeats the floor and the agent with ``ZENOH_RUNTIME=RON``
-  in the children's environment (``env`` for "none": Zenoh's defaults).
+  in the children's environment (``env`` for "none": Zenoh's defaults);
+- ``--beside K`` runs every variant twice, on the machine as it is and beside K CPU-bound
+  processes at niceness 19 (the variant's name says ``beside K``): on a virtual machine a CPU
+  with nothing to run halts, and each wake-up from the halt is billed to the thread it wakes
+  (``bench/bench_wake.py``), so a process that wakes 50 times a second reads more CPU on an idle
+  machine than it takes from a busy one. Niceness 19 gives the busy processes a share of about
+  1/70 against a process of niceness 0 when both want the CPU; "machine busy" includes them.
 
 Measured:
 
@@ -434,8 +440,12 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
         "objectives met | launch -> all ready / epoch [s] |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    def beside(variant: str) -> str:  # " beside K", or "": a row's ratio is to the floor run as it was
+        return variant[variant.index(" beside "):] if " beside " in variant else ""
+
     floors = {
-        (r["n"], r["rate_hz"], r["runtime"]): r["cpu_pct_mean"] for r in rows if r["variant"] == "floor"
+        (r["n"], r["rate_hz"], r["runtime"], beside(r["variant"])): r["cpu_pct_mean"]
+        for r in rows if r["variant"].split(" beside ")[0] == "floor"
     }
     for r in rows:
         names = ("surface", "maneuvering", "ordering")
@@ -444,7 +454,7 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
         else:
             met_names = [name for name, ok in zip(names, r["objectives"], strict=True) if ok]
             met = "all three" if len(met_names) == 3 else ", ".join(met_names) or "none"
-        floor = floors.get((r["n"], r["rate_hz"], r["runtime"]))
+        floor = floors.get((r["n"], r["rate_hz"], r["runtime"], beside(r["variant"])))
         ratio = None if not floor or r["cpu_pct_mean"] is None else r["cpu_pct_mean"] / floor
         lines.append(
             f"| {r['n']} @ {r['rate_hz']:g} Hz | {r['variant']} | {r['runtime']} | {r['exit']} | "
@@ -478,7 +488,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--floor-args", action="append", default=[], metavar="ARGS",
                         help="add a floor row with these skeleton arguments, e.g. '--phase random'")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs (logs, run dirs) here")
+    parser.add_argument("--beside", type=int, default=0, metavar="K",
+                        help="also run each variant beside K CPU-bound processes at niceness 19")
     args = parser.parse_args([] if argv is None else argv)
+    if args.beside < 0:
+        parser.error("--beside: must be >= 0")
     runtimes = [tuple(v.split("=", 1)) for v in args.zenoh_runtime] or [("env", "")]
     variants = args.variants.split(",")
     if "before" in variants and args.before is None:
@@ -550,13 +564,24 @@ def main(argv: Sequence[str] | None = None) -> None:
                         before_env = {**env, "PYTHONPATH": str(args.before.resolve())}
                         runs.append(("before", partial(measure, n, rate, duration_s, work, before_env,
                                                        "before", scenario_file)))  # fmt: skip
+                if args.beside:
+                    runs = [(f"{name}{suffix}", run) for name, run in runs
+                            for suffix in ("", f" beside {args.beside}")]  # fmt: skip
                 for name, run in runs:
                     print(f"bench_scale: N = {n} @ {rate:g} Hz, {name}, runtime {label} ...", flush=True)
+                    busy = [subprocess.Popen(["nice", "-n", "19", PYTHON, "-c", "while True: pass"])
+                            for _ in range(args.beside if name.endswith(f" beside {args.beside}") else 0)]
                     try:
                         row = run()
                     except RuntimeError as error:
                         print(f"bench_scale: {error}", flush=True)
                         continue
+                    finally:
+                        for proc in busy:
+                            proc.kill()
+                            proc.wait()
+                    if busy:
+                        row["variant"] += f" beside {len(busy)}"
                     row["runtime"] = label
                     rows.append(row)
                     print(table(rows[-1:]).splitlines()[2], flush=True)
