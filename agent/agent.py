@@ -206,7 +206,9 @@ class AgentCounters:
     neighbours_dropped: int = 0
     limited_substeps: int = 0
     coasted_s: float = 0.0
-    diagnostics_dropped: int = 0
+    diagnostics_dropped: int = 0  # Diagnostics and ProcessStats not queued: the outbox was full
+    diagnostics_queued: int = 0  # ... and queued for the publisher thread
+    diagnostics_sent: int = 0  # ... and put by it (a BLOCK put waits while the router is congested)
     stale_pose_ticks: int = 0
     joined_at_s: float | None = None
     states_duplicate: int = 0  # slow-key copies of states heard on their cell key (or the reverse)
@@ -1078,9 +1080,15 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             while outbox:
                 key, payload = outbox.popleft()
                 put(key, payload, zenoh.CongestionControl.BLOCK)
+                agent.counters.diagnostics_sent += 1
             if closed:
                 return
 
+    # The recorder's publishers are declared now, not at the first message: a client learns from
+    # the router which subscribers match a new publisher, and until it has, a put goes nowhere. At
+    # N = 100 on a busy router that took long enough that most of the first Diagnostics were lost.
+    for key in (keys.diag(swarm, cfg.robot_id), keys.stats(swarm, "agent", cfg.robot_id)):
+        publishers[key] = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     sender = threading.Thread(target=drain_outbox, name="diagnostics-publisher", daemon=True)
     sender.start()
 
@@ -1090,6 +1098,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
                 agent.counters.diagnostics_dropped += 1
             else:
                 outbox.append((key, payload))
+                agent.counters.diagnostics_queued += 1
         elif hood is not None and "/omega/" in key:
             hood.put(key, payload)
         else:

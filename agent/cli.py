@@ -156,12 +156,16 @@ def run_args(args: argparse.Namespace) -> int:
             print(f"cgvf-agent {cfg.robot_id}: {error}", file=sys.stderr)
             return 1
     logging.getLogger("cgvf.agent").info(
-        "robot %d done: %d ticks, %d missed deadlines, %.2f s coasted, %d neighbours dropped",
+        "robot %d done: %d ticks, %d missed deadlines, %.2f s coasted, %d neighbours dropped, "
+        "%d diagnostics and stats queued for the recorder, %d sent, %d dropped (outbox full)",
         cfg.robot_id,
         counters.ticks,
         counters.missed_deadlines,
         counters.coasted_s,
         counters.neighbours_dropped,
+        counters.diagnostics_queued,
+        counters.diagnostics_sent,
+        counters.diagnostics_dropped,
     )
     return 0
 

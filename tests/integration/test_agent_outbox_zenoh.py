@@ -112,9 +112,10 @@ def test_every_diagnostics_and_stats_message_is_published_in_order(endpoint: str
         assert not thread.is_alive() and result, "the agent did not finish"
         deadline = time.monotonic() + 5.0
         expected = int(duration_s * cfg.diagnostics_rate_hz) - 1
+        queued = result[0].diagnostics_queued  # what the loop handed the publisher thread
         while time.monotonic() < deadline:
             with lock:
-                if len(diagnostics) >= expected and len(stats) >= 2:
+                if len(diagnostics) >= expected and len(stats) >= 2 and len(diagnostics) + len(stats) >= queued:
                     break
             time.sleep(0.05)
         for sub in subs:
@@ -123,6 +124,9 @@ def test_every_diagnostics_and_stats_message_is_published_in_order(endpoint: str
     counters = result[0]
     assert counters.diagnostics_dropped == 0
     with lock:
+        # each one queued was sent and arrived, once (the agent's exit line reports the counts)
+        assert counters.diagnostics_sent == counters.diagnostics_queued, counters
+        assert len(diagnostics) + len(stats) == counters.diagnostics_queued, (len(diagnostics), len(stats), counters)
         diag_seqs = [d.seq for d in diagnostics]
         assert diag_seqs == list(range(1, len(diag_seqs) + 1)), diag_seqs
         assert len(diag_seqs) >= expected, f"{len(diag_seqs)} diagnostics, expected >= {expected}"
