@@ -210,6 +210,7 @@ class AgentCounters:
     diagnostics_queued: int = 0  # ... and queued for the publisher thread
     diagnostics_sent: int = 0  # ... and put by it (a BLOCK put waits while the router is congested)
     stale_pose_ticks: int = 0
+    commands_unwatched: int = 0  # an ideal vehicle's commands not sent: no subscriber matched
     joined_at_s: float | None = None
     states_duplicate: int = 0  # slow-key copies of states heard on their cell key (or the reverse)
     states_delivered: int = 0  # RobotState samples the transport handed over (duplicates included)
@@ -338,6 +339,10 @@ class Agent:
         self._send_keys: dict[type, str] = {}
         self._state_key = wire.keys.omega(self.swarm, cfg.robot_id)
         self._command_key = wire.keys.cmd(self.swarm, cfg.robot_id)
+        # An ideal vehicle's command is for inspection only: run() keeps this true only while some
+        # subscriber matches the command key (Zenoh's matching status), since an unheard put still
+        # costs the tick a call into Zenoh. A MAVLink agent's command always goes out.
+        self.command_watched = True
         self.counters = AgentCounters()
         self.law: LawFloats | None = None
         self._lock = threading.Lock()
@@ -974,8 +979,11 @@ class Agent:
                 velocity = (*command, *(0.0,) * (3 - len(command)))
             self._send_command(t, velocity)
         elif published_state:  # u as it is (``_command``), padded with zeros to three axes
-            u = law.u[:3]
-            self._send_command(t, (*u, *(0.0,) * (3 - len(u))))
+            if self.command_watched:
+                u = law.u[:3]
+                self._send_command(t, (*u, *(0.0,) * (3 - len(u))))
+            else:
+                self.counters.commands_unwatched += 1
         if not self._diagnostics_due(t_tick):
             return
         self.last_diagnostics_slot = _slot(t_tick, self.cfg.diagnostics_rate_hz)
@@ -1053,11 +1061,12 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
 
     import zenoh
 
+    def declare(key: str, congestion: Any) -> Any:
+        publisher = publishers[key] = session.declare_publisher(key, congestion_control=congestion)
+        return publisher
+
     def put(key: str, payload: bytes, congestion: Any) -> None:
-        publisher = publishers.get(key)
-        if publisher is None:
-            publisher = publishers[key] = session.declare_publisher(key, congestion_control=congestion)
-        publisher.put(payload)
+        (publishers.get(key) or declare(key, congestion)).put(payload)
 
     # Diagnostics and stats feed the recorder, which must lose nothing: they are published with
     # BLOCK from a thread of their own, so a congested router delays them, never the control
@@ -1088,7 +1097,7 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     # the router which subscribers match a new publisher, and until it has, a put goes nowhere. At
     # N = 100 on a busy router that took long enough that most of the first Diagnostics were lost.
     for key in (keys.diag(swarm, cfg.robot_id), keys.stats(swarm, "agent", cfg.robot_id)):
-        publishers[key] = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        declare(key, zenoh.CongestionControl.BLOCK)
     sender = threading.Thread(target=drain_outbox, name="diagnostics-publisher", daemon=True)
     sender.start()
 
@@ -1106,6 +1115,19 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
 
     hood: CellSubscriptions | None = None
     agent = Agent(cfg, publish)
+
+    # An ideal vehicle's command goes out while someone listens (a `z_sub` on .../cmd/*, a test):
+    # the matching listener follows the router's subscribers, the status read after it is declared
+    # is the newest.
+    command_matching = None
+    if cfg.vehicles == "ideal":
+        command = declare(wire.keys.cmd(swarm, cfg.robot_id), zenoh.CongestionControl.DROP)
+
+        def on_command_matching(status: Any) -> None:
+            agent.command_watched = bool(status.matching)
+
+        command_matching = command.declare_matching_listener(on_command_matching)
+        agent.command_watched = bool(command.matching_status.matching)
 
     # The target, the estimates and the vehicle pose wait in small Zenoh rings too, drained by
     # the tick (drain_queued) that uses them: a callback would wake a Python thread and take the
@@ -1329,6 +1351,8 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
             ready.undeclare()
         watcher.undeclare()
         token.undeclare()
+        if command_matching is not None:
+            command_matching.undeclare()
         for publisher in publishers.values():
             publisher.undeclare()
     log.info(

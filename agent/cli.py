@@ -157,7 +157,8 @@ def run_args(args: argparse.Namespace) -> int:
             return 1
     logging.getLogger("cgvf.agent").info(
         "robot %d done: %d ticks, %d missed deadlines, %.2f s coasted, %d neighbours dropped, "
-        "%d diagnostics and stats queued for the recorder, %d sent, %d dropped (outbox full)",
+        "%d diagnostics and stats queued for the recorder, %d sent, %d dropped (outbox full), "
+        "%d commands unsent (no subscriber)",
         cfg.robot_id,
         counters.ticks,
         counters.missed_deadlines,
@@ -166,6 +167,7 @@ def run_args(args: argparse.Namespace) -> int:
         counters.diagnostics_queued,
         counters.diagnostics_sent,
         counters.diagnostics_dropped,
+        counters.commands_unwatched,
     )
     return 0
 

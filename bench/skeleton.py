@@ -4,7 +4,8 @@ It opens a client session on the run's router, declares what ``agent.agent.run``
 (a RingChannel subscriber on every robot's Omega, drained once per control tick; a callback
 subscriber on the target; a liveliness token and a liveliness subscriber on the agents'), and
 publishes payloads of the agent's sizes at the agent's rates on the agent's keys: RobotState and
-VelocityCommand at the publish rate (DROP), Diagnostics at the diagnostics rate and ProcessStats
+VelocityCommand at the publish rate (DROP; the command, as an ideal vehicle's, only while a
+subscriber matches it), Diagnostics at the diagnostics rate and ProcessStats
 at 1 Hz from a thread of their own (BLOCK). Samples are taken out of Zenoh as the agent takes
 them (``payload.to_bytes()``, ``str(key_expr)``) and counted, not decoded. No law, no numpy.
 
@@ -83,6 +84,12 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         block, drop = zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
         state_pub = session.declare_publisher(keys.omega(swarm, args.id), congestion_control=drop)
         cmd_pub = session.declare_publisher(keys.cmd(swarm, args.id), congestion_control=drop)
+        # as the agent with ideal vehicles: the command goes out while a subscriber matches it
+        cmd_watched = [False]
+        cmd_matching = cmd_pub.declare_matching_listener(
+            lambda status: cmd_watched.__setitem__(0, status.matching)
+        )
+        cmd_watched[0] = cmd_pub.matching_status.matching
         diag_pub = session.declare_publisher(keys.diag(swarm, args.id), congestion_control=block)
         stats_pub = session.declare_publisher(keys.stats(swarm, "agent", args.id), congestion_control=block)
         outbox: queue.Queue[Any] = queue.Queue(maxsize=2000)
@@ -128,7 +135,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
                     received += 1
             if t_tick - due["state"] >= publish_period - 1e-6:
                 state_pub.put(data["omega"])
-                cmd_pub.put(data["cmd"])
+                if cmd_watched[0]:
+                    cmd_pub.put(data["cmd"])
                 due["state"] = t_tick
             if t_tick - due["diag"] >= diag_period - 1e-6:
                 outbox.put_nowait((diag_pub, data["diag"]))
@@ -140,7 +148,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         ticks, missed = _loop(args, stop, 1.0 / args.control_rate, tick)
         outbox.put(None)
         sender.join(timeout=5.0)
-        for entity in (*rings, target_sub, watcher, token, state_pub, cmd_pub, diag_pub, stats_pub):
+        entities = (*rings, target_sub, watcher, token, cmd_matching, state_pub, cmd_pub, diag_pub, stats_pub)
+        for entity in entities:
             entity.undeclare()
     return {"role": "agent", "id": args.id, "ticks": ticks, "missed": missed, "received": received,
             "target_received": heard_target[0]}  # fmt: skip
