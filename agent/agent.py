@@ -195,6 +195,9 @@ class _Neighbour:
     (``Agent._row``); None once either changes."""
 
 
+_NONE_GONE: frozenset[int] = frozenset()
+
+
 @dataclass
 class AgentCounters:
     """Cumulative counters, reported in Diagnostics and ProcessStats."""
@@ -580,8 +583,11 @@ class Agent:
         return sorted(self.inbox.waiting() + direct, key=lambda row: row[0])  # type: ignore[arg-type, return-value]
 
     def _take_inbox(self, t: float) -> None:
-        with self._lock:
-            gone = set(self.gone)
+        if self.gone:
+            with self._lock:
+                gone: set[int] | frozenset[int] = set(self.gone)
+        else:
+            gone = _NONE_GONE
         neighbours, heard, in_law = self.neighbours, self.heard, self.in_law
         direct = self._direct_items
         if direct:
@@ -620,6 +626,19 @@ class Agent:
         """Forget robots whose token is gone (only those: a silent robot is still an obstacle),
         bring back the ones whose token reappeared as never heard, and keep N_i(t) to the
         robots heard within the neighbour timeout."""
+        if (
+            not self.gone
+            and not self.returned
+            and not self.estimates
+            and not self.law_may_grow
+            and t < self.stale_check_at
+            and self.clock_bounds.generation == self.rows_generation
+        ):
+            # The common tick: no token gone or back, no estimate to age, no correction changed
+            # and no in-law robot old enough to leave; the pass below would change nothing. (The
+            # sets are read without the lock: a token event just after is handled next tick, as
+            # if it had come then.)
+            return
         timeout = self.cfg.neighbour_timeout_s
         with self._lock:
             gone = set(self.gone)

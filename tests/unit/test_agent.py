@@ -7,6 +7,8 @@ over Zenoh are tested in tests/system.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 from support import phased_ticks, quiet_loggers, torus_scenario_toml
@@ -34,6 +36,7 @@ class InProcessSwarm:
         self.scenario = loads_scenario(SCENARIO.format(heard_by=heard_by, loss=loss, delay=delay))
         self.now = 0.0
         self.sent: dict[str, int] = {}
+        self.muted: set[str] = set()  # kinds of message sent but not delivered
         self.agents: list[Agent] = []
         for robot in self.scenario.robots.ids:
             cfg = AgentConfig(robot_id=robot, scenario=self.scenario, duration_s=10.0)
@@ -43,6 +46,8 @@ class InProcessSwarm:
         def publish(key: str, payload: bytes) -> None:
             kind = key.split("/")[2]
             self.sent[kind] = self.sent.get(kind, 0) + 1
+            if kind in self.muted:
+                return
             for other in self.agents:
                 if other.cfg.robot_id == robot:
                     continue
@@ -59,18 +64,26 @@ class InProcessSwarm:
         for agent in self.agents:
             agent.on_target_state(msg.to_bytes(), wire.keys.target(self.scenario.swarm.id), t)
 
-    def run(self, duration_s: float, rate_hz: float = 50.0) -> list[float]:
-        for agent in self.agents:
-            agent.publish_initial(0.0)
-        events = phased_ticks(list(range(len(self.agents))), rate_hz, 0.0, duration_s)
+    def run(
+        self, duration_s: float, rate_hz: float = 50.0, from_s: float = 0.0,
+        after_step: Callable[[Agent, float], None] | None = None,
+    ) -> list[float]:
+        """Tick every agent from ``from_s`` (0: the start, after the initial announcements) to
+        ``duration_s``; ``after_step(agent, t)`` after each tick."""
+        if from_s == 0.0:
+            for agent in self.agents:
+                agent.publish_initial(0.0)
+        events = phased_ticks(list(range(len(self.agents))), rate_hz, from_s, duration_s)
         distances = []
-        next_target = 0.0
+        next_target = from_s
         for t, i in events:
             self.now = t
             if t >= next_target:
                 self.broadcast_target(t)
                 next_target += 0.05
             self.agents[i].step(t)
+            if after_step is not None:
+                after_step(self.agents[i], t)
             omega = np.array([a.omega[0] for a in self.agents])
             d = np.linalg.norm(omega[:, None] - omega[None], axis=2) + 9 * np.eye(len(omega))
             distances.append(float(d.min()))
@@ -123,6 +136,35 @@ def test_a_malformed_or_forged_message_is_counted_and_changes_nothing() -> None:
     assert agent.rejects.total == 2
     assert agent.rejects.as_dict() == {"magic": 1, "id_mismatch": 1}
     assert len(agent.inbox) == 0 and agent.neighbours.keys() == before.keys()
+
+
+def test_estimates_no_longer_heard_are_dropped_after_the_timeout() -> None:
+    # the states keep coming (so no in-law robot times out): only the estimates' own age drops them
+    swarm = InProcessSwarm(heard_by="[0]")
+    swarm.run(2.0)
+    assert all(a.estimates for a in swarm.agents[1:])
+    swarm.muted.add("estimate")
+    timeout = swarm.agents[0].cfg.neighbour_timeout_s
+
+    def no_estimate_older_than_the_timeout(agent: Agent, t: float) -> None:
+        assert len(agent.in_law) == len(agent.neighbours), (agent.cfg.robot_id, t)
+        ages = {robot_id: t - t_send for robot_id, (_, t_send) in agent.estimates.items()}
+        assert all(age <= timeout for age in ages.values()), (agent.cfg.robot_id, t, ages)
+
+    swarm.run(3.0, from_s=2.0, after_step=no_estimate_older_than_the_timeout)
+    assert not any(a.estimates for a in swarm.agents), [sorted(a.estimates) for a in swarm.agents]
+
+
+def test_a_robot_whose_token_comes_back_is_avoided_as_never_heard_at_the_next_tick() -> None:
+    swarm = InProcessSwarm()
+    swarm.run(1.0)
+    agent = swarm.agents[0]
+    agent.on_liveliness(5, alive=False)
+    agent.step(1.02)
+    assert 5 not in agent.neighbours
+    agent.on_liveliness(5, alive=True)
+    agent.step(1.04)  # robot 5 has sent nothing since its token came back
+    assert 5 in agent.neighbours and 5 not in agent.heard
 
 
 def test_a_robot_whose_token_vanishes_is_forgotten_at_the_next_tick() -> None:
