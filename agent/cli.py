@@ -21,7 +21,7 @@ from swarm.cli_common import (
 )
 from swarm.clock import PendingEpochClock, StartTimeout, SwarmClock
 from swarm.scenario import ScenarioError, load_scenario
-from swarm.zenoh_session import add_zenoh_arguments, zenoh_config_from_args
+from swarm.zenoh_session import add_zenoh_arguments, init_zenoh_logging, zenoh_config_from_args
 
 from .agent import AgentConfig, run
 
@@ -126,6 +126,7 @@ def run_args(args: argparse.Namespace) -> int:
     import zenoh
 
     setup_logging(args, "agent-%(process)d")
+    init_zenoh_logging()  # Zenoh's own warnings and errors into this process's log
     try:
         cfg = agent_config_from_args(args)
         zconf = zenoh_config_from_args(args)

@@ -269,6 +269,9 @@ def run_from_args(args: argparse.Namespace) -> int:
     from swarm.cli_common import setup_logging
 
     setup_logging(args, "%(name)s")
+    from swarm.zenoh_session import init_zenoh_logging
+
+    init_zenoh_logging()  # Zenoh's own warnings and errors into this process's log
     try:
         cfg = config_from_args(args)
     except ValueError as exc:

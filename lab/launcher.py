@@ -1220,6 +1220,9 @@ def _run_from_args(args: argparse.Namespace) -> int:
     from swarm.cli_common import setup_logging
 
     setup_logging(args, "cgvf-up")
+    from swarm.zenoh_session import init_zenoh_logging
+
+    init_zenoh_logging()  # Zenoh's own warnings and errors into this process's log
     return up(config_from_args(args), out=lambda text: print(text, flush=True))
 
 

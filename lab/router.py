@@ -25,7 +25,7 @@ from typing import Any
 
 import zenoh
 
-from swarm.zenoh_session import DEFAULT_ROUTER_ENDPOINT, check_endpoint, zenoh_config
+from swarm.zenoh_session import DEFAULT_ROUTER_ENDPOINT, check_endpoint, init_zenoh_logging, zenoh_config
 
 _PLAINTEXT = ("tcp", "udp", "ws", "quic")
 """Protocols a router given credentials refuses off loopback. quic is encrypted, but a router's
@@ -144,6 +144,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     from swarm.cli_common import setup_logging
 
     setup_logging(args, "router")
+    init_zenoh_logging()  # Zenoh's own warnings and errors into this process's log
     if args.write_security is not None:
         return write_security_from_args(args)
     stop = threading.Event()

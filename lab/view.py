@@ -460,9 +460,10 @@ def _resolve(args: argparse.Namespace) -> dict[str, Any]:
 def run_from_args(args: argparse.Namespace) -> int:
     """Handler of ``cgvf view``: serve until SIGINT/SIGTERM (exit 0), 2 on a user error."""
     from swarm.cli_common import setup_logging
-    from swarm.zenoh_session import free_tcp_port
+    from swarm.zenoh_session import free_tcp_port, init_zenoh_logging
 
     setup_logging(args, "cgvf-view")
+    init_zenoh_logging()  # Zenoh's own warnings and errors into this process's log
     try:
         source = _resolve(args)
         scenario = source["scenario"]

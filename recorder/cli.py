@@ -275,9 +275,10 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     from swarm.cli_common import setup_logging
     from swarm.scenario import ScenarioError, load_scenario
-    from swarm.zenoh_session import config_from_args
+    from swarm.zenoh_session import config_from_args, init_zenoh_logging
 
     setup_logging(args, "recorder")
+    init_zenoh_logging()  # Zenoh's own warnings and errors into this process's log
     try:
         scenario = load_scenario(args.scenario, case=args.case)
     except ScenarioError as exc:

@@ -21,6 +21,10 @@ dictionary, certificates, keys) are resolved relative to the file's own director
 Zenoh's threads are configured by the environment of the process, before its first session
 (``ZENOH_RUNTIME``, read by the Rust library): :func:`child_environment` is what the launcher
 gives its children, :data:`CHILD_RUNTIME` the setting (bench/README.md, "Zenoh's own cost").
+Zenoh's own log (the Rust library's warnings and errors: a link it cannot reach, a transport it
+closes) is printed when ``RUST_LOG`` sets a level, as for any Zenoh program
+(:func:`init_zenoh_logging`, which every process calls before its first session; under
+``cgvf up`` it lands in the process's log file, and the children inherit the variable).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import socket
 import stat
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -60,6 +65,27 @@ their work to the application runtime, so a client has one pool of worker thread
 four. A process publishing and hearing a few kB/s gains nothing from parallel runtimes and pays
 for their wake-ups; ``tx`` keeps its own thread, so sending never waits behind receiving."""
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def init_zenoh_logging(stream: Any = None) -> None:
+    """Print the Zenoh library's log when ``RUST_LOG`` asks for it, as any Zenoh program does.
+
+    Without this call zenoh-python prints nothing of its own, whatever ``RUST_LOG`` says. Its log
+    goes to stdout (zenoh-python's choice), which ``cgvf up`` writes to the process's log file
+    with its stderr. Without ``RUST_LOG`` nothing changes: a process's stdout keeps only its own
+    lines (``router ready``, a report). Colours are kept for a terminal only: ``stream`` (default
+    ``sys.stdout``) not being one, ``NO_COLOR`` is set, so a log file holds no escape codes.
+    Calling it again changes nothing.
+    """
+    import sys
+
+    if not os.environ.get("RUST_LOG"):
+        return
+    stream = sys.stdout if stream is None else stream
+    isatty = getattr(stream, "isatty", None)
+    if not (callable(isatty) and isatty()):
+        os.environ.setdefault("NO_COLOR", "1")
+    zenoh.try_init_log_from_env()
 
 
 def check_endpoint(endpoint: str, where: str = "endpoint") -> str:

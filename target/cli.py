@@ -30,7 +30,7 @@ from swarm.cli_common import (
 from swarm.clock import PendingEpochClock
 from swarm.clock_sync import serve_target_clock
 from swarm.scenario import ScenarioError, load_scenario
-from swarm.zenoh_session import add_zenoh_arguments, zenoh_config_from_args
+from swarm.zenoh_session import add_zenoh_arguments, init_zenoh_logging, zenoh_config_from_args
 
 from .target import TargetProcessConfig, run
 
@@ -81,6 +81,7 @@ def run_args(args: argparse.Namespace) -> int:
     import zenoh
 
     setup_logging(args, "target")
+    init_zenoh_logging()  # Zenoh's own warnings and errors into this process's log
     try:
         overrides = {"swarm.id": args.swarm} if args.swarm else None
         scenario = load_scenario(args.scenario, case=args.case, overrides=overrides)
