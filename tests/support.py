@@ -34,6 +34,38 @@ def running(server: Any) -> Iterator[Any]:
 
 
 @contextmanager
+def running_router() -> Iterator[str]:
+    """A real ``python -m lab.router`` on a free loopback TCP port for the block: its endpoint."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from swarm.zenoh_session import free_tcp_port, tcp_endpoint
+
+    where = tcp_endpoint(free_tcp_port())
+    process = subprocess.Popen(
+        [sys.executable, "-m", "lab.router", "--listen", where],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        assert process.stdout is not None
+        line = process.stdout.readline()
+        assert line.startswith("router ready"), line
+        yield where
+    finally:
+        os.killpg(process.pid, signal.SIGINT)
+        try:
+            process.wait(15)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+        for stream in (process.stdout, process.stderr):
+            if stream is not None:
+                stream.close()
+
+
+@contextmanager
 def serving(host: Any) -> Iterator[Any]:
     """Run a built ``simhost.host.SimHost`` for the block, then close its sockets."""
     try:

@@ -9,10 +9,6 @@ every diagnostics period covered, the run's last tick among them, and none dropp
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -20,13 +16,14 @@ from typing import Any
 
 import pytest
 import zenoh
+from support import running_router
 
 from agent.agent import AgentConfig, AgentCounters
 from agent.agent import run as run_agent
 from swarm import messages as wire
 from swarm.clock import SwarmClock
 from swarm.scenario import loads_scenario
-from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
+from swarm.zenoh_session import zenoh_config
 
 SCENARIO = """
 [surface]
@@ -54,24 +51,8 @@ neighbourhood_cell_rad = 0.0
 
 @pytest.fixture
 def endpoint() -> Iterator[str]:
-    where = tcp_endpoint(free_tcp_port())
-    process = subprocess.Popen(
-        [sys.executable, "-m", "lab.router", "--listen", where],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )
-    assert process.stdout is not None
-    line = process.stdout.readline()
-    assert line.startswith("router ready"), line
-    yield where
-    os.killpg(process.pid, signal.SIGINT)
-    try:
-        process.wait(15)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
-    for stream in (process.stdout, process.stderr):
-        if stream is not None:
-            stream.close()
+    with running_router() as where:
+        yield where
 
 
 def test_every_diagnostics_and_stats_message_is_published_in_order(endpoint: str) -> None:

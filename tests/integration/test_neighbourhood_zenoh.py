@@ -11,10 +11,6 @@
 from __future__ import annotations
 
 import math
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -23,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 import zenoh
+from support import running_router
 
 from agent.agent import AgentConfig
 from agent.agent import run as run_agent
@@ -30,7 +27,7 @@ from agent.neighbourhood import CellScheme, CellSubscriptions, cell_of, drifting
 from swarm import messages as wire
 from swarm.clock import SwarmClock
 from swarm.scenario import NEIGHBOURHOOD_CELL_FACTOR, loads_scenario
-from swarm.zenoh_session import free_tcp_port, tcp_endpoint, zenoh_config
+from swarm.zenoh_session import zenoh_config
 
 SENSING_RAD = 0.6
 SIDE_RAD = 1.2  # 2 R: a 3 x 3 block
@@ -43,24 +40,8 @@ STEP_S = 0.01
 
 @pytest.fixture
 def endpoint() -> Iterator[str]:
-    where = tcp_endpoint(free_tcp_port())
-    process = subprocess.Popen(
-        [sys.executable, "-m", "lab.router", "--listen", where],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )
-    assert process.stdout is not None
-    line = process.stdout.readline()
-    assert line.startswith("router ready"), line
-    yield where
-    os.killpg(process.pid, signal.SIGINT)
-    try:
-        process.wait(15)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
-    for stream in (process.stdout, process.stderr):
-        if stream is not None:
-            stream.close()
+    with running_router() as where:
+        yield where
 
 
 @dataclass
