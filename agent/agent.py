@@ -346,6 +346,9 @@ class Agent:
         # subscriber matches the command key (Zenoh's matching status), since an unheard put still
         # costs the tick a call into Zenoh. A MAVLink agent's command always goes out.
         self.command_watched = True
+        # _drop_stale's shortcut for a tick with nothing to drop (off: every tick runs the whole
+        # pass, which tests/unit/test_agent_law_set.py holds the shortcut to)
+        self.skip_idle_drop = True
         self.counters = AgentCounters()
         self.law: LawFloats | None = None
         self._lock = threading.Lock()
@@ -627,7 +630,8 @@ class Agent:
         bring back the ones whose token reappeared as never heard, and keep N_i(t) to the
         robots heard within the neighbour timeout."""
         if (
-            not self.gone
+            self.skip_idle_drop
+            and not self.gone
             and not self.returned
             and not self.estimates
             and not self.law_may_grow

@@ -8,10 +8,14 @@ what the definitions give from scratch.
 
 Six agents in one process (tests/unit/test_agent.py's transport) through loss, robots that fall
 silent for longer than the timeout and come back, a token that vanishes and reappears, and clock
-corrections that change under way: each is a way a kept set could go stale.
+corrections that change under way: each is a way a kept set could go stale. The same script with
+``Agent.skip_idle_drop`` off (the whole pass of ``_drop_stale`` at every tick) must give the same
+agents, bit for bit.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import pytest
 from support import phased_ticks, quiet_loggers, torus_scenario_toml
@@ -55,7 +59,11 @@ def _rows_hold(agent: Agent) -> None:
         assert v.row == expected, (agent.cfg.robot_id, robot_id)
 
 
-def test_the_law_set_and_the_rows_kept_between_ticks_are_what_the_definitions_give() -> None:
+def _scripted_run(
+    on_tick: Callable[[Agent, float, set[int], int], None], skip_idle_drop: bool = True
+) -> dict[int, Agent]:
+    """The six agents through the script above (loss, silences, the token, corrections);
+    ``on_tick(agent, t, law_before, generation_before)`` after each tick."""
     scenario = loads_scenario(SCENARIO)
     now = [0.0]
     agents: dict[int, Agent] = {}
@@ -71,14 +79,12 @@ def test_the_law_set_and_the_rows_kept_between_ticks_are_what_the_definitions_gi
 
     for robot in scenario.robots.ids:
         agents[robot] = Agent(AgentConfig(robot_id=robot, scenario=scenario, duration_s=12.0), publisher(robot))
+        agents[robot].skip_idle_drop = skip_idle_drop
     assert all(a.cfg.neighbour_timeout_s == TIMEOUT_S for a in agents.values())
     for agent in agents.values():
         agent.publish_initial(0.0)
     who, gone_at, back_at = TOKEN_GONE
     token = True
-    dropped: set[tuple[int, int]] = set()  # (agent, robot) pairs
-    regained: set[tuple[int, int]] = set()
-    corrected = 0
     next_correction = 2.0
     for t, robot in phased_ticks(list(agents), 50.0, 0.0, 10.0):
         now[0] = t
@@ -103,17 +109,53 @@ def test_the_law_set_and_the_rows_kept_between_ticks_are_what_the_definitions_gi
         law_before = set(agent.in_law)
         generation = agent.clock_bounds.generation
         agent.step(t)
-        corrected += agent.clock_bounds.generation != generation
+        on_tick(agent, t, law_before, generation)
+    return agents
+
+
+def test_the_law_set_and_the_rows_kept_between_ticks_are_what_the_definitions_give() -> None:
+    dropped: set[tuple[int, int]] = set()  # (agent, robot) pairs
+    regained: set[tuple[int, int]] = set()
+    corrected = [0]
+
+    def check(agent: Agent, t: float, law_before: set[int], generation: int) -> None:
+        robot = agent.cfg.robot_id
+        corrected[0] += agent.clock_bounds.generation != generation
         assert agent.in_law == _by_definition(agent, t), (robot, t)
         _rows_hold(agent)
-        dropped |= {(robot, other) for other in law_before - agent.in_law}
-        regained |= {(robot, other) for other in agent.in_law - law_before}
+        dropped.update((robot, other) for other in law_before - agent.in_law)
+        regained.update((robot, other) for other in agent.in_law - law_before)
+
+    agents = _scripted_run(check)
+    who = TOKEN_GONE[0]
     # every way the set could change happened: robots left N_i(t) and came back into it
     # (silences, the token), and corrections changed in the middle of the run
     for quiet in (*SILENT, who):
         others = {(robot, quiet) for robot in agents if robot != quiet}
         assert others <= dropped and others <= regained, (quiet, sorted(dropped), sorted(regained))
-    assert corrected >= 3, corrected
+    assert corrected[0] >= 3, corrected
     assert agents[1].clock_bounds.correction(0)[0] != 0.0
     # where nothing is measured (one machine) no correction ever changes: the rows are never rebuilt
     assert all(a.clock_bounds.generation == 0 for robot, a in agents.items() if robot != 1)
+
+
+def test_the_idle_tick_shortcut_changes_nothing() -> None:
+    # Agent.skip_idle_drop returns from _drop_stale where its pass would change nothing: the
+    # same script with the whole pass at every tick must give the same agents, bit for bit
+    def snapshots(skip: bool) -> list[tuple[object, ...]]:
+        seen: list[tuple[object, ...]] = []
+
+        def snap(agent: Agent, t: float, law_before: set[int], generation: int) -> None:
+            rows = sorted((robot_id, v.row) for robot_id, v in agent.neighbours.items() if v.row)
+            seen.append((
+                agent.cfg.robot_id, t, agent.x.tobytes(), agent.omega.tobytes(), sorted(agent.in_law),
+                sorted(agent.neighbours), sorted(agent.heard), agent.counters.neighbours_dropped, rows,
+            ))
+
+        _scripted_run(snap, skip_idle_drop=skip)
+        return seen
+
+    shortcut, whole = snapshots(True), snapshots(False)
+    assert len(shortcut) == len(whole) > 1000
+    for a, b in zip(shortcut, whole, strict=True):
+        assert a == b, (a[:2], b[:2])
