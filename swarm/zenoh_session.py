@@ -36,7 +36,6 @@ import socket
 import stat
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
@@ -67,23 +66,20 @@ for their wake-ups; ``tx`` keeps its own thread, so sending never waits behind r
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
 
 
-def init_zenoh_logging(stream: Any = None) -> None:
+def init_zenoh_logging() -> None:
     """Print the Zenoh library's log when ``RUST_LOG`` asks for it, as any Zenoh program does.
 
     Without this call zenoh-python prints nothing of its own, whatever ``RUST_LOG`` says. Its log
     goes to stdout (zenoh-python's choice), which ``cgvf up`` writes to the process's log file
     with its stderr. Without ``RUST_LOG`` nothing changes: a process's stdout keeps only its own
-    lines (``router ready``, a report). Colours are kept for a terminal only: ``stream`` (default
-    ``sys.stdout``) not being one, ``NO_COLOR`` is set, so a log file holds no escape codes.
-    Calling it again changes nothing.
+    lines (``router ready``, a report). Colours are kept for a terminal only: stdout not being
+    one, ``NO_COLOR`` is set, so a log file holds no escape codes. Calling it again changes nothing.
     """
     import sys
 
     if not os.environ.get("RUST_LOG"):
         return
-    stream = sys.stdout if stream is None else stream
-    isatty = getattr(stream, "isatty", None)
-    if not (callable(isatty) and isatty()):
+    if not sys.stdout.isatty():
         os.environ.setdefault("NO_COLOR", "1")
     zenoh.try_init_log_from_env()
 

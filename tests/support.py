@@ -33,11 +33,24 @@ def running(server: Any) -> Iterator[Any]:
         assert not thread.is_alive(), f"{type(server).__name__} did not stop"
 
 
+def stop_process_group(process: Any, timeout_s: float = 15.0) -> None:
+    """SIGINT to ``process``'s group (started with ``start_new_session=True``), SIGKILL if it has
+    not exited within ``timeout_s``; reaped either way."""
+    import os
+    import signal
+    import subprocess
+
+    os.killpg(process.pid, signal.SIGINT)
+    try:
+        process.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+
+
 @contextmanager
 def running_router() -> Iterator[str]:
     """A real ``python -m lab.router`` on a free loopback TCP port for the block: its endpoint."""
-    import os
-    import signal
     import subprocess
     import sys
 
@@ -54,12 +67,7 @@ def running_router() -> Iterator[str]:
         assert line.startswith("router ready"), line
         yield where
     finally:
-        os.killpg(process.pid, signal.SIGINT)
-        try:
-            process.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
+        stop_process_group(process)
         for stream in (process.stdout, process.stderr):
             if stream is not None:
                 stream.close()

@@ -10,13 +10,13 @@ can be reached at) with no colour escapes in a file, ``RUST_LOG=error`` none of 
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from support import stop_process_group
 
 from swarm.zenoh_session import free_tcp_port, tcp_endpoint
 
@@ -41,12 +41,7 @@ def _router_output(tmp_path: Path, rust_log: str | None) -> str:
                 time.sleep(0.05)
             assert "router ready" in path.read_text(), path.read_text()
         finally:
-            os.killpg(router.pid, signal.SIGINT)
-            try:
-                router.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(router.pid, signal.SIGKILL)
-                router.wait()
+            stop_process_group(router)
     return path.read_text()
 
 
