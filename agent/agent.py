@@ -27,13 +27,12 @@ from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from agent.neighbourhood import CellScheme, CellSubscriptions, take_samples
 from cgvf.estimator import build_graph, delayed_estimator_rate
-from cgvf.law import LawParams, lag_compensated_velocity_one, target_rate
+from cgvf.law import LawParams, lag_compensated_velocity_one, target_rate_floats
+from cgvf.lazy import numpy_imported, numpy_on_first_use
 from cgvf.networked import (
     LawFloats,
     Neighbour,
@@ -44,8 +43,6 @@ from cgvf.networked import (
     coast,
     core_name as networked_core,
     join_point,
-    one_robot_gains,
-    one_robot_params,
     unheard_view,
 )
 from cgvf.surfaces import Surface
@@ -64,7 +61,12 @@ from swarm.clock_sync import (
 )
 from swarm.link import TARGET, DelayLine, LinkModel
 from swarm.mavlink_config import MAX_COMMAND_LAG_S
-from swarm.scenario import Scenario, build_law_params, build_link_config, build_surface, initial_state
+from swarm.scenario import Scenario, build_link_config, build_surface, initial_rows, one_robot_law
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = numpy_on_first_use(globals())
 
 log = logging.getLogger("cgvf.agent")
 TOKEN_LOSS_GRACE_S = 0.25
@@ -225,6 +227,19 @@ class AgentCounters:
     loop_other_s: float = 0.0
 
 
+def _flat_floats(value: Any) -> list[float]:
+    """An array of any shape, or a (nested) sequence, as a flat list of floats."""
+    if hasattr(value, "dtype"):  # a numpy array: numpy is imported already
+        return np.asarray(value, dtype=float).reshape(-1).tolist()
+    out: list[float] = []
+    for item in value:
+        if isinstance(item, (int, float)):
+            out.append(float(item))
+        else:
+            out.extend(_flat_floats(item))
+    return out
+
+
 class Agent:
     """The robot's state and its handling of messages; ``step`` is one control tick.
 
@@ -239,42 +254,35 @@ class Agent:
         scenario = cfg.scenario
         self.swarm = scenario.swarm.id
         self.surface: Surface = build_surface(scenario)
-        self.params = build_law_params(scenario)
         self.n = self.surface.n
         ids = list(scenario.robots.ids)
         self.index = ids.index(cfg.robot_id)
-        x0, omega0, _ = initial_state(scenario)
+        # Everything below is floats: an agent of the paper's case imports no numpy (cgvf.lazy).
+        x0, omega0 = initial_rows(scenario)
         # The robot's own state in floats (``x``, ``omega``, ``omega_hat`` give it as (1, n) / (1, 2)
         # / (2,) arrays, built on each read): the tick runs on floats, no array is built.
-        self.x = x0[self.index : self.index + 1]
-        self.omega = omega0[self.index : self.index + 1]
-        self.drift = target_rate(self.n, self.params.m)
-        self.drift_floats: tuple[float, float] = (float(self.drift[0]), float(self.drift[1]))
-        # law parameters of this robot alone (per-robot gains select the row)
-        k = np.asarray(self.params.k, dtype=float)
-        c = np.asarray(self.params.c, dtype=float)
-        self.params = one_robot_params(
-            LawParams(
-                k=k[self.index] if k.ndim == 2 else k,
-                c=float(c[self.index]) if c.ndim == 1 else float(c),
-                sensing_radius=self.params.sensing_radius,
-                safe_radius=self.params.safe_radius,
-                m=self.params.m,
-            ),
-            self.n,
-        )
-        self.gains = one_robot_gains(self.params, self.n)
+        self._x: tuple[float, ...] = x0[self.index]
+        self._omega: tuple[float, float] = omega0[self.index]
+        # law parameters of this robot alone (per-robot gains select the row); ``params`` gives
+        # them as ``LawParams`` to the array paths (joining, coasting)
+        self.law_row = one_robot_law(scenario, self.index)
+        self.gains = self.law_row.gains
+        self._params: LawParams | None = None
+        self.drift_floats: tuple[float, float] = target_rate_floats(self.n, self.law_row.m)
         # target: heard directly, or estimated (Remark 2) over the estimator graph
         heard_by = scenario.target.heard_by
         self.hears_target = heard_by == "all" or cfg.robot_id in heard_by
-        self.target_omega0 = np.array(scenario.target.omega0, dtype=float)
+        target0 = (float(scenario.target.omega0[0]), float(scenario.target.omega0[1]))
         # the last target state heard: (Omega*, its stamp, dOmega*/dt), in floats
         self.target: tuple[tuple[float, float], float, tuple[float, float]] = (
-            (float(self.target_omega0[0]), float(self.target_omega0[1])), 0.0, self.drift_floats
+            target0, 0.0, self.drift_floats
         )
-        self.omega_hat = self.target_omega0
-        adjacency = build_graph(scenario.estimator.graph, len(ids))
-        self.estimator_neighbours = [ids[j] for j in np.nonzero(adjacency[self.index])[0]]
+        self._hat: tuple[float, float] = target0
+        self.uses_estimator = heard_by != "all"
+        self.estimator_neighbours: list[int] = []  # whose estimates this robot hears, if any
+        if self.uses_estimator:
+            adjacency = build_graph(scenario.estimator.graph, len(ids))
+            self.estimator_neighbours = [ids[j] for j in np.nonzero(adjacency[self.index])[0]]
         self.estimator_gain = scenario.estimator.gain
         self.estimates: dict[int, tuple[FloatArray, float]] = {}
         # reception
@@ -297,7 +305,7 @@ class Agent:
         # states keyed by cell (agent/neighbourhood.py): None = all-to-all on keys.omega
         side = scenario.swarm.neighbourhood_cell_rad
         self.cells = None if side <= 0 else CellScheme(
-            self.swarm, cfg.robot_id, side, self.params.sensing_radius,
+            self.swarm, cfg.robot_id, side, self.law_row.sensing_radius,
             scenario.swarm.neighbourhood_slow_rate_hz,
         )
         self.estimate_guard = wire.SequenceGuard()
@@ -305,7 +313,7 @@ class Agent:
         # Everyone starts where the scenario says, moving with the drift until it acts,
         # promising the floor speed (``unheard_view``): so a robot not heard yet is still known,
         # and avoided, from t = 0 until it is heard, however late that is.
-        self.omega0_of = {robot: np.array(omega0[j]) for j, robot in enumerate(ids)}
+        self.omega0_of: dict[int, tuple[float, float]] = dict(zip(ids, omega0, strict=True))
         self.neighbours: dict[int, _Neighbour] = {
             robot: self._unheard(robot) for robot in ids if robot != cfg.robot_id
         }
@@ -337,7 +345,6 @@ class Agent:
         self.last_publish_slot: int | None = None
         self.last_diagnostics_slot: int | None = None
         self.final_tick = False  # set by the loop for the run's last tick: diagnostics go out
-        self.uses_estimator = heard_by != "all"
         self.seq: dict[str, int] = {}
         self._send_keys: dict[type, str] = {}
         self._state_key = wire.keys.omega(self.swarm, cfg.robot_id)
@@ -365,14 +372,28 @@ class Agent:
         self.target_clock_bound: Callable[[], float | None] = lambda: None
 
     @property
+    def params(self) -> LawParams:
+        """This robot's law parameters as ``LawParams`` (k (1, n), c (1,)), for the array paths
+        (joining, coasting); the tick reads ``law_row``, the same values in floats."""
+        params = self._params
+        if params is None:
+            params = self._params = self.law_row.law_params()
+        return params
+
+    @property
+    def drift(self) -> FloatArray:
+        """dOmega*/dt as a (2,) array (``drift_floats`` in the tick)."""
+        return np.array(self.drift_floats)
+
+    @property
     def omega(self) -> FloatArray:
         """This robot's Omega as a (1, 2) array (the tick keeps it as floats, ``_omega``)."""
         return np.array([self._omega])
 
     @omega.setter
     def omega(self, value: FloatArray | Sequence[float]) -> None:
-        w1, w2 = np.asarray(value, dtype=float).reshape(-1).tolist()
-        self._omega: tuple[float, float] = (w1, w2)
+        w1, w2 = _flat_floats(value)
+        self._omega = (w1, w2)
 
     @property
     def x(self) -> FloatArray:
@@ -381,7 +402,7 @@ class Agent:
 
     @x.setter
     def x(self, value: FloatArray | Sequence[float]) -> None:
-        self._x: tuple[float, ...] = tuple(np.asarray(value, dtype=float).reshape(-1).tolist())
+        self._x = tuple(_flat_floats(value))
 
     @property
     def omega_hat(self) -> FloatArray:
@@ -390,14 +411,13 @@ class Agent:
 
     @omega_hat.setter
     def omega_hat(self, value: FloatArray | Sequence[float]) -> None:
-        h1, h2 = np.asarray(value, dtype=float).reshape(-1).tolist()
-        self._hat: tuple[float, float] = (h1, h2)
+        h1, h2 = _flat_floats(value)
+        self._hat = (h1, h2)
 
     def _unheard(self, robot_id: int) -> _Neighbour:
         """The late-start convention's entry for a robot not heard (``unheard_view``)."""
         floor = self.cfg.safety.promise_floor
-        w1, w2 = self.omega0_of[robot_id].tolist()
-        return _Neighbour((w1, w2), 0.0, floor, floor)
+        return _Neighbour(self.omega0_of[robot_id], 0.0, floor, floor)
 
     # ------------------------------------------------------------------ receiving (Zenoh threads)
 
@@ -764,10 +784,11 @@ class Agent:
         others' uncertainty about it covers and that its own view says is free of every robot
         (its own start point when that is free; see the comment below for other joiners).
         """
-        center = self.omega0_of[self.cfg.robot_id] + max(t, 0.0) * self.drift
+        (w1, w2), (d1, d2), since = self.omega0_of[self.cfg.robot_id], self.drift_floats, max(t, 0.0)
         if t <= self.cfg.safety.promise_window_s:
-            self.omega = center[None].copy()
+            self._omega = (w1 + since * d1, w2 + since * d2)
             return True
+        center = np.array([w1 + since * d1, w2 + since * d2])
         if self.joining_since is None:
             self.joining_since = t
         listen = self.cfg.join_listen_s or 2.0 * self.cfg.neighbour_timeout_s
@@ -794,7 +815,7 @@ class Agent:
                     log.info("robot %d: waiting to join after robot %d", self.cfg.robot_id, waiting_for[0])
                     self.last_join_log = t
                 return False
-            starts = np.array([self.omega0_of[k] + t * drift for k in silent]).reshape(-1, 2)
+            starts = np.array([np.array(self.omega0_of[k]) + t * drift for k in silent]).reshape(-1, 2)
             view = NeighbourView(
                 np.zeros(len(heard) + len(silent), dtype=np.intp),
                 np.concatenate([heard_view.omega_sent.reshape(-1, 2), starts]),
@@ -886,7 +907,7 @@ class Agent:
         row = self._row
         neighbours = [v.row or row(robot_id, v) for robot_id, v in self.neighbours.items()]
         result = advance_one_floats(
-            t0, t, x, self._omega, self._hat, hat_rate, neighbours, self.surface, self.params,
+            t0, t, x, self._omega, self._hat, hat_rate, neighbours, self.surface, self.law_row,
             self.cfg.safety, x_velocity, cap, final, self.gains,
         )  # fmt: skip
         span = t - t0
@@ -1015,7 +1036,7 @@ class Agent:
         # the distances to the neighbours' predictions (NeighbourView.predicted) in floats
         wx, wy = omega
         drift_x, drift_y = self.drift_floats
-        radius = self.params.sensing_radius
+        radius = self.law_row.sensing_radius
         row = self._row
         for robot_id in sorted(self.in_law):
             v = self.neighbours[robot_id]
@@ -1386,9 +1407,10 @@ def run(cfg: AgentConfig, session: Any, clock: Clock, stop: threading.Event | No
     ticks = max(agent.counters.ticks, 1)
     log.info(
         "robot %d loop thread CPU per tick: receive %.0f us, step %.0f us, wake-up and rest %.0f us "
-        "(the %s core of cgvf.networked, the %s take of swarm.messages)",
+        "(the %s core of cgvf.networked, the %s take of swarm.messages; numpy %s)",
         cfg.robot_id, 1e6 * agent.counters.loop_receive_s / ticks, 1e6 * agent.counters.loop_step_s / ticks,
         1e6 * agent.counters.loop_other_s / ticks, networked_core(), wire.take_name(),
+        "imported" if numpy_imported() else "not imported",
     )  # fmt: skip
     return agent.counters
 

@@ -21,12 +21,16 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from typing import NamedTuple
-
-import numpy as np
+from typing import TYPE_CHECKING, NamedTuple
 
 from .law import PAPER_M, target_rate
+from .lazy import numpy_on_first_use
 from .types import BoolArray, FloatArray
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = numpy_on_first_use(globals())
 
 
 class EstimatorError(ValueError):

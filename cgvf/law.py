@@ -21,13 +21,19 @@ networked simulator gives each receiver its own, possibly stale, view.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import numpy as np
-
+from .lazy import numpy_on_first_use
 from .surfaces import Surface, SurfacePoint, as_omega, curvature_point, evaluate_point
 from .types import FloatArray, IntArray
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = numpy_on_first_use(globals())
 
 PAPER_M = (-1.0, 1.0)
 """The paper's auxiliary vector entries (m_{n+1}, m_{n+2}) = (-1, 1), Section III."""
@@ -72,18 +78,8 @@ class LawParams:
     def __post_init__(self) -> None:
         k = np.asarray(self.k, dtype=float)
         object.__setattr__(self, "k", k)
-        if np.any(~np.isfinite(k)) or np.any(k <= 0):
-            raise ValueError("k: every gain must be finite and > 0")
-        c = np.asarray(self.c, dtype=float)
-        if np.any(~np.isfinite(c)) or np.any(c <= 0):
-            raise ValueError("c: every gain must be finite and > 0")
-        if not (0 < self.safe_radius < self.sensing_radius < np.inf):
-            raise ValueError(
-                f"radii: need 0 < r < R, got r = {self.safe_radius}, R = {self.sensing_radius}"
-            )
-        m1, m2 = self.m
-        if m1 == 0 or m2 == 0 or not (np.isfinite(m1) and np.isfinite(m2)):
-            raise ValueError(f"m: m_(n+1) and m_(n+2) must be finite and non-zero, got {self.m}")
+        check_law_values(k.reshape(-1).tolist(), np.asarray(self.c, dtype=float).reshape(-1).tolist(),
+                         self.sensing_radius, self.safe_radius, self.m)  # fmt: skip
 
     @property
     def R(self) -> float:  # noqa: N802 - the paper's symbol
@@ -92,6 +88,56 @@ class LawParams:
     @property
     def r(self) -> float:
         return self.safe_radius
+
+
+def check_law_values(
+    k: Sequence[float], c: Sequence[float], sensing_radius: float, safe_radius: float, m: Sequence[float]
+) -> None:
+    """What ``LawParams`` and ``OneRobotLaw`` require of their values; ValueError naming the field."""
+    if not all(math.isfinite(v) and v > 0 for v in k):
+        raise ValueError("k: every gain must be finite and > 0")
+    if not all(math.isfinite(v) and v > 0 for v in c):
+        raise ValueError("c: every gain must be finite and > 0")
+    if not (0 < safe_radius < sensing_radius < math.inf):
+        raise ValueError(f"radii: need 0 < r < R, got r = {safe_radius}, R = {sensing_radius}")
+    m1, m2 = m
+    if m1 == 0 or m2 == 0 or not (math.isfinite(m1) and math.isfinite(m2)):
+        raise ValueError(f"m: m_(n+1) and m_(n+2) must be finite and non-zero, got {m}")
+
+
+class OneRobotLaw(NamedTuple):
+    """One robot's row of ``LawParams`` in floats: its gains k_1..k_n and c, the radii and m.
+
+    What one robot's tick reads (``cgvf.networked.advance_one_floats`` takes it where it takes
+    ``LawParams``), built and checked without numpy: an agent of the paper's case imports none
+    (``cgvf.lazy``). ``law_params()`` is the same row as ``LawParams`` for the array paths.
+    """
+
+    k: tuple[float, ...]
+    c: float
+    sensing_radius: float
+    safe_radius: float
+    m: tuple[float, float]
+
+    @classmethod
+    def checked(
+        cls, k: Sequence[float], c: float, sensing_radius: float, safe_radius: float, m: Sequence[float]
+    ) -> OneRobotLaw:
+        """The row, held to what ``LawParams`` requires (``check_law_values``)."""
+        row = cls(tuple(float(v) for v in k), float(c), float(sensing_radius), float(safe_radius),
+                  (float(m[0]), float(m[1])))  # fmt: skip
+        check_law_values(row.k, (row.c,), row.sensing_radius, row.safe_radius, row.m)
+        return row
+
+    @property
+    def gains(self) -> tuple[list[float], float]:
+        """``(k_1..k_n, c)``: ``cgvf.networked.one_robot_gains`` of this row."""
+        return list(self.k), self.c
+
+    def law_params(self) -> LawParams:
+        """This row as ``LawParams``, k shaped (1, n) and c (1,) (``cgvf.networked.one_robot_params``)."""
+        return LawParams(k=np.array([self.k]), c=np.array([self.c]), sensing_radius=self.sensing_radius,
+                         safe_radius=self.safe_radius, m=self.m)  # fmt: skip
 
 
 class Pairs(NamedTuple):
@@ -125,9 +171,14 @@ class LawOutput(NamedTuple):
 
 def target_rate(n: int, m: tuple[float, float] = PAPER_M) -> FloatArray:
     """dOmega*/dt of the virtual target, eq. (dynamic_virtual_target), shape (2,) [rad/s]."""
+    return np.array(target_rate_floats(n, m))
+
+
+def target_rate_floats(n: int, m: Sequence[float] = PAPER_M) -> tuple[float, float]:
+    """``target_rate`` as two floats."""
     sign = (-1.0) ** n
     m_n1, m_n2 = m
-    return np.array([sign * m_n2, -sign * m_n1])
+    return (sign * m_n2, -sign * m_n1)
 
 
 def alpha(s: FloatArray, sensing_radius: float, safe_radius: float) -> FloatArray:

@@ -68,14 +68,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from types import ModuleType
-from typing import NamedTuple
-
-import numpy as np
+from typing import TYPE_CHECKING, NamedTuple
 
 from . import compiled
 from .law import LawOutput, LawParams, Pairs, cgvf, target_rate
+from .lazy import numpy_on_first_use
 from .surfaces import PointFloats, Surface, SurfacePoint, evaluate_point
 from .types import BoolArray, FloatArray, IntArray
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = numpy_on_first_use(globals())
 
 BARRIER_FLOOR = 0.01
 """Fraction of (R - r) above r at which the law is evaluated for a neighbour predicted closer."""

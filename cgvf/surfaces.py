@@ -23,11 +23,15 @@ import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
-import numpy as np
-
+from .lazy import numpy_on_first_use
 from .types import FloatArray
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = numpy_on_first_use(globals())
 
 
 class SurfacePoint(NamedTuple):
@@ -176,7 +180,7 @@ def _positive(value: object, field: str) -> float:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         raise SurfaceError(f"{field}: must be a finite number > 0, got {value!r}") from None
-    if not (np.isfinite(number) and number > 0):
+    if not (math.isfinite(number) and number > 0):
         raise SurfaceError(f"{field}: must be a finite number > 0, got {value!r}")
     return number
 

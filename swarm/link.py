@@ -32,11 +32,15 @@ import threading
 import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
-import numpy as np
-
+from cgvf.lazy import numpy_on_first_use
 from swarm.fields import ScenarioError, Table, array_of_tables, boolean, id_range, number, string
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = numpy_on_first_use(globals())
 
 Endpoint = int | str
 """A robot id, or a name such as ``"target"``."""

@@ -20,16 +20,16 @@ first case in the file. CLI flags become ``overrides`` (dotted keys), applied la
 from __future__ import annotations
 
 import logging
+import math
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from cgvf.law import LawParams
+from cgvf.law import LawParams, OneRobotLaw
+from cgvf.lazy import numpy_on_first_use
 from cgvf.networked import SafetyConfig
 from cgvf.surfaces import SURFACE_KINDS, Surface
 from cgvf.types import FloatArray
@@ -48,6 +48,11 @@ from swarm.fields import (
 )
 from swarm.link import LinkConfig, parse_link_config
 from swarm.mavlink_config import MavlinkConfig, parse_mavlink_config
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = numpy_on_first_use(globals())
 
 ESTIMATOR_GRAPHS = ("ring", "complete", "path")
 VEHICLE_KINDS = ("ideal", "mavlink")
@@ -454,15 +459,23 @@ def _check_assumption_2(robots: RobotsConfig, safe_radius: float) -> None:
     """Explicit initial Omega must satisfy Assumption 2: all pairwise distances > r."""
     if len(robots.initial) < 2:
         return
-    w = np.array([r.omega for r in robots.initial])
-    diff = w[:, None, :] - w[None, :, :]
-    dist = np.linalg.norm(diff, axis=2) + np.diag(np.full(len(w), np.inf))
-    i, j = np.unravel_index(np.argmin(dist), dist.shape)
-    if dist[i, j] <= safe_radius:
-        lo, hi = sorted((int(i), int(j)))
+    # in floats, not numpy: every agent loads its scenario, and the paper's case runs no numpy
+    # (cgvf.lazy). A sweep in w1 order; of equally close pairs the first in (i, j) order is named.
+    w = [r.omega for r in robots.initial]
+    order = sorted(range(len(w)), key=lambda k: w[k][0])
+    best, lo, hi = math.inf, 0, 0
+    for a, i in enumerate(order):
+        for j in order[a + 1 :]:
+            d1, d2 = w[j][0] - w[i][0], w[j][1] - w[i][1]
+            if d1 > best:
+                break
+            dist = math.sqrt(d1 * d1 + d2 * d2)
+            if (dist, min(i, j), max(i, j)) < (best, lo, hi):
+                best, lo, hi = dist, min(i, j), max(i, j)
+    if best <= safe_radius:
         raise ScenarioError(
             f"robots.initial[{hi}].omega: Assumption 2 needs every pairwise Omega distance > law.safe_radius "
-            f"({safe_radius:g}), got {float(dist[i, j]):.6g} to robots.initial[{lo}]"
+            f"({safe_radius:g}), got {best:.6g} to robots.initial[{lo}]"
         )
 
 
@@ -798,6 +811,31 @@ def build_law_params(scenario: Scenario) -> LawParams:
     k = np.array(law.k[0] if len(law.k) == 1 else law.k, dtype=float)
     c: FloatArray | float = law.c[0] if len(law.c) == 1 else np.array(law.c, dtype=float)
     return LawParams(k=k, c=c, sensing_radius=law.sensing_radius, safe_radius=law.safe_radius, m=law.m)
+
+
+def one_robot_law(scenario: Scenario, index: int) -> OneRobotLaw:
+    """Robot ``index``'s row of ``build_law_params`` in floats (``cgvf.law.OneRobotLaw``): its row of
+    per-robot gains, or the shared ones; no numpy (an agent builds its law from it)."""
+    law, n = scenario.law, scenario.n
+    k = law.k[0] if len(law.k) == 1 else law.k[index]
+    if len(k) == 1:
+        k = k * n  # one gain for every coordinate, as the array path broadcasts it
+    if len(k) != n:
+        raise ValueError(f"law.k: a row of {len(k)} gains for a surface in R^{n}")
+    c = law.c[0] if len(law.c) == 1 else law.c[index]
+    return OneRobotLaw.checked(k, c, law.sensing_radius, law.safe_radius, law.m)
+
+
+def initial_rows(scenario: Scenario) -> tuple[list[tuple[float, ...]], list[tuple[float, float]]]:
+    """``initial_state``'s x0 and omega0 as one tuple of floats per robot: read as given where
+    the states are explicit (the launcher writes them out, ``with_explicit_initial``, so an
+    agent imports no numpy), drawn by ``initial_state`` otherwise."""
+    initial = scenario.robots.initial
+    if initial:
+        x0 = [tuple(float(v) for v in r.x) for r in initial]
+        return x0, [(float(r.omega[0]), float(r.omega[1])) for r in initial]
+    x0, omega0, _ = initial_state(scenario)
+    return [tuple(row) for row in x0.tolist()], [(w1, w2) for w1, w2 in omega0.tolist()]
 
 
 def build_link_config(scenario: Scenario) -> LinkConfig:

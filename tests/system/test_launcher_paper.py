@@ -8,6 +8,7 @@
    - the final neighbour distances of both within 0.05 rad of each other at both ends of the
      range (the formation spacing is set by the barrier, not by the integrator),
    - the recorded minimum pair distance over the run within 0.05 rad of the simulator's.
+   No agent process imports numpy (their exit lines say so).
 2. With 100 ms delay and 20 % loss on every link every pair stays > r (what the design
    guarantees); the other objectives are printed, not asserted.
 
@@ -72,6 +73,10 @@ def test_paper_case_meets_the_objectives_and_agrees_with_sim(
     assert abs(flex["neighbour_distance_max"] - ref_flex["neighbour_distance_max"]) < 0.05
     assert abs(flex["min_pair_distance_all_time"] - ref_flex["min_pair_distance_all_time"]) < 0.05
     assert pids_with_tag(str(swarm_dir)) == []
+    # the paper's case runs on floats: no agent process imported numpy (cgvf.lazy; each says
+    # so in its exit line)
+    exits = [(swarm_dir / "logs" / f"agent-{i}.log").read_text() for i in range(22)]
+    assert [log.count("numpy not imported)") for log in exits] == [1] * 22
 
 
 @pytest.mark.slow
