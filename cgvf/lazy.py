@@ -2,8 +2,8 @@
 
 The modules an agent process imports (``cgvf.law``, ``cgvf.networked``, ``cgvf.surfaces``, ...)
 hold the paper's mathematics for N robots in numpy, and the float paths one robot's tick runs
-on. An agent of the paper's case runs only the float paths, and numpy is about 15 MiB of its
-memory (bench/README.md, "An agent without numpy"): in those modules ``np`` is
+on. An agent of the paper's case runs only the float paths, and numpy was 12.5 MiB of its
+RSS (bench/README.md, "An agent without numpy"): in those modules ``np`` is
 ``numpy_on_first_use(globals())``, which stands for numpy until some function reads an
 attribute of it. Then numpy is imported, and every module waiting for it gets numpy itself as
 its ``np``, so code that uses numpy pays for the stand-in once, not per call.
