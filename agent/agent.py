@@ -40,7 +40,7 @@ from cgvf.networked import (
     SafetyConfig,
     SpeedPromises,
     advance_one_floats,
-    coast,
+    coast_one_floats,
     core_name as networked_core,
     join_point,
     unheard_view,
@@ -264,7 +264,7 @@ class Agent:
         self._x: tuple[float, ...] = x0[self.index]
         self._omega: tuple[float, float] = omega0[self.index]
         # law parameters of this robot alone (per-robot gains select the row); ``params`` gives
-        # them as ``LawParams`` to the array paths (joining, coasting)
+        # them as ``LawParams`` to the array path of a late join
         self.law_row = one_robot_law(scenario, self.index)
         self.gains = self.law_row.gains
         self._params: LawParams | None = None
@@ -374,7 +374,7 @@ class Agent:
     @property
     def params(self) -> LawParams:
         """This robot's law parameters as ``LawParams`` (k (1, n), c (1,)), for the array paths
-        (joining, coasting); the tick reads ``law_row``, the same values in floats."""
+        (a late join); the tick reads ``law_row``, the same values in floats."""
         params = self._params
         if params is None:
             params = self._params = self.law_row.law_params()
@@ -864,10 +864,11 @@ class Agent:
         behind = t - t0 - MAX_CATCH_UP_PERIODS / self.cfg.control_rate_hz
         if behind > 0:
             # bounded work per tick: coast over what was missed, integrate the last periods
-            self.x, self.omega = coast(
-                self.x, self.omega, behind, self.surface, self.params, move_x=self.cfg.vehicles == "ideal"
+            self._x, self._omega = coast_one_floats(
+                self._x, self._omega, behind, self.surface, self.law_row, move_x=self.cfg.vehicles == "ideal"
             )
-            self.omega_hat = self.omega_hat + behind * self._estimate_rate(t0)
+            if not self.hears_target:  # heard: taken from the target's state below
+                self.omega_hat = self.omega_hat + behind * self._estimate_rate(t0)
             self.counters.coasted_s += behind
             t0 += behind
         if self.hears_target:

@@ -71,7 +71,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING, NamedTuple
 
 from . import compiled
-from .law import LawOutput, LawParams, Pairs, cgvf, target_rate
+from .law import LawOutput, LawParams, OneRobotLaw, Pairs, cgvf, target_rate, target_rate_floats
 from .lazy import numpy_on_first_use
 from .surfaces import PointFloats, Surface, SurfacePoint, evaluate_point
 from .types import BoolArray, FloatArray, IntArray
@@ -1039,6 +1039,24 @@ def coast(
     phi = np.asarray(x, dtype=float) - surface.evaluate(omega).f
     k = np.broadcast_to(np.asarray(params.k, dtype=float), phi.shape)
     return surface.evaluate(omega_next).f + phi * np.exp(-k * span_s), omega_next
+
+
+def coast_one_floats(
+    x: Sequence[float], omega: Sequence[float], span_s: float, surface: Surface, params: LawParams | OneRobotLaw,
+    move_x: bool = True,
+) -> tuple[tuple[float, ...], tuple[float, float]]:
+    """``coast`` for one robot in floats (``params`` its row, ``OneRobotLaw`` or ``LawParams``
+    of one row): what a starved agent runs, so that falling behind imports no numpy."""
+    dx, dy = target_rate_floats(surface.n, params.m)
+    w1, w2 = omega
+    omega_next = (w1 + span_s * dx, w2 + span_s * dy)
+    if not move_x:
+        return tuple(x), omega_next
+    k, _ = params.gains if isinstance(params, OneRobotLaw) else one_robot_gains(params, surface.n)
+    f0 = evaluate_point(surface, w1, w2)[0]
+    f1 = evaluate_point(surface, *omega_next)[0]
+    exp = math.exp
+    return tuple(b + (xi - a) * exp(-kj * span_s) for xi, a, b, kj in zip(x, f0, f1, k, strict=True)), omega_next
 
 
 def unheard_view(

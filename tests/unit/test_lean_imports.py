@@ -61,7 +61,7 @@ SWARM = textwrap.dedent(
     drift = agents[0].drift_floats
     closest = math.inf
     for tick in range(50):  # 1 s at 50 Hz: states heard, target heard, diagnostics sent
-        now = 0.02 * tick
+        now = 0.02 * tick + (0.2 if tick >= 25 else 0.0)  # and a stall of 0.2 s: coasted
         target = wire.TargetState(tick + 1, now, (now * drift[0], now * drift[1]), drift)
         for a in agents:
             a.on_target_state(target.to_bytes(), wire.keys.target(swarm), now)
@@ -70,14 +70,16 @@ SWARM = textwrap.dedent(
             for b in agents[i + 1 :]:
                 closest = min(closest, math.dist(a._omega, b._omega))
     heard = min(len(a.heard) for a in agents)  # robots each agent received a state from
-    print("numpy" in sys.modules, heard, closest > scenario.law.safe_radius)
+    coasted = min(a.counters.coasted_s for a in agents) > 0.1
+    print("numpy" in sys.modules, heard, closest > scenario.law.safe_radius, coasted)
     """
 )
 
 
 def test_a_swarm_of_agents_of_the_paper_case_runs_without_numpy(tmp_path: Path) -> None:
     """What the launcher hands an agent (``with_explicit_initial``): loaded, built, 22 agents
-    hearing each other and the target for 1 s; numpy is not imported (``cgvf.lazy``)."""
+    hearing each other and the target for 1 s, stalled once (coasting, what a starved agent
+    does); numpy is not imported (``cgvf.lazy``)."""
     from swarm.scenario import load_scenario, scenario_to_toml, with_explicit_initial
 
     resolved = tmp_path / "paper-torus.toml"
@@ -86,8 +88,9 @@ def test_a_swarm_of_agents_of_the_paper_case_runs_without_numpy(tmp_path: Path) 
     done = subprocess.run([sys.executable, "-c", SWARM, str(resolved)],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    imported, heard, apart = done.stdout.split()
+    imported, heard, apart, coasted = done.stdout.split()
     assert int(heard) == 21 and apart == "True"  # every agent heard every other, no pair <= r
+    assert coasted == "True"  # every agent coasted over the stall (a starved agent's path)
     assert imported == "False"
 
 

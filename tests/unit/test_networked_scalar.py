@@ -151,3 +151,26 @@ def test_the_float_relevance_filter_keeps_exactly_what_the_arrays_keep() -> None
         kept_some += bool(floats)
         dropped_some += len(floats) < len(rows)
     assert kept_some > 100 and dropped_some > 100  # both sides of the bound were exercised
+
+
+@pytest.mark.parametrize("surface", [Torus(), Ellipsoid(1.5, 2.0, 0.7), Sphere(2.0), Cylinder(1.3), Plane()])
+def test_coasting_in_floats_is_coasting_in_arrays(surface: Surface) -> None:
+    # what a starved agent runs (agent.Agent.step) against cgvf.networked.coast, one row each
+    from cgvf.law import OneRobotLaw
+    from cgvf.networked import coast, coast_one_floats
+
+    rng = np.random.default_rng(31)
+    n = surface.n
+    row = OneRobotLaw.checked(PARAMS.k[:n], 3.0, 0.6, 0.4, (-1.0, 1.0))
+    for _ in range(50):
+        omega = rng.uniform(-2.0, 2.0, (1, 2))
+        x = surface.evaluate(omega).f + rng.normal(0, 0.5, (1, n))
+        span = float(rng.uniform(0.0, 3.0))
+        for move_x in (True, False):
+            want_x, want_omega = coast(x, omega, span, surface, row.law_params(), move_x)
+            got_x, got_omega = coast_one_floats(tuple(x[0]), tuple(omega[0]), span, surface, row, move_x)
+            _assert_close(np.array([got_x]), want_x, "x")
+            _assert_close(np.array([got_omega]), want_omega, "omega")
+            # the same row given as LawParams, as the array paths hold it
+            assert coast_one_floats(tuple(x[0]), tuple(omega[0]), span, surface, row.law_params(), move_x) == (
+                got_x, got_omega)  # fmt: skip
