@@ -83,7 +83,8 @@ with zenoh.open(zenoh.Config.from_file(config)) as session:
 def _variant(robots: int, access_control: bool, duration_s: float, churn: bool, grid: int) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-        security = write_run_security(Path(tmp), SWARM, swarm_members(SWARM, range(robots), False), [endpoint])
+        members = swarm_members(SWARM, range(robots), False)
+        security = write_run_security(Path(tmp), SWARM, members, [endpoint])
         router_config = security.router_config
         if not access_control:  # the same router, usrpwd kept, the rules gone
             data = json.loads(router_config.read_text())
@@ -112,8 +113,8 @@ def _variant(robots: int, access_control: bool, duration_s: float, churn: bool, 
         start = time.time() + 8.0 + 0.05 * robots  # every client connected and declared by then
         clients = [
             subprocess.Popen(
-                [sys.executable, "-c", CLIENT, str(security.config_for(f"agent-{i}")), str(i), keys.diag(SWARM, i),
-                 str(start), str(duration_s), "1" if churn else "0", str(grid)],
+                [sys.executable, "-c", CLIENT, str(security.config_for(f"agent-{i}")), str(i),
+                 keys.diag(SWARM, i), str(start), str(duration_s), "1" if churn else "0", str(grid)],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             )  # fmt: skip
             for i in range(robots)
@@ -131,8 +132,9 @@ def _variant(robots: int, access_control: bool, duration_s: float, churn: bool, 
         router.wait(10)
     got = sum(heard.values())
     whole = sum(1 for i in range(robots) if heard.get(i, 0) == sent[i])
+    share = 100 * got / max(1, sum(sent))
     return (f"robots {robots}, access control {'on' if access_control else 'off'}: sent {sum(sent)}, "
-            f"heard {got} ({100 * got / max(1, sum(sent)):.1f} %), robots heard {len(heard)}, heard whole {whole}")
+            f"heard {got} ({share:.1f} %), robots heard {len(heard)}, heard whole {whole}")
 
 
 def main() -> None:

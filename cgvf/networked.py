@@ -1042,7 +1042,11 @@ def coast(
 
 
 def coast_one_floats(
-    x: Sequence[float], omega: Sequence[float], span_s: float, surface: Surface, params: LawParams | OneRobotLaw,
+    x: Sequence[float],
+    omega: Sequence[float],
+    span_s: float,
+    surface: Surface,
+    params: LawParams | OneRobotLaw,
     move_x: bool = True,
 ) -> tuple[tuple[float, ...], tuple[float, float]]:
     """``coast`` for one robot in floats (``params`` its row, ``OneRobotLaw`` or ``LawParams``
@@ -1055,8 +1059,9 @@ def coast_one_floats(
     k, _ = params.gains if isinstance(params, OneRobotLaw) else one_robot_gains(params, surface.n)
     f0 = evaluate_point(surface, w1, w2)[0]
     f1 = evaluate_point(surface, *omega_next)[0]
-    exp = math.exp
-    return tuple(b + (xi - a) * exp(-kj * span_s) for xi, a, b, kj in zip(x, f0, f1, k, strict=True)), omega_next
+    exp = math.exp  # x = f(Omega) + phi, phi decaying as exp(-k t), as in coast
+    x_next = tuple(b + (xi - a) * exp(-kj * span_s) for xi, a, b, kj in zip(x, f0, f1, k, strict=True))
+    return x_next, omega_next
 
 
 def unheard_view(

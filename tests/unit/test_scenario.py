@@ -383,3 +383,35 @@ def test_a_hook_runs_only_when_allowed_and_never_from_the_standard_library(tmp_p
         assert again.surface.params["allow_hook"] is True
     finally:
         sys.path.remove(str(tmp_path))
+
+
+def test_assumption_2_names_the_pair_the_all_pairs_matrix_names() -> None:
+    # the check runs in floats (an agent loads its scenario without numpy); its reference is the
+    # all-pairs distance matrix and its first minimum, on random and on grid (tied) states
+    from swarm.scenario import RobotInitial, RobotsConfig, ScenarioError, _check_assumption_2
+
+    def matrix(w: np.ndarray, r: float) -> tuple[int, int, str] | None:
+        dist = np.linalg.norm(w[:, None] - w[None], axis=2) + np.diag(np.full(len(w), np.inf))
+        i, j = np.unravel_index(np.argmin(dist), dist.shape)
+        return None if dist[i, j] > r else (*sorted((int(i), int(j))), f"{float(dist[i, j]):.6g}")
+
+    rng = np.random.default_rng(5)
+    raised = 0
+    for trial in range(400):
+        count = int(rng.integers(2, 30))
+        w = rng.integers(-5, 6, (count, 2)) * 0.3 if trial % 2 else rng.uniform(-3, 3, (count, 2))
+        r = float(rng.choice([0.1, 0.3, 0.4, 0.5]))
+        robots = RobotsConfig.__new__(RobotsConfig)
+        object.__setattr__(robots, "initial", tuple(RobotInitial(k, (0.0, 0.0, 0.0), (float(a), float(b)))
+                                                    for k, (a, b) in enumerate(w)))  # fmt: skip
+        want = matrix(w, r)
+        if want is None:
+            _check_assumption_2(robots, r)
+            continue
+        lo, hi, value = want
+        with pytest.raises(ScenarioError) as caught:
+            _check_assumption_2(robots, r)
+        assert str(caught.value).startswith(f"robots.initial[{hi}].omega: Assumption 2")
+        assert str(caught.value).endswith(f"got {value} to robots.initial[{lo}]")
+        raised += 1
+    assert 100 < raised < 400  # both outcomes, ties among them
