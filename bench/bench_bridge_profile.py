@@ -76,7 +76,7 @@ def main() -> None:
             deadline = time.monotonic() + 120.0
             while not all(link.sequence.phase == Phase.STREAM for link in bridge.links.values()):
                 if time.monotonic() > deadline:
-                    raise RuntimeError("bench_bridge_profile: vehicles did not reach the streaming phase in 120 s")
+                    raise RuntimeError("bench_bridge_profile: the vehicles did not all stream in 120 s")
                 time.sleep(0.1)
             publishers = [agents.declare_publisher(keys.cmd("bench", i)) for i in range(count)]
             poses = agents.declare_subscriber(keys.pose_all("bench"), lambda _sample: None)
